@@ -1,0 +1,83 @@
+"""Describe the machine a benchmark ran on (recorded with every result file)."""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+
+RESULTS = Path(__file__).parent / "results"
+
+
+def machine_info() -> dict:
+    """CPU model, core count, memory, Python and package versions, JAX devices."""
+    import jax
+    import numpy as np
+
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    cpu = line.split(":", 1)[1].strip()
+                    break
+    except OSError:
+        pass
+    mem_gb = None
+    try:
+        mem_gb = round(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") / 2**30, 1)
+    except (ValueError, OSError):
+        pass
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=False
+        ).stdout.strip()
+    except OSError:
+        commit = ""
+    versions = {}
+    for pkg in (
+        "jax",
+        "jaxlib",
+        "equinox",
+        "diffrax",
+        "optimistix",
+        "optax",
+        "numpy",
+        "scipy",
+        "pysindy",
+    ):
+        try:
+            import importlib.metadata as md
+
+            versions[pkg] = md.version(pkg)
+        except Exception:
+            pass
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "memory_gb": mem_gb,
+        "platform": platform.platform(),
+        "python": sys.version.split()[0],
+        "devices": [str(d) for d in jax.devices()],
+        "x64": bool(jax.config.jax_enable_x64),
+        "numpy_blas": np.__config__.CONFIG.get("Build Dependencies", {}).get("blas", {}).get("name")
+        if hasattr(np.__config__, "CONFIG")
+        else None,
+        "versions": versions,
+        "commit": commit,
+        "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+    }
+
+
+def write_result(name: str, payload: dict) -> Path:
+    """Write ``benchmarks/results/<name>.json`` with the machine description attached."""
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    out = RESULTS / f"{name}.json"
+    payload = dict(payload)
+    payload["machine"] = machine_info()
+    out.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
+    return out

@@ -1,0 +1,1 @@
+"""The ``sindyjax`` command line."""

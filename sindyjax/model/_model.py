@@ -1,0 +1,214 @@
+"""The identified model: coefficients, library and names in one pytree."""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._typing import Array, ArrayLike, Float
+from ..identification._library import Library
+
+__all__ = ["SINDyModel", "coefficient_errors", "support_metrics"]
+
+
+def support_metrics(xi: ArrayLike, xi_true: ArrayLike, tol: float = 0.0) -> dict[str, float]:
+    """Support precision and recall of ``xi`` against ``xi_true``.
+
+    A coefficient is active when ``|xi| > tol``. Precision = true positives / active in ``xi``
+    (1.0 when ``xi`` has no active term), recall = true positives / active in ``xi_true``.
+
+    Returns:
+        ``{"precision", "recall", "n_terms", "n_true", "false_positives", "false_negatives",
+        "exact"}`` (``exact``: the supports are identical).
+    """
+    a = np.abs(np.asarray(xi)) > tol
+    b = np.abs(np.asarray(xi_true)) > tol
+    if a.shape != b.shape:
+        raise ValueError(f"xi has shape {a.shape} but xi_true has {b.shape}.")
+    tp = int(np.sum(a & b))
+    return {
+        "precision": tp / int(a.sum()) if a.any() else 1.0,
+        "recall": tp / int(b.sum()) if b.any() else 1.0,
+        "n_terms": int(a.sum()),
+        "n_true": int(b.sum()),
+        "false_positives": int(np.sum(a & ~b)),
+        "false_negatives": int(np.sum(~a & b)),
+        "exact": bool(np.array_equal(a, b)),
+    }
+
+
+def coefficient_errors(xi: ArrayLike, xi_true: ArrayLike) -> dict[str, float]:
+    """Coefficient errors of ``xi`` against ``xi_true``.
+
+    Returns:
+        ``{"relative_frobenius": ||xi - xi_true||_F / ||xi_true||_F, "median_relative",
+        "max_relative"}`` where the last two are over the true nonzero coefficients
+        (``|xi_ij - t_ij| / |t_ij|``), and ``"max_absolute_outside"``: the largest ``|xi|`` where
+        the truth is zero.
+    """
+    xi = np.asarray(xi, dtype=float)
+    t = np.asarray(xi_true, dtype=float)
+    if xi.shape != t.shape:
+        raise ValueError(f"xi has shape {xi.shape} but xi_true has {t.shape}.")
+    nz = t != 0
+    rel = np.abs(xi[nz] - t[nz]) / np.abs(t[nz])
+    outside = np.abs(xi[~nz])
+    return {
+        "relative_frobenius": float(np.linalg.norm(xi - t) / np.linalg.norm(t)),
+        "median_relative": float(np.median(rel)) if rel.size else 0.0,
+        "max_relative": float(np.max(rel)) if rel.size else 0.0,
+        "max_absolute_outside": float(outside.max()) if outside.size else 0.0,
+    }
+
+
+def _format_coef(c: float, precision: int) -> str:
+    a = abs(c)
+    if a != 0 and (a >= 10 ** (precision + 2) or a < 10 ** (-precision)):
+        return f"{c:.{precision}e}"
+    return f"{c:.{precision}f}"
+
+
+class SINDyModel(eqx.Module):
+    """An identified model ``dx/dt = Theta(x, u) @ Xi``.
+
+    A pytree: pass it through ``jax.jit``/``jax.grad`` (gradients flow to :attr:`xi`). It is a
+    diffrax-compatible right-hand side via :meth:`vector_field` and simulates under sampled,
+    held inputs with :meth:`simulate`.
+
+    Attributes:
+        xi: coefficients ``(q, n)``.
+        library: the candidate :class:`~sindyjax.Library` (``q`` names).
+        state_names: ``n`` state names (default ``x1..xn``).
+    """
+
+    xi: Float[Array, "q n"]
+    library: Library
+    state_names: tuple[str, ...] = eqx.field(static=True, default=())
+
+    def __check_init__(self):
+        if self.xi.ndim != 2 or self.xi.shape[0] != self.library.n_features:
+            raise ValueError(
+                f"xi must be (q, n) with q = {self.library.n_features} library candidates; "
+                f"got {self.xi.shape}."
+            )
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """State names (``x1..xn`` unless given)."""
+        return self.state_names or tuple(f"x{i + 1}" for i in range(self.xi.shape[1]))
+
+    @property
+    def support(self) -> np.ndarray:
+        """Boolean ``(q, n)`` array of active terms."""
+        return np.asarray(self.xi) != 0
+
+    def rhs(self, t, x: Float[Array, " n"], u: Float[Array, " p"] | None = None):
+        """The right-hand side ``f(t, x, u) = Theta(x, u) @ Xi`` at one sample (``(n,)``)."""
+        return self.library.evaluate_one(x, u) @ self.xi
+
+    def vector_field(self, t, y, args):
+        """diffrax signature ``(t, y, args)``, with ``args`` the (constant) input ``u``."""
+        return self.rhs(t, y, args)
+
+    def predict(self, x: Float[Array, "m n"], u: Float[Array, "m p"] | None = None):
+        """Derivatives ``(m, n)`` predicted on a trajectory."""
+        return self.library(x, u) @ self.xi
+
+    def equations(self, precision: int = 3) -> list[str]:
+        """The identified equations, one string per state, e.g. ``(x7)' = 14.320 b1 (...)``."""
+        xi = np.asarray(self.xi)
+        out = []
+        for j, name in enumerate(self.names):
+            terms = []
+            for i, cand in enumerate(self.library.names):
+                c = float(xi[i, j])
+                if c == 0.0:
+                    continue
+                coef = _format_coef(c, precision)
+                terms.append(coef if cand == "1" else f"{coef} {cand}")
+            rhs = " + ".join(terms).replace("+ -", "- ") if terms else "0"
+            out.append(f"({name})' = {rhs}")
+        return out
+
+    def print(self, precision: int = 3) -> None:
+        """Print :meth:`equations`."""
+        for line in self.equations(precision):
+            print(line)
+
+    def simulate(
+        self,
+        x0: Float[ArrayLike, " n"],
+        t: Float[ArrayLike, " m"],
+        u: Float[ArrayLike, "m p"] | None = None,
+        *,
+        substeps: int = 4,
+    ) -> Float[Array, "m n"]:
+        """Simulate under sampled inputs held between samples (zero-order hold).
+
+        Each interval ``[t_k, t_k+1]`` is integrated with ``substeps`` classical RK4 steps with
+        the input fixed at ``u[k]``; jittable and differentiable in :attr:`xi` and ``x0``.
+
+        Args:
+            x0: initial state ``(n,)``.
+            t: sample times ``(m,)`` (strictly increasing).
+            u: inputs ``(m, p)`` or ``None``.
+            substeps: RK4 steps per interval.
+
+        Returns:
+            States ``(m, n)`` at the sample times (row 0 is ``x0``). A trajectory that leaves
+            the floating-point range returns ``inf``/``nan`` rows from that point; check with
+            ``jnp.isfinite``.
+        """
+        x0 = jnp.asarray(x0, dtype=self.xi.dtype)
+        t = jnp.asarray(t, dtype=self.xi.dtype)
+        if u is None:
+            u = jnp.zeros((t.shape[0], 0), self.xi.dtype)
+        u = jnp.asarray(u, dtype=self.xi.dtype)
+        if u.shape[0] != t.shape[0]:
+            raise ValueError(f"u has {u.shape[0]} rows but t has {t.shape[0]} samples.")
+        dts = jnp.diff(t)
+
+        def step(x, inp):
+            h_total, uk = inp
+            h = h_total / substeps
+
+            def sub(_, x):
+                k1 = self.rhs(None, x, uk)
+                k2 = self.rhs(None, x + h / 2 * k1, uk)
+                k3 = self.rhs(None, x + h / 2 * k2, uk)
+                k4 = self.rhs(None, x + h * k3, uk)
+                return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+            x_next = jax.lax.fori_loop(0, substeps, sub, x)
+            return x_next, x_next
+
+        _, xs = jax.lax.scan(step, x0, (dts, u[:-1]))
+        return jnp.concatenate([x0[None], xs], axis=0)
+
+    def score(self, x, u, dxdt) -> dict[str, Array]:
+        """Per-equation coefficient of determination ``R^2`` of the predicted derivatives."""
+        pred = self.predict(x, u)
+        dxdt = jnp.asarray(dxdt)
+        ss_res = jnp.sum((dxdt - pred) ** 2, axis=0)
+        ss_tot = jnp.sum((dxdt - dxdt.mean(0)) ** 2, axis=0)
+        return {"r2": 1.0 - ss_res / jnp.where(ss_tot > 0, ss_tot, 1.0)}
+
+    def support_metrics(self, xi_true: ArrayLike) -> dict[str, float]:
+        """:func:`support_metrics` of this model against ``xi_true``."""
+        return support_metrics(self.xi, xi_true)
+
+    def coefficient_errors(self, xi_true: ArrayLike) -> dict[str, float]:
+        """:func:`coefficient_errors` of this model against ``xi_true``."""
+        return coefficient_errors(self.xi, xi_true)
+
+
+def paper_model(xi: Float[ArrayLike, "16 12"]) -> SINDyModel:
+    """A :class:`SINDyModel` on the paper's library (f1..f16, states x1..x12, inputs b1..b4)."""
+    from ..quadcopter._library import STATE_NAMES, paper_library
+
+    return SINDyModel(jnp.asarray(xi, dtype=float), paper_library(), STATE_NAMES)
+
+
+__all__ += ["paper_model"]

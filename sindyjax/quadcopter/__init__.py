@@ -1,0 +1,28 @@
+"""The system being identified: the paper's 12-state quadcopter (eqs 5-22)."""
+
+from ._dynamics import beta_to_rotor_speeds as beta_to_rotor_speeds
+from ._dynamics import ground_effect_factor as ground_effect_factor
+from ._dynamics import mixer_matrix as mixer_matrix
+from ._dynamics import paper_rhs as paper_rhs
+from ._dynamics import plant_rhs as plant_rhs
+from ._dynamics import rotor_omega as rotor_omega
+from ._dynamics import rotor_speeds_to_beta as rotor_speeds_to_beta
+from ._library import INPUT_NAMES as INPUT_NAMES
+from ._library import PAPER_THETA_L as PAPER_THETA_L
+from ._library import STATE_NAMES as STATE_NAMES
+from ._library import paper_library as paper_library
+from ._library import paper_mask as paper_mask
+from ._library import paper_theta as paper_theta
+from ._library import true_xi as true_xi
+from ._params import Effects as Effects
+from ._params import QuadParams as QuadParams
+from ._params import mambo as mambo
+from ._params import rolling_spider as rolling_spider
+from ._simulate import EXCITATION_KINDS as EXCITATION_KINDS
+from ._simulate import Excitation as Excitation
+from ._simulate import FlightConfig as FlightConfig
+from ._simulate import excitation_signal as excitation_signal
+from ._simulate import hover_input as hover_input
+from ._simulate import reference_altitude as reference_altitude
+from ._simulate import simulate as simulate
+from ._simulate import simulate_batch as simulate_batch

@@ -1,0 +1,151 @@
+"""The paper's quadcopter model, eqs (5)-(22), and the physical effects it leaves out.
+
+State (NED, paper numbering): ``x = (x, y, z, psi, theta, phi, vx, vy, vz, p, q, r)``, i.e.
+x1..x3 position (z down), x4 yaw, x5 pitch, x6 roll, x7..x9 inertial velocity, x10..x12 roll,
+pitch and yaw rates. Inputs ``beta = (beta1..beta4)``: force along body z (negative when
+thrusting up, hover has ``beta1 = -m g``) and the roll, pitch and yaw torques.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .._typing import Array, Float
+from ._params import QuadParams
+
+__all__ = [
+    "beta_to_rotor_speeds",
+    "mixer_matrix",
+    "paper_rhs",
+    "plant_rhs",
+    "rotor_omega",
+    "rotor_speeds_to_beta",
+    "ground_effect_factor",
+]
+
+
+def paper_rhs(
+    x: Float[Array, "12"], beta: Float[Array, "4"], params: QuadParams
+) -> Float[Array, "12"]:
+    """Right-hand side of eqs (6)-(17) exactly as printed in the paper.
+
+    Args:
+        x: state ``(12,)``.
+        beta: inputs ``(4,)`` (``beta1 < 0`` thrusts up).
+        params: vehicle parameters (its ``effects`` are ignored here; see :func:`plant_rhs`).
+
+    Returns:
+        The state derivative ``(12,)``.
+    """
+    psi, theta, phi = x[3], x[4], x[5]
+    p, q, r = x[9], x[10], x[11]
+    b1, b2, b3, b4 = beta[0], beta[1], beta[2], beta[3]
+    m = params.mass
+    sps, cps = jnp.sin(psi), jnp.cos(psi)
+    sth, cth = jnp.sin(theta), jnp.cos(theta)
+    sph, cph = jnp.sin(phi), jnp.cos(phi)
+    return jnp.stack(
+        [
+            x[6],
+            x[7],
+            x[8],
+            r,
+            q,
+            p,
+            (b1 / m) * (sps * sph + cps * cph * sth),
+            -(b1 / m) * (cps * sph - cph * sps * sth),
+            (b1 / m) * (cth * cph) + params.gravity,
+            (b2 + (params.iyy - params.izz) * q * r) / params.ixx,
+            (b3 + (params.izz - params.ixx) * p * r) / params.iyy,
+            (b4 + (params.ixx - params.iyy) * p * q) / params.izz,
+        ]
+    )
+
+
+def ground_effect_factor(x: Float[Array, "12"], params: QuadParams) -> Float[Array, ""]:
+    """Thrust amplification near the ground, ``1 + g_e (1 / (1 - (R/4h)^2) - 1)``.
+
+    ``h = max(-x3, R/2)`` (altitude above the ground plane ``z = 0``, floored where the
+    classical formula stops being meaningful); ``g_e`` is ``params.effects.ground_effect``.
+    """
+    radius = params.rotor_radius
+    h = jnp.maximum(-x[2], 0.5 * radius)
+    factor = 1.0 / (1.0 - (radius / (4.0 * h)) ** 2)
+    return 1.0 + params.effects.ground_effect * (factor - 1.0)
+
+
+def rotor_omega(u: Float[Array, "4"]) -> Float[Array, ""]:
+    """Eq (22): ``Omega = u1 - u2 + u3 - u4`` (rad/s)."""
+    return u[0] - u[1] + u[2] - u[3]
+
+
+def plant_rhs(
+    x: Float[Array, "12"],
+    beta: Float[Array, "4"],
+    params: QuadParams,
+    rotor_speeds: Float[Array, "4"] | None = None,
+) -> Float[Array, "12"]:
+    """The plant: eqs (6)-(17) plus every effect switched on in ``params.effects``.
+
+    Args:
+        x: state ``(12,)``.
+        beta: the inputs actually produced by the rotors ``(4,)``.
+        params: vehicle parameters and effects.
+        rotor_speeds: produced rotor speeds ``(4,)`` in rad/s, needed by the rotor gyroscopic
+            effect; ``None`` means ``Omega = 0``.
+
+    Returns:
+        The state derivative ``(12,)``. With all effects zero this equals :func:`paper_rhs`.
+    """
+    eff = params.effects
+    beta = beta.at[0].multiply(ground_effect_factor(x, params))
+    beta = beta.at[1:].add(eff.torque_bias)
+    dx = paper_rhs(x, beta, params)
+    v = x[6:9]
+    accel = -eff.linear_drag * v - eff.quadratic_drag * jnp.abs(v) * v
+    accel = accel + eff.constant_force / params.mass
+    dx = dx.at[6:9].add(accel)
+    omega = jnp.zeros(()) if rotor_speeds is None else rotor_omega(rotor_speeds)
+    p, q = x[9], x[10]
+    gyro = jnp.stack(
+        [
+            -eff.rotor_inertia * q * omega / params.ixx,
+            eff.rotor_inertia * p * omega / params.iyy,
+        ]
+    )
+    return dx.at[9:11].add(gyro)
+
+
+def mixer_matrix(params: QuadParams) -> Float[Array, "4 4"]:
+    """Matrix ``M`` of eqs (18)-(21): ``beta = M @ u**2``.
+
+    ``beta1 = -b sum(u_i^2)`` (NED sign, so that hover has ``beta1 = -m g``);
+    ``beta2 = b l (u4^2 + u3^2 - u1^2 - u2^2)``; ``beta3 = b l (u2^2 + u3^2 - u1^2 - u4^2)``;
+    ``beta4 = d (u1^2 + u3^2 - u2^2 - u4^2)``, with ``l`` the arm (rotor offset).
+    """
+    b, d, arm = params.k_thrust, params.k_torque, params.arm
+    one = jnp.ones(())
+    return jnp.stack(
+        [
+            -b * jnp.stack([one, one, one, one]),
+            b * arm * jnp.stack([-one, -one, one, one]),
+            b * arm * jnp.stack([-one, one, one, -one]),
+            d * jnp.stack([one, -one, one, -one]),
+        ]
+    )
+
+
+def rotor_speeds_to_beta(u: Float[Array, "4"], params: QuadParams) -> Float[Array, "4"]:
+    """Eqs (18)-(21): rotor speeds (rad/s) to ``beta``."""
+    return mixer_matrix(params) @ (u**2)
+
+
+def beta_to_rotor_speeds(beta: Float[Array, "4"], params: QuadParams) -> Float[Array, "4"]:
+    """Inverse of eqs (18)-(21), with the rotor-speed limits applied.
+
+    The squared speeds are clipped to ``[omega_min^2, omega_max^2]`` before the square root, so
+    the result is always a realisable command.
+    """
+    sq = jnp.linalg.solve(mixer_matrix(params), beta)
+    sq = jnp.clip(sq, params.omega_min**2, params.omega_max**2)
+    return jnp.sqrt(sq)
