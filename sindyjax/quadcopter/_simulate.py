@@ -13,6 +13,8 @@ to its truncation error.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -252,6 +254,7 @@ def simulate(
     key: PRNGKeyArray,
     params: QuadParams | None = None,
     config: FlightConfig | None = None,
+    controller: Callable | None = None,
 ) -> Flight:
     """Simulate one closed-loop flight with excitation (jittable, vmappable).
 
@@ -260,6 +263,9 @@ def simulate(
         params: the plant (default :func:`rolling_spider`, no hidden effects). The controller
             uses its mass, inertia and gravity only: hidden effects are unknown to it.
         config: scenario, controller and integrator (default :class:`FlightConfig`).
+        controller: optional ``controller(t, x) -> beta`` (4,) run at every sample instead of
+            the built-in PD take-off controller (e.g. an LQR ``trim - K (x - x_ref(t))``). The
+            excitation is added to its output, then the rotor-speed limits apply.
 
     Returns:
         A :class:`~sindyjax.data.Flight` with ``t (m,)``, ``x (m, 12)``, the held commanded
@@ -278,7 +284,10 @@ def simulate(
     def step(carry, inp):
         x, w = carry
         tk, dk = inp
-        beta_des = _controller(tk, x, config, params) + dk
+        if controller is None:
+            beta_des = _controller(tk, x, config, params) + dk
+        else:
+            beta_des = jnp.asarray(controller(tk, x)) + dk
         u_cmd = beta_to_rotor_speeds(beta_des, params)
         beta_cmd = mix @ (u_cmd**2)
         w_now = jnp.where(params.effects.motor_lag > 0, w, u_cmd)
