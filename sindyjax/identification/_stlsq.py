@@ -80,8 +80,11 @@ def _solve_support(r, c, active, sqrt_alpha):
     a = jnp.concatenate([r * act[None, :], bottom], axis=0)
     rhs = jnp.concatenate([c, jnp.zeros((q,), r.dtype)])
     q2, r2 = jnp.linalg.qr(a)
+    diag = jnp.abs(jnp.diagonal(r2))
+    # Rank check relative to the problem's scale (LAPACK-style tolerance).
+    singular = jnp.min(diag) <= q * jnp.finfo(r.dtype).eps * jnp.max(diag)
     xi = jsl.solve_triangular(r2, q2.T @ rhs, lower=False)
-    return jnp.where(active, xi, 0.0)
+    return jnp.where(active, xi, 0.0), singular
 
 
 def stlsq(
@@ -167,24 +170,26 @@ def stlsq(
     qmat, r = jnp.linalg.qr(theta)
     c = qmat.T @ dxdt  # (q, n)
     sqrt_alpha = jnp.sqrt(jnp.asarray(alpha, dtype))
-    solve_all = jax.vmap(_solve_support, in_axes=(None, 1, 1, None), out_axes=1)
+    solve_all = jax.vmap(_solve_support, in_axes=(None, 1, 1, None), out_axes=(1, 0))
 
-    xi = solve_all(r, c, jnp.ones((q, n), bool), sqrt_alpha)
+    xi, singular = solve_all(r, c, jnp.ones((q, n), bool), sqrt_alpha)
     xi = jnp.where(allowed, xi, 0.0)
 
     def body(_, carry):
-        xi, _active = carry
+        xi, _active, singular = carry
         active = (jnp.abs(xi) >= threshold) & allowed
-        return solve_all(r, c, active, sqrt_alpha), active
+        xi, sing = solve_all(r, c, active, sqrt_alpha)
+        return xi, active, singular | sing
 
     # Before the loop the support is the mask itself (Listing A3's `Xi .* Xi0`).
-    xi, active = jax.lax.fori_loop(0, max_iter, body, (xi, allowed))
+    xi, active, singular = jax.lax.fori_loop(0, max_iter, body, (xi, allowed, singular))
     if unbias and alpha != 0:
-        xi = solve_all(r, c, active, jnp.zeros((), dtype))
+        xi, sing = solve_all(r, c, active, jnp.zeros((), dtype))
+        singular = singular | sing
     xi = xi / scale[:, None]
     xi = eqx.error_if(
         xi,
-        ~jnp.all(jnp.isfinite(xi)),
+        jnp.any(singular) | ~jnp.all(jnp.isfinite(xi)),
         "the least-squares system is singular: some active candidate columns of theta are "
         "linearly dependent (e.g. a duplicated or constant-zero candidate). Remove them, or "
         "pass alpha > 0 for a ridge-regularised fit.",

@@ -1,0 +1,183 @@
+"""STLSQ: exact recovery, parity with the listings and PySINDy, masks, jit/vmap/grad, errors."""
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _ports import sparsify_dynamics_np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import sindyjax as sj
+from sindyjax import quadcopter as qc
+
+
+@functools.lru_cache(maxsize=1)
+def _paper_problem():
+    flight = qc.simulate(jax.random.key(0))
+    theta = np.asarray(qc.paper_theta(flight.x, flight.beta))
+    noisy = sj.add_noise(jax.random.key(1), flight, derivative=0.01)
+    return theta, np.asarray(flight.dx), np.asarray(noisy.dx)
+
+
+def _rel(a, b):
+    return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / np.linalg.norm(np.asarray(b)))
+
+
+@pytest.mark.parametrize("masked", [False, True])
+def test_exact_recovery_noise_free(masked):
+    theta, dx, _ = _paper_problem()
+    xi_true = np.asarray(qc.true_xi())
+    mask = qc.paper_mask() if masked else None
+    xi = sj.stlsq(theta, dx, 1e-3, mask=mask)
+    assert _rel(xi, xi_true) < 1e-11
+    assert np.array_equal(np.asarray(xi) != 0, xi_true != 0)
+
+
+@pytest.mark.parametrize("masked", [False, True])
+@pytest.mark.parametrize("lam", [1e-3, 0.05, 2.0])
+def test_parity_with_numpy_port_of_listings(masked, lam):
+    theta, _, dx_noisy = _paper_problem()
+    mask = qc.paper_mask() if masked else None
+    ref = sparsify_dynamics_np(theta, dx_noisy, lam, 12, mask)
+    got = np.asarray(sj.stlsq(theta, dx_noisy, lam, mask=mask))
+    assert np.array_equal(got != 0, ref != 0)
+    assert _rel(got, ref) < 1e-10
+
+
+def test_paper_phenomenon_classical_dense_masked_exact():
+    theta, _, dx_noisy = _paper_problem()
+    xi_true = np.asarray(qc.true_xi())
+    classical = np.asarray(sj.stlsq(theta, dx_noisy, 1e-3))
+    masked = np.asarray(sj.stlsq(theta, dx_noisy, 1e-3, mask=qc.paper_mask()))
+    assert np.count_nonzero(classical) > 60  # far from the 16 true terms
+    assert np.array_equal(masked != 0, xi_true != 0)
+    nz = xi_true != 0
+    assert np.max(np.abs(masked[nz] - xi_true[nz]) / np.abs(xi_true[nz])) < 0.02
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        dict(threshold=1e-3, alpha=0.0),
+        dict(threshold=0.5, alpha=0.0),
+        dict(threshold=0.05, alpha=0.0, normalize_columns=True),
+        dict(threshold=0.5, alpha=1e-6, unbias=True),
+    ],
+)
+def test_parity_with_pysindy_stlsq(options):
+    ps = pytest.importorskip("pysindy")
+    rng = np.random.default_rng(0)
+    m, q, n = 300, 8, 3
+    theta = rng.normal(size=(m, q)) * np.array([1, 2, 0.5, 1, 3, 1, 0.2, 1])
+    xi_true = np.zeros((q, n))
+    xi_true[[0, 2, 4], 0] = [1.5, -2.0, 0.7]
+    xi_true[[1, 5], 1] = [3.0, -0.9]
+    xi_true[[3, 6, 7], 2] = [1.0, 2.5, -1.2]
+    dx = theta @ xi_true + 0.05 * rng.normal(size=(m, n))
+    opt = ps.STLSQ(max_iter=10, **options)
+    opt.fit(theta, dx)
+    ref = opt.coef_.T
+    got = np.asarray(sj.stlsq(theta, dx, max_iter=10, **options))
+    assert np.array_equal(got != 0, ref != 0)
+    np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-10)
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), lam=st.floats(0.0, 1.0))
+def test_masked_never_activates_outside_mask(seed, lam):
+    rng = np.random.default_rng(seed)
+    theta = rng.normal(size=(40, 6))
+    dx = rng.normal(size=(40, 3))
+    mask = rng.random((6, 3)) < 0.5
+    xi = np.asarray(sj.stlsq(theta, dx, lam, mask=mask))
+    assert np.all(xi[~mask] == 0)
+    ref = sparsify_dynamics_np(theta, dx, lam, 3, mask) if lam > 0 else None
+    if ref is not None:
+        np.testing.assert_allclose(xi, ref, rtol=1e-9, atol=1e-12)
+
+
+def test_jit_and_vmap_over_thresholds_and_data():
+    theta, dx, dx_noisy = _paper_problem()
+    mask = qc.paper_mask()
+    lams = jnp.array([1e-4, 1e-3, 1e-1, 1.0])
+    f = jax.jit(jax.vmap(lambda lam: sj.stlsq(theta, dx_noisy, lam, mask=mask)))
+    batch = np.asarray(f(lams))
+    for i, lam in enumerate(np.asarray(lams)):
+        np.testing.assert_allclose(
+            batch[i], sparsify_dynamics_np(theta, dx_noisy, lam, 12, mask), rtol=1e-10, atol=1e-10
+        )
+    data = jnp.stack([dx, dx_noisy])
+    g = jax.jit(jax.vmap(lambda d: sj.stlsq(theta, d, 1e-3)))
+    out = np.asarray(g(data))
+    np.testing.assert_allclose(
+        out[1], sparsify_dynamics_np(theta, dx_noisy, 1e-3, 12), rtol=1e-10, atol=1e-10
+    )
+    assert _rel(out[0], qc.true_xi()) < 1e-11
+
+
+def test_grad_through_fixed_support_fit_matches_least_squares_derivative():
+    rng = np.random.default_rng(3)
+    theta = rng.normal(size=(50, 4))
+    y = theta @ np.array([[1.0], [0.0], [2.0], [0.0]]) + 0.01 * rng.normal(size=(50, 1))
+
+    def loss(y):
+        return jnp.sum(sj.stlsq(theta, y, 0.5) ** 2)
+
+    g = np.asarray(jax.grad(loss)(jnp.asarray(y)))
+    # On the fixed support {0, 2}: xi_S = pinv(theta_S) y, d(sum xi^2)/dy = 2 pinv(theta_S)^T xi_S.
+    ts = theta[:, [0, 2]]
+    pinv = np.linalg.pinv(ts)
+    xi_s = pinv @ y
+    np.testing.assert_allclose(g, 2 * pinv.T @ xi_s, rtol=1e-9, atol=1e-12)
+    eps = 1e-6
+    e = np.zeros_like(y)
+    e[7, 0] = eps
+    fd = (loss(jnp.asarray(y + e)) - loss(jnp.asarray(y - e))) / (2 * eps)
+    assert abs(float(fd) - g[7, 0]) < 1e-7
+
+
+def test_bad_input_errors():
+    theta = np.ones((10, 3)) + np.arange(30).reshape(10, 3) ** 1.5
+    dx = np.ones((10, 2))
+    with pytest.raises(ValueError, match="rows"):
+        sj.stlsq(theta, dx[:9], 0.1)
+    with pytest.raises(ValueError, match="mask must have shape"):
+        sj.stlsq(theta, dx, 0.1, mask=np.ones((2, 3)))
+    with pytest.raises(ValueError, match="non-negative"):
+        sj.stlsq(theta, dx, -0.1)
+    with pytest.raises(ValueError, match="finite"):
+        sj.stlsq(theta, dx, float("nan"))
+    with pytest.raises(ValueError, match="fewer samples"):
+        sj.stlsq(theta[:2], dx[:2], 0.1)
+    bad = theta.copy()
+    bad[3, 1] = np.nan
+    with pytest.raises(RuntimeError, match="NaN or inf"):
+        sj.stlsq(bad, dx, 0.1)
+    bad_dx = dx.copy()
+    bad_dx[0, 0] = np.inf
+    with pytest.raises(RuntimeError, match="NaN or inf"):
+        jax.jit(lambda a, b: sj.stlsq(a, b, 0.1))(theta, bad_dx)
+    with pytest.raises(RuntimeError, match="non-negative"):
+        jax.jit(lambda lam: sj.stlsq(theta, dx, lam))(-1.0)
+    dup = np.column_stack([theta[:, 0], theta[:, 0], theta[:, 1]])
+    with pytest.raises(RuntimeError, match="linearly dependent"):
+        sj.stlsq(dup, dx, 0.0)
+
+
+def test_float32_keeps_support_and_reports_accuracy():
+    """float32: the QR route keeps the support of the paper's masked problem.
+
+    cond(Theta) is ~7e3 on our simulated flight, so float32 (eps 6e-8) leaves a relative error of
+    order 1e-4..1e-3 after the solve; a normal-equation solve would square the condition number.
+    """
+    theta, dx, _ = _paper_problem()
+    xi32 = np.asarray(
+        sj.stlsq(theta.astype(np.float32), dx.astype(np.float32), 1e-3, mask=qc.paper_mask())
+    )
+    assert xi32.dtype == np.float32
+    xi_true = np.asarray(qc.true_xi())
+    assert np.array_equal(xi32 != 0, xi_true != 0)
+    assert _rel(xi32, xi_true) < 1e-2
