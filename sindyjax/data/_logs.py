@@ -59,7 +59,7 @@ def save_flight(path: str | os.PathLike, flight: Flight) -> None:
         np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
 
-def _read_csv(path: Path) -> dict[str, np.ndarray]:
+def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
     text = path.read_text()
     reader = csv.reader(io.StringIO(text))
     try:
@@ -94,13 +94,17 @@ def _read_csv(path: Path) -> dict[str, np.ndarray]:
                     f"{row[j]!r} is not a number."
                 ) from None
         cols[name] = vals
-    return cols
+    return cols, header
 
 
 def _suggest(missing: str, present: list[str]) -> str:
     import difflib
 
-    close = difflib.get_close_matches(missing, present, n=1)
+    lower = {p.strip().lower(): p for p in present}
+    if missing.lower() in lower:
+        close = [lower[missing.lower()]]
+    else:
+        close = [lower[c] for c in difflib.get_close_matches(missing.lower(), list(lower), n=1)]
     return f" (found {close[0]!r}: rename it to {missing!r})" if close else ""
 
 
@@ -125,9 +129,9 @@ def load_flight(path: str | os.PathLike) -> Flight:
     if path.suffix.lower() == ".npz":
         with np.load(path) as z:
             cols = {k: np.asarray(z[k], dtype=float).reshape(-1) for k in z.files}
+        present = list(cols)
     else:
-        cols = _read_csv(path)
-    present = list(cols)
+        cols, present = _read_csv(path)
     for name in REQUIRED_COLUMNS:
         if name not in cols:
             raise ValueError(
