@@ -32,3 +32,14 @@ from .model import paper_model as paper_model
 from .model import support_metrics as support_metrics
 
 __version__ = importlib.metadata.version("sindyjax")
+
+# Control (issue 4): trim, linearisation, controllability, LQR, closed loop.
+from .model import controllability_measure as controllability_measure  # noqa: E402
+from .model import design_lqr as design_lqr  # noqa: E402
+from .model import fly_closed_loop as fly_closed_loop  # noqa: E402
+from .model import is_controllable as is_controllable  # noqa: E402
+from .model import linearize as linearize  # noqa: E402
+from .model import lqr as lqr  # noqa: E402
+from .model import physical_parameters as physical_parameters  # noqa: E402
+from .model import solve_continuous_are as solve_continuous_are  # noqa: E402
+from .model import trim as trim  # noqa: E402
