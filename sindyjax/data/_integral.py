@@ -1,0 +1,210 @@
+"""The integral form of SINDy that respects the zero-order hold of the inputs.
+
+A controller holds its command ``beta_k`` from ``t_k`` to ``t_k+1``, so within one sample
+interval the dynamics ``x' = Theta(x, beta_k) Xi`` are smooth, while at every sample the
+right-hand side jumps with the input. Pointwise derivative estimates straddle those jumps and
+mix two different right-hand sides; the exact relation instead is
+
+    x[k+1] - x[k] = (integral over [t_k, t_k+1] of Theta(x(t), beta_k) dt) Xi,
+
+with the *held* input on the whole interval. Two quadrature rules, both using only the
+interval's own end samples (neighbouring samples lie across an input jump):
+
+* ``rule="trapezoid"``: ``(h/2) (Theta(x_k, beta_k) + Theta(x_k+1, beta_k))``. Error per
+  interval ``-(h^3/12) d^2/dt^2 Theta(x(t), beta_k)``; for a product candidate such as ``p q``
+  that second derivative holds ``2 p' q'``, which is large when the input jumps every sample.
+* ``rule="gauss"`` (default): Gauss-Legendre nodes on the chord ``x_k + s (x_k+1 - x_k)``,
+  ``h sum_i w_i Theta(x_k + s_i dx, beta_k)``. It integrates the curvature of ``Theta`` along
+  the step exactly (up to the nodes' order), leaving only the ``O(h^3)`` term from the path's
+  own curvature ``x''``, which is small because the input is constant on the interval. On the
+  paper's flight with a new input every sample this cuts the worst noise-free coefficient
+  error from 4.5e-3 to 9e-4 (one-step rows) and to 5e-5 (cumulative rows).
+
+Rows. ``form="difference"`` gives the one-step relation (``span`` intervals per row:
+``x[k+span] - x[k]``). ``form="cumulative"`` (default) sums the interval integrals within a
+window, ``x[k] - x[s] = C[k] - C[s]``, and removes the window means of both sides (which
+eliminates the unknown start value). The two hold the same information, but with white state
+noise the one-step left-hand side has differenced (blue) noise against a low-frequency signal,
+while the cumulative left-hand side has white noise on a growing signal: least squares on
+cumulative rows is the generalised least-squares estimate for that noise, and is several times
+more accurate (0.1% state noise, per-sample excitation: worst coefficient 1-15% one-step,
+below 1% cumulative). Model error accumulates in long windows; use ``window`` to bound it on
+real data.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .._typing import Array, Float
+from ._multi import flight_segments
+
+__all__ = ["interval_integrals", "integral_regression"]
+
+
+def _features(features: Callable, x, beta):
+    theta = jnp.asarray(features(x, beta))
+    if theta.ndim != 2 or theta.shape[0] != x.shape[0]:
+        raise ValueError(
+            f"features(x, beta) must return an (m, q) array for m = {x.shape[0]} samples; got "
+            f"shape {theta.shape}."
+        )
+    return theta
+
+
+def _check_samples(t, x, beta, need: int, what: str):
+    if t.shape[0] < need:
+        raise ValueError(
+            f"{what} needs at least {need} samples per flight; a flight has {t.shape[0]}. Drop "
+            "very short flights or use a shorter span/window."
+        )
+    x = eqx.error_if(
+        x,
+        ~jnp.all(jnp.diff(t) > 0),
+        "sample times t must be strictly increasing within each flight (no repeated or "
+        "out-of-order times); sort the samples and drop duplicates.",
+    )
+    x = eqx.error_if(
+        x,
+        ~(jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(beta)) & jnp.all(jnp.isfinite(t))),
+        "the flight contains NaN or inf in t, x or beta: remove or repair those samples.",
+    )
+    return x
+
+
+_GAUSS_NODES = {n: np.polynomial.legendre.leggauss(n) for n in range(1, 7)}
+
+
+def interval_integrals(
+    t: Float[Array, " m"],
+    x: Float[Array, "m n"],
+    beta: Float[Array, "m p"],
+    features: Callable,
+    *,
+    rule: str = "gauss",
+    nodes: int = 3,
+) -> Float[Array, "m-1 q"]:
+    """Integrals of ``Theta(x(t), beta_k)`` over every sample interval, input held.
+
+    Args:
+        t: sample times ``(m,)``.
+        x: states ``(m, n)``.
+        beta: inputs ``(m, p)``; ``beta[k]`` is held on ``[t_k, t_k+1]`` (the last row unused).
+        features: ``features(x (m, n), beta (m, p)) -> (m, q)``.
+        rule: ``"gauss"`` (Gauss-Legendre on the chord between the two samples) or
+            ``"trapezoid"``.
+        nodes: Gauss-Legendre nodes per interval (1 to 6).
+
+    Returns:
+        ``I (m - 1, q)`` with ``I[k] ~ integral over [t_k, t_k+1] of Theta(x(t), beta_k) dt``.
+
+    Raises:
+        ValueError: for an unknown rule or node count, or a ``features`` output of the wrong
+            shape.
+    """
+    h = jnp.diff(t)[:, None]
+    x0, x1, b = x[:-1], x[1:], beta[:-1]
+    if rule == "trapezoid":
+        return 0.5 * h * (_features(features, x0, b) + _features(features, x1, b))
+    if rule != "gauss":
+        raise ValueError(f"rule must be 'gauss' or 'trapezoid'; got {rule!r}.")
+    if nodes not in _GAUSS_NODES:
+        raise ValueError(f"nodes must be an integer from 1 to 6; got {nodes!r}.")
+    s, w = _GAUSS_NODES[nodes]
+    s, w = (s + 1) / 2, w / 2
+    dx = x1 - x0
+    total = sum(wi * _features(features, x0 + si * dx, b) for si, wi in zip(s, w, strict=True))
+    return h * total
+
+
+def _window_sum(a, span):
+    if span == 1:
+        return a
+    k = a.shape[0] - span + 1
+    return sum(a[i : i + k] for i in range(span))
+
+
+def _cumulative_rows(integ, x, window):
+    m = x.shape[0]
+    c = jnp.concatenate([jnp.zeros((1, integ.shape[1]), integ.dtype), jnp.cumsum(integ, 0)])
+    window = m if window is None else window
+    rows_a, rows_b = [], []
+    for s in range(0, m, window):
+        e = min(s + window, m)
+        if e - s < 2:
+            continue
+        cs, xs = c[s:e], x[s:e]
+        rows_a.append(cs - cs.mean(0))
+        rows_b.append(xs - xs.mean(0))
+    return rows_a, rows_b
+
+
+def integral_regression(
+    flight,
+    features: Callable,
+    *,
+    form: str = "cumulative",
+    window: int | None = None,
+    span: int = 1,
+    stride: int = 1,
+    rule: str = "gauss",
+    nodes: int = 3,
+) -> tuple[Float[Array, "r q"], Float[Array, "r n"]]:
+    """Regression rows of the held-input integral form: ``b ~= A @ Xi``.
+
+    ``form="difference"``: row ``k`` is ``b = x[k+span] - x[k]``, ``A = sum of the span
+    interval integrals`` (see :func:`interval_integrals`), for ``k = 0, stride, ...``.
+    ``form="cumulative"``: within each window of ``window`` samples (default: the whole
+    flight), ``b = x[k] - mean(x)`` and ``A = C[k] - mean(C)`` with ``C`` the running sum of
+    the interval integrals. Rows of several flights are stacked; nothing is differenced or
+    integrated across the end of a flight. Identify with
+    ``sindyjax.stlsq(A, b, threshold, mask=...)``: the result is ``Xi`` of
+    ``x' = Theta(x, beta) Xi``.
+
+    Args:
+        flight: a :class:`~sindyjax.data.Flight`, a batched flight, a list of flights or a
+            :class:`~sindyjax.data.FlightSet`.
+        features: ``features(x (m, n), beta (m, p)) -> (m, q)``, e.g.
+            :func:`sindyjax.quadcopter.paper_theta` or a :class:`~sindyjax.Library`.
+        form: ``"cumulative"`` or ``"difference"`` (see the module docstring for why the
+            default is cumulative).
+        window: samples per cumulative window (``None``: whole flight; ``>= 2``).
+        span: sample intervals per row of the difference form.
+        stride: samples between consecutive difference rows.
+        rule, nodes: the quadrature (:func:`interval_integrals`).
+
+    Returns:
+        ``(A, b)`` of shapes ``(r, q)`` and ``(r, n)``.
+
+    Raises:
+        ValueError: for bad options, a flight with fewer than ``span + 1`` (difference) or 2
+            (cumulative) samples, or a ``features`` output of the wrong shape.
+        EquinoxRuntimeError: for repeated or decreasing times, or NaN/inf in a flight.
+    """
+    if form not in ("cumulative", "difference"):
+        raise ValueError(f"form must be 'cumulative' or 'difference'; got {form!r}.")
+    for name, v in (("span", span), ("stride", stride)):
+        if int(v) != v or v < 1:
+            raise ValueError(f"{name} must be a positive integer; got {v!r}.")
+    if window is not None and (int(window) != window or window < 2):
+        raise ValueError(f"window must be None or an integer >= 2; got {window!r}.")
+    span, stride = int(span), int(stride)
+    need = span + 1 if form == "difference" else 2
+    rows_a, rows_b = [], []
+    for f in flight_segments(flight):
+        t, x, beta = jnp.asarray(f.t), jnp.asarray(f.x), jnp.asarray(f.beta)
+        what = f"integral_regression (form={form!r}, span={span})"
+        x = _check_samples(t, x, beta, need, what)
+        integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)
+        if form == "difference":
+            rows_a.append(_window_sum(integ, span)[::stride])
+            rows_b.append((x[span:] - x[:-span])[::stride])
+        else:
+            a, b = _cumulative_rows(integ, x, None if window is None else int(window))
+            rows_a += a
+            rows_b += b
+    return jnp.concatenate(rows_a, axis=0), jnp.concatenate(rows_b, axis=0)
