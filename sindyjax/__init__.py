@@ -43,3 +43,11 @@ from .model import lqr as lqr  # noqa: E402
 from .model import physical_parameters as physical_parameters  # noqa: E402
 from .model import solve_continuous_are as solve_continuous_are  # noqa: E402
 from .model import trim as trim  # noqa: E402
+
+# isort: split
+# Measured data (issue 5): derivatives, integral and weak forms, several flights.
+from .data import FlightSet as FlightSet  # noqa: E402
+from .data import concatenate_flights as concatenate_flights  # noqa: E402
+from .data import differentiate as differentiate  # noqa: E402
+from .data import integral_regression as integral_regression  # noqa: E402
+from .data import weak_regression as weak_regression  # noqa: E402
