@@ -1,0 +1,142 @@
+"""Statistics of the discrepancy workflow (NumPy, small dense problems).
+
+* :func:`lstsq_fit`: least squares on a column subset, with column scaling for conditioning.
+* :func:`hac_covariance`: Newey-West (Bartlett kernel) heteroskedasticity-and-autocorrelation
+  consistent covariance of least-squares coefficients, so that a coloured residual does not
+  make a nested test over-confident.
+* :func:`whiteness_test`: the Durbin-Watson / von Neumann ratio of a residual, its z-score
+  against white noise, and the data's own noise floor ``sum(diff(r)^2) / (2 (m - 1))``.
+* :func:`blocked_cv_rss`: held-out residual sum of squares over interleaved time blocks.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import stats
+
+__all__ = [
+    "lstsq_fit",
+    "hac_covariance",
+    "wald_test",
+    "whiteness_test",
+    "blocked_cv_rss",
+    "newey_west_lags",
+]
+
+
+def newey_west_lags(m: int) -> int:
+    """The usual Newey-West bandwidth ``floor(4 (m / 100)^(2/9))``."""
+    return int(np.floor(4.0 * (m / 100.0) ** (2.0 / 9.0)))
+
+
+def _scale(a: np.ndarray) -> np.ndarray:
+    s = np.sqrt(np.mean(a**2, axis=0))
+    return np.where(s > 0, s, 1.0)
+
+
+def lstsq_fit(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Least squares ``min ||a c - b||`` with scaled columns.
+
+    Returns:
+        ``(coef (k,), residual (m,), rank)``.
+    """
+    if a.shape[1] == 0:
+        return np.zeros(0), b.copy(), 0
+    s = _scale(a)
+    c, _, rank, _ = np.linalg.lstsq(a / s, b, rcond=None)
+    c = c / s
+    return c, b - a @ c, int(rank)
+
+
+def hac_covariance(a: np.ndarray, resid: np.ndarray, lags: int | None = None) -> np.ndarray:
+    """Newey-West covariance of the least-squares coefficients of ``a`` given its residual.
+
+    ``V = (A^T A)^-1 S (A^T A)^-1`` with ``S = G_0 + sum_l w_l (G_l + G_l^T)``,
+    ``G_l = sum_t g_t g_{t-l}^T``, ``g_t = a_t r_t`` and Bartlett weights
+    ``w_l = 1 - l / (L + 1)``. With ``lags = 0`` this is White's covariance.
+    """
+    m, k = a.shape
+    lags = newey_west_lags(m) if lags is None else lags
+    s = _scale(a)
+    an = a / s
+    g = an * resid[:, None]
+    meat = g.T @ g
+    for lag in range(1, lags + 1):
+        w = 1.0 - lag / (lags + 1.0)
+        gl = g[lag:].T @ g[:-lag]
+        meat += w * (gl + gl.T)
+    bread = np.linalg.pinv(an.T @ an)
+    v = bread @ meat @ bread
+    return v / np.outer(s, s)
+
+
+def wald_test(a: np.ndarray, b: np.ndarray, group: np.ndarray, lags: int | None = None):
+    """HAC Wald test that the coefficients of the columns ``group`` of ``a`` are zero.
+
+    Returns:
+        ``(W, k, coef, cov, resid)``: the statistic (asymptotically chi-square with ``k`` =
+        rank of the group's covariance degrees of freedom under the null), the full fit's
+        coefficients, their HAC covariance and residual.
+    """
+    coef, resid, _ = lstsq_fit(a, b)
+    cov = hac_covariance(a, resid, lags)
+    idx = np.flatnonzero(group)
+    cg = coef[idx]
+    vg = cov[np.ix_(idx, idx)]
+    # Eigen-decomposition guards against a (nearly) singular block, e.g. a term that is
+    # identically zero on this flight: such directions carry no evidence and no dof.
+    ev, evec = np.linalg.eigh(0.5 * (vg + vg.T))
+    keep = ev > max(ev.max(initial=0.0), 0.0) * 1e-10
+    if not np.any(keep):
+        return 0.0, 0, coef, cov, resid
+    proj = evec[:, keep].T @ cg
+    w = float(np.sum(proj**2 / ev[keep]))
+    return w, int(keep.sum()), coef, cov, resid
+
+
+def whiteness_test(r: np.ndarray) -> dict[str, float]:
+    """Does a residual hold more than white noise? (Durbin-Watson / von Neumann ratio.)
+
+    ``DW = sum(diff(r)^2) / sum((r - mean r)^2)`` is 2 for white noise with standard deviation
+    ``sqrt(4 / m)``; a missing smooth effect adds low-frequency power and pulls it below 2.
+    The noise floor is estimated from the data as ``sigma^2 = sum(diff(r)^2) / (2 (m - 1))``,
+    which a smooth discrepancy barely changes.
+
+    Returns:
+        ``{"dw", "z", "p", "noise_var", "total_var", "excess"}`` with ``z = (2 - DW) /
+        sqrt(4 / m)``, ``p`` its one-sided normal tail and ``excess = total_var / noise_var
+        - 1`` (the discrepancy's variance in units of the noise floor).
+    """
+    r = np.asarray(r, float)
+    m = r.shape[0]
+    rc = r - r.mean()
+    total = float(np.mean(rc**2))
+    d2 = float(np.sum(np.diff(r) ** 2))
+    noise = d2 / (2.0 * (m - 1))
+    if total <= 0 or noise <= 0:
+        return {"dw": 2.0, "z": 0.0, "p": 1.0, "noise_var": noise, "total_var": total, "excess": 0}
+    dw = d2 / float(np.sum(rc**2))
+    z = (2.0 - dw) / np.sqrt(4.0 / m)
+    return {
+        "dw": dw,
+        "z": float(z),
+        "p": float(stats.norm.sf(z)),
+        "noise_var": noise,
+        "total_var": total,
+        "excess": total / noise - 1.0,
+    }
+
+
+def cv_folds(m: int, n_folds: int = 5, block: int = 20) -> np.ndarray:
+    """Fold index of every row: contiguous blocks of ``block`` rows, assigned cyclically."""
+    return (np.arange(m) // block) % n_folds
+
+
+def blocked_cv_rss(a: np.ndarray, b: np.ndarray, folds: np.ndarray) -> float:
+    """Held-out residual sum of squares: fit on all folds but one, predict that one, sum."""
+    total = 0.0
+    for f in np.unique(folds):
+        test = folds == f
+        c, _, _ = lstsq_fit(a[~test], b[~test])
+        total += float(np.sum((b[test] - a[test] @ c) ** 2))
+    return total
