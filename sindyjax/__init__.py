@@ -51,3 +51,11 @@ from .data import concatenate_flights as concatenate_flights  # noqa: E402
 from .data import differentiate as differentiate  # noqa: E402
 from .data import integral_regression as integral_regression  # noqa: E402
 from .data import weak_regression as weak_regression  # noqa: E402
+
+# isort: split
+# Discrepancy workflow (issue 6): find, name and add missing effects.
+from . import discrepancy as discrepancy  # noqa: E402
+from .discrepancy import DiscoveryReport as DiscoveryReport  # noqa: E402
+from .discrepancy import Effect as Effect  # noqa: E402
+from .discrepancy import discover as discover  # noqa: E402
+from .discrepancy import register_effect as register_effect  # noqa: E402
