@@ -143,6 +143,15 @@ def _cumulative_rows(integ, x, window):
     return rows_a, rows_b
 
 
+@eqx.filter_jit
+def _flight_rows(t, x, beta, features, form, window, span, stride, rule, nodes):
+    x = _check_samples(t, x, beta, 2, "integral_regression")
+    integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)
+    if form == "difference":
+        return [_window_sum(integ, span)[::stride]], [(x[span:] - x[:-span])[::stride]]
+    return _cumulative_rows(integ, x, window)
+
+
 def integral_regression(
     flight,
     features: Callable,
@@ -196,15 +205,24 @@ def integral_regression(
     need = span + 1 if form == "difference" else 2
     rows_a, rows_b = [], []
     for f in flight_segments(flight):
-        t, x, beta = jnp.asarray(f.t), jnp.asarray(f.x), jnp.asarray(f.beta)
-        what = f"integral_regression (form={form!r}, span={span})"
-        x = _check_samples(t, x, beta, need, what)
-        integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)
-        if form == "difference":
-            rows_a.append(_window_sum(integ, span)[::stride])
-            rows_b.append((x[span:] - x[:-span])[::stride])
-        else:
-            a, b = _cumulative_rows(integ, x, None if window is None else int(window))
-            rows_a += a
-            rows_b += b
+        if f.t.shape[0] < need:
+            raise ValueError(
+                f"integral_regression (form={form!r}, span={span}) needs at least {need} "
+                f"samples per flight; a flight has {f.t.shape[0]}. Drop very short flights or "
+                "use a shorter span."
+            )
+        a, b = _flight_rows(
+            jnp.asarray(f.t),
+            jnp.asarray(f.x),
+            jnp.asarray(f.beta),
+            features,
+            form,
+            None if window is None else int(window),
+            span,
+            stride,
+            rule,
+            nodes,
+        )
+        rows_a += a
+        rows_b += b
     return jnp.concatenate(rows_a, axis=0), jnp.concatenate(rows_b, axis=0)

@@ -23,6 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import equinox as eqx
 import jax.numpy as jnp
 
 from .._typing import Array, Float
@@ -60,6 +61,17 @@ def test_functions(
     u = jnp.where(inside, (mid - a) / (b - a), 0.0)
     phi = jnp.where(inside, (4.0 * u * (1.0 - u)) ** degree, 0.0)
     return phi / jnp.sum(phi * h, axis=1, keepdims=True)
+
+
+@eqx.filter_jit
+def _flight_rows(t, x, beta, features, width, stride, degree, rule, nodes):
+    x = _check_samples(t, x, beta, width, "weak_regression")
+    phi = test_functions(t, width, stride, degree)  # (K, m-1)
+    integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)
+    zero = jnp.zeros((phi.shape[0], 1), phi.dtype)
+    # d_phi[:, k] = phi_{k+1/2} - phi_{k-1/2} for samples k = 0..m-1 (phi = 0 outside).
+    d_phi = jnp.concatenate([phi, zero], axis=1) - jnp.concatenate([zero, phi], axis=1)
+    return phi @ integ, -(d_phi @ x)
 
 
 def weak_regression(
@@ -106,13 +118,23 @@ def weak_regression(
         raise ValueError(f"degree must be a positive integer; got {degree!r}.")
     rows_a, rows_b = [], []
     for f in flight_segments(flight):
-        t, x, beta = jnp.asarray(f.t), jnp.asarray(f.x), jnp.asarray(f.beta)
-        x = _check_samples(t, x, beta, width, f"weak_regression with width={width}")
-        phi = test_functions(t, width, int(stride), int(degree))  # (K, m-1)
-        integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)
-        zero = jnp.zeros((phi.shape[0], 1), phi.dtype)
-        # d_phi[:, k] = phi_{k+1/2} - phi_{k-1/2} for samples k = 0..m-1 (phi = 0 outside).
-        d_phi = jnp.concatenate([phi, zero], axis=1) - jnp.concatenate([zero, phi], axis=1)
-        rows_a.append(phi @ integ)
-        rows_b.append(-(d_phi @ x))
+        if f.t.shape[0] < width:
+            raise ValueError(
+                f"weak_regression with width={width} needs at least {width} samples per "
+                f"flight; a flight has {f.t.shape[0]}. Use a smaller width or drop very short "
+                "flights."
+            )
+        a, b = _flight_rows(
+            jnp.asarray(f.t),
+            jnp.asarray(f.x),
+            jnp.asarray(f.beta),
+            features,
+            width,
+            int(stride),
+            int(degree),
+            rule,
+            nodes,
+        )
+        rows_a.append(a)
+        rows_b.append(b)
     return jnp.concatenate(rows_a, axis=0), jnp.concatenate(rows_b, axis=0)
