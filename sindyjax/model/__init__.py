@@ -24,3 +24,4 @@ from ._control import lqr as lqr
 from ._control import solve_continuous_are as solve_continuous_are
 from ._control import solve_lyapunov as solve_lyapunov
 from ._control import trim as trim
+from ._closed_loop import fit_paper_model as fit_paper_model

@@ -26,6 +26,7 @@ from ._control import (
 )
 
 __all__ = [
+    "fit_paper_model",
     "ClosedLoopResult",
     "LQRDesign",
     "PhysicalParameters",
@@ -144,6 +145,57 @@ def physical_parameters(xi: Float[ArrayLike, "16 12"], gravity: float = 9.81) ->
         coupling=coupling,
         coupling_from_inertia=implied,
     )
+
+
+# --------------------------------------------------------------------------------------------
+# Identification in the paper's library (one compiled fit shared by masked and classical)
+# --------------------------------------------------------------------------------------------
+
+
+@jax.jit
+def _fit(x, beta, dxdt, threshold, mask):
+    from ..identification._stlsq import stlsq
+    from ..quadcopter._library import paper_theta
+
+    return stlsq(paper_theta(x, beta), dxdt, threshold, mask=mask)
+
+
+def fit_paper_model(
+    x: Float[ArrayLike, "m 12"],
+    beta: Float[ArrayLike, "m 4"],
+    dxdt: Float[ArrayLike, "m 12"],
+    *,
+    classical: bool = False,
+    threshold: float = 1e-3,
+) -> Float[Array, "16 12"]:
+    """The paper's fit: STLSQ on its 16 candidates, masked by eq 26 (Listing A3) or classical.
+
+    One jitted function serves both (the mask is an argument), so sweeps compile once.
+
+    Args:
+        x: states ``(m, 12)``; beta: inputs ``(m, 4)``; dxdt: derivatives ``(m, 12)``.
+        classical: fit all 16 x 12 coefficients (Listing A1) instead of the template.
+        threshold: the STLSQ ``lambda`` (the paper's 1e-3).
+
+    Returns:
+        ``Xi (16, 12)``.
+
+    Raises:
+        ValueError: for shapes other than ``(m, 12)``, ``(m, 4)``, ``(m, 12)`` or a negative
+            threshold.
+    """
+    from ..quadcopter._library import paper_mask
+
+    x, beta, dxdt = (jnp.asarray(a, dtype=float) for a in (x, beta, dxdt))
+    if x.ndim != 2 or x.shape[1] != 12 or beta.shape != (x.shape[0], 4) or dxdt.shape != x.shape:
+        raise ValueError(
+            f"expected x (m, 12), beta (m, 4) and dxdt (m, 12); got {x.shape}, {beta.shape}, "
+            f"{dxdt.shape}."
+        )
+    if not float(threshold) >= 0:
+        raise ValueError(f"threshold must be non-negative; got {threshold}.")
+    mask = jnp.ones((16, 12), bool) if classical else jnp.asarray(paper_mask())
+    return _fit(x, beta, dxdt, jnp.asarray(threshold, dtype=float), mask)
 
 
 # --------------------------------------------------------------------------------------------

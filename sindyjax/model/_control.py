@@ -442,6 +442,26 @@ def _stabilisability(A, B):
     return s / jnp.linalg.norm(jnp.concatenate([As, Bs], axis=1), 2), lam
 
 
+def _stabilisability_np(A, B):
+    """NumPy twin of :func:`_stabilisability` for the eager input check (never traced)."""
+    cn = np.linalg.norm(B, axis=0)
+    Bs = B / np.where(cn > 0, cn, 1.0)[None, :]
+    a = np.linalg.norm(A, 2)
+    a = a if a > 0 else 1.0
+    As = A / a
+    lam = np.linalg.eigvals(As)
+    n = A.shape[0]
+    s = np.array(
+        [
+            np.linalg.svd(np.hstack([As - lm * np.eye(n), Bs]), compute_uv=False)[n - 1]
+            if lm.real >= -1e-9
+            else np.inf
+            for lm in lam
+        ]
+    )
+    return s / np.linalg.norm(np.hstack([As, Bs]), 2), lam, a
+
+
 def _care_solve(A, B, Q, R):
     """``(P, failed)`` without raising: the core shared by the checked and the batch paths."""
     P, ok = _care_sign(A, B, Q, R)
@@ -552,11 +572,9 @@ def solve_continuous_are(
     dtype = jnp.result_type(A.dtype, Q.dtype, R.dtype)
     A, B, Q, R = (M.astype(dtype) for M in (A, B, Q, R))
     if _is_concrete(A, B):
-        s, lam = _stabilisability(A, B)
-        s = np.asarray(s)
+        s, lam, scale = _stabilisability_np(np.asarray(A), np.asarray(B))
         if np.min(s) <= 1e-8:
             i = int(np.argmin(s))
-            scale = float(jnp.linalg.norm(A, 2)) or 1.0
             raise ValueError(
                 "(A, B) is not stabilisable, so no LQR exists: the mode of A at "
                 f"lambda = {complex(lam[i]) * scale:.4g} is unreachable from the inputs (scaled "
