@@ -59,3 +59,7 @@ from .discrepancy import DiscoveryReport as DiscoveryReport  # noqa: E402
 from .discrepancy import Effect as Effect  # noqa: E402
 from .discrepancy import discover as discover  # noqa: E402
 from .discrepancy import register_effect as register_effect  # noqa: E402
+
+# isort: split
+# Real flight data (issue 5).
+from . import datasets as datasets  # noqa: E402
