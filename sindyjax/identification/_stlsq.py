@@ -3,18 +3,36 @@
 The core is a pure, fixed-shape function, so it runs under ``jax.jit``, ``jax.vmap`` (over
 thresholds, data and masks) and ``jax.grad`` (with respect to the data on a fixed support).
 
-Numerics. ``Theta`` is factorised once, ``Theta = Q R`` (thin QR). For any support ``S`` the
-least-squares problem ``min ||Theta[:, S] xi - y||`` equals ``min ||R[:, S] xi - Q^T y||``, a
-``q x q`` problem, because ``Theta[:, S] = Q R[:, S]``. Each refit then solves the small problem
-with a second QR of the stacked matrix ``[R D; E]`` where ``D`` keeps the active columns and
-``E`` is the identity on the inactive ones: active and inactive columns live in disjoint rows,
-so the inactive coefficients come out exactly zero and the active ones are the least-squares
-solution, without ever forming ``Theta^T Theta`` (whose condition number is the square of
-Theta's: about 1e12 for the paper's library, which a float32 normal-equation solve cannot
-survive).
+Numerics. The columns of ``Theta`` are scaled to unit norm (a change of variables
+``z = s * xi`` that leaves the least-squares solutions unchanged; thresholds and ridge penalty
+are mapped with it), then ``Theta_s`` is factorised once, ``Theta_s = Q R`` (thin QR). For any
+support ``S`` the least-squares problem ``min ||Theta[:, S] xi - y||`` equals
+``min ||R[:, S] z - Q^T y||``, a ``q x q`` problem. Every refit of every column then only
+touches ``q x q`` data:
+
+* fast route (well-conditioned ``Theta_s``): a Cholesky solve of the masked Gram matrix
+  ``D R^T R D + (I - D)`` followed by one step of iterative refinement whose residual is
+  computed with ``R`` itself (Björck's corrected semi-normal equations). One refinement step
+  brings the error from ``eps cond^2`` to ``(eps cond^2)^2 + eps cond``, which is the accuracy of
+  a QR solve as long as ``cond(Theta_s) <= eps^(-1/3)`` (1.6e5 in float64, 2e2 in float32). The
+  Cholesky factorisation is unrolled over the ``q`` columns with the batch (equations, and any
+  vmapped axes) kept as trailing elementwise axes, which XLA fuses into a few vector loops; this
+  is what makes a ``vmap`` over thousands of fits cost microseconds per fit.
+* safe route (ill-conditioned ``Theta_s``): a QR of the stacked ``[R D; E]`` per column (``E``
+  the identity on the inactive rows), never forming a Gram matrix.
+
+The route is chosen from ``cond(R)`` (a ``q x q`` SVD, done once): statically when ``theta`` is
+concrete, by ``lax.cond`` under ``jit``.
+
+Iterations stop as soon as no support changes (a fixed point: a further round would repeat the
+same solve), which is exactly the fixed-``max_iter`` loop of the listings. Because a
+``while_loop`` is not reverse-differentiable, the fit is a ``custom_jvp``: its derivative is
+the derivative of the final least-squares solve on the final (piecewise-constant) support.
 """
 
 from __future__ import annotations
+
+import functools
 
 import equinox as eqx
 import jax
@@ -25,6 +43,10 @@ import numpy as np
 from .._typing import Array, ArrayLike, Float
 
 __all__ = ["stlsq", "masked_stlsq", "sparsify_dynamics"]
+
+# Up to this many candidates the Cholesky factorisation is unrolled in Python (compile time
+# grows like q^2); above it the batched LAPACK factorisation is used.
+_UNROLL_MAX = 40
 
 
 def _is_concrete(x) -> bool:
@@ -72,19 +94,275 @@ def _check_inputs(theta, dxdt, threshold, mask, max_iter):
             raise ValueError(f"threshold must be non-negative; got {t}.")
 
 
-def _solve_support(r, c, active, sqrt_alpha):
-    """min ||R[:, S] xi - c||^2 + alpha ||xi||^2 over xi with xi[~S] = 0 (one equation)."""
+# ----------------------------------------------------------------------------------------------
+# Small SPD solves, batched over trailing axes: matrices (q, q, *B), right-hand sides (q, *B).
+
+
+def _pivot_tol(dtype, q):
+    # A pivot this small (relative to its diagonal) means cond^2 > 1 / (q eps): the normal
+    # equations carry no information in this precision; report it as singular (NaN).
+    return 10.0 * q * jnp.finfo(dtype).eps
+
+
+def _chol_unrolled(m):
+    """Lower Cholesky factor of ``m`` as a list of columns ``L[k:, k]`` (each ``(q-k, *B)``).
+
+    Written column by column so XLA fuses the updates into a few loops over the batch axes;
+    a pivot that is not clearly positive (see :func:`_pivot_tol`) turns its column into NaN.
+    """
+    q = m.shape[0]
+    tol = _pivot_tol(m.dtype, q)
+    low = [m[j:, j] for j in range(q)]
+    cols = []
+    for k in range(q):
+        d = low[k][0]
+        bad = ~(d > tol * m[k, k])
+        lk = jnp.where(bad, jnp.nan, low[k] * jax.lax.rsqrt(jnp.where(bad, 1.0, d)))
+        cols.append(lk)
+        for j in range(k + 1, q):
+            low[j] = low[j] - lk[j - k] * lk[j - k :]
+    return cols
+
+
+def _chol_solve_unrolled(cols, b):
+    q = len(cols)
+    rem = [b[i] for i in range(q)]
+    y = []
+    for k in range(q):
+        yk = rem[k] / cols[k][0]
+        y.append(yk)
+        for i in range(k + 1, q):
+            rem[i] = rem[i] - cols[k][i - k] * yk
+    x = [None] * q
+    for k in reversed(range(q)):
+        s = y[k]
+        for j in range(k + 1, q):
+            s = s - cols[k][j - k] * x[j]
+        x[k] = s / cols[k][0]
+    return jnp.stack(x)
+
+
+def _batch_first(a, nlead):
+    return jnp.moveaxis(a, tuple(range(nlead)), tuple(range(a.ndim - nlead, a.ndim)))
+
+
+def _batch_last(a, ntrail):
+    return jnp.moveaxis(a, tuple(range(a.ndim - ntrail, a.ndim)), tuple(range(ntrail)))
+
+
+def _chol_lapack(m):
+    q = m.shape[0]
+    mb = _batch_first(m, 2)  # (*B, q, q)
+    lb = jax.lax.linalg.cholesky(mb, symmetrize_input=False)
+    diag = jnp.diagonal(lb, axis1=-2, axis2=-1)
+    bad = ~(diag**2 > _pivot_tol(m.dtype, q) * jnp.diagonal(mb, axis1=-2, axis2=-1))
+    lb = jnp.where(jnp.any(bad, axis=-1)[..., None, None], jnp.nan, lb)
+    return lb
+
+
+def _chol_solve_lapack(lb, b):
+    bb = _batch_first(b, 1)[..., None]  # (*B, q, 1)
+    bb = jnp.broadcast_to(bb, lb.shape[:-2] + bb.shape[-2:]) if bb.ndim < lb.ndim else bb
+    lb = jnp.broadcast_to(lb, bb.shape[:-2] + lb.shape[-2:])
+    y = jax.lax.linalg.triangular_solve(lb, bb, left_side=True, lower=True)
+    x = jax.lax.linalg.triangular_solve(lb, y, left_side=True, lower=True, transpose_a=True)
+    return _batch_last(x[..., 0], 1)
+
+
+def _factor(m):
+    return _chol_unrolled(m) if m.shape[0] <= _UNROLL_MAX else _chol_lapack(m)
+
+
+def _fsolve(f, b):
+    return _chol_solve_unrolled(f, b) if isinstance(f, list) else _chol_solve_lapack(f, b)
+
+
+def _matvec(r, z):
+    """``R z`` for ``r`` of shape (q, q) or (q, q, N) and ``z`` (q, N)."""
+    return r @ z if r.ndim == 2 else jnp.einsum("ijn,jn->in", r, z)
+
+
+def _rmatvec(r, z):
+    """``R^T z``."""
+    return r.T @ z if r.ndim == 2 else jnp.einsum("jin,jn->in", r, z)
+
+
+def _solve_ne(r, c, active, ridge, refine=True):
+    """Masked ridge least squares on the reduced problem, normal equations + refinement.
+
+    ``min ||R[:, S] z - c||^2 + sum_S ridge z^2`` with ``z[~S] = 0`` for every column at once.
+    ``r``: (q, q) or (q, q, N); ``c``, ``active``: (q, N); ``ridge``: broadcastable to (q, N).
+    """
+    q = c.shape[0]
+    act = active.astype(c.dtype)
+    ridge = jnp.broadcast_to(ridge, c.shape)
+    g = r.T @ r if r.ndim == 2 else jnp.einsum("kin,kjn->ijn", r, r)
+    if g.ndim == 2:
+        g = g[:, :, None]
+    eye = jnp.eye(q, dtype=c.dtype)[:, :, None]
+    pair = act[:, None, :] * act[None, :, :]
+    mat = g * pair + eye * jnp.where(active, ridge, 1.0)[None, :, :]
+    rhs = act * _rmatvec(r, c)
+    f = _factor(mat)
+    z = act * _fsolve(f, rhs)
+    if not refine:
+        return z
+    # One refinement step, the residual taken from R (QR accuracy), not from the Gram matrix.
+    res = act * (_rmatvec(r, c - _matvec(r, z)) - ridge * z)
+    return z + act * _fsolve(f, res)
+
+
+def _solve_one_qr(r, c, active, sqrt_ridge):
+    """min ||R[:, S] z - c||^2 + ridge ||z_S||^2 over z with z[~S] = 0 (one equation)."""
     q = r.shape[1]
     act = active.astype(r.dtype)
-    bottom = jnp.diag(jnp.where(active, sqrt_alpha, 1.0).astype(r.dtype))
+    bottom = jnp.diag(jnp.where(active, sqrt_ridge, 1.0).astype(r.dtype))
     a = jnp.concatenate([r * act[None, :], bottom], axis=0)
     rhs = jnp.concatenate([c, jnp.zeros((q,), r.dtype)])
     q2, r2 = jnp.linalg.qr(a)
-    diag = jnp.abs(jnp.diagonal(r2))
-    # Rank check relative to the problem's scale (LAPACK-style tolerance).
-    singular = jnp.min(diag) <= q * jnp.finfo(r.dtype).eps * jnp.max(diag)
+    # A (numerically) zero diagonal of r2 means linearly dependent active columns: NaN.
+    d = jnp.abs(jnp.diagonal(r2))
+    bad = jnp.any(d <= _pivot_tol(r.dtype, q) * jnp.linalg.norm(a, axis=0))
     xi = jsl.solve_triangular(r2, q2.T @ rhs, lower=False)
-    return jnp.where(active, xi, 0.0), singular
+    return jnp.where(bad, jnp.nan, jnp.where(active, xi, 0.0))
+
+
+def _solve_qr(r, c, active, ridge):
+    sq = jnp.sqrt(jnp.broadcast_to(ridge, c.shape))
+    r_axis = None if r.ndim == 2 else 2
+    return jax.vmap(_solve_one_qr, in_axes=(r_axis, 1, 1, 1), out_axes=1)(r, c, active, sq)
+
+
+def _solve(route, r, c, active, ridge):
+    if route == "qr":
+        return _solve_qr(r, c, active, ridge)
+    return _solve_ne(r, c, active, ridge, refine=route == "ne+refine")
+
+
+# ----------------------------------------------------------------------------------------------
+# The STLSQ loop on the reduced problem.
+
+
+def _loop(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed):
+    """Returns (z, the support of the final solve).
+
+    One ``while_loop`` with a single solve in its body (so the solver is compiled once), in
+    phases: 0 = first guess on all candidates (then masked, Listing A3), 1 = threshold-and-refit
+    rounds, 2 = the unbiased refit, 3 = done. A round whose thresholded support equals the
+    support it was solved on is a fixed point, so the rounds stop there.
+    """
+    # The first guess uses every candidate (Listing A3); E-SINDy's library bagging instead
+    # restricts it to the kept candidates (`first_on_mask`).
+    ones = allowed if first_on_mask else jnp.ones(c.shape, bool)
+    zero = jnp.zeros((), c.dtype)
+
+    def thresholded(z):
+        return (jnp.abs(z) >= thr) & allowed
+
+    def cond(carry):
+        return carry[3] < 3
+
+    def body(carry):
+        z, support, it, phase = carry
+        active = jnp.where(phase == 0, ones, jnp.where(phase == 1, thresholded(z), support))
+        sol = _solve(route, r, c, active, jnp.where(phase == 2, zero, ridge))
+        z = jnp.where((phase == 0) & ~allowed, 0.0, sol)
+        # With max_iter = 0 the support is the mask itself (Listing A3's `Xi .* Xi0`).
+        support = jnp.where(phase == 0, allowed, active)
+        it = it + (phase == 1)
+        more = (it < max_iter) & jnp.any(thresholded(z) != active)
+        after = jnp.where(more, 1, 2 if unbias else 3)
+        phase = jnp.where(phase == 2, 3, after)
+        return z, support, it, phase
+
+    init = (jnp.zeros(c.shape, c.dtype), allowed, jnp.asarray(0), jnp.asarray(0))
+    z, support, _, _ = jax.lax.while_loop(cond, body, init)
+    return z, support
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
+def _fit(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed):
+    return _loop(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed)[0]
+
+
+@_fit.defjvp
+def _fit_jvp(route, max_iter, unbias, first_on_mask, primals, tangents):
+    r, c, thr, ridge, allowed = primals
+    dr, dc, _, dridge, _ = tangents
+    z, last = _loop(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed)
+    ridge_final = jnp.zeros_like(ridge) if unbias else ridge
+    if max_iter == 0 and not unbias:
+
+        def final(r, c, ridge):
+            first = allowed if first_on_mask else jnp.ones(c.shape, bool)
+            return jnp.where(allowed, _solve(route, r, c, first, ridge), 0.0)
+    else:
+
+        def final(r, c, ridge):
+            return _solve(route, r, c, last, ridge)
+
+    _, dz = jax.jvp(
+        final, (r, c, ridge_final), (dr, dc, jnp.zeros_like(dridge) if unbias else dridge)
+    )
+    return z, dz
+
+
+def _route_of(r):
+    """0: normal equations, 1: with one refinement step, 2: QR (see the module docstring).
+
+    With ``kappa = cond(R)`` (``R`` of the unit-column ``Theta``, a bound for every support):
+    the plain normal equations when their error bound ``eps kappa^2`` is below 1e-12; one
+    refinement step when ``kappa <= eps^(-1/3) / 2`` (the refined error is then below a QR
+    solve's ``eps kappa``); QR otherwise.
+    """
+    s = jnp.linalg.svd(r, compute_uv=False)
+    eps = float(jnp.finfo(r.dtype).eps)
+    kappa = s[0] / s[-1]
+    kappa = jnp.where(jnp.isfinite(kappa), kappa, jnp.inf)
+    return jnp.where(eps * kappa**2 <= 1e-12, 0, jnp.where(kappa <= 0.5 * eps ** (-1 / 3), 1, 2))
+
+
+_ROUTES = ("ne", "ne+refine", "qr")
+
+
+def reduced_stlsq(
+    r, c, thr, ridge, allowed, *, max_iter, unbias, route="auto", first_on_mask=False
+):
+    """STLSQ on a QR-reduced, column-scaled problem (shared by :func:`stlsq` and the sweeps).
+
+    Args:
+        r: ``R`` of the unit-column ``Theta_s = Q R``, shape (q, q) or (q, q, N) per column.
+        c: ``Q^T dxdt``, shape (q, N).
+        thr: per-entry thresholds on ``z`` (``lambda * s``), broadcastable to (q, N).
+        ridge: per-entry ridge weights on ``z`` (``alpha / s^2``), broadcastable to (q, N).
+        allowed: the mask, bool (q, N).
+        max_iter, unbias: as in :func:`stlsq` (``unbias`` here means "do the unbiased refit").
+        route: "ne", "ne+refine", "qr" or "auto" (by the conditioning of ``r``, which
+            must then be (q, q)).
+        first_on_mask: fit the first guess on the mask only (library bagging) instead of on
+            all candidates (Listing A3).
+
+    Returns:
+        ``z`` of shape (q, N) (divide by ``s`` to get coefficients).
+    """
+    thr = jnp.broadcast_to(thr, c.shape)
+    ridge = jnp.asarray(ridge, c.dtype)
+    allowed = jnp.broadcast_to(allowed, c.shape)
+    if route != "auto":
+        return _fit(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed)
+    if r.ndim != 2:
+        raise ValueError("route='auto' needs a single R of shape (q, q).")
+    which = _route_of(r)
+    if _is_concrete(which):
+        rt = _ROUTES[int(which)]
+        return _fit(rt, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed)
+    branches = [functools.partial(_fit, rt, max_iter, unbias, first_on_mask) for rt in _ROUTES]
+    return jax.lax.switch(which, branches, r, c, thr, ridge, allowed)
+
+
+def _unit_columns(theta):
+    s = jnp.linalg.norm(theta, axis=0)
+    return jnp.where(s > 0, s, 1.0)
 
 
 def stlsq(
@@ -107,11 +385,14 @@ def stlsq(
     before the same loop. Entries outside the mask are never reactivated, also at
     ``threshold = 0`` (where the literal listing would refit them).
 
-    The loop always runs ``max_iter`` rounds (fixed shapes); a support that stops changing is a
-    fixed point, so this equals PySINDy's early exit. PySINDy's options are kept: ``alpha``
-    (ridge penalty ``alpha ||xi||^2`` in every refit), ``normalize_columns`` (fit on unit-norm
-    columns, threshold the normalised coefficients, return de-normalised ones) and ``unbias``
-    (with ``alpha > 0``, a final unregularised refit on the selected support).
+    The loop stops once no support changes (a fixed point of the listing's loop, so the result
+    equals running all ``max_iter`` rounds, and PySINDy's early exit). PySINDy's options are
+    kept: ``alpha`` (ridge penalty ``alpha ||xi||^2`` in every refit), ``normalize_columns``
+    (fit on unit-norm columns, threshold the normalised coefficients, return de-normalised ones)
+    and ``unbias`` (with ``alpha > 0``, a final unregularised refit on the selected support).
+
+    Fast under ``jax.jit(jax.vmap(...))``: all refits work on the ``q x q`` QR-reduced problem
+    (see the module docstring for the numerics and their accuracy).
 
     Args:
         theta: candidate matrix ``(m, q)``.
@@ -142,6 +423,48 @@ def stlsq(
     mask_arr = None if mask is None else jnp.asarray(mask)
     _check_inputs(theta, dxdt, threshold, mask_arr, max_iter)
     threshold = jnp.asarray(threshold, dtype)
+    q, n = theta.shape[1], dxdt.shape[1]
+    allowed = jnp.ones((q, n), bool) if mask_arr is None else mask_arr.astype(bool)
+    alpha = jnp.asarray(alpha, dtype)
+    # The unbiased refit only differs from the last one when there is a ridge penalty.
+    unbias = bool(unbias) and not (_is_concrete(alpha) and float(alpha) == 0.0)
+    route = "auto"
+    if _is_concrete(theta):
+        # A concrete theta (also one closed over inside a user's jit) decides the route here,
+        # so only one route is compiled.
+        with jax.ensure_compile_time_eval():
+            route = _ROUTES[int(_route_jit(theta, normalize_columns))]
+    return _stlsq_jit(
+        theta,
+        dxdt,
+        threshold,
+        allowed,
+        alpha,
+        max_iter=int(max_iter),
+        unbias=unbias,
+        normalize_columns=bool(normalize_columns),
+        route=route,
+    )
+
+
+def _prepare(theta, normalize_columns):
+    q = theta.shape[1]
+    scale = _unit_columns(theta) if normalize_columns else jnp.ones((q,), theta.dtype)
+    theta = theta / scale
+    s = _unit_columns(theta)
+    qmat, r = jnp.linalg.qr(theta / s)
+    return scale, s, qmat, r
+
+
+@functools.partial(jax.jit, static_argnums=(1,))
+def _route_jit(theta, normalize_columns):
+    return _route_of(_prepare(theta, normalize_columns)[3])
+
+
+@functools.partial(jax.jit, static_argnames=("max_iter", "unbias", "normalize_columns", "route"))
+def _stlsq_jit(
+    theta, dxdt, threshold, allowed, alpha, *, max_iter, unbias, normalize_columns, route
+):
     theta = eqx.error_if(
         theta,
         ~jnp.all(jnp.isfinite(theta)),
@@ -157,39 +480,22 @@ def stlsq(
         ~(threshold >= 0) | ~jnp.isfinite(threshold),
         "threshold must be finite and non-negative.",
     )
-    q, n = theta.shape[1], dxdt.shape[1]
-    allowed = jnp.ones((q, n), bool) if mask_arr is None else mask_arr.astype(bool)
-
-    if normalize_columns:
-        scale = jnp.linalg.norm(theta, axis=0)
-        scale = jnp.where(scale > 0, scale, 1.0)
-        theta = theta / scale
-    else:
-        scale = jnp.ones((q,), dtype)
-
-    qmat, r = jnp.linalg.qr(theta)
+    scale, s, qmat, r = _prepare(theta, normalize_columns)
     c = qmat.T @ dxdt  # (q, n)
-    sqrt_alpha = jnp.sqrt(jnp.asarray(alpha, dtype))
-    solve_all = jax.vmap(_solve_support, in_axes=(None, 1, 1, None), out_axes=(1, 0))
-
-    xi, singular = solve_all(r, c, jnp.ones((q, n), bool), sqrt_alpha)
-    xi = jnp.where(allowed, xi, 0.0)
-
-    def body(_, carry):
-        xi, _active, singular = carry
-        active = (jnp.abs(xi) >= threshold) & allowed
-        xi, sing = solve_all(r, c, active, sqrt_alpha)
-        return xi, active, singular | sing
-
-    # Before the loop the support is the mask itself (Listing A3's `Xi .* Xi0`).
-    xi, active, singular = jax.lax.fori_loop(0, max_iter, body, (xi, allowed, singular))
-    if unbias and alpha != 0:
-        xi, sing = solve_all(r, c, active, jnp.zeros((), dtype))
-        singular = singular | sing
-    xi = xi / scale[:, None]
+    z = reduced_stlsq(
+        r,
+        c,
+        threshold * s[:, None],
+        (alpha / s**2)[:, None],
+        allowed,
+        max_iter=max_iter,
+        unbias=unbias,
+        route=route,
+    )
+    xi = z / (s * scale)[:, None]
     xi = eqx.error_if(
         xi,
-        jnp.any(singular) | ~jnp.all(jnp.isfinite(xi)),
+        ~jnp.all(jnp.isfinite(xi)),
         "the least-squares system is singular: some active candidate columns of theta are "
         "linearly dependent (e.g. a duplicated or constant-zero candidate). Remove them, or "
         "pass alpha > 0 for a ridge-regularised fit.",
