@@ -1,0 +1,86 @@
+"""``sindyjax control``: log -> identified model -> trim -> A, B -> LQR -> closed loop (JSON)."""
+
+import json
+
+import jax
+import numpy as np
+import pytest
+
+import sindyjax as sj
+from sindyjax.cli._main import main
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    d = tmp_path_factory.mktemp("control")
+    flight = sj.quadcopter.simulate(jax.random.key(0))
+    sj.save_flight(d / "flight.csv", flight)
+    noisy = sj.add_noise(jax.random.key(1), flight, derivative=0.01)
+    sj.save_flight(d / "noisy.csv", noisy)
+    sj.save_flight(d / "nodx.csv", sj.Flight(flight.t, flight.x, flight.beta, flight.u, None))
+    return d
+
+
+def _run(argv):
+    code = main(["control", *argv])
+    return code
+
+
+def test_control_on_a_simulated_log_recovers_the_true_linearisation(logs):
+    out = logs / "out.json"
+    assert _run(["--data", str(logs / "flight.csv"), "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    A, B, K = np.array(r["A"]), np.array(r["B"]), np.array(r["K"])
+    assert A.shape == (12, 12) and B.shape == (12, 4) and K.shape == (4, 12)
+    p = sj.quadcopter.QuadParams()
+    # Exact derivatives in the log: the masked fit is the true model, so A(7,5) = -g etc.
+    np.testing.assert_allclose(A[6, 4], -9.81, rtol=1e-6)
+    np.testing.assert_allclose(A[7, 5], 9.81, rtol=1e-6)
+    np.testing.assert_allclose(
+        [B[8, 0], B[9, 1], B[10, 2], B[11, 3]],
+        [1 / p.mass, 1 / p.ixx, 1 / p.iyy, 1 / p.izz],
+        rtol=1e-6,
+    )
+    np.testing.assert_allclose(r["trim"], [-0.068 * 9.81, 0, 0, 0], atol=1e-7)
+    assert r["controllable"] is True and r["method"] == "masked"
+    np.testing.assert_allclose(K, sj.lqr(A, B, np.eye(12), 1e6 * np.eye(4)), rtol=1e-8, atol=1e-13)
+    np.testing.assert_allclose(r["physical_parameters"]["mass_kg"], [0.068] * 3, rtol=1e-6)
+    cl = r["closed_loop"]
+    assert cl["settled"] is True and 40 < cl["settling_time_s"] < 55
+    assert abs(cl["final_altitude_m"] - 1.0) < 0.02
+
+
+def test_control_with_weights_classical_and_estimated_derivatives(logs):
+    out = logs / "fast.json"
+    argv = ["--data", str(logs / "noisy.csv"), "--q", "1", "--r", "1e4", "--json", str(out)]
+    assert _run(argv) == 0
+    fast = json.loads(out.read_text())
+    assert fast["R_diag"] == [1e4] * 4
+    # A cheaper input makes the altitude loop faster than with the paper's R = 1e6.
+    assert fast["closed_loop"]["settled"] and fast["closed_loop"]["settling_time_s"] < 20
+
+    out = logs / "classical.json"
+    assert _run(["--data", str(logs / "noisy.csv"), "--classical", "--json", str(out)]) == 0
+    cls = json.loads(out.read_text())
+    assert cls["method"] == "classical" and cls["n_terms"] > 60  # not sparse
+    assert isinstance(cls["controllable"], bool) and len(cls["trim"]) == 4
+
+    out = logs / "nodx.json"
+    assert _run(["--data", str(logs / "nodx.csv"), "--json", str(out)]) == 0
+    est = json.loads(out.read_text())
+    assert "dx" not in est["derivatives"].split()[0]
+    # Pointwise derivative estimates of held-input data still give the mass to 0.5%.
+    np.testing.assert_allclose(est["physical_parameters"]["mass_kg"], [0.068] * 3, rtol=5e-3)
+    assert est["controllable"] and est["closed_loop"]["stable"]
+
+
+def test_control_bad_input_exits_with_code_2(logs, capsys):
+    out = str(logs / "bad.json")
+    assert _run(["--data", str(logs / "missing.csv"), "--json", out]) == 2
+    assert "no such flight log" in capsys.readouterr().err
+    data = str(logs / "flight.csv")
+    assert _run(["--data", data, "--q", "1,2", "--json", out]) == 2
+    assert "--q needs 1 or 12 values" in capsys.readouterr().err
+    assert _run(["--data", data, "--r", "-1", "--json", out]) == 2
+    assert "R must be positive definite" in capsys.readouterr().err
+    assert _run(["--data", data, "--duration", "0", "--json", out]) == 2
