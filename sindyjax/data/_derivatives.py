@@ -245,6 +245,34 @@ def differentiate(
     """
     x, squeeze = _as_2d(x)
     t = jnp.asarray(t, x.dtype)
+    out = _differentiate(
+        x,
+        t,
+        method,
+        order,
+        window_length,
+        polyorder,
+        smoother_window,
+        smoother_polyorder,
+        cutoff,
+        detrend,
+    )
+    return out[:, 0] if squeeze else out
+
+
+@eqx.filter_jit
+def _differentiate(
+    x,
+    t,
+    method,
+    order,
+    window_length,
+    polyorder,
+    smoother_window,
+    smoother_polyorder,
+    cutoff,
+    detrend,
+):
     if method == "finite_difference":
         out = _finite_difference(x, t, order)
     elif method == "savitzky_golay":
@@ -259,4 +287,4 @@ def differentiate(
         raise ValueError(
             f"unknown derivative method {method!r}; choose one of {DERIVATIVE_METHODS}."
         )
-    return out[:, 0] if squeeze else out
+    return out
