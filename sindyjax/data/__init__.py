@@ -21,5 +21,5 @@ from ._regression import REGRESSION_METHODS as REGRESSION_METHODS  # noqa: E402
 from ._regression import derivative_regression as derivative_regression  # noqa: E402
 from ._regression import regression as regression  # noqa: E402
 from ._regression import resolve_method as resolve_method  # noqa: E402
-from ._weak import test_functions as test_functions  # noqa: E402
 from ._weak import weak_regression as weak_regression  # noqa: E402
+from ._weak import weak_test_functions as weak_test_functions  # noqa: E402

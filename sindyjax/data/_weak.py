@@ -30,10 +30,10 @@ from .._typing import Array, Float
 from ._integral import _check_samples, interval_integrals
 from ._multi import flight_segments
 
-__all__ = ["test_functions", "weak_regression"]
+__all__ = ["weak_test_functions", "weak_regression"]
 
 
-def test_functions(
+def weak_test_functions(
     t: Float[Array, " m"], width: int, stride: int, degree: int
 ) -> Float[Array, "K m-1"]:
     """Test functions at the interval midpoints: ``Phi[j, k] = phi_j((t_k + t_k+1) / 2)``.
@@ -66,7 +66,7 @@ def test_functions(
 @eqx.filter_jit
 def _flight_rows(t, x, beta, features, width, stride, degree, rule, nodes):
     x = _check_samples(t, x, beta, width, "weak_regression")
-    phi = test_functions(t, width, stride, degree)  # (K, m-1)
+    phi = weak_test_functions(t, width, stride, degree)  # (K, m-1)
     integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)
     zero = jnp.zeros((phi.shape[0], 1), phi.dtype)
     # d_phi[:, k] = phi_{k+1/2} - phi_{k-1/2} for samples k = 0..m-1 (phi = 0 outside).
