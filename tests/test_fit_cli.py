@@ -1,0 +1,111 @@
+"""``sindyjax fit``: the default recovers the paper's coefficients from a log without dx."""
+
+import json
+import sys
+
+import equinox as eqx
+import jax
+import numpy as np
+import pytest
+
+import sindyjax as sj
+from sindyjax.cli._main import main
+from sindyjax.quadcopter import Excitation, FlightConfig, true_xi
+
+XI = np.asarray(true_xi())
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """The issue's target flight: inputs held per sample (PRBS, new level every sample), 0.1%
+    state noise, logged without derivatives; and the same flight with its derivatives."""
+    d = tmp_path_factory.mktemp("logs")
+    cfg = FlightConfig(excitation=Excitation(kind="prbs", prbs_hold=1))
+    clean = eqx.filter_jit(sj.quadcopter.simulate)(jax.random.key(11), config=cfg)
+    noisy = sj.add_noise(jax.random.key(12), clean, state=1e-3)
+    no_dx = d / "no_dx.csv"
+    sj.save_flight(no_dx, sj.Flight(noisy.t, noisy.x, noisy.beta, noisy.u, None))
+    with_dx = d / "with_dx.csv"
+    sj.save_flight(with_dx, clean)
+    return {"no_dx": no_dx, "with_dx": with_dx, "dir": d}
+
+
+def _fit(args, out):
+    rc = main(["fit", *map(str, args), "--json", str(out), "--quiet"])
+    return rc, (json.loads(out.read_text()) if out.exists() else None)
+
+
+def test_default_meets_the_target_on_a_log_without_derivatives(logs):
+    rc, res = _fit(["--data", logs["no_dx"]], logs["dir"] / "default.json")
+    assert rc == 0
+    assert res["derivative"] == "integral" and res["masked"]
+    xi = np.asarray(res["xi"])
+    assert xi.shape == (16, 12)
+    err = sj.coefficient_errors(xi, XI)
+    assert err["median_relative"] < 0.01 and err["max_relative"] < 0.05, err
+    assert sj.support_metrics(xi, XI)["exact"]
+    assert res["equations"] == sj.paper_model(xi).equations()
+    assert len(res["equations"]) == 12
+
+
+def test_central_differences_on_the_same_log_miss_the_target(logs):
+    """Why the default is the integral form: pointwise derivatives smear the held inputs."""
+    rc, res = _fit(
+        ["--data", logs["no_dx"], "--derivative", "finite_difference"], logs["dir"] / "fd.json"
+    )
+    assert rc == 0 and res["derivative"] == "finite_difference"
+    assert sj.coefficient_errors(res["xi"], XI)["max_relative"] > 0.2
+
+
+def test_auto_uses_logged_derivatives_and_options_pass_through(logs):
+    rc, res = _fit(["--data", logs["with_dx"]], logs["dir"] / "given.json")
+    assert rc == 0 and res["derivative"] == "given"
+    assert sj.coefficient_errors(res["xi"], XI)["max_relative"] < 1e-10
+    rc, res = _fit(
+        ["--data", logs["no_dx"], logs["with_dx"], "--derivative", "weak", "--option", "width=61"],
+        logs["dir"] / "weak.json",
+    )
+    assert rc == 0 and res["n_flights"] == 2 and res["derivative_options"] == {"width": 61}
+    assert sj.coefficient_errors(res["xi"], XI)["max_relative"] < 0.05
+    # Exact logged derivatives: even classical SINDy finds exactly the 16 true terms ...
+    rc, res = _fit(["--data", logs["with_dx"], "--classical"], logs["dir"] / "classical.json")
+    assert rc == 0 and not res["masked"] and sj.support_metrics(res["xi"], XI)["exact"]
+    # ... but with 0.1% state noise it keeps spurious terms above the paper's threshold.
+    rc, res = _fit(["--data", logs["no_dx"], "--classical"], logs["dir"] / "classical2.json")
+    assert rc == 0 and res["n_terms"] > 16 and sj.support_metrics(res["xi"], XI)["recall"] == 1
+
+
+def test_refine_merges_the_refinement_report(logs, monkeypatch):
+    import sindyjax.model._refine as refine_mod
+
+    calls = {}
+
+    def fake_report(flight, xi, mask, validate=None):
+        calls.update(flight=flight, xi=np.asarray(xi), mask=mask, validate=validate)
+        return {"refined": {"xi": xi.tolist(), "stderr": None}, "validation": {"traj_error": 1.0}}
+
+    monkeypatch.setattr(refine_mod, "refine_report", fake_report)
+    out = logs["dir"] / "refine.json"
+    rc, res = _fit(["--data", logs["with_dx"], "--refine", "--validate", logs["no_dx"]], out)
+    assert rc == 0 and res["validation"] == {"traj_error": 1.0} and "refined" in res
+    np.testing.assert_array_equal(calls["xi"], np.asarray(res["xi"]))
+    assert calls["mask"].shape == (16, 12) and calls["validate"] is not None
+    assert calls["flight"].dx is not None and calls["validate"].dx is None
+
+
+def test_refine_unavailable_is_a_clear_error(logs, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "sindyjax.model._refine", None)
+    rc = main(["fit", "--data", str(logs["with_dx"]), "--refine", "--quiet"])
+    assert rc == 2
+    assert "refinement is not available" in capsys.readouterr().err
+
+
+def test_bad_arguments(logs, capsys, tmp_path):
+    assert main(["fit", "--data", str(logs["with_dx"]), "--validate", "x.csv"]) == 2
+    assert "--validate needs --refine" in capsys.readouterr().err
+    assert main(["fit", "--data", str(tmp_path / "missing.csv")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["fit", "--data", str(logs["no_dx"]), "--derivative", "given"]) == 2
+    assert "no logged derivatives" in capsys.readouterr().err
+    assert main(["fit", "--data", str(logs["no_dx"]), "--option", "width"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
