@@ -1,0 +1,107 @@
+"""The real Crazyflie 2.0 log: shipped intact, flights detected, X-layout mixing identified."""
+
+import gzip
+import hashlib
+from importlib import resources
+
+import numpy as np
+import pytest
+
+import sindyjax as sj
+from sindyjax.datasets import (
+    CRAZYFLIE_PUBLISHED,
+    crazyflie,
+    crazyflie_inertia_ratios,
+    crazyflie_mixing_signs,
+    crazyflie_rate_mask,
+    crazyflie_rate_regression,
+)
+
+X_LAYOUT = {"roll": [-1, -1, 1, 1], "pitch": [-1, 1, 1, -1], "yaw": [-1, 1, -1, 1]}
+SHA256 = "bfbc2d8fc11b90097257fc3b97bdaf739f532a25a00d1dedcc8361825671a084"
+
+
+@pytest.fixture(scope="module")
+def log():
+    return crazyflie()
+
+
+def _r2(b, pred):
+    return 1.0 - np.sum((b - pred) ** 2, axis=0) / np.sum((b - b.mean(0)) ** 2, axis=0)
+
+
+@pytest.fixture(scope="module")
+def fits(log):
+    train, test = log.split(0.3)
+    a, b = crazyflie_rate_regression(log, train)
+    at, bt = crazyflie_rate_regression(log, test)
+    eq1012 = np.zeros((11, 3), bool)
+    eq1012[[0, 1, 2, 3, 4, 8, 9, 10]] = True
+    out = {}
+    for name, mask in (
+        ("classical", None),
+        ("classical_eq1012_candidates", eq1012),
+        ("masked", crazyflie_rate_mask()),
+        ("masked_rate_terms", crazyflie_rate_mask(rate_terms=True)),
+    ):
+        xi = np.asarray(sj.stlsq(a, b, 1e-3, mask=mask))
+        out[name] = {"xi": xi, "r2_test": _r2(bt, at @ xi), "r2_train": _r2(b, a @ xi)}
+    return out
+
+
+def test_shipped_file_is_the_original_with_its_licence():
+    files = resources.files("sindyjax.datasets")
+    raw = gzip.decompress(files.joinpath("cf.csv.gz").read_bytes())
+    assert hashlib.sha256(raw).hexdigest() == SHA256
+    lic = files.joinpath("LICENSE.crazyflie").read_text()
+    assert "MIT License" in lic and "Nathan Lambert" in lic
+    assert "Lambert" in files.joinpath("README.md").read_text()
+
+
+def test_structure_units_and_flights(log):
+    assert log.n_rows == 3812 and log.n_flights == 289
+    # Gyro quantisation: 0.704 deg/s steps, converted to rad/s.
+    steps = np.diff(np.unique(np.round(log.omega[:, 0] / (0.70422535 * np.pi / 180), 6)))
+    assert np.allclose(steps, np.round(steps), atol=1e-3)
+    # Within a flight each row's logged next state is the following row's state; across a
+    # detected boundary it is not.
+    same = np.all(np.isclose(log.omega_next[:-1], log.omega[1:]), axis=1) & np.all(
+        np.isclose(log.euler_next[:-1], log.euler[1:]), axis=1
+    )
+    within = log.flight[1:] == log.flight[:-1]
+    np.testing.assert_array_equal(same, within)
+    assert 0.03 < np.median(log.dt) < 0.05 and 3.5 < log.vbat.min() < log.vbat.max() < 4.3
+    train, test = log.split(0.3)
+    assert not np.any(train & test) and np.all(train | test)
+    assert set(log.flight[train]).isdisjoint(log.flight[test])
+    with pytest.raises(ValueError, match="fraction"):
+        log.split(1.5)
+
+
+def test_identified_mixing_shows_the_x_layout(fits):
+    for name in ("masked", "classical", "masked_rate_terms"):
+        assert crazyflie_mixing_signs(fits[name]["xi"]) == X_LAYOUT, name
+
+
+def test_masked_does_at_least_as_well_as_classical_on_held_out_flights(fits):
+    mean = {k: float(v["r2_test"].mean()) for k, v in fits.items()}
+    # Same candidates as eqs 10-12 (bias, four squared PWMs, gyroscopic products): the
+    # template (15 terms) predicts the held-out flights at least as well as the unmasked fit.
+    assert mean["masked"] >= mean["classical_eq1012_candidates"]
+    # Against classical on the paper-style library with linear rates too (30 terms), the
+    # template needs the one term the data show eqs 10-12 to lack: a per-axis rate term.
+    assert mean["masked_rate_terms"] >= mean["classical"]
+    assert np.count_nonzero(fits["masked_rate_terms"]["xi"]) < np.count_nonzero(
+        fits["classical"]["xi"]
+    )
+    # Roll and pitch are well explained; yaw (weak authority, quantised gyro) much less.
+    r2 = fits["masked"]["r2_test"]
+    assert r2[0] > 0.6 and r2[1] > 0.6 and 0.15 < r2[2] < 0.4
+
+
+def test_implied_inertia_ratios_match_the_published_figures(fits):
+    ratios = crazyflie_inertia_ratios(fits["masked"]["xi"])
+    ixx, iyy, izz = CRAZYFLIE_PUBLISHED["inertia_kg_m2"]
+    assert ratios["Izz/Ixx"]["published"] == pytest.approx(izz / ixx)
+    assert ratios["Iyy/Ixx"]["identified"] == pytest.approx(1.0, rel=0.15)
+    assert ratios["Izz/Ixx"]["identified"] == pytest.approx(izz / ixx, rel=0.1)
