@@ -63,3 +63,10 @@ from .discrepancy import register_effect as register_effect  # noqa: E402
 # isort: split
 # Real flight data (issue 5).
 from . import datasets as datasets  # noqa: E402
+
+# isort: split
+# Trajectory-matching refinement (issue 7).
+from .model import RefineResult as RefineResult  # noqa: E402
+from .model import refine as refine  # noqa: E402
+from .model import refine_report as refine_report  # noqa: E402
+from .model import trajectory_error as trajectory_error  # noqa: E402

@@ -25,3 +25,12 @@ from ._control import solve_continuous_are as solve_continuous_are
 from ._control import solve_lyapunov as solve_lyapunov
 from ._control import trim as trim
 from ._closed_loop import fit_paper_model as fit_paper_model
+
+# isort: split
+# Trajectory-matching refinement (issue 7).
+from ._refine import RefineResult as RefineResult  # noqa: E402
+from ._refine import RolloutConfig as RolloutConfig  # noqa: E402
+from ._refine import refine as refine  # noqa: E402
+from ._refine import refine_report as refine_report  # noqa: E402
+from ._refine import shooting_loss as shooting_loss  # noqa: E402
+from ._refine import trajectory_error as trajectory_error  # noqa: E402
