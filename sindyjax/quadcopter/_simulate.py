@@ -9,6 +9,14 @@ samples the plant is integrated by classical RK4 with ``substeps`` steps, or by 
 (adaptive Tsit5), inside one ``lax.scan`` over the samples; because the input is constant on
 each interval, the right-hand side is smooth there and a per-interval integrator is exact up
 to its truncation error.
+
+Why RK4 by default (``benchmarks/bench_simulator.py``, results in
+``benchmarks/results/simulator.json``): on the default 2001-sample flight, RK4 with 2 substeps
+has a largest state error of 1.5e-9 against Dopri8 at rtol 1e-12 and runs about 3.5x faster than
+diffrax Tsit5 (which takes at least two steps per 5 ms interval and is then accurate to 1e-13);
+at equal accuracy (RK4 with 8 substeps, 6e-12) the two are on par. Errors of 1e-9 are five
+orders below the smallest measurement noise studied, so the cheaper scheme is the default and
+the diffrax solvers remain available as references.
 """
 
 from __future__ import annotations
