@@ -70,3 +70,19 @@ from .model import RefineResult as RefineResult  # noqa: E402
 from .model import refine as refine  # noqa: E402
 from .model import refine_report as refine_report  # noqa: E402
 from .model import trajectory_error as trajectory_error  # noqa: E402
+
+# isort: split
+# Sweeps, model selection, ensembles (issue 3).
+from .identification import EnsembleResult as EnsembleResult  # noqa: E402
+from .identification import SelectionResult as SelectionResult  # noqa: E402
+from .identification import SweepResult as SweepResult  # noqa: E402
+from .identification import coefficient_error as coefficient_error  # noqa: E402
+from .identification import ensemble as ensemble  # noqa: E402
+from .identification import information_criterion as information_criterion  # noqa: E402
+from .identification import n_terms as n_terms  # noqa: E402
+from .identification import pareto_front as pareto_front  # noqa: E402
+from .identification import residual as residual  # noqa: E402
+from .identification import select_threshold as select_threshold  # noqa: E402
+from .identification import support_recovery as support_recovery  # noqa: E402
+from .identification import sweep as sweep  # noqa: E402
+from .identification import sweep_theta as sweep_theta  # noqa: E402

@@ -10,19 +10,23 @@ support ``S`` the least-squares problem ``min ||Theta[:, S] xi - y||`` equals
 ``min ||R[:, S] z - Q^T y||``, a ``q x q`` problem. Every refit of every column then only
 touches ``q x q`` data:
 
-* fast route (well-conditioned ``Theta_s``): a Cholesky solve of the masked Gram matrix
-  ``D R^T R D + (I - D)`` followed by one step of iterative refinement whose residual is
-  computed with ``R`` itself (Björck's corrected semi-normal equations). One refinement step
-  brings the error from ``eps cond^2`` to ``(eps cond^2)^2 + eps cond``, which is the accuracy of
-  a QR solve as long as ``cond(Theta_s) <= eps^(-1/3)`` (1.6e5 in float64, 2e2 in float32). The
-  Cholesky factorisation is unrolled over the ``q`` columns with the batch (equations, and any
-  vmapped axes) kept as trailing elementwise axes, which XLA fuses into a few vector loops; this
-  is what makes a ``vmap`` over thousands of fits cost microseconds per fit.
+* fast routes (well-conditioned ``Theta_s``): a Cholesky solve of the masked Gram matrix
+  ``D R^T R D + (I - D)``; its error is of order ``eps cond^2``, so it is used alone when that
+  bound is below 1e-12 (``cond <= 67`` in float64, e.g. the paper's library, ``cond`` 29).
+  Otherwise one step of iterative refinement follows, the residual computed with ``R`` itself
+  (Björck's corrected semi-normal equations): that brings the error to
+  ``(eps cond^2)^2 + eps cond``, a QR solve's accuracy as long as
+  ``cond(Theta_s) <= eps^(-1/3) / 2`` (8e4 in float64, 1e2 in float32). The Cholesky
+  factorisation is unrolled over the ``q`` columns with the batch (equations, and any vmapped
+  axes) kept as trailing elementwise axes, which XLA fuses into a few vector loops; this is what
+  makes a ``vmap`` over thousands of fits cost microseconds per fit.
 * safe route (ill-conditioned ``Theta_s``): a QR of the stacked ``[R D; E]`` per column (``E``
   the identity on the inactive rows), never forming a Gram matrix.
 
-The route is chosen from ``cond(R)`` (a ``q x q`` SVD, done once): statically when ``theta`` is
-concrete, by ``lax.cond`` under ``jit``.
+The route is chosen from ``cond(R)`` (a ``q x q`` SVD, done once; it bounds the condition
+number of every support): statically when ``theta`` is concrete, by ``lax.switch`` when it is
+traced (under ``vmap`` over ``theta`` all three routes then run, so prefer closing over a
+fixed ``theta``, or use :func:`sindyjax.sweep`, which decides the route once).
 
 Iterations stop as soon as no support changes (a fixed point: a further round would repeat the
 same solve), which is exactly the fixed-``max_iter`` loop of the listings. Because a
@@ -118,28 +122,46 @@ def _chol_unrolled(m):
         d = low[k][0]
         bad = ~(d > tol * m[k, k])
         lk = jnp.where(bad, jnp.nan, low[k] * jax.lax.rsqrt(jnp.where(bad, 1.0, d)))
+        # Materialise each column once: otherwise XLA fuses it (and, recursively, the columns
+        # it was computed from) into every later update, and compile time grows like q^4.
+        lk = jax.lax.optimization_barrier(lk)
         cols.append(lk)
         for j in range(k + 1, q):
             low[j] = low[j] - lk[j - k] * lk[j - k :]
     return cols
 
 
-def _chol_solve_unrolled(cols, b):
+def _stack_factor(cols):
+    """The unrolled factor's columns as one lower-triangular array ``(q, q, *B)``."""
     q = len(cols)
-    rem = [b[i] for i in range(q)]
-    y = []
-    for k in range(q):
-        yk = rem[k] / cols[k][0]
-        y.append(yk)
-        for i in range(k + 1, q):
-            rem[i] = rem[i] - cols[k][i - k] * yk
-    x = [None] * q
-    for k in reversed(range(q)):
-        s = y[k]
-        for j in range(k + 1, q):
-            s = s - cols[k][j - k] * x[j]
-        x[k] = s / cols[k][0]
-    return jnp.stack(x)
+    pad = [((k, 0),) + ((0, 0),) * (cols[k].ndim - 1) for k in range(q)]
+    return jnp.stack([jnp.pad(cols[k], pad[k]) for k in range(q)], axis=1)
+
+
+def _chol_solve_unrolled(lf, b):
+    """Solve ``L L^T x = b`` for the stacked factor ``lf`` (q, q, *B) and ``b`` (q, *N).
+
+    The two substitutions are rolled loops (O(q) work per step is tiny; unrolling them would
+    triple the compile time for no speed).
+    """
+    q = lf.shape[0]
+    rows = jnp.arange(q).reshape((q,) + (1,) * (b.ndim - 1))
+    b = jnp.broadcast_to(b, jnp.broadcast_shapes(b.shape, lf.shape[:1] + lf.shape[2:]))
+
+    def fwd(k, y):
+        col = jax.lax.dynamic_index_in_dim(lf, k, axis=1, keepdims=False)
+        yk = jax.lax.dynamic_index_in_dim(y, k, 0, keepdims=False) / col[k]
+        return jnp.where(rows == k, yk, jnp.where(rows > k, y - col * yk, y))
+
+    def bwd(i, x):
+        k = q - 1 - i
+        col = jax.lax.dynamic_index_in_dim(lf, k, axis=1, keepdims=False)
+        s = jnp.sum(jnp.where(rows > k, col * x, 0.0), axis=0)
+        xk = (jax.lax.dynamic_index_in_dim(x, k, 0, keepdims=False) - s) / col[k]
+        return jnp.where(rows == k, xk, x)
+
+    y = jax.lax.fori_loop(0, q, fwd, b)
+    return jax.lax.fori_loop(0, q, bwd, y)
 
 
 def _batch_first(a, nlead):
@@ -170,11 +192,14 @@ def _chol_solve_lapack(lb, b):
 
 
 def _factor(m):
-    return _chol_unrolled(m) if m.shape[0] <= _UNROLL_MAX else _chol_lapack(m)
+    if m.shape[0] <= _UNROLL_MAX:
+        return ("unrolled", _stack_factor(_chol_unrolled(m)))
+    return ("lapack", _chol_lapack(m))
 
 
 def _fsolve(f, b):
-    return _chol_solve_unrolled(f, b) if isinstance(f, list) else _chol_solve_lapack(f, b)
+    kind, lf = f
+    return _chol_solve_unrolled(lf, b) if kind == "unrolled" else _chol_solve_lapack(lf, b)
 
 
 def _matvec(r, z):
@@ -243,7 +268,7 @@ def _solve(route, r, c, active, ridge):
 # The STLSQ loop on the reduced problem.
 
 
-def _loop(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed):
+def _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first):
     """Returns (z, the support of the final solve).
 
     One ``while_loop`` with a single solve in its body (so the solver is compiled once), in
@@ -251,9 +276,9 @@ def _loop(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed):
     rounds, 2 = the unbiased refit, 3 = done. A round whose thresholded support equals the
     support it was solved on is a fixed point, so the rounds stop there.
     """
-    # The first guess uses every candidate (Listing A3); E-SINDy's library bagging instead
-    # restricts it to the kept candidates (`first_on_mask`).
-    ones = allowed if first_on_mask else jnp.ones(c.shape, bool)
+    # `first`: the support of the first guess, every candidate in Listing A3 (E-SINDy's
+    # library bagging restricts it to the kept candidates).
+    ones = first
     zero = jnp.zeros((), c.dtype)
 
     def thresholded(z):
@@ -280,21 +305,20 @@ def _loop(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed):
     return z, support
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
-def _fit(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed):
-    return _loop(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed)[0]
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
+def _fit(route, max_iter, unbias, r, c, thr, ridge, allowed, first):
+    return _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first)[0]
 
 
 @_fit.defjvp
-def _fit_jvp(route, max_iter, unbias, first_on_mask, primals, tangents):
-    r, c, thr, ridge, allowed = primals
-    dr, dc, _, dridge, _ = tangents
-    z, last = _loop(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed)
+def _fit_jvp(route, max_iter, unbias, primals, tangents):
+    r, c, thr, ridge, allowed, first = primals
+    dr, dc, _, dridge, _, _ = tangents
+    z, last = _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first)
     ridge_final = jnp.zeros_like(ridge) if unbias else ridge
     if max_iter == 0 and not unbias:
 
         def final(r, c, ridge):
-            first = allowed if first_on_mask else jnp.ones(c.shape, bool)
             return jnp.where(allowed, _solve(route, r, c, first, ridge), 0.0)
     else:
 
@@ -325,9 +349,7 @@ def _route_of(r):
 _ROUTES = ("ne", "ne+refine", "qr")
 
 
-def reduced_stlsq(
-    r, c, thr, ridge, allowed, *, max_iter, unbias, route="auto", first_on_mask=False
-):
+def reduced_stlsq(r, c, thr, ridge, allowed, *, max_iter, unbias, route="auto", first=None):
     """STLSQ on a QR-reduced, column-scaled problem (shared by :func:`stlsq` and the sweeps).
 
     Args:
@@ -339,8 +361,8 @@ def reduced_stlsq(
         max_iter, unbias: as in :func:`stlsq` (``unbias`` here means "do the unbiased refit").
         route: "ne", "ne+refine", "qr" or "auto" (by the conditioning of ``r``, which
             must then be (q, q)).
-        first_on_mask: fit the first guess on the mask only (library bagging) instead of on
-            all candidates (Listing A3).
+        first: bool (q, N), the support of the first guess (default: all candidates, as in
+            Listing A3; library bagging passes the kept candidates).
 
     Returns:
         ``z`` of shape (q, N) (divide by ``s`` to get coefficients).
@@ -348,16 +370,17 @@ def reduced_stlsq(
     thr = jnp.broadcast_to(thr, c.shape)
     ridge = jnp.asarray(ridge, c.dtype)
     allowed = jnp.broadcast_to(allowed, c.shape)
+    first = jnp.ones(c.shape, bool) if first is None else jnp.broadcast_to(first, c.shape)
     if route != "auto":
-        return _fit(route, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed)
+        return _fit(route, max_iter, unbias, r, c, thr, ridge, allowed, first)
     if r.ndim != 2:
         raise ValueError("route='auto' needs a single R of shape (q, q).")
     which = _route_of(r)
     if _is_concrete(which):
         rt = _ROUTES[int(which)]
-        return _fit(rt, max_iter, unbias, first_on_mask, r, c, thr, ridge, allowed)
-    branches = [functools.partial(_fit, rt, max_iter, unbias, first_on_mask) for rt in _ROUTES]
-    return jax.lax.switch(which, branches, r, c, thr, ridge, allowed)
+        return _fit(rt, max_iter, unbias, r, c, thr, ridge, allowed, first)
+    branches = [functools.partial(_fit, rt, max_iter, unbias) for rt in _ROUTES]
+    return jax.lax.switch(which, branches, r, c, thr, ridge, allowed, first)
 
 
 def _unit_columns(theta):
@@ -415,6 +438,7 @@ def stlsq(
             a negative traced threshold, or a singular least-squares system (linearly
             dependent active candidates).
     """
+    theta_in = theta
     theta = jnp.asarray(theta)
     dxdt = jnp.asarray(dxdt)
     dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
@@ -429,11 +453,12 @@ def stlsq(
     # The unbiased refit only differs from the last one when there is a ridge penalty.
     unbias = bool(unbias) and not (_is_concrete(alpha) and float(alpha) == 0.0)
     route = "auto"
-    if _is_concrete(theta):
+    if _is_concrete(theta_in):
         # A concrete theta (also one closed over inside a user's jit) decides the route here,
         # so only one route is compiled.
         with jax.ensure_compile_time_eval():
-            route = _ROUTES[int(_route_jit(theta, normalize_columns))]
+            th = jnp.asarray(theta_in).astype(dtype)
+            route = _ROUTES[int(_route_jit(th, bool(normalize_columns)))]
     return _stlsq_jit(
         theta,
         dxdt,

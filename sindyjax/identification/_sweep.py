@@ -1,0 +1,577 @@
+"""Sweeps: STLSQ over noise levels x thresholds x masks x PRNG seeds, in jitted chunks.
+
+Work is shared wherever the swept quantity allows it:
+
+* derivative noise only: ``Theta`` is the same for every fit, so its column scaling and QR
+  factorisation are done once; the reduced right-hand side of a noisy fit is
+  ``Q^T (dX + level * E_seed) = Q^T dX + level * Q^T E_seed``, one ``Q^T E`` per seed;
+* state (or input) noise: ``Theta`` changes with every (noise, seed) pair; it is evaluated and
+  factorised once per pair (not once per fit) and every threshold and mask reuses it.
+
+The fits themselves run on the ``q x q`` reduced problems of :func:`reduced_stlsq`, flattened
+into one batch axis (equations of all fits side by side), in chunks of a fixed size (one
+compilation) bounded by ``memory_limit``, with a progress bar across chunks. With several
+devices each chunk is split over them with ``shard_map``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from collections.abc import Callable, Mapping, Sequence
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .._typing import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
+from ._stlsq import _ROUTES, _prepare, _route_of, reduced_stlsq
+
+__all__ = ["SweepResult", "sweep", "sweep_theta"]
+
+AXES = ("noise", "threshold", "mask", "seed")
+_NOISE_KINDS = ("state", "derivative", "inputs")
+
+
+class SweepResult(eqx.Module):
+    """The coefficients of every fit of a sweep, with named axes.
+
+    Attributes:
+        xi: coefficients of shape ``(noise, threshold, mask, seed, q, n)``.
+        noise: the relative noise levels ``(noise,)``.
+        threshold: the thresholds ``(threshold,)``.
+        mask: the masks ``(mask, q, n)`` (all-true for classical STLSQ).
+        seed: the seed indices ``(seed,)`` (fit ``s`` used ``jax.random.split(key, n_seeds)[s]``).
+        axes: the names of the leading axes of ``xi``: ``("noise", "threshold", "mask", "seed")``.
+        mask_names: a name per mask.
+        noise_on: which channels the noise was added to.
+    """
+
+    xi: Float[Array, "noise threshold mask seed q n"]
+    noise: Float[Array, " noise"]
+    threshold: Float[Array, " threshold"]
+    mask: Bool[Array, "mask q n"]
+    seed: Int[Array, " seed"]
+    axes: tuple[str, ...] = eqx.field(static=True, default=AXES)
+    mask_names: tuple[str, ...] = eqx.field(static=True, default=())
+    noise_on: tuple[str, ...] = eqx.field(static=True, default=("derivative",))
+
+    @property
+    def coords(self) -> dict[str, Array]:
+        """``{axis name: values}`` for the four sweep axes."""
+        return {
+            "noise": self.noise,
+            "threshold": self.threshold,
+            "mask": self.mask,
+            "seed": self.seed,
+        }
+
+    @property
+    def sizes(self) -> dict[str, int]:
+        """``{axis name: length}``."""
+        return dict(zip(self.axes, self.xi.shape[:4], strict=True))
+
+    def isel(self, **index) -> Array:
+        """``xi`` indexed by axis name, e.g. ``result.isel(noise=0, mask=1)``.
+
+        Raises:
+            ValueError: for an unknown axis name.
+        """
+        bad = set(index) - set(self.axes)
+        if bad:
+            raise ValueError(f"unknown sweep axes {sorted(bad)}; the axes are {self.axes}.")
+        return self.xi[tuple(index.get(a, slice(None)) for a in self.axes)]
+
+
+# ----------------------------------------------------------------------------------------------
+# Input checks.
+
+
+def _grid(values, name, *, allow_zero=True) -> np.ndarray:
+    a = np.asarray(values, dtype=float)
+    if a.ndim == 0:
+        a = a[None]
+    if a.ndim != 1:
+        raise ValueError(f"{name} must be a 1-D grid of values; got shape {a.shape}.")
+    if a.size == 0:
+        raise ValueError(f"{name} is empty: a sweep axis needs at least one value.")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or inf ({a.tolist()}); give finite values.")
+    if np.any(a < 0):
+        raise ValueError(f"{name} must be non-negative; got {a[a < 0].tolist()}.")
+    return a
+
+
+def _masks(masks, q, n) -> tuple[np.ndarray, tuple[str, ...]]:
+    if masks is None:
+        return np.ones((1, q, n), bool), ("classical",)
+    if isinstance(masks, Mapping):
+        names = tuple(str(k) for k in masks)
+        arrs = [np.ones((q, n), bool) if v is None else np.asarray(v) != 0 for v in masks.values()]
+        stack = np.stack(arrs) if arrs else np.zeros((0, q, n), bool)
+    else:
+        stack = np.asarray(masks)
+        if stack.ndim == 2:
+            stack = stack[None]
+        stack = stack != 0
+        names = tuple(f"mask{i}" for i in range(stack.shape[0]))
+    if stack.ndim != 3 or stack.shape[0] == 0:
+        raise ValueError("masks is empty: give at least one (q, n) mask (or None for classical).")
+    if stack.shape[1:] != (q, n):
+        raise ValueError(
+            f"every mask must have shape (q, n) = ({q}, {n}) (candidates x equations); "
+            f"got {stack.shape[1:]}."
+        )
+    return stack, names
+
+
+def _noise_on(noise_on) -> tuple[str, ...]:
+    kinds = (noise_on,) if isinstance(noise_on, str) else tuple(noise_on)
+    bad = [k for k in kinds if k not in _NOISE_KINDS]
+    if bad or not kinds:
+        raise ValueError(f"noise_on must name some of {_NOISE_KINDS}; got {noise_on!r}.")
+    return kinds
+
+
+# ----------------------------------------------------------------------------------------------
+# The chunked fit stage, shared by both entry points.
+
+
+def _fit_chunk(
+    shared_r,
+    r_all,
+    s_all,
+    scale_all,
+    c_all,
+    thr_all,
+    masks_all,
+    idx,
+    first_all=None,
+    *,
+    n_seeds,
+    cfg,
+):
+    """Fits ``idx`` (C, 4) = (noise, threshold, mask, seed) indices; returns (C, q, n).
+
+    ``first_all`` (optional, like ``masks_all``): the support of each mask's first guess.
+    """
+    max_iter, unbias, route, alpha = cfg
+    pair = idx[:, 0] * n_seeds + idx[:, 3]
+    pr = pair if r_all.shape[0] > 1 else jnp.zeros_like(pair)
+    c = c_all[pair]  # (C, q, n)
+    big_c, q, n = c.shape
+    s = s_all[pr]  # (C, q)
+    scale = scale_all[pr]
+    lam = thr_all[idx[:, 1]]  # (C,)
+    allowed = masks_all[idx[:, 2]]  # (C, q, n)
+
+    def flat(a):  # (C, q, n) -> (q, C n): every equation of every fit is one batch column
+        return jnp.transpose(a, (1, 0, 2)).reshape(q, big_c * n)
+
+    thr = flat(jnp.broadcast_to((lam[:, None] * s)[:, :, None], c.shape))
+    ridge = flat(jnp.broadcast_to((alpha / s**2)[:, :, None], c.shape))
+    if shared_r:
+        r = r_all[0]
+    else:
+        rr = r_all[pr]  # (C, q, q)
+        r = jnp.transpose(jnp.broadcast_to(rr[:, :, :, None], (big_c, q, q, n)), (1, 2, 0, 3))
+        r = r.reshape(q, q, big_c * n)
+    first = None if first_all is None else flat(first_all[idx[:, 2]])
+    z = reduced_stlsq(
+        r,
+        flat(c),
+        thr,
+        ridge,
+        flat(allowed),
+        max_iter=max_iter,
+        unbias=unbias,
+        route=route,
+        first=first,
+    )
+    z = jnp.transpose(z.reshape(q, big_c, n), (1, 0, 2))
+    xi = z / (s * scale)[:, :, None]
+    return xi
+
+
+def _resolve_devices(devices):
+    if devices is None:
+        return None
+    if devices == "all":
+        devices = jax.devices()
+    devices = list(devices)
+    if not devices:
+        raise ValueError("devices is empty: pass None, 'all' or a list of jax devices.")
+    return devices if len(devices) > 1 else None
+
+
+def _bytes_per_fit(q, n, shared_r, itemsize):
+    # Live arrays per fit inside the loop: the masked Gram matrices and their factors (about
+    # three q x q x n), the per-column R when Theta is not shared, plus O(q n) vectors.
+    return itemsize * n * (q * q * (3 + (0 if shared_r else 2)) + 20 * q)
+
+
+def _run_fits(
+    shared_r,
+    r_all,
+    s_all,
+    scale_all,
+    c_all,
+    thresholds,
+    masks,
+    n_noise,
+    n_seeds,
+    *,
+    route,
+    max_iter,
+    unbias,
+    alpha,
+    chunk_size,
+    memory_limit,
+    progress,
+    devices,
+):
+    from tqdm.auto import tqdm
+
+    n_thr, n_mask = thresholds.shape[0], masks.shape[0]
+    q, n = c_all.shape[1], c_all.shape[2]
+    total = n_noise * n_thr * n_mask * n_seeds
+    n_dev = 1 if devices is None else len(devices)
+    if chunk_size is None:
+        per = _bytes_per_fit(q, n, shared_r, c_all.dtype.itemsize)
+        chunk_size = max(1, int(memory_limit // per))
+    chunk_size = int(chunk_size)
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer; got {chunk_size}.")
+    chunk_size = min(chunk_size, total)
+    chunk_size = n_dev * math.ceil(chunk_size / n_dev)
+    n_chunks = math.ceil(total / chunk_size)
+    grid = np.stack(
+        np.unravel_index(
+            np.arange(n_chunks * chunk_size) % total, (n_noise, n_thr, n_mask, n_seeds)
+        ),
+        axis=1,
+    ).astype(np.int32)
+
+    cfg = (int(max_iter), bool(unbias), route, float(alpha))
+    fn = _chunk_callable(
+        bool(shared_r), int(n_seeds), cfg, None if devices is None else tuple(devices)
+    )
+    dt = c_all.dtype
+    args = (
+        jnp.asarray(r_all),
+        jnp.asarray(s_all),
+        jnp.asarray(scale_all),
+        jnp.asarray(c_all),
+        jnp.asarray(thresholds, dt),
+        jnp.asarray(masks),
+    )
+    outs = []
+    for k in tqdm(range(n_chunks), desc="sweep", unit="chunk", disable=not progress):
+        idx = jnp.asarray(grid[k * chunk_size : (k + 1) * chunk_size])
+        outs.append(fn(*args, idx))
+    xi = jnp.concatenate(outs)[:total] if len(outs) > 1 else outs[0][:total]
+    xi = eqx.error_if(
+        xi,
+        ~jnp.all(jnp.isfinite(xi)),
+        "a least-squares system of the sweep is singular: some active candidate columns of "
+        "theta are linearly dependent (e.g. a duplicated or constant-zero candidate). Remove "
+        "them, or pass alpha > 0.",
+    )
+    return xi.reshape(n_noise, n_thr, n_mask, n_seeds, q, n)
+
+
+@functools.lru_cache(maxsize=64)
+def _chunk_callable(shared_r, n_seeds, cfg, devices):
+    # Cached, so repeated sweeps of the same kind and chunk size compile once.
+    body = functools.partial(_fit_chunk, shared_r, n_seeds=n_seeds, cfg=cfg)
+    if devices == "with_first":
+        return jax.jit(body)
+    if devices is None:
+        return jax.jit(body)
+    from ._sharding import shard_chunk
+
+    return shard_chunk(body, list(devices))
+
+
+# ----------------------------------------------------------------------------------------------
+# Entry points.
+
+
+def _keys(key, n_seeds, needed):
+    if int(n_seeds) != n_seeds or n_seeds < 1:
+        raise ValueError(f"n_seeds must be a positive integer; got {n_seeds!r}.")
+    if key is None:
+        if needed:
+            raise ValueError("a noisy sweep needs a PRNG key: pass key=jax.random.key(...).")
+        key = jax.random.key(0)
+    return jax.random.split(key, int(n_seeds))
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _prep_fixed(theta, normalize_columns):
+    scale, s, qmat, r = _prepare(theta, normalize_columns)
+    return scale, s, qmat, r, _route_of(r)
+
+
+@jax.jit
+def _noisy_rhs(qmat, dxdt, levels, keys):
+    """``Q^T (dX + level std(dX) E_s)`` for every (level, seed), by linearity in the level."""
+    c0 = qmat.T @ dxdt
+    std = jnp.std(dxdt, axis=0)
+
+    def noise_rhs(k):
+        kd = jax.random.split(k, 3)[1]  # the derivative key of sindyjax.add_noise
+        return qmat.T @ (std * jax.random.normal(kd, dxdt.shape, dxdt.dtype))
+
+    ce = jax.lax.map(noise_rhs, keys)  # (seeds, q, n)
+    q, n = c0.shape
+    return (c0[None, None] + levels[:, None, None, None] * ce[None]).reshape(-1, q, n)
+
+
+def _finite(a, name):
+    if not bool(jnp.all(jnp.isfinite(a))):
+        raise ValueError(f"{name} contains NaN or inf: clean or drop those samples first.")
+
+
+def sweep_theta(
+    theta: Float[ArrayLike, "m q"],
+    dxdt: Float[ArrayLike, "m n"],
+    thresholds: Float[ArrayLike, " t"],
+    *,
+    noise: Float[ArrayLike, " k"] = (0.0,),
+    masks=None,
+    n_seeds: int = 1,
+    key: PRNGKeyArray | None = None,
+    max_iter: int = 10,
+    alpha: float = 0.0,
+    normalize_columns: bool = False,
+    unbias: bool = True,
+    chunk_size: int | None = None,
+    memory_limit: float = 2**30,
+    progress: bool = False,
+    devices=None,
+) -> SweepResult:
+    """STLSQ over derivative-noise levels x thresholds x masks x seeds on a fixed ``Theta``.
+
+    Fit ``(i, j, k, s)`` is exactly ``stlsq(theta, dxdt_is, thresholds[j], mask=masks[k])`` with
+    ``dxdt_is = dxdt + noise[i] * std(dxdt, axis=0) * normal(kd_s, dxdt.shape)`` and
+    ``_, kd_s, _ = jax.random.split(jax.random.split(key, n_seeds)[s], 3)``: the same noise
+    :func:`sindyjax.add_noise` adds with ``derivative=noise[i]`` and key ``keys[s]``.
+    ``Theta``'s QR factorisation is computed once for the whole sweep.
+
+    Args:
+        theta: candidate matrix ``(m, q)``.
+        dxdt: clean derivatives ``(m, n)``.
+        thresholds: 1-D grid of ``lambda >= 0``.
+        noise: 1-D grid of relative derivative-noise levels ``>= 0``.
+        masks: ``None`` (classical STLSQ), one ``(q, n)`` mask, a stack ``(k, q, n)``, or a
+            dict ``{name: mask or None}`` (``None`` = classical).
+        n_seeds: number of noise realisations per level.
+        key: PRNG key (required when noise is added).
+        max_iter, alpha, normalize_columns, unbias: as in :func:`sindyjax.stlsq`.
+        chunk_size: fits per jitted chunk (default: as many as fit in ``memory_limit``).
+        memory_limit: bytes of working memory per chunk.
+        progress: show a tqdm progress bar across chunks.
+        devices: ``None`` (default device), ``"all"`` or a list of devices to shard over.
+
+    Returns:
+        A :class:`SweepResult` with ``xi`` of shape ``(noise, threshold, mask, seed, q, n)``.
+
+    Raises:
+        ValueError: for an empty or non-1-D grid, negative or non-finite values in a grid,
+            masks of the wrong shape, NaN in the data, mismatched shapes, no key for noise.
+        EquinoxRuntimeError: for a singular least-squares system.
+    """
+    theta = jnp.asarray(theta)
+    dxdt = jnp.asarray(dxdt)
+    dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
+    theta, dxdt = theta.astype(dtype), dxdt.astype(dtype)
+    if theta.ndim != 2 or dxdt.ndim != 2 or theta.shape[0] != dxdt.shape[0]:
+        raise ValueError(
+            f"theta must be (m, q) and dxdt (m, n) with the same m; got {theta.shape} and "
+            f"{dxdt.shape}."
+        )
+    m, q = theta.shape
+    n = dxdt.shape[1]
+    if m < q:
+        raise ValueError(f"fewer samples ({m}) than candidates ({q}).")
+    _finite(theta, "theta")
+    _finite(dxdt, "dxdt")
+    thr = _grid(thresholds, "thresholds")
+    lev = _grid(noise, "noise")
+    mask_stack, names = _masks(masks, q, n)
+    keys = _keys(key, n_seeds, bool(np.any(lev > 0)))
+    scale, s, qmat, r, which = _prep_fixed(theta, bool(normalize_columns))
+    route = _ROUTES[int(which)]
+    c_all = _noisy_rhs(qmat, dxdt, jnp.asarray(lev, dtype), keys)
+
+    xi = _run_fits(
+        True,
+        r[None],
+        s[None],
+        scale[None],
+        c_all,
+        thr,
+        mask_stack,
+        lev.size,
+        int(n_seeds),
+        route=route,
+        max_iter=max_iter,
+        unbias=bool(unbias) and float(alpha) != 0.0,
+        alpha=alpha,
+        chunk_size=chunk_size,
+        memory_limit=memory_limit,
+        progress=progress,
+        devices=_resolve_devices(devices),
+    )
+    return SweepResult(
+        xi,
+        jnp.asarray(lev, dtype),
+        jnp.asarray(thr, dtype),
+        jnp.asarray(mask_stack),
+        jnp.arange(int(n_seeds)),
+        AXES,
+        names,
+        ("derivative",),
+    )
+
+
+def sweep(
+    flight,
+    library: Callable,
+    thresholds: Float[ArrayLike, " t"],
+    *,
+    noise: Float[ArrayLike, " k"] = (0.0,),
+    noise_on: str | Sequence[str] = "derivative",
+    masks=None,
+    n_seeds: int = 1,
+    key: PRNGKeyArray | None = None,
+    max_iter: int = 10,
+    alpha: float = 0.0,
+    normalize_columns: bool = False,
+    unbias: bool = True,
+    chunk_size: int | None = None,
+    memory_limit: float = 2**30,
+    progress: bool = False,
+    devices=None,
+) -> SweepResult:
+    """STLSQ over noise levels x thresholds x masks x seeds on a flight, in one call.
+
+    Fit ``(i, j, k, s)`` is exactly ``stlsq(library(f.x, f.beta), f.dx, thresholds[j],
+    mask=masks[k])`` for ``f = sindyjax.add_noise(keys[s], flight, **{kind: noise[i] for kind in
+    noise_on})`` and ``keys = jax.random.split(key, n_seeds)``. With derivative noise only,
+    ``Theta`` is evaluated and factorised once (see :func:`sweep_theta`); with state or input
+    noise once per (noise level, seed) pair, shared by all thresholds and masks.
+
+    Args:
+        flight: a :class:`sindyjax.data.Flight` with derivatives ``dx``.
+        library: ``library(x (m, n), beta (m, p)) -> Theta (m, q)``, e.g. a
+            :class:`sindyjax.Library` or :func:`sindyjax.quadcopter.paper_theta`.
+        thresholds: 1-D grid of ``lambda >= 0``.
+        noise: 1-D grid of relative noise levels ``>= 0`` (see :func:`sindyjax.add_noise`).
+        noise_on: which channels get the noise: any of ``"state"``, ``"derivative"``,
+            ``"inputs"`` (a name or a sequence of names).
+        masks, n_seeds, key, max_iter, alpha, normalize_columns, unbias, chunk_size,
+            memory_limit, progress, devices: as in :func:`sweep_theta`.
+
+    Returns:
+        A :class:`SweepResult` with ``xi`` of shape ``(noise, threshold, mask, seed, q, n)``.
+
+    Raises:
+        ValueError: for an empty or non-1-D grid, negative or non-finite values in a grid,
+            a flight without derivatives, unknown ``noise_on``, masks of the wrong shape, no
+            key for a noisy sweep.
+        EquinoxRuntimeError: for a singular least-squares system.
+    """
+    from ..data import add_noise
+
+    kinds = _noise_on(noise_on)
+    if flight.dx is None:
+        raise ValueError(
+            "the flight has no derivatives (dx): estimate them first (sindyjax.data) or "
+            "simulate with derivatives."
+        )
+    for name in ("x", "beta", "dx"):
+        _finite(getattr(flight, name), f"flight.{name}")
+    lev = _grid(noise, "noise")
+    thr = _grid(thresholds, "thresholds")
+    if kinds == ("derivative",):
+        theta = library(flight.x, flight.beta)
+        res = sweep_theta(
+            theta,
+            flight.dx,
+            thr,
+            noise=lev,
+            masks=masks,
+            n_seeds=n_seeds,
+            key=key,
+            max_iter=max_iter,
+            alpha=alpha,
+            normalize_columns=normalize_columns,
+            unbias=unbias,
+            chunk_size=chunk_size,
+            memory_limit=memory_limit,
+            progress=progress,
+            devices=devices,
+        )
+        return res
+    keys = _keys(key, n_seeds, bool(np.any(lev > 0)))
+    theta0 = jnp.asarray(library(flight.x, flight.beta))
+    dtype = jnp.result_type(theta0.dtype, flight.dx.dtype, float)
+    m, q = theta0.shape
+    n = flight.dx.shape[1]
+    if m < q:
+        raise ValueError(f"fewer samples ({m}) than candidates ({q}).")
+    mask_stack, names = _masks(masks, q, n)
+    norm = bool(normalize_columns)
+
+    def prep_pair(level, k):
+        f = add_noise(k, flight, **{kind: level for kind in kinds})
+        theta = jnp.asarray(library(f.x, f.beta), dtype)
+        scale, s, qmat, r = _prepare(theta, norm)
+        return r, s, scale, qmat.T @ f.dx.astype(dtype), _route_of(r)
+
+    levels = jnp.repeat(jnp.asarray(lev, dtype), int(n_seeds))
+    pair_keys = jnp.tile(keys, (lev.size,)) if keys.ndim == 1 else jnp.tile(keys, (lev.size, 1))
+    # Pairs are prepared in chunks too: each holds an (m, q) Theta while it is factorised.
+    n_pairs = levels.shape[0]
+    per_pair = 8 * m * (3 * q + 2 * n)
+    pc = max(1, min(n_pairs, int(memory_limit // per_pair)))
+    prep = jax.jit(jax.vmap(prep_pair))
+    parts = []
+    for a in range(0, n_pairs, pc):
+        sl = np.arange(a, a + pc) % n_pairs
+        keep = min(pc, n_pairs - a)
+        parts.append([x[:keep] for x in prep(levels[sl], pair_keys[sl])])
+    r_all, s_all, scale_all, c_all, routes = (jnp.concatenate(p) for p in zip(*parts, strict=True))
+    route = _ROUTES[int(jnp.max(routes))]
+    xi = _run_fits(
+        False,
+        r_all,
+        s_all,
+        scale_all,
+        c_all,
+        thr,
+        mask_stack,
+        lev.size,
+        int(n_seeds),
+        route=route,
+        max_iter=max_iter,
+        unbias=bool(unbias) and float(alpha) != 0.0,
+        alpha=alpha,
+        chunk_size=chunk_size,
+        memory_limit=memory_limit,
+        progress=progress,
+        devices=_resolve_devices(devices),
+    )
+    return SweepResult(
+        xi,
+        jnp.asarray(lev, dtype),
+        jnp.asarray(thr, dtype),
+        jnp.asarray(mask_stack),
+        jnp.arange(int(n_seeds)),
+        AXES,
+        names,
+        kinds,
+    )
