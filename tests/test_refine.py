@@ -1,0 +1,193 @@
+"""Trajectory-matching refinement (sindyjax.refine): recovery, noise, covariance, robustness.
+
+All noisy tests share one problem size (801-sample flights, 200-sample windows, the default
+options) so that the jitted solver compiles once for them.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import sindyjax as sj
+from sindyjax.model import coefficient_errors
+from sindyjax.model._refine import (
+    refine,
+    refine_report,
+    shooting_loss,
+    stlsq_start,
+    trajectory_error,
+    window_rollouts,
+)
+from sindyjax.quadcopter import Excitation, FlightConfig, paper_mask, true_xi
+
+N = 801
+MASK = paper_mask()
+XT = np.asarray(true_xi())
+
+
+def _strip(f):
+    return sj.Flight(f.t, f.x, f.beta)
+
+
+@pytest.fixture(scope="module")
+def clean_flights():
+    keys = jax.random.split(jax.random.key(7), 7)
+    return sj.quadcopter.simulate_batch(keys, config=FlightConfig(n_samples=N))
+
+
+def _noisy(clean, i, level=0.01):
+    return _strip(sj.add_noise(jax.random.key(100 + i), clean[i], state=level))
+
+
+def test_noise_free_perturbed_start_recovers_true_coefficients(clean_flights):
+    flight = _strip(clean_flights[0])
+    pert = 1.0 + 0.05 * jax.random.normal(jax.random.key(1), XT.shape)
+    start = jnp.where(MASK, XT * pert, 0.0)
+    res = refine(flight, start, MASK)
+    assert res.status_name == "success"
+    rel = np.abs(np.asarray(res.xi)[MASK] - XT[MASK]) / np.abs(XT[MASK])
+    assert coefficient_errors(start, XT)["max_relative"] > 1e-2
+    assert rel.max() < 1e-6
+    assert np.all(np.asarray(res.xi)[~MASK] == 0.0)
+    assert float(res.loss) < 1e-8 < float(res.loss_start)
+
+
+def test_noisy_no_derivatives_halves_error_and_lowers_heldout_error(clean_flights):
+    train = _noisy(clean_flights, 0)
+    held_noisy = _noisy(clean_flights, 1)
+    held_clean = _strip(clean_flights[1])
+    assert train.dx is None
+    # One-step held-input integral rows: the equation-error start the issue measures against.
+    start = stlsq_start(train, MASK, form="difference")
+    rep = refine_report(train, start, MASK, validate=held_noisy)
+    json.dumps(rep, allow_nan=False)  # strict JSON: no NaN or inf
+    assert rep["refined"]["status"] == "success"
+    xi = np.asarray(rep["refined"]["xi"])
+    e0 = coefficient_errors(start, XT)["relative_frobenius"]
+    e1 = coefficient_errors(xi, XT)["relative_frobenius"]
+    assert e1 <= 0.5 * e0, (e0, e1)
+    # Held-out simulation error on the noisy held-out log (1% noise is a floor of ~0.01)...
+    v = rep["validation"]
+    assert v["on"] == "held-out"
+    assert v["traj_error_refined"] < v["traj_error"]
+    assert v["traj_error_refined"] == pytest.approx(trajectory_error(held_noisy, xi)["traj_error"])
+    # ...and against the true held-out trajectory (pure model error): down by over a quarter.
+    c0 = trajectory_error(held_clean, start)["traj_error"]
+    c1 = trajectory_error(held_clean, xi)["traj_error"]
+    assert c1 < 0.75 * c0, (c0, c1)
+    assert 0.009 < rep["refined"]["loss"] < 0.011  # the fit sits at the 1% noise floor
+    # Standard errors exist for every free coefficient and nowhere else.
+    se = rep["refined"]["stderr"]
+    assert all(se[i][j] is None for i, j in zip(*np.nonzero(~MASK), strict=True))
+    assert all(se[i][j] > 0 for i, j in zip(*np.nonzero(MASK), strict=True))
+
+
+def test_stderr_coverage_over_repeated_flights(clean_flights):
+    """95% intervals cover the truth at about 95% (band [0.87, 1.0] for 96 intervals)."""
+    inside = []
+    for i in range(1, 7):
+        flight = _noisy(clean_flights, i)
+        res = refine(flight, stlsq_start(flight, MASK, form="difference"), MASK)
+        assert res.status_name == "success"
+        z = (np.asarray(res.xi) - XT)[MASK] / np.asarray(res.stderr)[MASK]
+        inside.append(np.abs(z) < 1.959964)
+    cover = float(np.mean(inside))
+    # Binomial sd at n = 96 is 0.022: 0.87 is 3.6 sd below nominal.
+    assert 0.87 <= cover <= 1.0, cover
+
+
+def test_barely_excited_coefficients_are_flagged(clean_flights):
+    """Without yaw motion the gyroscopic couplings p r, q r are not determined by the data."""
+    cfg = FlightConfig(
+        n_samples=N, yaw_amplitude=0.0, excitation=Excitation(yaw=0.0, roll=60.0, pitch=60.0)
+    )
+    flight = _strip(
+        sj.add_noise(
+            jax.random.key(5), sj.quadcopter.simulate(jax.random.key(4), config=cfg), state=0.01
+        )
+    )
+    res = refine(flight, stlsq_start(flight, MASK, form="difference"), MASK)
+    well = np.asarray(res.well_determined)
+    rel = np.asarray(res.stderr) / np.maximum(np.abs(np.asarray(res.xi)), 1e-300)
+    # f12 = x11 x12 in eq 10 and f14 = x10 x12 in eq 11.
+    assert not well[11, 9] and not well[13, 10], (rel[11, 9], rel[13, 10])
+    # With yaw excitation (the other tests' flights) they are known to better than 1%.
+    assert rel[11, 9] > 0.05 and rel[13, 10] > 0.05
+    # The input gains stay well determined.
+    assert well[10, 9] and well[12, 10] and well[7, 6]
+
+
+def test_gradient_matches_finite_differences():
+    flight = _strip(
+        sj.add_noise(
+            jax.random.key(3),
+            sj.quadcopter.simulate(jax.random.key(2), config=FlightConfig(n_samples=201)),
+            state=0.01,
+        )
+    )
+    xi = jnp.where(MASK, XT * (1 + 0.02 * jax.random.normal(jax.random.key(9), XT.shape)), 0.0)
+    x0 = flight.x[::100][:2] * 1.001
+
+    @jax.jit
+    def loss(xi, x0):
+        return shooting_loss(flight, xi, x0, MASK, window=100)
+
+    g_xi, g_x0 = jax.jit(jax.grad(loss, argnums=(0, 1)))(xi, x0)
+    rows, cols = np.nonzero(MASK)
+    for i, j in zip(rows, cols, strict=True):
+        h = 1e-6 * abs(float(xi[i, j]))
+        fd = (loss(xi.at[i, j].add(h), x0) - loss(xi.at[i, j].add(-h), x0)) / (2 * h)
+        assert float(g_xi[i, j]) == pytest.approx(float(fd), rel=1e-5, abs=1e-9 / h)
+    assert np.all(np.asarray(g_xi)[~MASK] == 0.0)
+    for w, j in [(0, 2), (0, 9), (1, 5), (1, 11)]:
+        h = 1e-6 * max(abs(float(x0[w, j])), 1e-2)
+        fd = (loss(xi, x0.at[w, j].add(h)) - loss(xi, x0.at[w, j].add(-h))) / (2 * h)
+        assert float(g_x0[w, j]) == pytest.approx(float(fd), rel=1e-5, abs=1e-9 / h)
+
+
+def test_diverging_start_returns_failed_status_not_nan(clean_flights):
+    flight = _strip(clean_flights[0])
+    # Wrong-signed, huge rate couplings: the rollouts blow up within a few samples.
+    bad = jnp.asarray(XT).at[11, 9].set(1e7).at[13, 10].set(-1e7).at[15, 11].set(1e7)
+    res = refine(flight, bad, MASK)
+    assert res.status_name == "diverged"
+    assert int(res.n_diverged) >= 1
+    for leaf in (res.xi, res.loss, res.loss_start, res.x0):
+        assert np.all(np.isfinite(np.asarray(leaf)))
+    _, _, ok = window_rollouts(flight, bad)
+    assert not np.all(np.asarray(ok))
+    report = refine_report(flight, bad, MASK)
+    assert report["refined"]["status"] == "diverged"
+    assert report["validation"]["on"] == "training"
+    json.dumps(report, allow_nan=False)  # no NaN/inf anywhere
+
+
+def test_adam_option_reduces_loss(clean_flights):
+    flight = _strip(clean_flights[0])
+    start = jnp.where(MASK, XT * (1 + 0.01 * jax.random.normal(jax.random.key(1), XT.shape)), 0)
+    res = refine(flight, start, MASK, optimizer="adam", max_iter=30, learning_rate=3e-3)
+    assert res.status_name == "success"
+    assert float(res.loss) < 0.5 * float(res.loss_start)
+
+
+def test_bad_inputs_raise_clear_errors(clean_flights):
+    flight = _strip(clean_flights[0])
+    with pytest.raises(ValueError, match="window"):
+        refine(flight, XT, MASK, window=1)
+    with pytest.raises(ValueError, match="fewer than one window"):
+        refine(flight, XT, MASK, window=5000)
+    with pytest.raises(ValueError, match="mask must have the shape"):
+        refine(flight, XT, MASK[:, :5])
+    with pytest.raises(ValueError, match="no free coefficient"):
+        refine(flight, XT, np.zeros_like(MASK))
+    with pytest.raises(ValueError, match="optimizer"):
+        refine(flight, XT, MASK, optimizer="bfgs")
+    with pytest.raises(ValueError, match="NaN"):
+        refine(sj.Flight(flight.t, flight.x.at[3, 2].set(jnp.nan), flight.beta), XT, MASK)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        refine(flight, jnp.asarray(XT).at[0, 8].set(jnp.inf), MASK)
+    with pytest.raises(ValueError, match="library"):
+        refine(flight, np.zeros((5, 12)), np.ones((5, 12), bool))
