@@ -148,11 +148,10 @@ def physical_parameters(xi: Float[ArrayLike, "16 12"], gravity: float = 9.81) ->
 
 
 # --------------------------------------------------------------------------------------------
-# Identification in the paper's library (one compiled fit shared by masked and classical)
+# Identification in the paper's library
 # --------------------------------------------------------------------------------------------
 
 
-@jax.jit
 def _fit(x, beta, dxdt, threshold, mask):
     from ..identification._stlsq import stlsq
     from ..quadcopter._library import paper_theta
@@ -170,7 +169,8 @@ def fit_paper_model(
 ) -> Float[Array, "16 12"]:
     """The paper's fit: STLSQ on its 16 candidates, masked by eq 26 (Listing A3) or classical.
 
-    One jitted function serves both (the mask is an argument), so sweeps compile once.
+    :func:`~sindyjax.stlsq` compiles once and caches, with the mask as data, so sweeps over
+    flights and both methods pay one compilation.
 
     Args:
         x: states ``(m, 12)``; beta: inputs ``(m, 4)``; dxdt: derivatives ``(m, 12)``.
@@ -195,7 +195,7 @@ def fit_paper_model(
     if not float(threshold) >= 0:
         raise ValueError(f"threshold must be non-negative; got {threshold}.")
     mask = jnp.ones((16, 12), bool) if classical else jnp.asarray(paper_mask())
-    return _fit(x, beta, dxdt, jnp.asarray(threshold, dtype=float), mask)
+    return _fit(x, beta, dxdt, float(threshold), mask)
 
 
 # --------------------------------------------------------------------------------------------

@@ -105,7 +105,7 @@ class TrimResult(eqx.Module):
         u: trim input ``(p,)``.
         residual: ``f(x, u)`` at the solution ``(n,)``; zero at an exact equilibrium.
         residual_norm: ``||residual||_2``.
-        success: the solver converged and ``residual_norm <= tol`` (an equilibrium exists).
+        success: ``residual_norm <= tol``: an equilibrium was found.
     """
 
     x: Float[Array, " n"]
@@ -180,8 +180,8 @@ def trim(
     x, u = unpack(sol.value)
     res = f(x, u)
     norm = jnp.linalg.norm(res)
-    ok = (sol.result == optx.RESULTS.successful) | (norm <= tol)
-    return TrimResult(x=x, u=u, residual=res, residual_norm=norm, success=ok & (norm <= tol))
+    # An equilibrium is an equilibrium even if the solver stopped on its step budget.
+    return TrimResult(x=x, u=u, residual=res, residual_norm=norm, success=norm <= tol)
 
 
 # --------------------------------------------------------------------------------------------
