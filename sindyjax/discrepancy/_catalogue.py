@@ -299,16 +299,7 @@ def _lag_aux(sig: Signals, tau):
         if sig.interval_average:
             e1, _ = _decay_means(sig.t, tau)
             produced = sig.beta + (produced - sig.beta) * e1[:, None]
-    # The produced inputs at the first sample are unknown (the filter starts at the command):
-    # the mismatch decays like a^k = exp(-t/tau); transient columns (nuisance terms, one
-    # constant per equation 9-12) absorb it. They describe this flight's start, not the
-    # vehicle, so a simulation leaves them out.
-    decay = np.exp(-(sig.t - sig.t[0]) / tau)
-    if sig.interval_average:
-        decay = decay * _decay_means(sig.t, tau)[0]
-    if sig.for_simulation:
-        decay = np.zeros_like(decay)
-    return np.concatenate([produced - sig.beta, decay[:, None]], axis=1)
+    return produced - sig.beta
 
 
 def _decay_means(t, tau):
@@ -330,10 +321,6 @@ def _lag_terms(x, beta, aux):
             aux[1],
             aux[2],
             aux[3],
-            aux[4] * d[2],
-            aux[4],
-            aux[4],
-            aux[4],
         ]
     )
 
@@ -362,7 +349,7 @@ def _lag_read(coefs, nominal, setting):
     }
 
 
-_LAG_GRID = tuple(float(v) for v in np.geomspace(0.0025, 0.16, 13))
+_LAG_GRID = tuple(float(v) for v in np.geomspace(0.0005, 0.16, 21))
 
 
 # --- torque bias and constant force ----------------------------------------------------------
@@ -440,14 +427,10 @@ motor_lag = Effect(
         "db2",
         "db3",
         "db4",
-        "cos(x5) cos(x6) a^k",
-        "a^k",
-        "a^k",
-        "a^k",
     ),
-    equations=((7,), (8,), (9,), (10,), (11,), (12,), (9,), (10,), (11,), (12,)),
+    equations=((7,), (8,), (9,), (10,), (11,), (12,)),
     terms=_lag_terms,
-    n_aux=5,
+    n_aux=4,
     aux=_lag_aux,
     settings=_LAG_GRID,
     setting_name="tau [s]",

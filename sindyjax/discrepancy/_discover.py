@@ -129,6 +129,20 @@ def _as_flight(flight, what: str) -> Flight:
 
 
 _COLUMN_FNS: dict = {}
+_BLOCK_FNS: dict = {}
+
+
+def _block_features(effect: Effect):
+    """``features(x, z)`` of one effect, z = [beta, aux]; one object per effect, so that the
+    jitted integral regression compiles once per effect and flight length."""
+    fn = _BLOCK_FNS.get(effect)
+    if fn is None:
+
+        def fn(x, z):
+            return jax.vmap(effect.terms)(x, z[:, :4], z[:, 4:])
+
+        _BLOCK_FNS[effect] = fn
+    return fn
 
 
 def _effect_columns(effect: Effect, x, beta, aux):
@@ -179,7 +193,7 @@ class _Problem:
             return np.asarray(a), np.asarray(fl.dx)
         from ..data import integral_regression
 
-        a, b = integral_regression(Flight(fl.t, fl.x, fl.beta), features)
+        a, b = integral_regression(Flight(fl.t, fl.x, fl.beta), features, form="difference")
         return np.asarray(a), np.asarray(b)
 
     def aux(self, effect: Effect, setting, for_simulation=False):
@@ -200,16 +214,18 @@ class _Problem:
             aux = self.aux(effect, setting)
             fl = self.flight
             z = np.concatenate([np.asarray(fl.beta), aux], axis=1)
-
-            def features(x, zz):
-                return _effect_columns(effect, x, zz[:, :4], zz[:, 4:])
-
+            features = _block_features(effect)
             if self.mode == "derivatives":
-                a = np.asarray(features(jnp.asarray(fl.x), jnp.asarray(z)))
+                a = np.asarray(
+                    _effect_columns(effect, jnp.asarray(fl.x), jnp.asarray(fl.beta), aux)
+                )
             else:
                 from ..data import integral_regression
 
-                a = np.asarray(integral_regression(Flight(fl.t, fl.x, jnp.asarray(z)), features)[0])
+                rows = integral_regression(
+                    Flight(fl.t, fl.x, jnp.asarray(z)), features, form="difference"
+                )
+                a = np.asarray(rows[0])
             a = a[self.keep]
             k = len(effect.term_names)
             if a.shape != (self.rows, k):
@@ -488,7 +504,7 @@ def _full_features(effects: tuple):
     def fn(x, z):
         beta = z[:4]
         parts = [paper_theta(x, beta)]
-        for e, (a, b) in zip(effects, offsets):
+        for e, (a, b) in zip(effects, offsets, strict=True):
             parts.append(e.terms(x, beta, z[a:b]))
         return jnp.concatenate(parts)
 
@@ -982,7 +998,7 @@ def discover(
         e = next(x for x in testable if x.name == ev.name)
         o = offsets[e.name]
         coefs = {}
-        for i, (tn, q) in enumerate(zip(e.term_names, e.equations)):
+        for i, (tn, q) in enumerate(zip(e.term_names, e.equations, strict=True)):
             for eq in q:
                 v, s = float(xi_fin[o + i, eq - 1]), float(se_fin[o + i, eq - 1])
                 coefs[(tn, eq)] = (v, s)

@@ -1,0 +1,209 @@
+"""Detection rates of the discrepancy workflow over many seeds (sindyjax.discover).
+
+Scenario (also the tests'): a 5 s take-off-and-climb flight (1001 samples at 5 ms, the
+default multisine excitation and yaw sweep), 1% Gaussian derivative noise (relative to each
+channel's standard deviation), analysed against the refitted paper model; the held-out flight
+is another seed of the same vehicle and effect. For every catalogued effect and magnitude a
+seed counts as a detection when exactly that effect is named and the held-out gap shrinks at
+least by half. Flights with nothing hidden give the false-positive rate.
+
+Run: ``python benchmarks/bench_discrepancy.py [--seeds 20] [--null-seeds 100]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+import sindyjax as sj  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _machine import RESULTS, write_result  # noqa: E402
+
+from sindyjax.discrepancy import catalogue  # noqa: E402
+from sindyjax.discrepancy._discover import _Problem  # noqa: E402
+
+Q = sj.quadcopter
+
+#: Effect -> (Effects field builder, magnitudes). The first magnitude of the tests' list is the
+#: documented reliably-detectable one.
+MAGNITUDES = {
+    "linear_drag": (lambda v: {"linear_drag": [v, v, v]}, "1/s"),
+    "quadratic_drag": (lambda v: {"quadratic_drag": [v, v, v]}, "1/m"),
+    "rotor_gyroscopic": (lambda v: {"rotor_inertia": v}, "kg m^2"),
+    "ground_effect": (lambda v: {"ground_effect": v}, "(gain)"),
+    "motor_lag": (lambda v: {"motor_lag": v}, "s"),
+    "torque_bias": (lambda v: {"torque_bias": [v, -v, v]}, "N m"),
+    "constant_force": (lambda v: {"constant_force": [v, -v, 0.0]}, "N"),
+}
+
+
+def config(n_samples: int = 1001) -> Q.FlightConfig:
+    return Q.FlightConfig(n_samples=n_samples)
+
+
+def flights(effects: dict, seeds, cfg=None, derivative=0.01, state=0.0, offset=0):
+    """Simulated noisy flights with ``effects`` hidden (one vmapped call)."""
+    cfg = config() if cfg is None else cfg
+    params = Q.QuadParams(effects=Q.Effects(**effects))
+    keys = jnp.stack([jax.random.key(int(s) + offset) for s in seeds])
+    batch = Q.simulate_batch(keys, params, cfg)
+    nkeys = jnp.stack([jax.random.key(10_000 + int(s) + offset) for s in seeds])
+    return jax.vmap(lambda k, f: sj.add_noise(k, f, state=state, derivative=derivative))(
+        nkeys, batch
+    )
+
+
+def analyse(effects: dict, seeds, **kw):
+    """discover() on each seed's flight with the next seed's flight as validation."""
+    train = flights(effects, seeds, **kw)
+    val = flights(effects, seeds, offset=50_000, **kw)
+    out = []
+    for i in range(len(seeds)):
+        rep = sj.discover(train[i], validate=val[i])
+        out.append(rep)
+    return out
+
+
+def success(rep, name) -> bool:
+    v = rep.validation
+    return rep.named == [name] and v["gap_after"] <= 0.5 * v["gap_before"]
+
+
+def baseline_named(flight, threshold):
+    """What a user would do with PySINDy: STLSQ (normalised columns) on the paper's library
+    plus every catalogued term, each equation restricted to its allowed columns; an effect is
+    "named" when any of its terms survives the threshold."""
+    import pysindy as ps
+
+    effects = [e for e in catalogue() if not (e.needs_rotor_speeds and flight.u is None)]
+    prob = _Problem(flight, effects, 0.033, True, burn_in=0.1)
+    named = set()
+    spec = {e.name: e.settings[len(e.settings) // 2] for e in effects}
+    for j in range(6, 12):
+        a, labels = prob.design(j, spec)
+        opt = ps.STLSQ(threshold=threshold, normalize_columns=True)
+        opt.fit(a, prob.b[:, j])
+        coef = np.ravel(opt.coef_)
+        for c, lab in zip(coef, labels, strict=True):
+            if lab[0] != "paper" and c != 0:
+                named.add(lab[0])
+    return sorted(named)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--null-seeds", type=int, default=100)
+    ap.add_argument("--factors", default="0.5,1,2")
+    args = ap.parse_args(argv)
+    seeds = list(range(args.seeds))
+    factors = [float(f) for f in args.factors.split(",")]
+    t0 = time.time()
+    rows = {}
+    times = []
+    base_thr = (0.01, 0.1)
+    for name, (build, unit) in MAGNITUDES.items():
+        base = DETECTABLE[name]
+        rows[name] = {"unit": unit, "detectable": base, "rates": {}}
+        for f in factors:
+            train = flights(build(base * f), seeds)
+            val = flights(build(base * f), seeds, offset=50_000)
+            reps, bl = [], {t: [] for t in base_thr}
+            for i in range(len(seeds)):
+                t1 = time.perf_counter()
+                reps.append(sj.discover(train[i], validate=val[i]))
+                times.append(time.perf_counter() - t1)
+                for thr in base_thr:
+                    bl[thr].append(baseline_named(train[i], thr) == [name])
+            ok = [success(r, name) for r in reps]
+            rows[name]["rates"][f"{base * f:.4g}"] = {
+                "factor": f,
+                "detection_rate": float(np.mean(ok)),
+                "exactly_named_rate": float(np.mean([r.named == [name] for r in reps])),
+                "gap_halved_rate": float(
+                    np.mean(
+                        [
+                            r.validation["gap_after"] <= 0.5 * r.validation["gap_before"]
+                            for r in reps
+                        ]
+                    )
+                ),
+                "named": [list(r.named) for r in reps],
+                "validation_gap_before_median": float(
+                    np.median([r.validation["gap_before"] for r in reps])
+                ),
+                "validation_gap_after_median": float(
+                    np.median([r.validation["gap_after"] for r in reps])
+                ),
+                "pysindy_baseline_exact_rate": {str(t): float(np.mean(v)) for t, v in bl.items()},
+            }
+            print(name, f, np.mean(ok), {t: np.mean(v) for t, v in bl.items()}, flush=True)
+    null_f = flights({}, list(range(args.null_seeds)), offset=70_000)
+    null = [sj.discover(null_f[i]) for i in range(args.null_seeds)]
+    null_bl = {
+        str(t): float(np.mean([bool(baseline_named(null_f[i], t)) for i in range(args.null_seeds)]))
+        for t in base_thr
+    }
+    payload = {
+        "scenario": __doc__.split("Run:")[0].strip(),
+        "detection": "exactly the hidden effect named AND held-out gap_after <= 0.5 gap_before",
+        "effects": rows,
+        "null": {
+            "seeds": args.null_seeds,
+            "named_rate": float(np.mean([bool(r.named) for r in null])),
+            "discrepancy_rate": float(np.mean([r.discrepancy for r in null])),
+            "pysindy_baseline_named_rate": null_bl,
+        },
+        "seeds": args.seeds,
+        "discover_seconds_median": float(np.median(times)),
+        "wall_s": time.time() - t0,
+        "note": "machine shared with other agents (load ~5-10 on 2 cores) while this ran",
+    }
+    path = write_result("discrepancy_detection", payload)
+    plot(payload)
+    print(path)
+
+
+def plot(payload):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for name, row in payload["effects"].items():
+        fs = [r["factor"] for r in row["rates"].values()]
+        dr = [r["detection_rate"] for r in row["rates"].values()]
+        ax.plot(fs, dr, "o-", label=name)
+    ax.axhline(1 - payload["null"]["named_rate"], color="k", ls=":", label="null: nothing named")
+    ax.set_xscale("log", base=2)
+    ax.set_xlabel("magnitude / documented detectable magnitude")
+    ax.set_ylabel("detection rate (exact name, gap halved)")
+    ax.set_ylim(-0.05, 1.05)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(f"sindyjax.discover over {payload['seeds']} seeds per point")
+    fig.tight_layout()
+    fig.savefig(RESULTS / "discrepancy_detection.png", dpi=110)
+
+
+DETECTABLE = {
+    "linear_drag": 0.02,
+    "quadratic_drag": 0.05,
+    "rotor_gyroscopic": 5e-9,
+    "ground_effect": 0.05,
+    "motor_lag": 0.002,
+    "torque_bias": 3e-6,
+    "constant_force": 5e-4,
+}
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,88 @@
+"""Unit checks of the discrepancy statistics against closed forms and NumPy references."""
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from sindyjax.discrepancy._stats import (
+    blocked_cv_rss,
+    cv_folds,
+    hac_covariance,
+    lstsq_fit,
+    wald_test,
+    whiteness_test,
+)
+
+
+def test_whiteness_white_vs_smooth():
+    rng = np.random.default_rng(0)
+    m = 4000
+    white = rng.normal(size=m)
+    w = whiteness_test(white)
+    assert abs(w["dw"] - 2.0) < 4 * np.sqrt(4 / m)
+    assert w["noise_var"] == pytest.approx(1.0, rel=0.1)
+    assert abs(w["excess"]) < 0.1
+    # White noise plus a smooth signal of the same variance: DW ~ 1, excess ~ 1.
+    t = np.linspace(0, 10, m)
+    smooth = np.sqrt(2) * np.sin(2 * np.pi * 0.7 * t)
+    w2 = whiteness_test(white + smooth)
+    assert w2["p"] < 1e-10
+    assert w2["excess"] == pytest.approx(1.0, abs=0.15)
+    assert w2["noise_var"] == pytest.approx(1.0, rel=0.1)
+
+
+def test_whiteness_false_alarm_rate():
+    rng = np.random.default_rng(1)
+    p = np.array([whiteness_test(rng.normal(size=1000))["p"] for _ in range(400)])
+    # One-sided test: about 5% below 0.05 for white noise.
+    assert 0.02 < np.mean(p < 0.05) < 0.09
+
+
+def test_hac_reduces_to_ols_covariance_for_white_noise():
+    rng = np.random.default_rng(2)
+    m = 5000
+    a = np.column_stack([np.ones(m), rng.normal(size=m), rng.normal(size=m) * 3])
+    b = a @ np.array([1.0, -2.0, 0.5]) + 0.3 * rng.normal(size=m)
+    c, r, rank = lstsq_fit(a, b)
+    assert rank == 3
+    np.testing.assert_allclose(c, np.linalg.lstsq(a, b, rcond=None)[0], rtol=1e-10)
+    ols = (r @ r / (m - 3)) * np.linalg.inv(a.T @ a)
+    np.testing.assert_allclose(np.diag(hac_covariance(a, r, lags=0)), np.diag(ols), rtol=0.1)
+    np.testing.assert_allclose(np.diag(hac_covariance(a, r)), np.diag(ols), rtol=0.15)
+
+
+def test_hac_wald_calibrated_under_ar1_noise():
+    """With AR(1) residuals the naive F-test over-rejects; the HAC Wald test stays near level."""
+    rng = np.random.default_rng(3)
+    m, rej_hac, rej_naive, n = 1000, 0, 0, 300
+    x = np.cumsum(rng.normal(size=m)) / 10  # a persistent regressor
+    for _ in range(n):
+        e = np.zeros(m)
+        z = rng.normal(size=m)
+        for k in range(1, m):
+            e[k] = 0.6 * e[k - 1] + z[k]
+        a = np.column_stack([np.ones(m), np.sin(np.arange(m) / 30.0), x])
+        w, k, _, _, r = wald_test(a, e, np.array([False, False, True]))
+        rej_hac += stats.chi2.sf(w, k) < 0.05
+        c, r0, _ = lstsq_fit(a[:, :2], e)
+        _, r1, _ = lstsq_fit(a, e)
+        f = (r0 @ r0 - r1 @ r1) / (r1 @ r1 / (m - 3))
+        rej_naive += stats.f.sf(f, 1, m - 3) < 0.05
+    assert rej_naive / n > 0.12
+    assert rej_hac / n < 0.12
+
+
+def test_blocked_cv_matches_direct_loop():
+    rng = np.random.default_rng(4)
+    m = 300
+    a = rng.normal(size=(m, 3))
+    b = a @ [1.0, 2.0, 3.0] + rng.normal(size=m)
+    folds = cv_folds(m, 5, 20)
+    assert set(np.unique(folds)) == set(range(5))
+    assert np.all(folds[:20] == 0) and np.all(folds[20:40] == 1) and np.all(folds[100:120] == 0)
+    ref = 0.0
+    for f in range(5):
+        te = folds == f
+        c = np.linalg.lstsq(a[~te], b[~te], rcond=None)[0]
+        ref += np.sum((b[te] - a[te] @ c) ** 2)
+    assert blocked_cv_rss(a, b, folds) == pytest.approx(ref, rel=1e-10)
