@@ -15,6 +15,9 @@ a sweep over identified models produces). Side by side in one run:
 Accuracy is reported as the largest relative gain difference to SciPy. Results go to
 ``benchmarks/results/control_lqr.json`` and ``control_lqr.png``.
 
+SciPy runs with one BLAS thread (set before NumPy is imported), its fastest setting for
+matrices this small.
+
 Run: ``/work/venv/bin/python benchmarks/bench_control.py`` (``SINDYJAX_SMALL=1``: smaller
 batches, fewer repeats).
 """
@@ -26,7 +29,12 @@ import sys
 import time
 from pathlib import Path
 
-import jax
+# 12 x 12 problems: multithreaded BLAS only adds overhead (and on a shared machine a lot of
+# it), so SciPy gets its best setting, one BLAS thread, as a careful user would choose.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -156,7 +164,8 @@ def main():
 
     payload = {
         "problem": "paper eqs 41-42 (n=12, p=4), Q=I, R=1e6 I; batches of +-10% perturbations",
-        "note": "machine shared with other agents while this ran: absolute times are noisy",
+        "note": "machine shared with other agents while this ran: absolute times are noisy; "
+        "SciPy with one BLAS thread (its fastest setting here)",
         "single": {
             "sindyjax_s": single_sj,
             "scipy_s": single_sp,
