@@ -83,8 +83,9 @@ def test_identified_mixing_shows_the_x_layout(fits):
         assert crazyflie_mixing_signs(fits[name]["xi"]) == X_LAYOUT, name
 
 
-def test_masked_does_at_least_as_well_as_classical_on_held_out_flights(fits):
+def test_masked_does_at_least_as_well_as_classical_on_held_out_flights(fits, log):
     mean = {k: float(v["r2_test"].mean()) for k, v in fits.items()}
+    train, test = log.split(0.3)
     # Same candidates as eqs 10-12 (bias, four squared PWMs, gyroscopic products): the
     # template (15 terms) predicts the held-out flights at least as well as the unmasked fit.
     assert mean["masked"] >= mean["classical_eq1012_candidates"]
@@ -94,6 +95,16 @@ def test_masked_does_at_least_as_well_as_classical_on_held_out_flights(fits):
     assert np.count_nonzero(fits["masked_rate_terms"]["xi"]) < np.count_nonzero(
         fits["classical"]["xi"]
     )
+    # The rate term stands in for lag: with the previous step's commands as candidates too,
+    # the template (eqs 10-12 + rate + previous commands) matches classical on that library.
+    a, b = crazyflie_rate_regression(log, train, previous_command=True)
+    at, bt = crazyflie_rate_regression(log, test, previous_command=True)
+    r2 = {}
+    for name, mask in (("classical", None), ("masked", crazyflie_rate_mask(True, True))):
+        xi = np.asarray(sj.stlsq(a, b, 1e-3, mask=mask))
+        r2[name] = _r2(bt, at @ xi)
+        assert crazyflie_mixing_signs(xi) == X_LAYOUT
+    assert r2["masked"].mean() >= r2["classical"].mean() > mean["classical"] + 0.03
     # Roll and pitch are well explained; yaw (weak authority, quantised gyro) much less.
     r2 = fits["masked"]["r2_test"]
     assert r2[0] > 0.6 and r2[1] > 0.6 and 0.15 < r2[2] < 0.4

@@ -1,6 +1,7 @@
 """Real flight data shipped with sindyjax (with their licences and attribution)."""
 
 from ._crazyflie import CRAZYFLIE_PUBLISHED as CRAZYFLIE_PUBLISHED
+from ._crazyflie import PREVIOUS_COMMAND_CANDIDATES as PREVIOUS_COMMAND_CANDIDATES
 from ._crazyflie import RATE_CANDIDATES as RATE_CANDIDATES
 from ._crazyflie import CrazyflieLog as CrazyflieLog
 from ._crazyflie import crazyflie as crazyflie

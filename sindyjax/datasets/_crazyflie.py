@@ -30,6 +30,7 @@ from .._typing import Bool, Float, Int
 
 __all__ = [
     "CRAZYFLIE_PUBLISHED",
+    "PREVIOUS_COMMAND_CANDIDATES",
     "RATE_CANDIDATES",
     "CrazyflieLog",
     "crazyflie",
@@ -158,11 +159,16 @@ def crazyflie() -> CrazyflieLog:
 #: Candidates of :func:`crazyflie_rate_regression`: the analogue of the paper's library for
 #: eqs 10-12 with the torques replaced by the four squared (normalised) PWM commands.
 RATE_CANDIDATES = ("1", "m1^2", "m2^2", "m3^2", "m4^2", "p", "q", "r", "q r", "p r", "p q")
+#: The four extra candidates with ``previous_command=True``: the previous step's squared PWM.
+PREVIOUS_COMMAND_CANDIDATES = ("m1^2[t-1]", "m2^2[t-1]", "m3^2[t-1]", "m4^2[t-1]")
 
 
 def crazyflie_rate_regression(
-    log: CrazyflieLog, rows: Bool[np.ndarray, " m"] | None = None
-) -> tuple[Float[np.ndarray, "k 11"], Float[np.ndarray, "k 3"]]:
+    log: CrazyflieLog,
+    rows: Bool[np.ndarray, " m"] | None = None,
+    *,
+    previous_command: bool = False,
+) -> tuple[Float[np.ndarray, "k q"], Float[np.ndarray, "k 3"]]:
     """One-step regression of the angular-rate dynamics: ``d_omega ~= A @ Xi``.
 
     The integral form with the command held over the logged step: the change of ``(p, q, r)``
@@ -172,34 +178,45 @@ def crazyflie_rate_regression(
     Args:
         log: the :class:`CrazyflieLog`.
         rows: optional boolean row mask (e.g. from :meth:`CrazyflieLog.split`).
+        previous_command: append the previous step's squared commands
+            (:data:`PREVIOUS_COMMAND_CANDIDATES`, from the file's ``m*pwm_2tu``): motors and
+            propellers do not reach a new command within one step.
 
     Returns:
-        ``(A (k, 11), b (k, 3))``.
+        ``(A (k, 11), b (k, 3))``, or ``A (k, 15)`` with ``previous_command``.
     """
     sel = np.ones(log.n_rows, bool) if rows is None else np.asarray(rows, bool)
     w = log.omega[sel]
     pwm2 = (log.pwm[sel] / 65535.0) ** 2
     p, q, r = w.T
     a = np.column_stack([np.ones(len(p)), pwm2, p, q, r, q * r, p * r, p * q])
+    if previous_command:
+        a = np.column_stack([a, (log.pwm_prev[sel] / 65535.0) ** 2])
     return a, log.d_omega[sel]
 
 
-def crazyflie_rate_mask(rate_terms: bool = False) -> Bool[np.ndarray, "11 3"]:
+def crazyflie_rate_mask(
+    rate_terms: bool = False, previous_command: bool = False
+) -> Bool[np.ndarray, "q 3"]:
     """Template of eqs 10-12 over :data:`RATE_CANDIDATES`.
 
     Each rate equation gets the four squared PWM commands (per-motor coefficients unknown) and
     its gyroscopic product (``q r``, ``p r``, ``p q``). With ``rate_terms=True`` each also gets
-    its own rate (``p``, ``q``, ``r``), the one term the data show eqs 10-12 to lack.
+    its own rate (``p``, ``q``, ``r``), the term the unmasked fit shows eqs 10-12 to lack; with
+    ``previous_command=True`` (15 rows, to match :func:`crazyflie_rate_regression`) each also
+    gets the four previous squared commands (motor lag, rotor-acceleration reaction torque).
     """
-    mask = np.zeros((11, 3), bool)
+    mask = np.zeros((15 if previous_command else 11, 3), bool)
     mask[1:5, :] = True
     mask[8, 0] = mask[9, 1] = mask[10, 2] = True
     if rate_terms:
         mask[5, 0] = mask[6, 1] = mask[7, 2] = True
+    if previous_command:
+        mask[11:15, :] = True
     return mask
 
 
-def crazyflie_mixing_signs(xi: Float[np.ndarray, "11 3"]) -> dict[str, list[int]]:
+def crazyflie_mixing_signs(xi: Float[np.ndarray, "q 3"]) -> dict[str, list[int]]:
     """Signs of the per-motor PWM coefficients in the roll, pitch and yaw equations.
 
     The Crazyflie's X layout predicts roll ``[-1, -1, +1, +1]``, pitch ``[-1, +1, +1, -1]``,
@@ -212,7 +229,7 @@ def crazyflie_mixing_signs(xi: Float[np.ndarray, "11 3"]) -> dict[str, list[int]
     }
 
 
-def crazyflie_inertia_ratios(xi: Float[np.ndarray, "11 3"], dt: float = 0.04) -> dict:
+def crazyflie_inertia_ratios(xi: Float[np.ndarray, "q 3"], dt: float = 0.04) -> dict:
     """Inertia ratios implied by identified rate-equation coefficients, next to the published.
 
     From the control effectiveness (robust): with arm ``l``, the roll and pitch torques of a
@@ -220,6 +237,9 @@ def crazyflie_inertia_ratios(xi: Float[np.ndarray, "11 3"], dt: float = 0.04) ->
     0.005964552 m), so ``Iyy / Ixx = mean|roll coef| / mean|pitch coef|`` and
     ``Izz / Ixx = (c sqrt 2 / l) mean|roll coef| / mean|yaw coef|``. From the gyroscopic
     products (coefficients per step divided by ``dt``): ``(Iyy - Izz) / Ixx`` etc.
+
+    Use the fit of eqs 10-12 alone: with ``previous_command`` the torque splits between the two
+    command columns (for yaw with opposite signs) and these formulas no longer apply.
 
     Returns:
         ``{"Iyy/Ixx", "Izz/Ixx", "(Iyy-Izz)/Ixx", "(Izz-Ixx)/Iyy", "(Ixx-Iyy)/Izz"}``, each
