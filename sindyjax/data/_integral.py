@@ -26,10 +26,11 @@ window, ``x[k] - x[s] = C[k] - C[s]``, and removes the window means of both side
 eliminates the unknown start value). The two hold the same information, but with white state
 noise the one-step left-hand side has differenced (blue) noise against a low-frequency signal,
 while the cumulative left-hand side has white noise on a growing signal: least squares on
-cumulative rows is the generalised least-squares estimate for that noise, and is several times
-more accurate (0.1% state noise, per-sample excitation: worst coefficient 1-15% one-step,
-below 1% cumulative). Model error accumulates in long windows; use ``window`` to bound it on
-real data.
+cumulative rows is (neglecting the noise in ``A``) the generalised least-squares estimate for
+that noise, and is several times more accurate (0.1% state noise, per-sample excitation:
+worst coefficient 1-15% with one-step rows, below 1% with cumulative rows; see
+``benchmarks/results/derivatives.json``). Model error accumulates in long windows; use
+``window`` to bound it on real data.
 """
 
 from __future__ import annotations
