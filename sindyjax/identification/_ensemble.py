@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._typing import Array, ArrayLike, Float, PRNGKeyArray
+from .._typing import Array, ArrayLike, Bool, Float, PRNGKeyArray
 from ._stlsq import _ROUTES, _prepare, _route_of
 from ._sweep import _chunk_callable, _finite
 
@@ -34,6 +34,8 @@ class EnsembleResult(eqx.Module):
         median: median over bags ``(q, n)``.
         lower: lower end of the central ``interval`` percentile interval ``(q, n)``.
         upper: upper end ``(q, n)``.
+        counts: how often each row is in each bag ``(bags, m)``.
+        kept: which candidates each bag kept ``(bags, q)`` (all, without library bagging).
         interval: the interval's coverage (e.g. 0.95).
     """
 
@@ -43,6 +45,8 @@ class EnsembleResult(eqx.Module):
     median: Float[Array, "q n"]
     lower: Float[Array, "q n"]
     upper: Float[Array, "q n"]
+    counts: Float[Array, "bags m"]
+    kept: Bool[Array, "bags q"]
     interval: float = eqx.field(static=True)
 
     def aggregate(self, how: str = "median", inclusion_threshold: float = 0.5) -> Array:
@@ -177,13 +181,13 @@ def ensemble(
         sample_size=size,
     )
     r, s, scale, c, routes = _prep_bags(theta, dxdt, w, bool(normalize_columns))
-    # Bag b is fit (noise 0, threshold 0, mask b, seed b) of the sweep machinery, which runs
+    # Bag b is fit (data b, threshold 0, mask b) of the sweep machinery, which runs
     # every equation of every bag as one flat batch.
     cfg = (int(max_iter), bool(unbias) and float(alpha) != 0.0, _ROUTES[int(jnp.max(routes))])
-    fn = _chunk_callable(False, int(n_bags), cfg + (float(alpha),), "with_first")
+    fn = _chunk_callable(False, cfg + (float(alpha),), None)
     first = jnp.broadcast_to(keep[:, :, None], (int(n_bags), q, n))
     b = jnp.arange(int(n_bags), dtype=jnp.int32)
-    idx = jnp.stack([jnp.zeros_like(b), jnp.zeros_like(b), b, b], axis=1)
+    idx = jnp.stack([b, jnp.zeros_like(b), b], axis=1)
     thr = jnp.asarray([t], dtype)
     xi = fn(r, s, scale, c, thr, allowed[None] & first, idx, first)
     xi = eqx.error_if(
@@ -200,5 +204,7 @@ def ensemble(
         jnp.median(xi, axis=0),
         jnp.percentile(xi, lo, axis=0),
         jnp.percentile(xi, hi, axis=0),
+        w,
+        keep,
         float(interval),
     )

@@ -149,15 +149,16 @@ def _fit_chunk(
     idx,
     first_all=None,
     *,
-    n_seeds,
     cfg,
 ):
-    """Fits ``idx`` (C, 4) = (noise, threshold, mask, seed) indices; returns (C, q, n).
+    """Fits ``idx`` (C, 3) = (data pair, threshold, mask) indices; returns (C, q, n).
 
+    A data pair is one (noise level, seed) combination: its ``Q^T dX`` (and ``R`` when
+    ``Theta`` is not shared).
     ``first_all`` (optional, like ``masks_all``): the support of each mask's first guess.
     """
     max_iter, unbias, route, alpha = cfg
-    pair = idx[:, 0] * n_seeds + idx[:, 3]
+    pair = idx[:, 0]
     pr = pair if r_all.shape[0] > 1 else jnp.zeros_like(pair)
     c = c_all[pair]  # (C, q, n)
     big_c, q, n = c.shape
@@ -246,17 +247,13 @@ def _run_fits(
     chunk_size = min(chunk_size, total)
     chunk_size = n_dev * math.ceil(chunk_size / n_dev)
     n_chunks = math.ceil(total / chunk_size)
-    grid = np.stack(
-        np.unravel_index(
-            np.arange(n_chunks * chunk_size) % total, (n_noise, n_thr, n_mask, n_seeds)
-        ),
-        axis=1,
-    ).astype(np.int32)
+    i_n, i_t, i_m, i_s = np.unravel_index(
+        np.arange(n_chunks * chunk_size) % total, (n_noise, n_thr, n_mask, n_seeds)
+    )
+    grid = np.stack([i_n * n_seeds + i_s, i_t, i_m], axis=1).astype(np.int32)
 
     cfg = (int(max_iter), bool(unbias), route, float(alpha))
-    fn = _chunk_callable(
-        bool(shared_r), int(n_seeds), cfg, None if devices is None else tuple(devices)
-    )
+    fn = _chunk_callable(bool(shared_r), cfg, None if devices is None else tuple(devices))
     dt = c_all.dtype
     args = (
         jnp.asarray(r_all),
@@ -282,11 +279,9 @@ def _run_fits(
 
 
 @functools.lru_cache(maxsize=64)
-def _chunk_callable(shared_r, n_seeds, cfg, devices):
+def _chunk_callable(shared_r, cfg, devices):
     # Cached, so repeated sweeps of the same kind and chunk size compile once.
-    body = functools.partial(_fit_chunk, shared_r, n_seeds=n_seeds, cfg=cfg)
-    if devices == "with_first":
-        return jax.jit(body)
+    body = functools.partial(_fit_chunk, shared_r, cfg=cfg)
     if devices is None:
         return jax.jit(body)
     from ._sharding import shard_chunk

@@ -1,0 +1,370 @@
+"""STLSQ sweeps: sindyjax vs PySINDy 2.x on the paper's problem, first-call time, scaling.
+
+(a) The paper's problem (2001 x 16 x 12): 10 derivative-noise levels x 50 thresholds = 500
+    masked fits (Listing A3) in float64, side by side in one run: PySINDy's
+    ``STLSQ(threshold, alpha=0, max_iter=10)`` looped over the 500 fits (with the paper's
+    template: the first support is the thresholded, masked least-squares guess, as in Listing
+    A3), a NumPy ``lstsq`` port of the listing looped likewise, and sindyjax through the sweep
+    API and through a user's own ``jax.jit(jax.vmap(jax.vmap(sindyjax.stlsq)))``. Agreement
+    is checked fit by fit; flops are counted and compared with the machine's peak.
+(b) First call, compilation included, in fresh processes.
+(c) Scaling: samples 2e3..2e6 and candidates 15..210 (degree-4 polynomial library of an
+    N-variable Lorenz-96 system, N = 2..6), exact derivatives.
+
+Run: ``python benchmarks/bench_stlsq.py`` (``--quick`` for a smoke run). Writes
+``benchmarks/results/stlsq.json`` and ``benchmarks/results/stlsq.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent / "tests"))
+
+from _machine import RESULTS, write_result  # noqa: E402
+
+
+def _best(f, repeat):
+    ts = []
+    out = None
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        out = f()
+        ts.append(time.perf_counter() - t0)
+    return min(ts), out
+
+
+def paper_data():
+    import jax
+
+    import sindyjax as sj
+    from sindyjax import quadcopter as qc
+
+    flight = qc.simulate(jax.random.key(0))
+    theta = np.asarray(qc.paper_theta(flight.x, flight.beta))
+    return sj, qc, flight, theta
+
+
+def masked_pysindy(mask):
+    import pysindy as ps
+
+    class MaskedSTLSQ(ps.STLSQ):
+        """PySINDy STLSQ started from Listing A3's first support (masked lstsq guess)."""
+
+        def _reduce(self, x, y):
+            guess = np.linalg.lstsq(x, y, rcond=None)[0] * mask
+            self.ind_ = (np.abs(guess) >= self.threshold).T
+            return super()._reduce(x, y)
+
+    return MaskedSTLSQ
+
+
+def part_a(repeat, n_pysindy):
+    import jax
+    import jax.numpy as jnp
+    from _ports import sparsify_dynamics_np
+
+    sj, qc, flight, theta = paper_data()
+    mask = qc.paper_mask()
+    levels = np.linspace(0.0, 0.05, 10)
+    lams = np.logspace(-4, 0, 50)
+    key = jax.random.key(42)
+    keys = jax.random.split(key, 1)
+    noisy = [np.asarray(sj.add_noise(keys[0], flight, derivative=float(lv)).dx) for lv in levels]
+    out = {"problem": "paper 2001 x 16 x 12, masked (Listing A3), float64", "fits": 500}
+
+    # sindyjax: sweep API.
+    t0 = time.perf_counter()
+    res = sj.sweep_theta(theta, flight.dx, lams, noise=levels, masks=mask, key=key)
+    res.xi.block_until_ready()
+    out["sweep_first_call_s"] = time.perf_counter() - t0
+    t_sweep, res = _best(
+        lambda: sj.sweep_theta(
+            theta, flight.dx, lams, noise=levels, masks=mask, key=key
+        ).xi.block_until_ready(),
+        repeat,
+    )
+    xi_sweep = np.asarray(res)[:, :, 0, 0]  # (10, 50, 16, 12)
+    out["sweep_s"] = t_sweep
+
+    # sindyjax: a user's own jit(vmap(vmap(stlsq))).
+    th = jnp.asarray(theta)
+    dxs = jnp.asarray(np.stack(noisy))
+    m = jnp.asarray(mask)
+    user = jax.jit(
+        jax.vmap(jax.vmap(lambda d, lam: sj.stlsq(th, d, lam, mask=m), (None, 0)), (0, None))
+    )
+    t0 = time.perf_counter()
+    user(dxs, jnp.asarray(lams)).block_until_ready()
+    out["user_vmap_first_call_s"] = time.perf_counter() - t0
+    t_user, xi_user = _best(lambda: user(dxs, jnp.asarray(lams)).block_until_ready(), repeat)
+    xi_user = np.asarray(xi_user)
+    out["user_vmap_s"] = t_user
+
+    # PySINDy loop (all 500 fits unless --quick).
+    ps_cls = masked_pysindy(mask)
+    order = [(i, j) for i in range(10) for j in range(50)]
+    sub = order if n_pysindy >= 500 else order[:: max(1, 500 // n_pysindy)]
+    xi_ps = {}
+    warnings.filterwarnings("ignore")
+    t0 = time.perf_counter()
+    for i, j in sub:
+        opt = ps_cls(threshold=float(lams[j]), alpha=0.0, max_iter=10)
+        opt.fit(theta, noisy[i])
+        xi_ps[i, j] = opt.coef_.T
+    t_ps = (time.perf_counter() - t0) * 500 / len(sub)
+    out["pysindy_fits_timed"] = len(sub)
+    out["pysindy_s_for_500"] = t_ps
+
+    # NumPy lstsq port of the listing, looped.
+    t0 = time.perf_counter()
+    xi_np = {}
+    for i, j in sub:
+        xi_np[i, j] = sparsify_dynamics_np(theta, noisy[i], lams[j], 12, mask)
+    out["numpy_port_s_for_500"] = (time.perf_counter() - t0) * 500 / len(sub)
+
+    def colrel(a, b):
+        scale = np.linalg.norm(b, axis=0)
+        scale = np.where(scale > 0, scale, 1.0)
+        return float(np.max(np.abs(a - b) / scale))
+
+    agree = {}
+    for name, ref in (("pysindy", xi_ps), ("numpy_port", xi_np)):
+        for label, got in (("sweep", xi_sweep), ("user_vmap", xi_user)):
+            errs = [colrel(got[i, j], ref[i, j]) for (i, j) in ref]
+            same = [np.array_equal(got[i, j] != 0, ref[i, j] != 0) for (i, j) in ref]
+            agree[f"{label}_vs_{name}"] = {
+                "max_rel_error_per_equation": max(errs),
+                "supports_equal": int(sum(same)),
+                "of": len(same),
+            }
+    ps_vs_np = [colrel(xi_ps[k], xi_np[k]) for k in xi_np]
+    agree["pysindy_vs_numpy_port"] = {"max_rel_error_per_equation": max(ps_vs_np)}
+    out["agreement"] = agree
+    out["speedup_sweep_vs_pysindy"] = t_ps / t_sweep
+    out["speedup_user_vmap_vs_pysindy"] = t_ps / t_user
+
+    # Flop count of the work actually done: every fit runs the same number of solves (the
+    # batch's while loop), each a q x q Cholesky (q^3/3) + 2 triangular solves (2 q^2) + masked
+    # Gram formation (q^2) per equation, plus Q^T dX once per noise level.
+    trips = _loop_trips(theta, noisy, lams, mask, sparsify_dynamics_np)
+    q, n = 16, 12
+    per_solve = q**3 / 3 + 3 * q**2
+    flops = 500 * n * trips * per_solve + 10 * 2 * 2001 * q * n
+    out["flops"] = {
+        "solves_per_fit": trips,
+        "total": flops,
+        "gflops_per_s_sweep": flops / t_sweep / 1e9,
+        "gflops_per_s_user_vmap": flops / t_user / 1e9,
+    }
+    return out, xi_sweep
+
+
+def _loop_trips(theta, noisy, lams, mask, port):
+    """Solves per fit: 1 (first guess) + the rounds until the slowest fit's support is fixed."""
+    worst = 0
+    for d in noisy:
+        for lam in lams:
+            xi = np.linalg.lstsq(theta, d, rcond=None)[0] * mask
+            last = np.ones_like(mask, bool)
+            rounds = 0
+            for _ in range(10):
+                act = (np.abs(xi) >= lam) & (mask != 0)
+                rounds += 1
+                if np.array_equal(act, last):
+                    break
+                for k in range(12):
+                    xi[:, k] = 0
+                    if act[:, k].any():
+                        xi[act[:, k], k] = np.linalg.lstsq(
+                            theta[:, act[:, k]], d[:, k], rcond=None
+                        )[0]
+                last = act
+            worst = max(worst, rounds)
+    return 1 + worst
+
+
+FIRST_CALL = r"""
+import time, json, sys
+t0 = time.perf_counter()
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import sindyjax as sj
+from sindyjax import quadcopter as qc
+rng = np.random.default_rng(0)
+d = np.load(sys.argv[1])
+theta, dx = d["theta"], d["dx"]
+t_import = time.perf_counter() - t0
+mode = sys.argv[2]
+t0 = time.perf_counter()
+if mode == "stlsq":
+    sj.stlsq(theta, dx, 1e-3, mask=qc.paper_mask()).block_until_ready()
+elif mode == "sweep":
+    sj.sweep_theta(theta, dx, np.logspace(-4, 0, 50), noise=np.linspace(0, 0.05, 10),
+                   masks=qc.paper_mask(), key=jax.random.key(0)).xi.block_until_ready()
+else:
+    import jax.numpy as jnp
+    m = jnp.asarray(qc.paper_mask()); th = jnp.asarray(theta)
+    f = jax.jit(jax.vmap(lambda lam: sj.stlsq(th, dx, lam, mask=m)))
+    f(jnp.logspace(-4, 0, 50)).block_until_ready()
+print(json.dumps({"import_s": t_import, "first_call_s": time.perf_counter() - t0}))
+"""
+
+
+def part_b(flight_theta, flight_dx, tmp):
+    np.savez(tmp, theta=flight_theta, dx=flight_dx)
+    out = {}
+    for mode in ("stlsq", "user_vmap", "sweep"):
+        r = subprocess.run(
+            [sys.executable, "-c", FIRST_CALL, str(tmp), mode],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        out[mode] = json.loads(r.stdout.strip().splitlines()[-1])
+    return out
+
+
+def _l96(x):
+    return (np.roll(x, -1, 1) - np.roll(x, 2, 1)) * np.roll(x, 1, 1) - x + 8.0
+
+
+def part_c(sample_sizes, n_vars):
+    import jax
+    import jax.numpy as jnp
+
+    import sindyjax as sj
+    from sindyjax.identification import polynomial_library
+
+    lams = np.logspace(-2, 0, 20)
+    out = {"samples": [], "candidates": []}
+    # Samples: Lorenz (N = 3), degree-3 library (q = 20), 20 thresholds in one sweep.
+    lib = polynomial_library(3, 3)
+    feats = jax.jit(jax.vmap(lib.fn, (0, None)))
+    for m in sample_sizes:
+        rng = np.random.default_rng(m)
+        x = rng.normal(size=(m, 3)) * np.array([8.0, 9.0, 8.0]) + np.array([0.0, 0.0, 25.0])
+        dx = np.stack(
+            [
+                10 * (x[:, 1] - x[:, 0]),
+                x[:, 0] * (28 - x[:, 2]) - x[:, 1],
+                x[:, 0] * x[:, 1] - 8 / 3 * x[:, 2],
+            ],
+            axis=1,
+        )
+        theta = feats(jnp.asarray(x), jnp.zeros((0,)))
+        sj.sweep_theta(theta, dx, lams).xi.block_until_ready()  # compile for this m
+        t, _ = _best(lambda th=theta, d=dx: sj.sweep_theta(th, d, lams).xi.block_until_ready(), 2)
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+        out["samples"].append({"m": m, "q": 20, "thresholds": 20, "s": t, "peak_rss_gb": rss})
+        print("samples", out["samples"][-1], flush=True)
+        del theta
+    # Candidates: Lorenz-96 with N variables, degree-4 library, 20 000 samples.
+    for nv in n_vars:
+        lib = polynomial_library(4, nv)
+        rng = np.random.default_rng(nv)
+        x = rng.normal(size=(20000, nv)) * 2.0 + 1.0
+        theta = jax.jit(jax.vmap(lib.fn, (0, None)))(jnp.asarray(x), jnp.zeros((0,)))
+        dx = _l96(x)
+        sj.sweep_theta(theta, dx, lams).xi.block_until_ready()
+        t, xi = _best(lambda th=theta, d=dx: sj.sweep_theta(th, d, lams).xi.block_until_ready(), 2)
+        exact = int(np.sum(np.asarray(xi)[0, 0, 0, 0] != 0))
+        out["candidates"].append(
+            {
+                "n_vars": nv,
+                "q": lib.n_features,
+                "m": 20000,
+                "thresholds": 20,
+                "s": t,
+                "terms_at_smallest_lambda": exact,
+            }
+        )
+        print("candidates", out["candidates"][-1], flush=True)
+    return out
+
+
+def plot(result, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    a = result["paper_500_fits"]
+    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
+    names = ["PySINDy loop", "NumPy lstsq port", "sindyjax sweep", "sindyjax jit(vmap(vmap))"]
+    vals = [a["pysindy_s_for_500"], a["numpy_port_s_for_500"], a["sweep_s"], a["user_vmap_s"]]
+    ax[0].bar(names, vals, color=["gray", "silver", "C0", "C1"])
+    ax[0].set_yscale("log")
+    ax[0].set_ylabel("seconds for 500 masked fits")
+    ax[0].set_title(
+        f"paper problem: {a['speedup_sweep_vs_pysindy']:.0f}x (sweep), "
+        f"{a['speedup_user_vmap_vs_pysindy']:.0f}x (vmap)"
+    )
+    ax[0].tick_params(axis="x", rotation=20)
+    c = result["scaling"]
+    ms = [r["m"] for r in c["samples"]]
+    ax[1].loglog(ms, [r["s"] for r in c["samples"]], "o-", label="sweep of 20 thresholds")
+    ax[1].loglog(ms, [c["samples"][0]["s"] * m / ms[0] for m in ms], "k--", label="linear")
+    ax[1].set_xlabel("samples m (q = 20)")
+    ax[1].set_ylabel("s")
+    ax[1].legend()
+    ax[1].set_title("samples")
+    qs = [r["q"] for r in c["candidates"]]
+    ax[2].loglog(qs, [r["s"] for r in c["candidates"]], "o-")
+    ax[2].set_xlabel("candidates q (degree-4 library, m = 2e4)")
+    ax[2].set_ylabel("s")
+    ax[2].set_title("candidates")
+    fig.suptitle(result["note"][:120])
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true")
+    args = ap.parse_args()
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    load = os.getloadavg()
+    t0 = time.time()
+    a, _ = part_a(repeat=3 if args.quick else 5, n_pysindy=50 if args.quick else 500)
+    print(json.dumps(a, indent=1), flush=True)
+    sj, qc, flight, theta = paper_data()
+    b = part_b(theta, np.asarray(flight.dx), RESULTS / "_first_call_tmp.npz")
+    (RESULTS / "_first_call_tmp.npz").unlink()
+    print(json.dumps(b, indent=1), flush=True)
+    sizes = [2000, 20000, 200000] if args.quick else [2000, 20000, 200000, 2000000]
+    nv = [2, 3, 4] if args.quick else [2, 3, 4, 5, 6]
+    c = part_c(sizes, nv)
+    result = {
+        "note": (
+            f"load average at start {load[0]:.1f} (the machine is shared with other agents); "
+            "times are best-of-N wall clock"
+        ),
+        "paper_500_fits": a,
+        "first_call": b,
+        "scaling": c,
+        "wall_s": time.time() - t0,
+    }
+    name = "stlsq_quick" if args.quick else "stlsq"
+    path = write_result(name, result)
+    plot(result, RESULTS / f"{name}.png")
+    print("wrote", path)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,46 @@
+"""A sweep sharded over 4 (virtual CPU) devices equals the single-device sweep."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+SCRIPT = textwrap.dedent(
+    """
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    import sindyjax as sj
+    assert len(jax.devices()) == 4, jax.devices()
+    rng = np.random.default_rng(0)
+    theta = rng.normal(size=(200, 8)) * np.array([1, 2, 0.5, 1, 3, 1, 0.2, 1])
+    xi = np.zeros((8, 3))
+    xi[[0, 2, 4], 0] = [1.5, -2.0, 0.7]
+    xi[[1, 5], 1] = [3.0, -0.9]
+    xi[[3, 6, 7], 2] = [1.0, 2.5, -1.2]
+    dx = theta @ xi
+    masks = {"classical": None, "masked": np.abs(xi) > 0}
+    kw = dict(noise=[0.0, 0.05], masks=masks, n_seeds=3, key=jax.random.key(0))
+    lams = [0.01, 0.3, 1.0]
+    one = sj.sweep_theta(theta, dx, lams, **kw)
+    # 36 fits in chunks of 10 (padded to 12 = 3 per device) over 4 devices.
+    sharded = sj.sweep_theta(theta, dx, lams, devices="all", chunk_size=10, **kw)
+    a, b = np.asarray(one.xi), np.asarray(sharded.xi)
+    assert np.array_equal(a != 0, b != 0)
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
+    mesh = sj.identification.fit_mesh()
+    assert mesh.devices.size == 4
+    print("OK", float(np.abs(a - b).max()))
+    """
+)
+
+
+def test_sharded_sweep_equals_unsharded():
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run(
+        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().startswith("OK")

@@ -1,0 +1,159 @@
+"""Sweeps: element-for-element equality with single fits, chunking, named axes, bad input."""
+
+import functools
+
+import jax
+import numpy as np
+import pytest
+from _ports import sparsify_dynamics_np
+
+import sindyjax as sj
+from sindyjax import quadcopter as qc
+
+THRESHOLDS = [1e-3, 0.05, 0.5]
+NOISE = [0.0, 0.01]
+
+
+@functools.lru_cache(maxsize=1)
+def _flight():
+    return qc.simulate(jax.random.key(0))
+
+
+def _assert_close(got, ref, rtol=1e-10):
+    """Equal to ``rtol`` relative to each equation's coefficient norm (the accuracy a
+    least-squares solve has: a 0.03 coefficient next to a 6e3 one carries 6e3 * eps error)."""
+    got, ref = np.asarray(got), np.asarray(ref)
+    assert np.array_equal(got != 0, ref != 0)
+    scale = np.linalg.norm(ref, axis=-2, keepdims=True)
+    assert np.all(np.abs(got - ref) <= rtol * scale + 1e-300), np.max(np.abs(got - ref) / scale)
+
+
+def _masks():
+    return {"classical": None, "masked": qc.paper_mask()}
+
+
+@functools.lru_cache(maxsize=1)
+def _derivative_sweep():
+    return sj.sweep(
+        _flight(),
+        qc.paper_theta,
+        THRESHOLDS,
+        noise=NOISE,
+        masks=_masks(),
+        n_seeds=2,
+        key=jax.random.key(7),
+    )
+
+
+def test_derivative_noise_sweep_equals_loop_of_listing_fits():
+    res = _derivative_sweep()
+    assert res.axes == ("noise", "threshold", "mask", "seed")
+    assert res.xi.shape == (2, 3, 2, 2, 16, 12)
+    assert res.mask_names == ("classical", "masked")
+    flight = _flight()
+    theta = np.asarray(qc.paper_theta(flight.x, flight.beta))
+    keys = jax.random.split(jax.random.key(7), 2)
+    for i, level in enumerate(NOISE):
+        for s in range(2):
+            dx = np.asarray(sj.add_noise(keys[s], flight, derivative=level).dx)
+            for j, lam in enumerate(THRESHOLDS):
+                for k, mask in enumerate(_masks().values()):
+                    ref = sparsify_dynamics_np(theta, dx, lam, 12, mask)
+                    _assert_close(res.xi[i, j, k, s], ref)
+    # Noise-free fits are the same for every seed; noisy ones differ between seeds.
+    np.testing.assert_array_equal(res.xi[0, :, :, 0], res.xi[0, :, :, 1])
+    assert not np.allclose(res.xi[1, :, :, 0], res.xi[1, :, :, 1])
+
+
+def test_named_selection_matches_positional_indexing():
+    res = _derivative_sweep()
+    np.testing.assert_array_equal(res.isel(noise=1, mask=0), res.xi[1, :, 0])
+    np.testing.assert_array_equal(res.isel(threshold=2, seed=1), res.xi[:, 2, :, 1])
+    assert res.sizes == {"noise": 2, "threshold": 3, "mask": 2, "seed": 2}
+    np.testing.assert_allclose(res.coords["threshold"], THRESHOLDS)
+    with pytest.raises(ValueError, match="unknown sweep axes"):
+        res.isel(lam=0)
+
+
+def test_state_noise_sweep_refactorises_theta_and_equals_single_fits():
+    flight = _flight()
+    res = sj.sweep(
+        flight,
+        qc.paper_theta,
+        [1e-3, 0.05],
+        noise=[0.002],
+        noise_on="state",
+        masks=_masks(),
+        n_seeds=2,
+        key=jax.random.key(3),
+    )
+    keys = jax.random.split(jax.random.key(3), 2)
+    for s in range(2):
+        noisy = sj.add_noise(keys[s], flight, state=0.002)
+        theta = np.asarray(qc.paper_theta(noisy.x, noisy.beta))
+        for j, lam in enumerate([1e-3, 0.05]):
+            for k, mask in enumerate(_masks().values()):
+                ref = sparsify_dynamics_np(theta, np.asarray(noisy.dx), lam, 12, mask)
+                _assert_close(res.xi[0, j, k, s], ref)
+
+
+def test_chunked_equals_unchunked():
+    whole = _derivative_sweep()
+    chunked = sj.sweep(
+        _flight(),
+        qc.paper_theta,
+        THRESHOLDS,
+        noise=NOISE,
+        masks=_masks(),
+        n_seeds=2,
+        key=jax.random.key(7),
+        chunk_size=5,  # 24 fits -> 5 chunks, the last one padded
+        progress=True,
+    )
+    _assert_close(chunked.xi, whole.xi, rtol=1e-13)
+    # A memory limit below one fit's need gives chunks of a single fit.
+    tiny = sj.sweep(
+        _flight(),
+        qc.paper_theta,
+        THRESHOLDS,
+        noise=NOISE,
+        masks=_masks(),
+        n_seeds=2,
+        key=jax.random.key(7),
+        memory_limit=1,
+    )
+    _assert_close(tiny.xi, whole.xi, rtol=1e-13)
+
+
+def _theta_dx():
+    f = _flight()
+    return qc.paper_theta(f.x, f.beta), f.dx
+
+
+def test_bad_input_raises_clear_errors():
+    theta, dx = _theta_dx()
+    flight = _flight()
+    with pytest.raises(ValueError, match="thresholds is empty"):
+        sj.sweep_theta(theta, dx, [])
+    with pytest.raises(ValueError, match="noise is empty"):
+        sj.sweep_theta(theta, dx, [0.1], noise=[])
+    with pytest.raises(ValueError, match="noise must be non-negative"):
+        sj.sweep_theta(theta, dx, [0.1], noise=[0.01, -0.01], key=jax.random.key(0))
+    with pytest.raises(ValueError, match="thresholds contains NaN"):
+        sj.sweep_theta(theta, dx, [0.1, float("nan")])
+    with pytest.raises(ValueError, match="thresholds must be non-negative"):
+        sj.sweep(flight, qc.paper_theta, [-1.0])
+    with pytest.raises(ValueError, match="masks is empty"):
+        sj.sweep_theta(theta, dx, [0.1], masks=np.zeros((0, 16, 12)))
+    with pytest.raises(ValueError, match=r"shape \(q, n\)"):
+        sj.sweep_theta(theta, dx, [0.1], masks=np.ones((12, 16)))
+    with pytest.raises(ValueError, match="PRNG key"):
+        sj.sweep_theta(theta, dx, [0.1], noise=[0.01])
+    with pytest.raises(ValueError, match="noise_on"):
+        sj.sweep(flight, qc.paper_theta, [0.1], noise_on="wind")
+    with pytest.raises(ValueError, match="no derivatives"):
+        sj.sweep(sj.Flight(flight.t, flight.x, flight.beta), qc.paper_theta, [0.1])
+    with pytest.raises(ValueError, match="n_seeds"):
+        sj.sweep_theta(theta, dx, [0.1], n_seeds=0)
+    with pytest.raises(ValueError, match="1-D"):
+        sj.sweep_theta(theta, dx, np.ones((2, 2)))
