@@ -110,7 +110,8 @@ def main(argv=None):
     t0 = time.time()
     rows = {}
     times = []
-    base_thr = (0.01, 0.1)
+    base_thr = (0.1, 1.0, 10.0)
+    bl_times = []
     for name, (build, unit) in MAGNITUDES.items():
         base = DETECTABLE[name]
         rows[name] = {"unit": unit, "detectable": base, "rates": {}}
@@ -123,7 +124,9 @@ def main(argv=None):
                 reps.append(sj.discover(train[i], validate=val[i]))
                 times.append(time.perf_counter() - t1)
                 for thr in base_thr:
+                    t1 = time.perf_counter()
                     bl[thr].append(baseline_named(train[i], thr) == [name])
+                    bl_times.append(time.perf_counter() - t1)
             ok = [success(r, name) for r in reps]
             rows[name]["rates"][f"{base * f:.4g}"] = {
                 "factor": f,
@@ -144,7 +147,9 @@ def main(argv=None):
                 "validation_gap_after_median": float(
                     np.median([r.validation["gap_after"] for r in reps])
                 ),
-                "pysindy_baseline_exact_rate": {str(t): float(np.mean(v)) for t, v in bl.items()},
+                "pysindy_baseline_exactly_named_rate": {
+                    str(t): float(np.mean(v)) for t, v in bl.items()
+                },
             }
             print(name, f, np.mean(ok), {t: np.mean(v) for t, v in bl.items()}, flush=True)
     null_f = flights({}, list(range(args.null_seeds)), offset=70_000)
@@ -165,6 +170,15 @@ def main(argv=None):
         },
         "seeds": args.seeds,
         "discover_seconds_median": float(np.median(times)),
+        "pysindy_baseline_seconds_median": float(np.median(bl_times)),
+        "time_ratio_discover_over_baseline": float(np.median(times) / np.median(bl_times)),
+        "baseline": (
+            "PySINDy STLSQ(normalize_columns=True) per dynamic equation on the paper's allowed "
+            "columns plus every catalogued term; an effect counts as named when one of its "
+            "terms survives the threshold (no statistical decision). It does no validation "
+            "simulation, so it is cheaper per flight; its names do not depend on whether the "
+            "effect is there."
+        ),
         "wall_s": time.time() - t0,
         "note": "machine shared with other agents (load ~5-10 on 2 cores) while this ran",
     }

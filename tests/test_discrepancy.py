@@ -63,6 +63,7 @@ def suite():
     cases.append((("two", 0), 300, both))
     cases.append((("two", 1000), 1300, both))
     cases.append((("vertical", 0), 500, {"linear_drag": [0.0, 0.0, 0.1]}))
+    cases.append((("gyro_big", 0), 600, {"rotor_inertia": 5e-8}))
     labels = [c[0] for c in cases]
     params = [Q.QuadParams(effects=Q.Effects(**c[2])) for c in cases]
     # A heavier vehicle with a different inertia: the nominal refit must absorb it.
@@ -89,7 +90,7 @@ def test_hidden_effect_is_named_and_gap_halves(suite, name):
         assert rep.gap_after <= 0.5 * rep.gap_before
         assert rep.unexplained == []
         ev = rep.effects[0]
-        assert ev.p_value < 1e-3 and ev.evidence > 0 and ev.cv_gain > 0
+        assert ev.p_value < 1e-4 and ev.evidence > 0 and ev.cv_gain > 0
         # The physical reading recovers the hidden magnitude.
         for q, true in _truth(name, f * v).items():
             est, sd, _ = ev.physical[q]
@@ -156,7 +157,8 @@ def test_disturbance_outside_catalogue_is_unexplained(suite):
 
 def test_without_rotor_speeds_gyroscopic_not_testable(suite):
     flights, _ = suite
-    fl = flights[("rotor_gyroscopic", 2, 0)]
+    # 10x the detectable magnitude: without u only the generic whiteness test can see it.
+    fl = flights[("gyro_big", 0)]
     no_u = sj.Flight(fl.t, fl.x, fl.beta, None, fl.dx)
     rep = sj.discover(no_u)
     assert [d["name"] for d in rep.not_testable] == ["rotor_gyroscopic"]
@@ -177,11 +179,12 @@ def test_without_derivative_columns(suite):
     for label, expect in ((("linear_drag", 2, 0), ["linear_drag"]), (("null", 3), [])):
         fl = sj.add_noise(key, clean[label], state=1e-4)
         fl = sj.Flight(fl.t, fl.x, fl.beta, fl.u, None)
-        rep = sj.discover(fl)
+        # Part of the catalogue only: each effect's integral rows compile once (test time).
+        rep = sj.discover(fl, effects=["linear_drag", "quadratic_drag", "constant_force"])
         assert rep.mode == "integral"
         assert rep.named == expect, rep.summary()
     # use_derivatives=False ignores dx on a log that has it.
-    rep = sj.discover(clean[("null", 4)], use_derivatives=False)
+    rep = sj.discover(clean[("null", 4)], use_derivatives=False, effects=["linear_drag"])
     assert rep.mode == "integral"
 
 

@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         action="store_true",
         help="ignore logged derivative columns and use the held-input integral form",
     )
-    parser.add_argument("--alpha", type=float, default=1e-3, help="level of each effect's test")
+    parser.add_argument("--alpha", type=float, default=1e-4, help="level of each effect's test")
     parser.add_argument(
         "--horizon", type=float, default=0.25, help="simulation window of the gap in s"
     )

@@ -69,7 +69,14 @@ from ._stats import (
     whiteness_test,
 )
 
-__all__ = ["discover", "DiscoveryReport", "EffectEvidence", "simulation_gap"]
+__all__ = [
+    "discover",
+    "DiscoveryReport",
+    "EffectEvidence",
+    "simulation_gap",
+    "find_and_name",
+    "RowsDiscovery",
+]
 
 _DYNAMIC = tuple(range(6, 12))  # 0-based x7..x12
 
@@ -882,7 +889,7 @@ def discover(
     *,
     effects: Sequence[str | Effect] | None = None,
     use_derivatives: bool = True,
-    alpha: float = 1e-3,
+    alpha: float = 1e-4,
     alpha_find: float = 1e-3,
     min_explained: float = 0.25,
     horizon: float = 0.25,
@@ -1115,4 +1122,181 @@ def discover(
         traces=traces,
         _effects=testable,
         _rotor_radius=float(rotor_radius),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# the same selection on any regression rows (e.g. a real log with only some equations)
+# --------------------------------------------------------------------------------------------
+
+
+class _RowsProblem:
+    """Duck-typed :class:`_Problem` over given rows ``b ~= A Xi`` and candidate blocks."""
+
+    def __init__(self, theta, target, mask, blocks, block_size):
+        self.paper = np.asarray(theta, float)
+        self.b = np.asarray(target, float)
+        self.mask = np.asarray(mask, bool)
+        self.blocks = blocks
+        self.rows = self.b.shape[0]
+        self.folds = cv_folds(self.rows, block=block_size)
+
+    def design(self, eq, spec):
+        cols = [self.paper[:, self.mask[:, eq]]]
+        labels = [("paper", int(i)) for i in np.flatnonzero(self.mask[:, eq])]
+        for name, (a, eqs) in self.blocks.items():
+            if name in spec:
+                idx = [i for i, q in enumerate(eqs) if eq + 1 in q]
+                if idx:
+                    cols.append(a[:, idx])
+                    labels += [(name, i) for i in idx]
+        return np.concatenate(cols, axis=1), labels
+
+
+@dataclasses.dataclass
+class RowsDiscovery:
+    """Result of :func:`find_and_name`.
+
+    Attributes:
+        equations: 1-based equations whose nominal residual fails the whiteness test.
+        named: the named candidate groups (:class:`EffectEvidence`, coefficients filled).
+        tested: evidence of every candidate group at its last test.
+        unexplained: equations still failing after adding the named groups.
+        find_before, find_after: per-equation whiteness statistics.
+        residual_before, residual_after: per-equation RMS residual / std of the target.
+    """
+
+    equations: list[int]
+    named: list[EffectEvidence]
+    tested: list[EffectEvidence]
+    unexplained: list[int]
+    find_before: list[dict]
+    find_after: list[dict]
+    residual_before: np.ndarray
+    residual_after: np.ndarray
+
+
+def find_and_name(
+    theta: np.ndarray,
+    target: np.ndarray,
+    mask: np.ndarray,
+    candidates: dict,
+    *,
+    alpha: float = 1e-4,
+    alpha_find: float = 1e-3,
+    min_explained: float = 0.25,
+    cv_block: int = 20,
+    max_effects: int = 4,
+) -> RowsDiscovery:
+    """The Find and Name steps of :func:`discover` on arbitrary regression rows.
+
+    For data that are not a whole 12-state quadcopter flight (e.g. the Crazyflie log's three
+    angular-rate equations): the nominal model is least squares of ``target`` on ``theta``
+    within ``mask``; each candidate group is tested exactly as in :func:`discover` (HAC Wald,
+    Schwarz evidence, blocked CV, share of the excess explained) and forward-selected.
+    Rows should be in time order (the whiteness test and the CV blocks rely on it).
+
+    Args:
+        theta: nominal candidate columns ``(r, q)``.
+        target: regression targets ``(r, n)``.
+        mask: ``(q, n)`` nominal structure.
+        candidates: ``{name: (columns (r, k), [1-based equations of each column])}``.
+        alpha, alpha_find, min_explained, max_effects: as in :func:`discover`.
+        cv_block: rows per cross-validation block.
+
+    Returns:
+        A :class:`RowsDiscovery`.
+
+    Raises:
+        ValueError: for inconsistent shapes or non-finite values.
+    """
+    theta = np.asarray(theta, float)
+    target = np.asarray(target, float)
+    mask = np.asarray(mask, bool)
+    if theta.ndim != 2 or target.ndim != 2 or theta.shape[0] != target.shape[0]:
+        raise ValueError(
+            f"theta (r, q) and target (r, n) must share their rows; got {theta.shape} and "
+            f"{target.shape}."
+        )
+    n = target.shape[1]
+    if mask.shape != (theta.shape[1], n):
+        raise ValueError(f"mask must be (q, n) = {(theta.shape[1], n)}; got {mask.shape}.")
+    if theta.shape[0] < 100:
+        raise ValueError(f"at least 100 rows are needed; got {theta.shape[0]}.")
+    blocks = {}
+    pseudo = []
+    for name, (cols, eqs) in candidates.items():
+        cols = np.asarray(cols, float)
+        if cols.ndim == 1:
+            cols = cols[:, None]
+        eqs = [tuple([q]) if np.isscalar(q) else tuple(q) for q in eqs]
+        if cols.shape[0] != theta.shape[0] or cols.shape[1] != len(eqs):
+            raise ValueError(
+                f"candidate {name!r}: columns must be (r, k) with one equation list per column; "
+                f"got {cols.shape} and {len(eqs)} lists."
+            )
+        if any(e < 1 or e > n for q in eqs for e in q):
+            raise ValueError(f"candidate {name!r}: equations must lie in 1..{n}.")
+        blocks[name] = (cols, eqs)
+        pseudo.append(
+            dataclasses.make_dataclass(
+                "_Group", ["name", "effect_equations", "settings"], frozen=True
+            )(name, tuple(sorted({e for q in eqs for e in q})), (None,))
+        )
+    for a, what in ((theta, "theta"), (target, "target")):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{what} contains NaN or inf.")
+    prob = _RowsProblem(theta, target, mask, blocks, cv_block)
+
+    def find(spec):
+        out, resid = [], np.zeros_like(target)
+        for j in range(n):
+            a, _ = prob.design(j, spec)
+            _, r, _ = lstsq_fit(a, target[:, j])
+            resid[:, j] = r
+            w = whiteness_test(r)
+            w["flagged"] = bool(w["p"] < alpha_find / n)
+            out.append(w)
+        return out, resid
+
+    find0, r0 = find({})
+    spec, named, last = {}, [], {}
+    cur = find0
+    while len(named) < max_effects:
+        results = []
+        for g in pseudo:
+            if g.name in spec:
+                continue
+            ev, _ = _candidate(prob, g, spec, cur, alpha, min_explained)
+            last[g.name] = ev
+            results.append(ev)
+        passing = [ev for ev in results if not ev.reason]
+        if not passing:
+            break
+        ev = max(passing, key=lambda e: e.evidence)
+        ev.named = True
+        spec[ev.name] = None
+        named.append(ev)
+        cur, _ = find(spec)
+    find1, r1 = find(spec)
+    for ev in named:
+        cols, eqs = blocks[ev.name]
+        for j in ev.equations:
+            a, labels = prob.design(j - 1, spec)
+            c, r, _ = lstsq_fit(a, target[:, j - 1])
+            se = np.sqrt(np.clip(np.diag(hac_covariance(a, r)), 0, None))
+            for k, lab in enumerate(labels):
+                if lab[0] == ev.name:
+                    ev.coefficients[f"{ev.name}[{lab[1]}] (eq {j})"] = (float(c[k]), float(se[k]))
+    sd = np.std(target, axis=0)
+    sd = np.where(sd > 0, sd, 1.0)
+    return RowsDiscovery(
+        equations=[j + 1 for j in range(n) if find0[j]["flagged"]],
+        named=named,
+        tested=[last[g.name] for g in pseudo if g.name in last],
+        unexplained=[j + 1 for j in range(n) if find1[j]["flagged"]],
+        find_before=find0,
+        find_after=find1,
+        residual_before=np.sqrt(np.mean(r0**2, axis=0)) / sd,
+        residual_after=np.sqrt(np.mean(r1**2, axis=0)) / sd,
     )
