@@ -293,3 +293,16 @@ def test_bad_input_raises_clear_errors(paper_pair):
         sj.physical_parameters(eq27_xi().at[10, 9].set(0.0))
     with pytest.raises(ValueError, match=r"\(16, 12\)"):
         sj.physical_parameters(jnp.zeros((12, 16)))
+
+
+def test_state_scale_undoes_a_change_of_state_units(paper_pair):
+    _, A, B = paper_pair
+    # Angles and rates in degrees instead of radians: x' = D x.
+    d = np.ones(12)
+    d[[3, 4, 5, 9, 10, 11]] = 180 / np.pi
+    A_deg = np.diag(d) @ np.asarray(A) @ np.diag(1 / d)
+    B_deg = np.diag(d) @ np.asarray(B)
+    m_rad = float(sj.controllability_measure(A, B))
+    m_deg = float(sj.controllability_measure(A_deg, B_deg, state_scale=d))
+    np.testing.assert_allclose(m_deg, m_rad, rtol=1e-10)
+    assert sj.is_controllable(A_deg, B_deg)
