@@ -68,7 +68,7 @@ def test_control_with_weights_classical_and_estimated_derivatives(logs):
     out = logs / "nodx.json"
     assert _run(["--data", str(logs / "nodx.csv"), "--json", str(out)]) == 0
     est = json.loads(out.read_text())
-    assert "dx" not in est["derivatives"].split()[0]
+    assert est["derivatives"] == "sindyjax.data.differentiate(method='finite_difference')"
     # Pointwise derivative estimates of held-input data still give the mass to 0.5%.
     np.testing.assert_allclose(est["physical_parameters"]["mass_kg"], [0.068] * 3, rtol=5e-3)
     assert est["controllable"] and est["closed_loop"]["stable"]
@@ -84,3 +84,6 @@ def test_control_bad_input_exits_with_code_2(logs, capsys):
     assert _run(["--data", data, "--r", "-1", "--json", out]) == 2
     assert "R must be positive definite" in capsys.readouterr().err
     assert _run(["--data", data, "--duration", "0", "--json", out]) == 2
+    nodx = str(logs / "nodx.csv")
+    assert _run(["--data", nodx, "--derivative-method", "magic", "--json", out]) == 2
+    assert "magic" in capsys.readouterr().err

@@ -5,6 +5,10 @@ template of eq 26, or classical STLSQ with ``--classical``), finds the hover tri
 (eqs 40-42), tests controllability, designs the LQR (eqs 43-44, default ``Q = I12``,
 ``R = 1e6 I4``) and flies ``beta = trim - K (x - x_ref)`` on the built-in nonlinear plant
 (Rolling Spider) to a 1 m hover, reporting whether and how fast it settles (2% band).
+
+Derivatives: the log's ``dx1..dx12`` columns when present; otherwise
+``sindyjax.data.differentiate`` with ``--derivative-method`` (pointwise estimates, which ignore
+that inputs are held between samples; adequate at the paper's 200 Hz).
 """
 
 from __future__ import annotations
@@ -66,19 +70,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--climb-time", type=float, default=0.0, help="smooth climb duration in s (0 = step)"
     )
+    parser.add_argument(
+        "--derivative-method",
+        default="finite_difference",
+        help="how to estimate derivatives when the log has no dx columns "
+        "(a sindyjax.data.differentiate method; default finite_difference)",
+    )
     parser.add_argument("--json", required=True, help="write the result here (JSON)")
 
 
-def _derivatives(flight) -> tuple[np.ndarray, str]:
+def _derivatives(flight, method: str) -> tuple[np.ndarray, str]:
     if flight.dx is not None:
         return np.asarray(flight.dx), "log (dx1..dx12 columns)"
     from .. import data
 
     differentiate = getattr(data, "differentiate", None)
     if differentiate is not None:
-        return np.asarray(differentiate(flight.x, flight.t)), (
-            "sindyjax.data.differentiate (default method)"
-        )
+        dx = differentiate(flight.x, flight.t, method=method)
+        return np.asarray(dx), f"sindyjax.data.differentiate(method={method!r})"
     # Second-order central differences (one-sided at the ends) on the logged times.
     dx = np.gradient(np.asarray(flight.x), np.asarray(flight.t), axis=0, edge_order=2)
     return dx, "numpy.gradient (second-order central differences)"
@@ -104,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
     R = _weights(args.r, 4, 1e6, "r")
 
     flight = data.load_flight(path)
-    dx, dx_source = _derivatives(flight)
+    dx, dx_source = _derivatives(flight, args.derivative_method)
     xi = model.fit_paper_model(
         flight.x, flight.beta, jnp.asarray(dx), classical=args.classical, threshold=args.threshold
     )
