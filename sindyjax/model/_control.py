@@ -550,7 +550,9 @@ def solve_continuous_are(
     Matrix sign function of the Hamiltonian ``[[A, -B R^-1 B^T], [-Q, -A^T]]`` (scaled Newton
     iteration), then three Newton-Kleinman refinement steps; cross-checked against
     ``scipy.linalg.solve_continuous_are`` in the tests. Jittable, vmappable, differentiable in
-    all four arguments (implicit differentiation, one adjoint Lyapunov solve).
+    all four arguments in reverse mode (``jax.grad``/``jax.vjp``; a ``jax.custom_vjp`` by
+    implicit differentiation, one adjoint Lyapunov solve per pullback; forward mode such as
+    ``jax.jacfwd`` is not available).
 
     Args:
         A: ``(n, n)``; B: ``(n, p)``; Q: ``(n, n)`` symmetric positive semidefinite;
