@@ -7,6 +7,13 @@ and add missing effects).
 """
 
 import importlib.metadata
+import os as _os
+
+# jaxlib's CPU LAPACK kernels (QR, Cholesky, triangular solves) run on SciPy's OpenBLAS, which is
+# loaded lazily at the first decomposition. Its worker threads compete with XLA's own thread
+# pool: a (2001, 16) QR took 0.5 s instead of 0.4 ms on a busy 2-core machine. One BLAS thread is
+# right for sindyjax's many small factorisations; an explicit user setting is respected.
+_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 from . import data as data
 from . import identification as identification
