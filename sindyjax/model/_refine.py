@@ -22,27 +22,46 @@ covariance. The reported **loss** is the normalised RMS state error ``sqrt(mean 
 Short windows keep the open-loop unstable vehicle from diverging during a rollout; the free
 initial states absorb the noise of the window starts instead of biasing the coefficients.
 
+Accuracy (notebooks/07_refinement.ipynb, 2001-sample flights, 1% state noise, no logged
+derivatives). From masked STLSQ on one-step held-input integral rows the relative coefficient
+error drops from 2.6e-3 to 2.2e-4 and the held-out simulation error against the noise-free
+trajectory from 1.0e-3 to 2.5e-4. STLSQ on the package's default *cumulative* integral rows is
+a stronger start: its Frobenius error (1.3e-4 there) is below what 200-sample windows reach,
+so refinement does not improve that number, although it still lowers the held-out simulation
+error from that start. Longer windows carry more information per fitted initial state.
+
 Parametrisation. The solver works on scaled, O(1) unknowns: ``xi = xi_start + s * theta`` on
 the mask (``s = |xi_start|``, or 1 where the start is 0) and ``x0_w = x[s_w] + sigma * delta_w``.
 The coefficients of the paper's library span 1 to 1e4, and Levenberg-Marquardt damps every
 unknown alike, so without this scaling it would crawl on the small coefficients.
 
-Derivatives (measured, see ``benchmarks/bench_refine.py`` and
-``benchmarks/results/refine_adjoint.json``). Each window depends on the ``k`` free coefficients
-and its own 12 initial states only, so the Jacobian is block-sparse. The residual function
-carries a custom JVP that computes each window's dense ``(L n) x (k + n)`` Jacobian by
-forward-mode sensitivities through diffrax (``diffrax.ForwardMode``, ``k + n = 28`` tangents
-for the paper's mask) and applies it to tangents by a matrix product, so the Jacobian that
-optimistix materialises costs a few matrix products instead of ``k + 12 W`` forward solves.
-Forward mode beats reverse mode (``RecursiveCheckpointAdjoint`` with ``jax.jacrev``: ``L n``
-cotangents per window against 28 tangents) by a wide margin; choose with ``jacobian=``.
+Derivatives and adjoint (measured by ``benchmarks/bench_refine.py``, recorded in
+``benchmarks/results/refine_adjoint.json``; 801-sample flight, four 200-sample windows, a
+2-core machine shared with other jobs). Each window depends on the ``k`` free coefficients and
+its own 12 initial states only, so the Jacobian is block-sparse. The residual function carries
+a custom JVP that computes each window's dense ``(L n) x (k + n)`` Jacobian by forward-mode
+sensitivities through diffrax (``diffrax.ForwardMode``: ``k + n = 28`` tangents for the paper's
+mask) and applies it to tangents by a matrix product, so the Jacobian optimistix materialises
+costs a few matrix products instead of ``k + 12 W`` forward solves. Forward mode: 0.10 s per
+evaluation of all window Jacobians; reverse mode (``RecursiveCheckpointAdjoint`` with
+``jax.jacrev``, one backward solve per residual row, ``L n = 2400`` per window): 55 s, i.e.
+forward mode is about 500x faster, and it is the default (``jacobian="forward"``). For a
+*scalar* gradient the balance flips: reverse mode through ``RecursiveCheckpointAdjoint`` takes
+0.08 s against 0.35 s for the transposed forward blocks (the two agree to 2e-15), so the
+``optimizer="adam"`` path differentiates the rollouts in reverse mode. The LM step's linear
+solve uses the damped normal equations (``lineax.Normal(Cholesky)``): 9 s for the whole refine
+against 16 s with optimistix's default dense QR, same optimum.
 
-Zero-order hold. ``zoh="interval"`` (default) integrates each sample interval with its own
-``diffeqsolve`` inside ``lax.scan``; ``zoh="window"`` does one adaptive ``diffeqsolve`` per
-window with the input looked up piecewise-constant and ``jump_ts`` at the sample times (diffrax
-then ends steps just before each switch and restarts the solver there). The measured timings
-of the two are in the benchmark results; the per-interval form is faster for fixed steps and
-allows fixed-step solvers at all.
+Zero-order hold. ``zoh="step"`` (default) scans over the sample intervals and takes
+``substeps`` fixed steps of the diffrax solver on each with the input fixed;
+``zoh="interval"`` calls ``diffeqsolve`` once per interval inside ``lax.scan``;
+``zoh="window"`` makes one adaptive ``diffeqsolve`` per window with the input looked up
+piecewise-constant and ``jump_ts`` at the sample times (diffrax then ends a step just before
+each switch and restarts the solver there). Window-Jacobian time: 0.10 s (step), 0.11 s
+(interval), 0.07 s (window, adaptive Tsit5 at rtol 1e-8). The adaptive form is 1.5x faster
+here, but its step sizes depend on the coefficients, so the loss is only piecewise smooth in
+them (step rejections switch as the coefficients move); the fixed-step default keeps the loss
+a smooth function, which Levenberg-Marquardt and the finite-difference checks rely on.
 
 Robustness. Rollouts run with ``throw=False`` and a step budget; a window whose solve fails,
 goes non-finite or leaves ``|r| < divergence_bound`` is frozen at its last good state and its
@@ -52,6 +71,8 @@ records the status (``"success"``, ``"max_steps"``, ``"diverged"``).
 """
 
 from __future__ import annotations
+
+import dataclasses
 
 import diffrax as dfx
 import equinox as eqx
@@ -462,6 +483,9 @@ def _schur_cov(jt, jd, free_x0):
     if free_x0:
         b = jnp.einsum("wik,win->wkn", jt2, jd2)
         d = jnp.einsum("win,wim->wnm", jd2, jd2)
+        # A diverged window has a zero Jacobian (B_w = 0 too): any invertible D_w will do.
+        empty = jnp.trace(d, axis1=1, axis2=2) == 0
+        d = jnp.where(empty[:, None, None], jnp.eye(n, dtype=d.dtype), d)
         # D_w is 12 x 12 and well conditioned in the scaled unknowns (it is ~ Phi^T Phi).
         dinv_bt = jnp.linalg.solve(d, jnp.swapaxes(b, 1, 2))
         a = a - jnp.einsum("wkn,wnl->kl", b, dinv_bt)
@@ -499,13 +523,19 @@ def _refine_jit(
         opt = optax.adam(lr)
         n_res = r0.size
 
+        # A scalar gradient is cheapest in reverse mode (measured: 4.5x faster than the
+        # transposed forward-mode blocks), so Adam differentiates the rollouts directly.
+        reverse = dataclasses.replace(problem, jacobian="reverse")
+
         def loss_fn(p):
-            r = _residual_vector(p, problem)
+            r, _ = reverse.residuals_and_ok(*p)
             return jnp.sum(r**2) / n_res
 
         def body(carry, _):
             p, state, best_p, best_l = carry
             val, g = jax.value_and_grad(loss_fn)(p)
+            # A trial point whose rollout diverged can give a NaN cotangent: ignore it.
+            g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
             better = val < best_l
             best_p = jax.tree.map(lambda a, b: jnp.where(better, a, b), p, best_p)
             best_l = jnp.where(better, val, best_l)
@@ -514,7 +544,7 @@ def _refine_jit(
 
         init = (y0, opt.init(y0), y0, jnp.asarray(jnp.inf, r0.dtype))
         (p_last, _, best_p, best_l), _ = jax.lax.scan(body, init, None, length=max_iter)
-        last_l = loss_fn(p_last)
+        last_l = jnp.sum(reverse.residuals_and_ok(*p_last)[0] ** 2) / n_res
         theta, delta = jax.tree.map(lambda a, b: jnp.where(last_l < best_l, a, b), p_last, best_p)
         iters = jnp.asarray(max_iter)
         hit_max = jnp.asarray(True)
