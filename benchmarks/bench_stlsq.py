@@ -296,6 +296,47 @@ def part_c(sample_sizes, n_vars):
     return out
 
 
+def part_d(xi64_sweep):
+    """float32: the same 500 masked fits, against the float64 results."""
+    import jax
+    import jax.numpy as jnp
+
+    sj, qc, flight, theta = paper_data()
+    mask = qc.paper_mask()
+    levels = np.linspace(0.0, 0.05, 10)
+    lams = np.logspace(-4, 0, 50)
+    th32 = jnp.asarray(theta, jnp.float32)
+    dx32 = jnp.asarray(flight.dx, jnp.float32)
+    from sindyjax.identification._stlsq import _ROUTES, _route_jit
+
+    route = _ROUTES[int(_route_jit(th32, False))]
+    f = lambda: sj.sweep_theta(  # noqa: E731
+        th32, dx32, lams, noise=levels, masks=mask, key=jax.random.key(42)
+    ).xi.block_until_ready()
+    f()
+    t, xi32 = _best(f, 3)
+    xi32 = np.asarray(xi32)[:, :, 0, 0].astype(float)
+    same = np.all((xi32 != 0) == (xi64_sweep != 0), axis=(-2, -1))
+    scale = np.linalg.norm(xi64_sweep, axis=-2, keepdims=True)
+    scale = np.where(scale > 0, scale, 1.0)
+    rel = np.abs(xi32 - xi64_sweep) / scale
+    xi_true = np.asarray(qc.true_xi())
+    clean32 = np.asarray(sj.stlsq(th32, dx32, 1e-3, mask=mask)).astype(float)
+    clean32c = np.asarray(sj.stlsq(th32, dx32, 1e-3)).astype(float)
+    return {
+        "route": route,
+        "sweep_s": t,
+        "supports_equal_to_float64": int(same.sum()),
+        "of": int(same.size),
+        "max_rel_error_per_equation_where_supports_equal": float(rel[same].max()),
+        "noise_free_masked_rel_error_vs_truth": float(
+            np.linalg.norm(clean32 - xi_true) / np.linalg.norm(xi_true)
+        ),
+        "noise_free_masked_support_exact": bool(np.array_equal(clean32 != 0, xi_true != 0)),
+        "noise_free_classical_support_exact": bool(np.array_equal(clean32c != 0, xi_true != 0)),
+    }
+
+
 def plot(result, path):
     import matplotlib
 
@@ -341,8 +382,10 @@ def main():
     jax.config.update("jax_enable_x64", True)
     load = os.getloadavg()
     t0 = time.time()
-    a, _ = part_a(repeat=3 if args.quick else 5, n_pysindy=50 if args.quick else 500)
+    a, xi64 = part_a(repeat=3 if args.quick else 5, n_pysindy=50 if args.quick else 500)
     print(json.dumps(a, indent=1), flush=True)
+    d = part_d(xi64)
+    print(json.dumps(d, indent=1), flush=True)
     sj, qc, flight, theta = paper_data()
     b = part_b(theta, np.asarray(flight.dx), RESULTS / "_first_call_tmp.npz")
     (RESULTS / "_first_call_tmp.npz").unlink()
@@ -358,6 +401,7 @@ def main():
         "paper_500_fits": a,
         "first_call": b,
         "scaling": c,
+        "float32": d,
         "wall_s": time.time() - t0,
     }
     name = "stlsq_quick" if args.quick else "stlsq"

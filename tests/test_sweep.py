@@ -157,3 +157,38 @@ def test_bad_input_raises_clear_errors():
         sj.sweep_theta(theta, dx, [0.1], n_seeds=0)
     with pytest.raises(ValueError, match="1-D"):
         sj.sweep_theta(theta, dx, np.ones((2, 2)))
+
+
+def test_user_jit_of_vmap_of_stlsq_over_theta_masks_thresholds_and_its_grad():
+    """A user's own nested vmap (batched theta too) equals single fits; grad under vmap works."""
+    rng = np.random.default_rng(2)
+    xi = np.array([[1.0, 0.0], [0.0, -2.0], [0.5, 0.0], [0.0, 0.0], [0.0, 0.8]])
+    thetas = rng.normal(size=(3, 60, 5))
+    dxs = thetas @ xi + 0.05 * rng.normal(size=(3, 60, 2))
+    masks = np.stack([np.ones((5, 2), bool), xi != 0])
+    lams = np.array([0.05, 0.3, 0.9])
+
+    def fit(th, d, m, lam):
+        return sj.stlsq(th, d, lam, mask=m)
+
+    f = jax.jit(
+        jax.vmap(
+            jax.vmap(jax.vmap(fit, (None, None, None, 0)), (None, None, 0, None)),
+            (0, 0, None, None),
+        )
+    )
+    out = np.asarray(f(thetas, dxs, masks, lams))
+    assert out.shape == (3, 2, 3, 5, 2)
+    for i in range(3):
+        for k in range(2):
+            for j in range(3):
+                ref = sparsify_dynamics_np(thetas[i], dxs[i], lams[j], 2, masks[k])
+                _assert_close(out[i, k, j], ref)
+
+    def loss(d):
+        return jax.numpy.sum(sj.stlsq(thetas[0], d, 0.3) ** 2)
+
+    inputs = dxs[0][None] * np.array([1.0, 1.1])[:, None, None]
+    g = np.asarray(jax.vmap(jax.grad(loss))(inputs))
+    for b in range(2):
+        np.testing.assert_allclose(g[b], jax.grad(loss)(inputs[b]), rtol=1e-10, atol=1e-13)

@@ -305,16 +305,65 @@ def _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first):
     return z, support
 
 
+def _flat_batch(a, batched, size):
+    """(B, q, N) (or unbatched (q, N)) -> (q, B N): the vmapped axis joins the column axis."""
+    if not batched:
+        a = jnp.broadcast_to(a, (size,) + a.shape)
+    return jnp.moveaxis(a, 0, -2).reshape(a.shape[1:-1] + (size * a.shape[-1],))
+
+
+@functools.cache
+def _batched_loop(route, max_iter, unbias):
+    """:func:`_loop` with a vmap rule that folds vmapped axes into the trailing column axis.
+
+    Under a user's ``vmap`` the default batching puts the batch axes in front, so every
+    elementwise step of the unrolled factorisation loops over short ``q``-length rows; folding
+    the batch into the last axis keeps the long axis contiguous (several times faster) and
+    gives all fits one shared stopping test (extra rounds at a fixed point change nothing).
+    """
+
+    @jax.custom_batching.custom_vmap
+    def loop(r, c, thr, ridge, allowed, first):
+        return _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first)
+
+    @loop.def_vmap
+    def _rule(size, in_batched, r, c, thr, ridge, allowed, first):
+        rb, cb, tb, gb, ab, fb = in_batched
+        n = c.shape[-1]
+        shape = c.shape[1:] if cb else c.shape
+        ridge = jnp.broadcast_to(ridge, ((size,) if gb else ()) + shape)
+        cf = _flat_batch(c, cb, size)
+        tf = _flat_batch(thr, tb, size)
+        gf = _flat_batch(ridge, gb, size)
+        af = _flat_batch(allowed, ab, size)
+        ff = _flat_batch(first, fb, size)
+        if rb:
+            q = r.shape[-1]
+            if r.ndim == 3:  # (B, q, q): one R per vmapped fit, repeated over its columns
+                r = jnp.broadcast_to(r[..., None], r.shape + (n,))
+            r = jnp.moveaxis(r, 0, -2).reshape(q, q, size * n)
+        elif r.ndim == 3:  # (q, q, N) shared by the batch
+            r = jnp.tile(r, (1, 1, size))
+        z, sup = loop(r, cf, tf, gf, af, ff)
+
+        def unflat(a):
+            return jnp.moveaxis(a.reshape(a.shape[0], size, n), 1, 0)
+
+        return (unflat(z), unflat(sup)), (True, True)
+
+    return loop
+
+
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
 def _fit(route, max_iter, unbias, r, c, thr, ridge, allowed, first):
-    return _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first)[0]
+    return _batched_loop(route, max_iter, unbias)(r, c, thr, ridge, allowed, first)[0]
 
 
 @_fit.defjvp
 def _fit_jvp(route, max_iter, unbias, primals, tangents):
     r, c, thr, ridge, allowed, first = primals
     dr, dc, _, dridge, _, _ = tangents
-    z, last = _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first)
+    z, last = _batched_loop(route, max_iter, unbias)(r, c, thr, ridge, allowed, first)
     ridge_final = jnp.zeros_like(ridge) if unbias else ridge
     if max_iter == 0 and not unbias:
 

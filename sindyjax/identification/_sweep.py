@@ -232,7 +232,7 @@ def _run_fits(
     progress,
     devices,
 ):
-    from tqdm.auto import tqdm
+    from tqdm import tqdm
 
     n_thr, n_mask = thresholds.shape[0], masks.shape[0]
     q, n = c_all.shape[1], c_all.shape[2]
