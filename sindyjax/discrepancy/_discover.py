@@ -426,12 +426,21 @@ class DiscoveryReport:
             "validation": None
             if self.validation is None
             else {k: _num(v) for k, v in self.validation.items()},
+            "simulation_error_metric": (
+                "per state x1..x12: RMS short-horizon simulation error / std of the state"
+            ),
             "gap_metric": (
                 "RMS over windows, samples and states x7..x12 of the short-horizon open-loop "
                 f"simulation error ({self.traces.get('horizon', float('nan')):.3g} s windows "
                 "from the logged state, logged held inputs), each state divided by its standard "
                 "deviation over the flight: 1.0 = as large as the signal"
             ),
+            "simulation_error": {
+                k: [_num(v) for v in self.traces[key][i]]
+                for key, pre in (("per_state", "train"), ("val_per_state", "validation"))
+                if key in self.traces
+                for i, k in ((0, f"{pre}_before"), (1, f"{pre}_after"))
+            },
             "residual_before": [_num(v) for v in self.residual_before],
             "residual_after": [_num(v) for v in self.residual_after],
             "validation_residual": None

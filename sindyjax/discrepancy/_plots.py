@@ -33,13 +33,13 @@ def plot_residuals(report, equations=None, ax=None):
     t = tr["t"]
     for a, eq in zip(ax, eqs, strict=True):
         j = eq - 1
-        a.plot(t, tr["resid_before"][:, j], color="0.7", lw=0.6, label="nominal residual")
+        a.plot(t, tr["resid_after"][:, j], color="C0", lw=0.6, alpha=0.6, label="after")
+        a.plot(t, tr["resid_before"][:, j], color="0.45", lw=0.5, label="nominal residual")
         if eq in tr["smooth"]:
             smooth, level = tr["smooth"][eq]
             a.plot(t, smooth, color="C3", lw=1.2, label="smoothed (50 ms)")
             a.axhline(level, color="C3", ls=":", lw=0.8)
             a.axhline(-level, color="C3", ls=":", lw=0.8)
-        a.plot(t, tr["resid_after"][:, j], color="C0", lw=0.6, alpha=0.8, label="after")
         for t0, t1 in report.location.get(eq, {}).get("segments", []):
             a.axvspan(t0, t1, color="C1", alpha=0.2, lw=0)
         verdict = "disagrees" if eq in report.equations else "agrees"
