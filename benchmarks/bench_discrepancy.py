@@ -7,7 +7,9 @@ is another seed of the same vehicle and effect. For every catalogued effect and 
 seed counts as a detection when exactly that effect is named and the held-out gap shrinks at
 least by half. Flights with nothing hidden give the false-positive rate.
 
-Run: ``python benchmarks/bench_discrepancy.py [--seeds 20] [--null-seeds 100]``.
+Run: ``python benchmarks/bench_discrepancy.py [--seeds 20] [--null-seeds 100]``; logs without
+derivative columns: ``python benchmarks/bench_discrepancy.py --integral --seeds 10
+--null-seeds 40`` (writes discrepancy_integral.json).
 """
 
 from __future__ import annotations
@@ -99,12 +101,62 @@ def baseline_named(flight, threshold):
     return sorted(named)
 
 
+def main_integral(seeds: int, null_seeds: int, state: float = 1e-4):
+    """Logs without derivative columns: held-input integral rows, state noise ``state``."""
+    t0 = time.time()
+    rows = {}
+    for name, (build, unit) in MAGNITUDES.items():
+        v = DETECTABLE[name]
+        tr = flights(build(v), range(seeds), derivative=0.0, state=state)
+        va = flights(build(v), range(seeds), derivative=0.0, state=state, offset=50_000)
+        reps = []
+        for i in range(seeds):
+            f, g = tr[i], va[i]
+            f = sj.Flight(f.t, f.x, f.beta, f.u, None)
+            g = sj.Flight(g.t, g.x, g.beta, g.u, None)
+            reps.append(sj.discover(f, validate=g))
+        rows[name] = {
+            "magnitude": v,
+            "unit": unit,
+            "detection_rate": float(np.mean([success(r, name) for r in reps])),
+            "named": [list(r.named) for r in reps],
+        }
+        print("integral", name, rows[name]["detection_rate"], flush=True)
+    nf = flights({}, range(null_seeds), derivative=0.0, state=state, offset=70_000)
+    null = [
+        sj.discover(sj.Flight(nf.t[i], nf.x[i], nf.beta[i], nf.u[i], None))
+        for i in range(null_seeds)
+    ]
+    payload = {
+        "scenario": (
+            "as discrepancy_detection.json but the logs carry no derivative columns: rows are "
+            "x[k+1] - x[k] against held-input interval integrals "
+            "(sindyjax.data.integral_regression, form='difference'); Gaussian state noise "
+            f"{state} x each state's std, no derivative noise; documented derivative-level "
+            "magnitudes"
+        ),
+        "effects": rows,
+        "null": {
+            "seeds": null_seeds,
+            "named_rate": float(np.mean([bool(r.named) for r in null])),
+            "discrepancy_rate": float(np.mean([r.discrepancy for r in null])),
+        },
+        "wall_s": time.time() - t0,
+        "note": "machine shared with other agents while this ran",
+    }
+    print(write_result("discrepancy_integral", payload))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--null-seeds", type=int, default=100)
     ap.add_argument("--factors", default="0.5,1,2")
+    ap.add_argument("--integral", action="store_true", help="only the no-derivative run")
     args = ap.parse_args(argv)
+    if args.integral:
+        main_integral(args.seeds, args.null_seeds)
+        return
     seeds = list(range(args.seeds))
     factors = [float(f) for f in args.factors.split(",")]
     t0 = time.time()

@@ -398,7 +398,11 @@ class DiscoveryReport:
         return [e.name for e in self.effects]
 
     def model_inputs(self, flight: Flight) -> np.ndarray:
-        """The held input signals ``(m, p)`` of :attr:`model` for a flight (beta, then aux)."""
+        """The held input signals ``(m, p)`` of :attr:`model` for a flight (beta, then aux).
+
+        Aux signals are the interval means used by the gap's simulation, so
+        ``model.simulate(x0, flight.t, report.model_inputs(flight))`` reproduces it.
+        """
         flight = _as_flight(flight, "flight")
         sig = Signals(
             np.asarray(flight.t),
@@ -406,6 +410,8 @@ class DiscoveryReport:
             np.asarray(flight.beta),
             None if flight.u is None else np.asarray(flight.u),
             self._rotor_radius,
+            interval_average=True,
+            for_simulation=True,
         )
         parts = [sig.beta]
         for e in self._effects:
