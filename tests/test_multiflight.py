@@ -73,11 +73,15 @@ def test_no_row_crosses_a_boundary(batch):
     assert a.shape[0] == 600
     res = np.abs(np.asarray(b - a @ XI)).max(axis=1)
     assert res.max() < 20 * np.median(res)
-    # Fitting both flights jointly recovers the truth; the glued record does not.
-    for builder in (integral_regression, weak_regression):
-        a, b = builder([f0, f1], paper_theta)
-        err = sj.coefficient_errors(sj.stlsq(a, b, 1e-3, mask=paper_mask()), XI)
-        assert err["max_relative"] < 5e-3, builder.__name__
+    # Fitting both flights jointly recovers the truth; the glued record does not. (The weak
+    # form's joint fit of two logs is checked in test_fit_cli.)
+    a, b = integral_regression([f0, f1], paper_theta)
+    err = sj.coefficient_errors(sj.stlsq(a, b, 1e-3, mask=paper_mask()), XI)
+    assert err["max_relative"] < 5e-3
+    a_w, b_w = weak_regression([f0, f1], paper_theta, width=41, stride=10)
+    a_0, b_0 = weak_regression(f0, paper_theta, width=41, stride=10)
+    assert a_w.shape[0] == 2 * a_0.shape[0]
+    np.testing.assert_allclose(b_w[: b_0.shape[0]], b_0, rtol=1e-13)
     a, b = integral_regression(glued, paper_theta)
     err = sj.coefficient_errors(sj.stlsq(a, b, 1e-3, mask=paper_mask()), XI)
     assert err["max_relative"] > 0.05
