@@ -140,7 +140,9 @@ def smooth(
         EquinoxRuntimeError: for non-increasing times or non-finite samples.
     """
     x, squeeze = _as_2d(x)
-    t = jnp.asarray(t, x.dtype)
+    t = jnp.asarray(t)
+    dtype = jnp.result_type(x.dtype, t.dtype, float)
+    x, t = x.astype(dtype), t.astype(dtype)
     _check_window(window_length, polyorder, "smooth")
     x = _check(x, t, f"smoothing with window_length={window_length}", window_length)
     w, idx = _stencil_weights(t, int(window_length), int(polyorder), 0)
@@ -244,7 +246,9 @@ def differentiate(
             inf samples, or uneven times with ``method="spectral"``.
     """
     x, squeeze = _as_2d(x)
-    t = jnp.asarray(t, x.dtype)
+    t = jnp.asarray(t)
+    dtype = jnp.result_type(x.dtype, t.dtype, float)
+    x, t = x.astype(dtype), t.astype(dtype)
     out = _differentiate(
         x,
         t,
