@@ -6,7 +6,7 @@ channel's standard deviation; the paper's library fitted by STLSQ at lambda = 1e
 (all 16 x 12 candidates) and masked (the paper's template). For each method and noise level
 the median over seeds of the median and worst relative error of the 16 true coefficients, and
 of the support errors. Also the speed of the jitted derivative methods next to PySINDy's on
-the same 2001 x 12 signal (ratio).
+the same 2001 x 12 signal (ratio), one flight and a batch of 32 (vmapped vs a loop).
 
 Run: ``/work/venv/bin/python benchmarks/bench_derivatives.py [--seeds 3] [--quick]``.
 Writes ``benchmarks/results/derivatives.json`` and ``derivatives.png``.
@@ -89,6 +89,34 @@ def _timings(flight, repeats=20):
             res[label] = best
         res["speedup_vs_pysindy"] = res["pysindy_s"] / res["sindyjax_s"]
         out[name] = res
+    # A batch of flights: one vmapped, jitted call against PySINDy looping over the flights.
+    n_batch = 32
+    xb = np.stack([x * (1 + 0.01 * i) for i in range(n_batch)])
+    batched = {
+        "finite_difference": (
+            jax.jit(jax.vmap(lambda xi: sj.differentiate(xi, t))),
+            lambda xi: ps.FiniteDifference(order=2)._differentiate(xi, t),
+        ),
+        "smoothed_finite_difference": (
+            jax.jit(jax.vmap(lambda xi: sj.differentiate(xi, t, "smoothed_finite_difference"))),
+            lambda xi: ps.SmoothedFiniteDifference()._differentiate(xi, t),
+        ),
+    }
+    for name, (ours_b, ref_one) in batched.items():
+        ours_b(xb).block_until_ready()
+        res = {"n_flights": n_batch}
+        for label, fn in (
+            ("sindyjax_s", lambda f=ours_b: f(xb).block_until_ready()),
+            ("pysindy_s", lambda f=ref_one: [f(xi) for xi in xb]),
+        ):
+            best = np.inf
+            for _ in range(max(3, repeats // 4)):
+                t0 = time.perf_counter()
+                fn()
+                best = min(best, time.perf_counter() - t0)
+            res[label] = best
+        res["speedup_vs_pysindy"] = res["pysindy_s"] / res["sindyjax_s"]
+        out[f"{name}_batch"] = res
     return out
 
 
