@@ -18,7 +18,7 @@ implementations (``zoh="step"``, ``"interval"``, ``"window"``), and the time of 
 with the two LM linear solvers (``"normal"`` vs ``"qr"``).
 
 Run: ``/work/venv/bin/python benchmarks/bench_refine.py`` (``SINDYJAX_SMALL=1`` for a quick
-run on a shorter flight).
+run on a shorter flight; ``--part1`` reruns only the SciPy comparison).
 """
 
 from __future__ import annotations
@@ -391,13 +391,18 @@ def plot(r1, r2, path):
 def main():
     flight, start = make_problem()
     mask = paper_mask()
+    import json
+
     # Part 1 first, so that sindyjax's first call really includes the compilation.
     r1 = part1(flight, start, mask)
     write_result("refine", r1)
     print("vs SciPy:", r1, flush=True)
-    r2 = part2(flight, start, mask)
-    write_result("refine_adjoint", r2)
-    print("adjoint/ZOH:", r2)
+    if "--part1" in sys.argv:  # keep the stored part-2 result (it takes ~10 minutes)
+        r2 = json.loads((RESULTS / "refine_adjoint.json").read_text())
+    else:
+        r2 = part2(flight, start, mask)
+        write_result("refine_adjoint", r2)
+        print("adjoint/ZOH:", r2)
     plot(r1, r2, RESULTS / "refine.png")
 
 

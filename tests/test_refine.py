@@ -100,7 +100,7 @@ def test_stderr_coverage_over_repeated_flights(clean_flights):
 
 
 def test_barely_excited_coefficients_are_flagged(clean_flights):
-    """Without yaw motion the gyroscopic couplings p r, q r are not determined by the data."""
+    """Without yaw motion the gyroscopic couplings p r, q r are barely determined by the data."""
     cfg = FlightConfig(
         n_samples=N, yaw_amplitude=0.0, excitation=Excitation(yaw=0.0, roll=60.0, pitch=60.0)
     )
@@ -114,7 +114,7 @@ def test_barely_excited_coefficients_are_flagged(clean_flights):
     rel = np.asarray(res.stderr) / np.maximum(np.abs(np.asarray(res.xi)), 1e-300)
     # f12 = x11 x12 in eq 10 and f14 = x10 x12 in eq 11.
     assert not well[11, 9] and not well[13, 10], (rel[11, 9], rel[13, 10])
-    # With yaw excitation (the other tests' flights) they are known to better than 1%.
+    # Their relative standard errors exceed 5% (about 0.2-0.3% on the yaw-excited flights).
     assert rel[11, 9] > 0.05 and rel[13, 10] > 0.05
     # The input gains stay well determined.
     assert well[10, 9] and well[12, 10] and well[7, 6]

@@ -42,23 +42,24 @@ its own 12 initial states only, so the Jacobian is block-sparse. The residual fu
 a custom JVP that computes each window's dense ``(L n) x (k + n)`` Jacobian by forward-mode
 sensitivities through diffrax (``diffrax.ForwardMode``: ``k + n = 28`` tangents for the paper's
 mask) and applies it to tangents by a matrix product, so the Jacobian optimistix materialises
-costs a few matrix products instead of ``k + 12 W`` forward solves. Forward mode: 0.10 s per
+costs a few matrix products instead of ``k + 12 W`` forward solves. Forward mode: 0.14 s per
 evaluation of all window Jacobians; reverse mode (``RecursiveCheckpointAdjoint`` with
-``jax.jacrev``, one backward solve per residual row, ``L n = 2400`` per window): 55 s, i.e.
-forward mode is about 500x faster, and it is the default (``jacobian="forward"``). For a
-*scalar* gradient the balance flips: reverse mode through ``RecursiveCheckpointAdjoint`` takes
-0.08 s against 0.35 s for the transposed forward blocks (the two agree to 2e-15), so the
-``optimizer="adam"`` path differentiates the rollouts in reverse mode. The LM step's linear
-solve uses the damped normal equations (``lineax.Normal(Cholesky)``): 9 s for the whole refine
-against 16 s with optimistix's default dense QR, same optimum.
+``jax.jacrev``, one backward solve per residual row, ``L n = 2400`` per window): 54 s, i.e.
+forward mode is about 370x faster (500x in an earlier run), and it is the default
+(``jacobian="forward"``). For a *scalar* gradient the balance flips: reverse mode through
+``RecursiveCheckpointAdjoint`` takes 0.03 s against 0.16 s for the transposed forward blocks
+(the two agree to 2e-15), so the ``optimizer="adam"`` path differentiates the rollouts in
+reverse mode. The LM step's linear solve uses the damped normal equations
+(``lineax.Normal(Cholesky)``): 10.7 s for a whole refine against 16.7 s with optimistix's
+default dense QR, same optimum (both at the older, tighter tolerances 1e-5/1e-7).
 
 Zero-order hold. ``zoh="step"`` (default) scans over the sample intervals and takes
 ``substeps`` fixed steps of the diffrax solver on each with the input fixed;
 ``zoh="interval"`` calls ``diffeqsolve`` once per interval inside ``lax.scan``;
 ``zoh="window"`` makes one adaptive ``diffeqsolve`` per window with the input looked up
 piecewise-constant and ``jump_ts`` at the sample times (diffrax then ends a step just before
-each switch and restarts the solver there). Window-Jacobian time: 0.10 s (step), 0.11 s
-(interval), 0.07 s (window, adaptive Tsit5 at rtol 1e-8). The adaptive form is 1.5x faster
+each switch and restarts the solver there). Window-Jacobian time: 0.14 s (step), 0.22 s
+(interval), 0.12 s (window, adaptive Tsit5 at rtol 1e-8). The adaptive form is a little faster
 here, but its step sizes depend on the coefficients, so the loss is only piecewise smooth in
 them (step rejections switch as the coefficients move); the fixed-step default keeps the loss
 a smooth function, which Levenberg-Marquardt and the finite-difference checks rely on.
@@ -523,7 +524,7 @@ def _refine_jit(
         opt = optax.adam(lr)
         n_res = r0.size
 
-        # A scalar gradient is cheapest in reverse mode (measured: 4.5x faster than the
+        # A scalar gradient is cheapest in reverse mode (measured: 5x faster than the
         # transposed forward-mode blocks), so Adam differentiates the rollouts directly.
         reverse = dataclasses.replace(problem, jacobian="reverse")
 
@@ -586,8 +587,8 @@ def refine(
     free_x0: bool = True,
     optimizer: str = "lm",
     max_iter: int = 50,
-    rtol: float = 1e-5,
-    atol: float = 1e-7,
+    rtol: float = 1e-4,
+    atol: float = 1e-6,
     learning_rate: float = 1e-3,
     rollout: RolloutConfig | None = None,
     jacobian: str = "forward",
@@ -617,8 +618,8 @@ def refine(
         max_iter: solver iteration budget.
         rtol, atol: LM termination tolerances (optimistix: both the step in the scaled, O(1)
             unknowns and the change of the loss must fall below ``atol + rtol * size``). On
-            the test flights 1e-5/1e-7 give the same optimum to 15 digits as 1e-10/1e-12 in a
-            third of the iterations.
+            the test flights 1e-4/1e-6 give the same loss to 15 digits as 1e-10/1e-12 in 7
+            iterations instead of 25 (the noise-free recovery stays at 6e-9).
         learning_rate: Adam step size (scaled unknowns are O(1)).
         rollout: :class:`RolloutConfig` (default: Tsit5, 2 fixed steps per sample interval).
         jacobian: ``"forward"`` (``diffrax.ForwardMode``, default) or ``"reverse"``
