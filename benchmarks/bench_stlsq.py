@@ -140,18 +140,37 @@ def part_a(repeat, n_pysindy):
         scale = np.where(scale > 0, scale, 1.0)
         return float(np.max(np.abs(a - b) / scale))
 
+    def tie(a, b, lam):
+        # A coefficient equal to the threshold to rounding (e.g. the exact kinematic
+        # coefficients 1 at lambda = 1 without noise) is kept or dropped by the last bit.
+        v = np.abs(np.concatenate([a[a != 0], b[b != 0]]))
+        return v.size > 0 and np.min(np.abs(v - lam)) <= 1e-9 * lam
+
     agree = {}
+    ties = sorted(
+        {(i, j) for (i, j) in xi_np if tie(xi_sweep[i, j], xi_np[i, j], lams[j])}
+        | {(i, j) for (i, j) in xi_np if tie(xi_ps[i, j], xi_np[i, j], lams[j])}
+    )
+    agree["ties"] = [{"noise": float(levels[i]), "threshold": float(lams[j])} for (i, j) in ties]
     for name, ref in (("pysindy", xi_ps), ("numpy_port", xi_np)):
         for label, got in (("sweep", xi_sweep), ("user_vmap", xi_user)):
-            errs = [colrel(got[i, j], ref[i, j]) for (i, j) in ref]
-            same = [np.array_equal(got[i, j] != 0, ref[i, j] != 0) for (i, j) in ref]
+            keys_ok = [k for k in ref if k not in ties]
+            errs = [colrel(got[i, j], ref[i, j]) for (i, j) in keys_ok]
+            same = [np.array_equal(got[i, j] != 0, ref[i, j] != 0) for (i, j) in keys_ok]
+            same_all = [np.array_equal(got[i, j] != 0, ref[i, j] != 0) for (i, j) in ref]
             agree[f"{label}_vs_{name}"] = {
-                "max_rel_error_per_equation": max(errs),
-                "supports_equal": int(sum(same)),
+                "max_rel_error_per_equation_excluding_ties": max(errs),
+                "supports_equal_excluding_ties": int(sum(same)),
                 "of": len(same),
+                "supports_equal_all_fits": int(sum(same_all)),
             }
-    ps_vs_np = [colrel(xi_ps[k], xi_np[k]) for k in xi_np]
-    agree["pysindy_vs_numpy_port"] = {"max_rel_error_per_equation": max(ps_vs_np)}
+    ps_vs_np = [colrel(xi_ps[k], xi_np[k]) for k in xi_np if k not in ties]
+    agree["pysindy_vs_numpy_port"] = {
+        "max_rel_error_per_equation_excluding_ties": max(ps_vs_np),
+        "supports_equal_all_fits": int(
+            sum(np.array_equal(xi_ps[k] != 0, xi_np[k] != 0) for k in xi_np)
+        ),
+    }
     out["agreement"] = agree
     out["speedup_sweep_vs_pysindy"] = t_ps / t_sweep
     out["speedup_user_vmap_vs_pysindy"] = t_ps / t_user
