@@ -131,39 +131,6 @@ def _chol_unrolled(m):
     return cols
 
 
-def _stack_factor(cols):
-    """The unrolled factor's columns as one lower-triangular array ``(q, q, *B)``."""
-    q = len(cols)
-    pad = [((k, 0),) + ((0, 0),) * (cols[k].ndim - 1) for k in range(q)]
-    return jnp.stack([jnp.pad(cols[k], pad[k]) for k in range(q)], axis=1)
-
-
-def _chol_solve_unrolled(lf, b):
-    """Solve ``L L^T x = b`` for the stacked factor ``lf`` (q, q, *B) and ``b`` (q, *N).
-
-    The two substitutions are rolled loops (O(q) work per step is tiny; unrolling them would
-    triple the compile time for no speed).
-    """
-    q = lf.shape[0]
-    rows = jnp.arange(q).reshape((q,) + (1,) * (b.ndim - 1))
-    b = jnp.broadcast_to(b, jnp.broadcast_shapes(b.shape, lf.shape[:1] + lf.shape[2:]))
-
-    def fwd(k, y):
-        col = jax.lax.dynamic_index_in_dim(lf, k, axis=1, keepdims=False)
-        yk = jax.lax.dynamic_index_in_dim(y, k, 0, keepdims=False) / col[k]
-        return jnp.where(rows == k, yk, jnp.where(rows > k, y - col * yk, y))
-
-    def bwd(i, x):
-        k = q - 1 - i
-        col = jax.lax.dynamic_index_in_dim(lf, k, axis=1, keepdims=False)
-        s = jnp.sum(jnp.where(rows > k, col * x, 0.0), axis=0)
-        xk = (jax.lax.dynamic_index_in_dim(x, k, 0, keepdims=False) - s) / col[k]
-        return jnp.where(rows == k, xk, x)
-
-    y = jax.lax.fori_loop(0, q, fwd, b)
-    return jax.lax.fori_loop(0, q, bwd, y)
-
-
 def _batch_first(a, nlead):
     return jnp.moveaxis(a, tuple(range(nlead)), tuple(range(a.ndim - nlead, a.ndim)))
 
@@ -191,15 +158,34 @@ def _chol_solve_lapack(lb, b):
     return _batch_last(x[..., 0], 1)
 
 
+def _chol_solve_cols(cols, b):
+    """Forward and back substitution on the factor's column list (unrolled, fused by XLA)."""
+    q = len(cols)
+    rem = [b[i] for i in range(q)]
+    y = []
+    for k in range(q):
+        yk = rem[k] / cols[k][0]
+        y.append(yk)
+        for i in range(k + 1, q):
+            rem[i] = rem[i] - cols[k][i - k] * yk
+    x = [None] * q
+    for k in reversed(range(q)):
+        s = y[k]
+        for j in range(k + 1, q):
+            s = s - cols[k][j - k] * x[j]
+        x[k] = s / cols[k][0]
+    return jnp.stack(x)
+
+
 def _factor(m):
     if m.shape[0] <= _UNROLL_MAX:
-        return ("unrolled", _stack_factor(_chol_unrolled(m)))
+        return ("cols", _chol_unrolled(m))
     return ("lapack", _chol_lapack(m))
 
 
 def _fsolve(f, b):
     kind, lf = f
-    return _chol_solve_unrolled(lf, b) if kind == "unrolled" else _chol_solve_lapack(lf, b)
+    return _chol_solve_cols(lf, b) if kind == "cols" else _chol_solve_lapack(lf, b)
 
 
 def _matvec(r, z):
