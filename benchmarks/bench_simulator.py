@@ -52,7 +52,7 @@ def scipy_flight(key, params, config):
         th_d = np.clip((-cps * ax - sps * ay) / g, -c.max_tilt, c.max_tilt)
         ph_d = np.clip((-sps * ax + cps * ay) / g, -c.max_tilt, c.max_tilt)
         w = 2 * np.pi * c.yaw_frequency
-        psi_r, r_r = c.yaw_amplitude * np.sin(w * tk), c.yaw_amplitude * w * np.cos(w * tk)
+        psi_r, r_r = c.yaw_amplitude * (1 - np.cos(w * tk)), c.yaw_amplitude * w * np.sin(w * tk)
         return np.array([
             b1,
             ixx * (c.kp_att * (ph_d - phi) - c.kd_att * x[9]),

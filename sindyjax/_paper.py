@@ -134,13 +134,13 @@ def run_paper_experiment(
     )
     mask = qlib.paper_mask()
 
-    @jax.jit
-    def fit(x, beta, dx):
-        theta = qlib.paper_theta(x, beta)
-        return stlsq(theta, dx, threshold), stlsq(theta, dx, threshold, mask=mask)
-
-    classical, masked = jax.vmap(fit)(noisy.x, noisy.beta, noisy.dx)
-    classical, masked = np.asarray(classical), np.asarray(masked)
+    theta = jax.jit(jax.vmap(qlib.paper_theta))(noisy.x, noisy.beta)
+    fits = {}
+    for name, m in (("classical", None), ("masked", mask)):
+        fits[name] = np.asarray(
+            jax.jit(jax.vmap(lambda th, dx, m=m: stlsq(th, dx, threshold, mask=m)))(theta, noisy.dx)
+        )
+    classical, masked = fits["classical"], fits["masked"]
     return PaperExperiment(
         flight=noisy[0],
         clean_flight=clean[0],

@@ -98,7 +98,7 @@ class FlightConfig(eqx.Module):
         kp_att, kd_att: roll and pitch attitude gains.
         kp_yaw, kd_yaw: yaw gains.
         max_tilt: limit on the commanded roll and pitch in rad.
-        yaw_amplitude, yaw_frequency: a sinusoidal heading reference (rad, Hz) that spins the
+        yaw_amplitude, yaw_frequency: a heading reference ``A (1 - cos(2 pi f t))`` that spins the
             vehicle so that the gyroscopic couplings of eqs 15-17 (``q r``, ``p r``, ``p q``) are
             excited; set the amplitude to 0 for a fixed heading.
         x0: initial state ``(12,)`` (default: at rest at the origin, on the ground plane).
@@ -173,8 +173,9 @@ def _controller(t, x, config: FlightConfig, params: QuadParams):
     b2 = params.ixx * (config.kp_att * (phi_des - phi) - config.kd_att * x[9])
     b3 = params.iyy * (config.kp_att * (theta_des - theta) - config.kd_att * x[10])
     w_yaw = 2 * jnp.pi * config.yaw_frequency
-    psi_ref = config.yaw_amplitude * jnp.sin(w_yaw * t)
-    r_ref = config.yaw_amplitude * w_yaw * jnp.cos(w_yaw * t)
+    # 1 - cos: the heading reference and its rate both start at zero (no step at take-off).
+    psi_ref = config.yaw_amplitude * (1.0 - jnp.cos(w_yaw * t))
+    r_ref = config.yaw_amplitude * w_yaw * jnp.sin(w_yaw * t)
     b4 = params.izz * (config.kp_yaw * (psi_ref - psi) + config.kd_yaw * (r_ref - x[11]))
     return jnp.stack([b1, b2, b3, b4])
 
