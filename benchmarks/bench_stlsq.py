@@ -35,14 +35,22 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 
 from _machine import RESULTS, write_result  # noqa: E402
 
+_CPU = {}
 
-def _best(f, repeat):
-    ts = []
+
+def _best(f, repeat, tag=None):
+    """Best wall time of ``repeat`` calls (and, under ``tag``, the best CPU time of the process:
+    summed over its threads, much less sensitive to other processes on a shared machine)."""
+    ts, cs = [], []
     out = None
     for _ in range(repeat):
+        c0 = time.process_time()
         t0 = time.perf_counter()
         out = f()
         ts.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    if tag:
+        _CPU[tag] = min(cs)
     return min(ts), out
 
 
@@ -95,6 +103,7 @@ def part_a(repeat, n_pysindy):
             theta, flight.dx, lams, noise=levels, masks=mask, key=key
         ).xi.block_until_ready(),
         repeat,
+        "sweep",
     )
     xi_sweep = np.asarray(res)[:, :, 0, 0]  # (10, 50, 16, 12)
     out["sweep_s"] = t_sweep
@@ -109,7 +118,9 @@ def part_a(repeat, n_pysindy):
     t0 = time.perf_counter()
     user(dxs, jnp.asarray(lams)).block_until_ready()
     out["user_vmap_first_call_s"] = time.perf_counter() - t0
-    t_user, xi_user = _best(lambda: user(dxs, jnp.asarray(lams)).block_until_ready(), repeat)
+    t_user, xi_user = _best(
+        lambda: user(dxs, jnp.asarray(lams)).block_until_ready(), repeat, "user_vmap"
+    )
     xi_user = np.asarray(xi_user)
     out["user_vmap_s"] = t_user
 
@@ -120,11 +131,13 @@ def part_a(repeat, n_pysindy):
     xi_ps = {}
     warnings.filterwarnings("ignore")
     t0 = time.perf_counter()
+    c0 = time.process_time()
     for i, j in sub:
         opt = ps_cls(threshold=float(lams[j]), alpha=0.0, max_iter=10)
         opt.fit(theta, noisy[i])
         xi_ps[i, j] = opt.coef_.T
     t_ps = (time.perf_counter() - t0) * 500 / len(sub)
+    c_ps = (time.process_time() - c0) * 500 / len(sub)
     out["pysindy_fits_timed"] = len(sub)
     out["pysindy_s_for_500"] = t_ps
 
@@ -174,6 +187,9 @@ def part_a(repeat, n_pysindy):
     out["agreement"] = agree
     out["speedup_sweep_vs_pysindy"] = t_ps / t_sweep
     out["speedup_user_vmap_vs_pysindy"] = t_ps / t_user
+    out["cpu_time_s"] = {"pysindy_for_500": c_ps, **_CPU}
+    out["cpu_time_speedup_sweep_vs_pysindy"] = c_ps / _CPU["sweep"]
+    out["cpu_time_speedup_user_vmap_vs_pysindy"] = c_ps / _CPU["user_vmap"]
 
     # Flop count of the work actually done: every fit runs the same number of solves (the
     # batch's while loop), each a q x q Cholesky (q^3/3) + 2 triangular solves (2 q^2) + masked
