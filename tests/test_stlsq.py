@@ -168,7 +168,7 @@ def test_bad_input_errors():
 
 
 def test_float32_keeps_support_and_reports_accuracy():
-    """float32: the QR route keeps the support of the paper's masked problem.
+    """float32 keeps the support of the paper's masked problem (no normal equations formed).
 
     cond(Theta) is ~7e3 on our simulated flight, so float32 (eps 6e-8) leaves a relative error of
     order 1e-4..1e-3 after the solve; a normal-equation solve would square the condition number.
@@ -181,3 +181,32 @@ def test_float32_keeps_support_and_reports_accuracy():
     xi_true = np.asarray(qc.true_xi())
     assert np.array_equal(xi32 != 0, xi_true != 0)
     assert _rel(xi32, xi_true) < 1e-2
+
+
+_TWO_FITS_SCRIPT = """
+import jax, jax.numpy as jnp, numpy as np
+jax.config.update("jax_enable_x64", True)
+import sindyjax as sj
+rng = np.random.default_rng(0)
+th = jnp.asarray(rng.normal(size=(8, 400, 16)))
+dx = jnp.asarray(rng.normal(size=(8, 400, 12)))
+mask = jnp.asarray(rng.random((16, 12)) < 0.4)
+f = jax.jit(jax.vmap(lambda a, b: (sj.stlsq(a, b, 0.05), sj.stlsq(a, b, 0.05, mask=mask))))
+for _ in range(5):
+    c, m = f(th, dx)
+ref = sj.stlsq(th[3], dx[3], 0.05, mask=mask)
+assert float(jnp.max(jnp.abs(m[3] - ref))) < 1e-12
+print("ok")
+"""
+
+
+def test_two_vmapped_fits_in_one_jit_do_not_deadlock():
+    """Regression: several error_if callbacks in one XLA:CPU program deadlocked the runtime."""
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _TWO_FITS_SCRIPT], capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip().endswith("ok")

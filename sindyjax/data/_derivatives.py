@@ -89,18 +89,18 @@ def _check(x, t, method_name, min_samples):
             "shorter window or a lower order, or supply a longer record."
         )
     dt = jnp.diff(t)
-    x = eqx.error_if(
+    # One error_if per call (several callbacks in one XLA:CPU program can deadlock; see stlsq).
+    bad = jnp.stack([~jnp.all(dt > 0), ~jnp.all(jnp.isfinite(x)) | ~jnp.all(jnp.isfinite(t))])
+    return eqx.branched_error_if(
         x,
-        ~jnp.all(dt > 0),
-        "sample times t must be strictly increasing (no repeated or out-of-order times); "
-        "sort the samples and drop duplicates.",
+        jnp.any(bad),
+        jnp.argmax(bad),
+        (
+            "sample times t must be strictly increasing (no repeated or out-of-order times); "
+            "sort the samples and drop duplicates.",
+            "x or t contains NaN or inf: remove or repair those samples before differentiating.",
+        ),
     )
-    x = eqx.error_if(
-        x,
-        ~jnp.all(jnp.isfinite(x)) | ~jnp.all(jnp.isfinite(t)),
-        "x or t contains NaN or inf: remove or repair those samples before differentiating.",
-    )
-    return x
 
 
 def _check_window(window_length, polyorder, what):

@@ -63,18 +63,23 @@ def _check_samples(t, x, beta, need: int, what: str):
             f"{what} needs at least {need} samples per flight; a flight has {t.shape[0]}. Drop "
             "very short flights or use a shorter span/window."
         )
-    x = eqx.error_if(
-        x,
-        ~jnp.all(jnp.diff(t) > 0),
-        "sample times t must be strictly increasing within each flight (no repeated or "
-        "out-of-order times); sort the samples and drop duplicates.",
+    # One error_if per call (several callbacks in one XLA:CPU program can deadlock; see stlsq).
+    bad = jnp.stack(
+        [
+            ~jnp.all(jnp.diff(t) > 0),
+            ~(jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(beta)) & jnp.all(jnp.isfinite(t))),
+        ]
     )
-    x = eqx.error_if(
+    return eqx.branched_error_if(
         x,
-        ~(jnp.all(jnp.isfinite(x)) & jnp.all(jnp.isfinite(beta)) & jnp.all(jnp.isfinite(t))),
-        "the flight contains NaN or inf in t, x or beta: remove or repair those samples.",
+        jnp.any(bad),
+        jnp.argmax(bad),
+        (
+            "sample times t must be strictly increasing within each flight (no repeated or "
+            "out-of-order times); sort the samples and drop duplicates.",
+            "the flight contains NaN or inf in t, x or beta: remove or repair those samples.",
+        ),
     )
-    return x
 
 
 _GAUSS_NODES = {n: np.polynomial.legendre.leggauss(n) for n in range(1, 7)}

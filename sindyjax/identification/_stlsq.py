@@ -525,21 +525,20 @@ def _route_jit(theta, normalize_columns):
 def _stlsq_jit(
     theta, dxdt, threshold, allowed, alpha, *, max_iter, unbias, normalize_columns, route
 ):
-    theta = eqx.error_if(
-        theta,
-        ~jnp.all(jnp.isfinite(theta)),
-        "theta contains NaN or inf: clean or drop those samples before fitting.",
+    # All value checks go into ONE error_if per call: on XLA:CPU (jax 0.10) several error_if
+    # callbacks in one program, e.g. two vmapped stlsq calls under one jit, can deadlock the
+    # runtime's thread pool (seen with 8 callbacks; never with one per call).
+    bad = jnp.stack(
+        [
+            ~jnp.all(jnp.isfinite(theta)),
+            ~jnp.all(jnp.isfinite(dxdt)),
+            ~(threshold >= 0) | ~jnp.isfinite(threshold),
+        ]
     )
-    dxdt = eqx.error_if(
-        dxdt,
-        ~jnp.all(jnp.isfinite(dxdt)),
-        "dxdt contains NaN or inf: clean or drop those samples before fitting.",
-    )
-    threshold = eqx.error_if(
-        threshold,
-        ~(threshold >= 0) | ~jnp.isfinite(threshold),
-        "threshold must be finite and non-negative.",
-    )
+    # Sanitised inputs keep the solve well defined; the error below still fires on `bad`.
+    theta = jnp.where(jnp.isfinite(theta), theta, 0.0)
+    dxdt = jnp.where(jnp.isfinite(dxdt), dxdt, 0.0)
+    threshold = jnp.where(jnp.isfinite(threshold), threshold, 0.0)
     scale, s, qmat, r = _prepare(theta, normalize_columns)
     c = qmat.T @ dxdt  # (q, n)
     z = reduced_stlsq(
@@ -553,14 +552,18 @@ def _stlsq_jit(
         route=route,
     )
     xi = z / (s * scale)[:, None]
-    xi = eqx.error_if(
-        xi,
-        ~jnp.all(jnp.isfinite(xi)),
-        "the least-squares system is singular: some active candidate columns of theta are "
-        "linearly dependent (e.g. a duplicated or constant-zero candidate). Remove them, or "
-        "pass alpha > 0 for a ridge-regularised fit.",
-    )
-    return xi
+    bad = jnp.concatenate([bad, ~jnp.all(jnp.isfinite(xi))[None]])
+    return eqx.branched_error_if(xi, jnp.any(bad), jnp.argmax(bad), _VALUE_ERRORS)
+
+
+_VALUE_ERRORS = (
+    "theta contains NaN or inf: clean or drop those samples before fitting.",
+    "dxdt contains NaN or inf: clean or drop those samples before fitting.",
+    "threshold must be finite and non-negative.",
+    "the least-squares system is singular: some active candidate columns of theta are "
+    "linearly dependent (e.g. a duplicated or constant-zero candidate). Remove them, or "
+    "pass alpha > 0 for a ridge-regularised fit.",
+)
 
 
 def masked_stlsq(

@@ -1,6 +1,5 @@
 """The model that results: identified equations, simulation, refinement and control."""
 
-# Control (issue 4): trim, linearisation, controllability, LQR, closed loop.
 from ._closed_loop import ClosedLoopResult as ClosedLoopResult
 from ._closed_loop import LQRDesign as LQRDesign
 from ._closed_loop import PhysicalParameters as PhysicalParameters
@@ -24,12 +23,9 @@ from ._model import SINDyModel as SINDyModel
 from ._model import coefficient_errors as coefficient_errors
 from ._model import paper_model as paper_model
 from ._model import support_metrics as support_metrics
-
-# isort: split
-# Trajectory-matching refinement (issue 7).
-from ._refine import RefineResult as RefineResult  # noqa: E402
-from ._refine import RolloutConfig as RolloutConfig  # noqa: E402
-from ._refine import refine as refine  # noqa: E402
-from ._refine import refine_report as refine_report  # noqa: E402
-from ._refine import shooting_loss as shooting_loss  # noqa: E402
-from ._refine import trajectory_error as trajectory_error  # noqa: E402
+from ._refine import RefineResult as RefineResult
+from ._refine import RolloutConfig as RolloutConfig
+from ._refine import refine as refine
+from ._refine import refine_report as refine_report
+from ._refine import shooting_loss as shooting_loss
+from ._refine import trajectory_error as trajectory_error
