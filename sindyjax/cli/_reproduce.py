@@ -111,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
             plt.close(fig)
         print(f"figures: {', '.join(str(out / n) for n in figs)}")
     if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(exp.to_dict(), indent=1) + "\n")
         print(f"results: {args.json}")
     return 0
