@@ -11,12 +11,14 @@ each interval, the right-hand side is smooth there and a per-interval integrator
 to its truncation error.
 
 Why RK4 by default (``benchmarks/bench_simulator.py``, results in
-``benchmarks/results/simulator.json``): on the default 2001-sample flight, RK4 with 2 substeps
-has a largest state error of 1.5e-9 against Dopri8 at rtol 1e-12 and runs about 3.5x faster than
-diffrax Tsit5 (which takes at least two steps per 5 ms interval and is then accurate to 1e-13);
-at equal accuracy (RK4 with 8 substeps, 6e-12) the two are on par. Errors of 1e-9 are five
-orders below the smallest measurement noise studied, so the cheaper scheme is the default and
-the diffrax solvers remain available as references.
+``benchmarks/results/simulator.json``; batch of 256 default 2001-sample flights on an idle 2-core
+machine): RK4 with 2 substeps has a largest state error of 1.3e-9 against Dopri8 at rtol 1e-12 and
+runs at 314 flights/s, 1.9x diffrax Tsit5 (164 flights/s; it takes at least two steps per 5 ms
+interval and is then accurate to 1e-13) and 500x SciPy ``solve_ivp`` on the same closed loop
+(0.63 flights/s). At equal accuracy diffrax wins: RK4 needs 8 substeps for 5e-12 and then runs at
+134 flights/s. Errors of 1e-9 are five orders below the smallest measurement noise studied, so
+the cheaper scheme is the default; choose ``integrator="tsit5"`` (or ``"dopri8"``) for reference
+accuracy.
 """
 
 from __future__ import annotations
