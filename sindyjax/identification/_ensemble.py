@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Bool, Float, PRNGKeyArray
-from ._stlsq import _ROUTES, _prepare, _route_of
+from ._stlsq import _ROUTES, _prepare, _route_of, as_regression_data
 from ._sweep import _chunk_callable, _finite
 
 __all__ = ["EnsembleResult", "ensemble"]
@@ -139,15 +139,8 @@ def ensemble(
         EquinoxRuntimeError: if a bag's least-squares system is singular (e.g. too few
             distinct rows).
     """
-    theta = jnp.asarray(theta)
-    dxdt = jnp.asarray(dxdt)
-    dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
-    theta, dxdt = theta.astype(dtype), dxdt.astype(dtype)
-    if theta.ndim != 2 or dxdt.ndim != 2 or theta.shape[0] != dxdt.shape[0]:
-        raise ValueError(
-            f"theta must be (m, q) and dxdt (m, n) with the same m; got {theta.shape} and "
-            f"{dxdt.shape}."
-        )
+    theta, dxdt = as_regression_data(theta, dxdt)
+    dtype = theta.dtype
     m, q = theta.shape
     n = dxdt.shape[1]
     _finite(theta, "theta")

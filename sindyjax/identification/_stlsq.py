@@ -57,6 +57,24 @@ def _is_concrete(x) -> bool:
     return not isinstance(x, jax.core.Tracer)
 
 
+def as_regression_data(theta, dxdt):
+    """Cast ``theta (m, q)`` and ``dxdt (m, n)`` to one floating dtype and check their shapes.
+
+    Raises:
+        ValueError: unless both are 2-D with the same number of rows.
+    """
+    theta = jnp.asarray(theta)
+    dxdt = jnp.asarray(dxdt)
+    dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
+    theta, dxdt = theta.astype(dtype), dxdt.astype(dtype)
+    if theta.ndim != 2 or dxdt.ndim != 2 or theta.shape[0] != dxdt.shape[0]:
+        raise ValueError(
+            f"theta must be (m, q) and dxdt (m, n) with the same m; got {theta.shape} and "
+            f"{dxdt.shape}."
+        )
+    return theta, dxdt
+
+
 def _check_inputs(theta, dxdt, threshold, mask, max_iter):
     if theta.ndim != 2:
         raise ValueError(f"theta must be a 2-D array (m samples, q candidates); got {theta.shape}.")

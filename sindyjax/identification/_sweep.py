@@ -26,7 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
-from ._stlsq import _ROUTES, _prepare, _route_of, reduced_stlsq
+from ._stlsq import _ROUTES, _prepare, _route_of, as_regression_data, reduced_stlsq
 
 __all__ = ["SweepResult", "sweep", "sweep_theta"]
 
@@ -378,15 +378,8 @@ def sweep_theta(
             masks of the wrong shape, NaN in the data, mismatched shapes, no key for noise.
         EquinoxRuntimeError: for a singular least-squares system.
     """
-    theta = jnp.asarray(theta)
-    dxdt = jnp.asarray(dxdt)
-    dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
-    theta, dxdt = theta.astype(dtype), dxdt.astype(dtype)
-    if theta.ndim != 2 or dxdt.ndim != 2 or theta.shape[0] != dxdt.shape[0]:
-        raise ValueError(
-            f"theta must be (m, q) and dxdt (m, n) with the same m; got {theta.shape} and "
-            f"{dxdt.shape}."
-        )
+    theta, dxdt = as_regression_data(theta, dxdt)
+    dtype = theta.dtype
     m, q = theta.shape
     n = dxdt.shape[1]
     if m < q:
