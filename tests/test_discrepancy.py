@@ -270,3 +270,22 @@ def test_bad_input_clear_errors(suite):
         sj.discover(np.zeros((10, 12)))
     with pytest.raises(ValueError, match="equations"):
         sj.discrepancy.Effect("bad", ("a",), ((13,),), lambda x, b, a: x[:1])
+
+
+def test_trajectory_refinement_of_the_augmented_model(suite):
+    """Step 4's optional polish: sj.refine on the named model, its own held inputs and structure."""
+    flights, clean = suite
+    label = ("linear_drag", 2, 0)
+    k = 2 * DETECTABLE["linear_drag"][0]
+    rep = sj.discover(flights[label])
+    assert rep.named == ["linear_drag"]
+    res = rep.refine(clean[label], window=100, max_iter=20)
+    assert int(res.status) == 0
+    assert float(res.loss) < 1e-3 * float(res.loss_start)
+    names = rep.model.library.names
+    xi = np.asarray(res.xi)
+    for j, state in ((6, "x7"), (7, "x8"), (8, "x9")):
+        row = names.index(f"{state} [linear_drag]")
+        np.testing.assert_allclose(xi[row, j], -k, rtol=1e-4)
+    # the structure is kept: nothing outside the augmented model's support
+    assert np.all(xi[np.asarray(rep.model.xi) == 0] == 0)

@@ -419,6 +419,28 @@ class DiscoveryReport:
                 parts.append(np.asarray(e.aux(sig, self.settings[e.name])))
         return np.concatenate(parts, axis=1)
 
+    def refine(self, flight: Flight | str | os.PathLike, **options):
+        """Trajectory refinement of the augmented :attr:`model` (step 4's optional polish).
+
+        Runs :func:`sindyjax.refine` (multiple shooting through diffrax, Levenberg-Marquardt) on
+        ``flight`` with the model's own held inputs (:meth:`model_inputs`), keeping its
+        structure: only the nonzero coefficients are free.
+
+        Args:
+            flight: the flight to match (usually the training flight).
+            **options: passed to :func:`sindyjax.refine` (``window``, ``max_iter``...).
+
+        Returns:
+            The :class:`~sindyjax.model.RefineResult` (``xi``, ``stderr``, ``loss``,
+            ``status``); ``SINDyModel(result.xi, report.model.library)`` is the refined model.
+        """
+        from ..model._refine import refine
+
+        flight = _as_flight(flight, "flight")
+        inputs = jnp.asarray(self.model_inputs(flight))
+        target = Flight(jnp.asarray(flight.t), jnp.asarray(flight.x), inputs)
+        return refine(target, self.model, np.asarray(self.model.xi) != 0, **options)
+
     def to_dict(self) -> dict:
         """JSON-ready dictionary (the ``sindyjax discover --json`` schema)."""
         return {
