@@ -30,7 +30,9 @@ The workflow of :func:`discover`:
    effect is not named for a disturbance it does not explain). The passing effect with the
    largest evidence is added; repeat until none passes.
 4. **Add.** The chosen effects' terms augment the library and the mask; masked STLSQ refits the
-   whole model. Coefficient uncertainty: HAC standard errors.
+   whole model. Coefficient uncertainty: HAC standard errors. :meth:`DiscoveryReport.refine`
+   then polishes the augmented model by trajectory matching (:func:`sindyjax.refine`), keeping
+   its structure.
 5. **Gap.** The gap is the short-horizon open-loop simulation error: from the logged state at
    the start of every window of ``horizon`` seconds, the model is simulated under the logged
    (held) inputs; the error of the dynamic states x7..x12, each divided by its standard
