@@ -92,7 +92,6 @@ def run(args: argparse.Namespace) -> int:
         import matplotlib.pyplot as plt
 
         from ..plotting import plot_inputs, plot_states, plot_xi
-        from ..quadcopter import paper_library
 
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
@@ -105,7 +104,6 @@ def run(args: argparse.Namespace) -> int:
                 f"Identified Xi at lambda = {args.threshold:g}",
             ),
         }
-        del paper_library
         for name, fig in figs.items():
             fig.savefig(out / name, dpi=110)
             plt.close(fig)

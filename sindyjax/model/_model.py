@@ -10,7 +10,7 @@ import numpy as np
 from .._typing import Array, ArrayLike, Float
 from ..identification._library import Library
 
-__all__ = ["SINDyModel", "coefficient_errors", "support_metrics"]
+__all__ = ["SINDyModel", "coefficient_errors", "paper_model", "support_metrics"]
 
 
 def support_metrics(xi: ArrayLike, xi_true: ArrayLike, tol: float = 0.0) -> dict[str, float]:
@@ -209,6 +209,3 @@ def paper_model(xi: Float[ArrayLike, "16 12"]) -> SINDyModel:
     from ..quadcopter._library import STATE_NAMES, paper_library
 
     return SINDyModel(jnp.asarray(xi, dtype=float), paper_library(), STATE_NAMES)
-
-
-__all__ += ["paper_model"]

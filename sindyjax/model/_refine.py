@@ -708,6 +708,16 @@ def refine(
     )
 
 
+def _setup_rollout(flight, xi, library, window, rollout):
+    """Shared checks of the rollout entry points: model, flight, window length, config."""
+    xi, library = _resolve_model(xi, library)
+    _check_flight(flight, xi.shape[1])
+    if int(window) != window or window < 2:
+        raise ValueError(f"window must be an integer >= 2 samples; got {window!r}.")
+    rollout = RolloutConfig() if rollout is None else rollout
+    return xi, library, rollout, _make_windows(flight, int(window))
+
+
 def window_rollouts(
     flight: Flight,
     xi: Float[ArrayLike, "q n"] | SINDyModel,
@@ -736,12 +746,7 @@ def window_rollouts(
     Raises:
         ValueError: for a malformed flight, ``xi`` or window.
     """
-    xi, library = _resolve_model(xi, library)
-    _check_flight(flight, xi.shape[1])
-    if int(window) != window or window < 2:
-        raise ValueError(f"window must be an integer >= 2 samples; got {window!r}.")
-    rollout = RolloutConfig() if rollout is None else rollout
-    w = _make_windows(flight, int(window))
+    xi, library, rollout, w = _setup_rollout(flight, xi, library, window, rollout)
     x0 = w.x[:, 0] if x0 is None else jnp.asarray(x0, xi.dtype)
     if x0.shape != w.x[:, 0].shape:
         raise ValueError(f"x0 must have shape {w.x[:, 0].shape} (windows, states); got {x0.shape}.")
@@ -800,12 +805,7 @@ def trajectory_error(
     Raises:
         ValueError: for a malformed flight, ``xi`` or window.
     """
-    xi, library = _resolve_model(xi, library)
-    _check_flight(flight, xi.shape[1])
-    if int(window) != window or window < 2:
-        raise ValueError(f"window must be an integer >= 2 samples; got {window!r}.")
-    rollout = RolloutConfig() if rollout is None else rollout
-    w = _make_windows(flight, int(window))
+    xi, library, rollout, w = _setup_rollout(flight, xi, library, window, rollout)
     x0 = w.x[:, 0]
     if fit_x0:
         x0 = _fit_x0(xi, library, w, rollout, int(max_iter))
