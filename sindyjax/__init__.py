@@ -23,6 +23,7 @@ from . import model as model
 from . import quadcopter as quadcopter
 from .data import Flight as Flight
 from .data import FlightSet as FlightSet
+from .data import RegressionRows as RegressionRows
 from .data import add_noise as add_noise
 from .data import concatenate_flights as concatenate_flights
 from .data import differentiate as differentiate
@@ -34,6 +35,7 @@ from .discrepancy import DiscoveryReport as DiscoveryReport
 from .discrepancy import Effect as Effect
 from .discrepancy import discover as discover
 from .discrepancy import register_effect as register_effect
+from .identification import STLSQ as STLSQ
 from .identification import EnsembleResult as EnsembleResult
 from .identification import Library as Library
 from .identification import SelectionResult as SelectionResult
@@ -57,11 +59,13 @@ from .identification import structure_mask as structure_mask
 from .identification import support_recovery as support_recovery
 from .identification import sweep as sweep
 from .identification import sweep_theta as sweep_theta
+from .model import FitInfo as FitInfo
 from .model import RefineResult as RefineResult
 from .model import SINDyModel as SINDyModel
 from .model import coefficient_errors as coefficient_errors
 from .model import controllability_measure as controllability_measure
 from .model import design_lqr as design_lqr
+from .model import fit as fit
 from .model import fly_closed_loop as fly_closed_loop
 from .model import is_controllable as is_controllable
 from .model import linearize as linearize

@@ -3,6 +3,7 @@
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import sindyjax as sj
 from sindyjax import quadcopter as qc
@@ -43,8 +44,9 @@ def test_simulate_reproduces_the_plant_under_held_inputs():
     model = sj.paper_model(qc.true_xi())
     xs = jax.jit(lambda m: m.simulate(f.x[0], f.t, f.beta, substeps=8))(model)
     np.testing.assert_allclose(np.asarray(xs), np.asarray(f.x), atol=1e-10)
-    r2 = np.asarray(model.score(f.x, f.beta, f.dx)["r2"])
+    r2 = np.asarray(model.score(f.x, f.beta, f.dx, multioutput="raw_values"))
     np.testing.assert_allclose(r2[6:], 1.0, atol=1e-12)
+    assert model.score(f.x, f.beta, f.dx) == pytest.approx(float(np.mean(r2)), abs=1e-15)
 
 
 def test_model_is_a_differentiable_pytree():

@@ -15,8 +15,10 @@ from ._multi import FlightSet as FlightSet
 from ._multi import concatenate_flights as concatenate_flights
 from ._multi import flight_segments as flight_segments
 from ._regression import REGRESSION_METHODS as REGRESSION_METHODS
+from ._regression import RegressionRows as RegressionRows
 from ._regression import derivative_regression as derivative_regression
 from ._regression import regression as regression
+from ._regression import regression_rows as regression_rows
 from ._regression import resolve_method as resolve_method
 from ._weak import weak_regression as weak_regression
 from ._weak import weak_test_functions as weak_test_functions

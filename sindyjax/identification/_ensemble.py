@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Bool, Float, PRNGKeyArray
+from ._solver import STLSQ, resolve_solver
 from ._stlsq import _ROUTES, _prepare, _route_of, as_regression_data
 from ._sweep import _chunk_callable, _finite
 
@@ -95,7 +96,7 @@ def _prep_bags(theta, dxdt, w, normalize_columns):
 def ensemble(
     theta: Float[ArrayLike, "m q"],
     dxdt: Float[ArrayLike, "m n"],
-    threshold: float,
+    threshold: float | None = None,
     *,
     key: PRNGKeyArray,
     n_bags: int = 100,
@@ -104,10 +105,8 @@ def ensemble(
     n_drop: int = 0,
     mask: ArrayLike | None = None,
     interval: float = 0.95,
-    max_iter: int = 10,
-    alpha: float = 0.0,
-    normalize_columns: bool = False,
-    unbias: bool = True,
+    solver: STLSQ | None = None,
+    **options,
 ) -> EnsembleResult:
     """E-SINDy: STLSQ on bootstrap samples of the rows and/or random sub-libraries.
 
@@ -119,7 +118,7 @@ def ensemble(
     Args:
         theta: candidate matrix ``(m, q)``.
         dxdt: derivatives ``(m, n)``.
-        threshold: STLSQ threshold.
+        threshold: STLSQ threshold (default: the solver's).
         key: PRNG key for the resampling.
         n_bags: number of bags.
         sample_fraction: bag size relative to ``m``.
@@ -127,7 +126,10 @@ def ensemble(
         n_drop: candidates dropped per bag (library bagging).
         mask: optional ``(q, n)`` template.
         interval: coverage of the percentile interval.
-        max_iter, alpha, normalize_columns, unbias: as in :func:`sindyjax.stlsq`.
+        solver: the :class:`sindyjax.STLSQ` fitted to every bag (``threshold`` overrides its
+            threshold when given).
+        **options: the older spelling of the solver's options (``max_iter, alpha,
+            normalize_columns, unbias``), still accepted without a solver.
 
     Returns:
         An :class:`EnsembleResult`.
@@ -139,6 +141,12 @@ def ensemble(
         EquinoxRuntimeError: if a bag's least-squares system is singular (e.g. too few
             distinct rows).
     """
+    if solver is None and threshold is None:
+        raise ValueError("ensemble needs a threshold or a solver=sindyjax.STLSQ(threshold).")
+    solver = resolve_solver(solver, threshold, "ensemble", **options)
+    opts = solver.options
+    max_iter, alpha, unbias = opts["max_iter"], opts["alpha"], opts["unbias"]
+    normalize_columns, threshold = opts["normalize_columns"], solver.threshold
     theta, dxdt = as_regression_data(theta, dxdt)
     dtype = theta.dtype
     m, q = theta.shape

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
+from ._solver import STLSQ, resolve_solver
 from ._sweep import _grid, sweep_theta
 
 __all__ = [
@@ -197,10 +198,8 @@ def select_threshold(
     folds: int = 5,
     key: PRNGKeyArray | None = None,
     exact_rtol: float = 1e-10,
-    max_iter: int = 10,
-    alpha: float = 0.0,
-    normalize_columns: bool = False,
-    unbias: bool = True,
+    solver: STLSQ | None = None,
+    **options,
 ) -> SelectionResult:
     """Choose the STLSQ threshold per equation by AIC/AICc/BIC or k-fold cross-validation.
 
@@ -222,7 +221,10 @@ def select_threshold(
         folds: number of folds for ``cv`` (>= 2).
         key: optional PRNG key: random instead of contiguous folds.
         exact_rtol: relative residual treated as exact.
-        max_iter, alpha, normalize_columns, unbias: as in :func:`sindyjax.stlsq`.
+        solver: a :class:`sindyjax.STLSQ` giving the options of every fit (its own threshold
+            is not used: the grid is ``thresholds``); default ``STLSQ()``.
+        **options: the older spelling of the solver's options (``max_iter, alpha,
+            normalize_columns, unbias``), still accepted without a solver.
 
     Returns:
         A :class:`SelectionResult`.
@@ -239,7 +241,7 @@ def select_threshold(
     theta, dxdt = theta.astype(dtype), dxdt.astype(dtype)
     thr = _grid(thresholds, "thresholds")
     m, q = theta.shape
-    kw = dict(max_iter=max_iter, alpha=alpha, normalize_columns=normalize_columns, unbias=unbias)
+    kw = resolve_solver(solver, None, "select_threshold", **options).options
     path = _path(theta, dxdt, thr, mask, kw)
     k = n_terms(path)  # (t, n)
     if criterion != "cv":

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
+from ._solver import STLSQ, solver_options
 from ._stlsq import _ROUTES, _prepare, _route_of, as_regression_data, reduced_stlsq
 
 __all__ = ["SweepResult", "sweep", "sweep_theta"]
@@ -346,6 +347,7 @@ def sweep_theta(
     memory_limit: float = 2**30,
     progress: bool = False,
     devices=None,
+    solver: STLSQ | None = None,
 ) -> SweepResult:
     """STLSQ over derivative-noise levels x thresholds x masks x seeds on a fixed ``Theta``.
 
@@ -369,6 +371,8 @@ def sweep_theta(
         memory_limit: bytes of working memory per chunk.
         progress: show a tqdm progress bar across chunks.
         devices: ``None`` (default device), ``"all"`` or a list of devices to shard over.
+        solver: a :class:`sindyjax.STLSQ` whose options (not its threshold: the sweep uses
+            ``thresholds``) replace ``max_iter, alpha, normalize_columns, unbias``.
 
     Returns:
         A :class:`SweepResult` with ``xi`` of shape ``(noise, threshold, mask, seed, q, n)``.
@@ -378,6 +382,10 @@ def sweep_theta(
             masks of the wrong shape, NaN in the data, mismatched shapes, no key for noise.
         EquinoxRuntimeError: for a singular least-squares system.
     """
+    max_iter, alpha, normalize_columns, unbias = solver_options(
+        solver, "sweep_theta", max_iter=max_iter, alpha=alpha, normalize_columns=normalize_columns,
+        unbias=unbias,
+    )  # fmt: skip
     theta, dxdt = as_regression_data(theta, dxdt)
     dtype = theta.dtype
     m, q = theta.shape
@@ -443,6 +451,7 @@ def sweep(
     memory_limit: float = 2**30,
     progress: bool = False,
     devices=None,
+    solver: STLSQ | None = None,
 ) -> SweepResult:
     """STLSQ over noise levels x thresholds x masks x seeds on a flight, in one call.
 
@@ -461,7 +470,7 @@ def sweep(
         noise_on: which channels get the noise: any of ``"state"``, ``"derivative"``,
             ``"inputs"`` (a name or a sequence of names).
         masks, n_seeds, key, max_iter, alpha, normalize_columns, unbias, chunk_size,
-            memory_limit, progress, devices: as in :func:`sweep_theta`.
+            memory_limit, progress, devices, solver: as in :func:`sweep_theta`.
 
     Returns:
         A :class:`SweepResult` with ``xi`` of shape ``(noise, threshold, mask, seed, q, n)``.
@@ -474,6 +483,10 @@ def sweep(
     """
     from ..data import add_noise
 
+    max_iter, alpha, normalize_columns, unbias = solver_options(
+        solver, "sweep", max_iter=max_iter, alpha=alpha, normalize_columns=normalize_columns,
+        unbias=unbias,
+    )  # fmt: skip
     kinds = _noise_on(noise_on)
     if flight.dx is None:
         raise ValueError(

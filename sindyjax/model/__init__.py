@@ -19,6 +19,8 @@ from ._control import lqr as lqr
 from ._control import solve_continuous_are as solve_continuous_are
 from ._control import solve_lyapunov as solve_lyapunov
 from ._control import trim as trim
+from ._fit import fit as fit
+from ._model import FitInfo as FitInfo
 from ._model import SINDyModel as SINDyModel
 from ._model import coefficient_errors as coefficient_errors
 from ._model import paper_model as paper_model

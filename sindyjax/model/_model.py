@@ -2,15 +2,19 @@
 
 from __future__ import annotations
 
+import dataclasses
+from typing import Any
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Float
+from ..data._regression import as_flights, regression_rows
 from ..identification._library import Library
 
-__all__ = ["SINDyModel", "coefficient_errors", "paper_model", "support_metrics"]
+__all__ = ["FitInfo", "SINDyModel", "coefficient_errors", "paper_model", "support_metrics"]
 
 
 def support_metrics(xi: ArrayLike, xi_true: ArrayLike, tol: float = 0.0) -> dict[str, float]:
@@ -70,6 +74,62 @@ def _format_coef(c: float, precision: int) -> str:
     return f"{c:.{precision}f}"
 
 
+@dataclasses.dataclass(frozen=True)
+class FitInfo:
+    """How a :class:`SINDyModel` was fitted (set by :func:`sindyjax.fit`).
+
+    Attributes:
+        derivative: the left-hand side used (``"integral"``, ``"given"``, a differentiation
+            method, ``"weak"``; the resolved method, never ``"auto"``).
+        derivative_options: the options passed to it, as ``(key, value)`` pairs.
+        solver: the :class:`sindyjax.STLSQ` that fitted the coefficients.
+        masked: whether a structure template restricted the fit.
+        n_rows: regression rows.
+        n_flights: flights (trajectories) the rows come from.
+        n_samples: samples the rows come from.
+        r2: per-equation ``R^2`` of the fit on its own regression rows.
+        input_names: names of the inputs.
+    """
+
+    derivative: str
+    derivative_options: tuple[tuple[str, Any], ...]
+    solver: Any
+    masked: bool
+    n_rows: int
+    n_flights: int
+    n_samples: int
+    r2: tuple[float, ...]
+    input_names: tuple[str, ...] = ()
+
+
+def r2_score(b, pred, multioutput: str = "uniform_average"):
+    """Coefficient of determination of ``pred`` for ``b`` (``(r, n)``), as scikit-learn's.
+
+    ``1 - SS_res / SS_tot`` per column (1 for a constant column predicted exactly, 0 if
+    predicted with an error); ``"uniform_average"`` (PySINDy's default) averages the columns,
+    ``"raw_values"`` returns them.
+    """
+    b = np.asarray(b, dtype=float)
+    pred = np.asarray(pred, dtype=float)
+    if b.ndim == 1:
+        b, pred = b[:, None], pred[:, None]
+    ss_res = np.sum((b - pred) ** 2, axis=0)
+    ss_tot = np.sum((b - b.mean(0)) ** 2, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r2 = np.where(ss_tot > 0, 1.0 - ss_res / ss_tot, np.where(ss_res == 0, 1.0, 0.0))
+    return _average(r2, multioutput)
+
+
+def _average(r2, multioutput):
+    if multioutput == "raw_values":
+        return r2
+    if multioutput != "uniform_average":
+        raise ValueError(
+            f"multioutput must be 'uniform_average' or 'raw_values'; got {multioutput!r}."
+        )
+    return float(np.mean(r2))
+
+
 class SINDyModel(eqx.Module):
     """An identified model ``dx/dt = Theta(x, u) @ Xi``.
 
@@ -80,18 +140,32 @@ class SINDyModel(eqx.Module):
     Attributes:
         xi: coefficients ``(q, n)``.
         library: the candidate :class:`~sindyjax.Library` (``q`` names).
-        state_names: ``n`` state names (default ``x1..xn``).
+        state_names: ``n`` state names (default ``x1..xn``); they label the left-hand sides
+            of :meth:`equations`.
+        info: how the model was fitted (:class:`FitInfo`; ``None`` for a model built from
+            given coefficients).
     """
 
     xi: Float[Array, "q n"]
     library: Library
     state_names: tuple[str, ...] = eqx.field(static=True, default=())
+    info: FitInfo | None = eqx.field(static=True, default=None)
 
     def __check_init__(self):
         if self.xi.ndim != 2 or self.xi.shape[0] != self.library.n_features:
             raise ValueError(
                 f"xi must be (q, n) with q = {self.library.n_features} library candidates; "
                 f"got {self.xi.shape}."
+            )
+        n_lib = self.library.n_states
+        if n_lib is not None and n_lib != self.xi.shape[1]:
+            raise ValueError(
+                f"the library was built for {n_lib} states but xi has {self.xi.shape[1]} "
+                "equations (columns): one equation per state."
+            )
+        if self.state_names and len(self.state_names) != self.xi.shape[1]:
+            raise ValueError(
+                f"state_names has {len(self.state_names)} names for {self.xi.shape[1]} states."
             )
 
     @property
@@ -187,13 +261,69 @@ class SINDyModel(eqx.Module):
         _, xs = jax.lax.scan(step, x0, (dts, u[:-1]))
         return jnp.concatenate([x0[None], xs], axis=0)
 
-    def score(self, x, u, dxdt) -> dict[str, Array]:
-        """Per-equation coefficient of determination ``R^2`` of the predicted derivatives."""
-        pred = self.predict(x, u)
-        dxdt = jnp.asarray(dxdt)
-        ss_res = jnp.sum((dxdt - pred) ** 2, axis=0)
-        ss_tot = jnp.sum((dxdt - dxdt.mean(0)) ** 2, axis=0)
-        return {"r2": 1.0 - ss_res / jnp.where(ss_tot > 0, ss_tot, 1.0)}
+    @property
+    def derivative(self) -> str | None:
+        """The left-hand side the model was fitted to (``None`` if not fitted here)."""
+        return None if self.info is None else self.info.derivative
+
+    @property
+    def n_rows(self) -> int | None:
+        """Regression rows of the fit (``None`` if not fitted here)."""
+        return None if self.info is None else self.info.n_rows
+
+    def score(
+        self,
+        x=None,
+        u=None,
+        x_dot=None,
+        *,
+        t=None,
+        derivative: str | None = None,
+        multioutput: str = "uniform_average",
+        **derivative_options,
+    ):
+        """Coefficient of determination ``R^2`` (PySINDy's ``model.score``).
+
+        * ``score()``: on the regression rows the model was fitted to (a fitted model).
+        * ``score(x, u, x_dot)``: of the predicted derivatives ``Theta(x, u) Xi`` for
+          ``x_dot``.
+        * ``score(x, u, t=t)`` or ``score(flight)``: on the regression rows of that data built
+          with the model's own left-hand side (``derivative`` overrides it): what a fit to
+          those data would be judged by.
+
+        Args:
+            x: states ``(m, n)``, or a :class:`~sindyjax.data.Flight`/list/``FlightSet``.
+            u: inputs ``(m, p)`` (arrays only).
+            x_dot: derivatives ``(m, n)``.
+            t: sample times ``(m,)`` or a scalar step (arrays without ``x_dot``).
+            derivative: left-hand side for data without ``x_dot`` (default: the model's).
+            multioutput: ``"uniform_average"`` (a float, PySINDy's default) or
+                ``"raw_values"`` (one ``R^2`` per equation).
+            **derivative_options: options of that left-hand side.
+
+        Returns:
+            A float, or an ``(n,)`` array for ``"raw_values"``.
+
+        Raises:
+            ValueError: for ``score()`` on a model not fitted by :func:`sindyjax.fit`, or as
+                :func:`sindyjax.fit` for the data.
+        """
+        if x is None:
+            if self.info is None:
+                raise ValueError(
+                    "score() without data needs a model fitted by sindyjax.fit; pass data: "
+                    "score(x, u, x_dot) or score(flight)."
+                )
+            return _average(np.asarray(self.info.r2), multioutput)
+        if x_dot is not None:
+            pred = self.predict(jnp.asarray(x), None if u is None else jnp.asarray(u))
+            return r2_score(x_dot, pred, multioutput)
+        flights = as_flights(x, t=t, u=u)
+        method = derivative or self.derivative or "auto"
+        if derivative is None and self.info is not None and not derivative_options:
+            derivative_options = dict(self.info.derivative_options)
+        rows = regression_rows(flights, self.library, method, **derivative_options)
+        return r2_score(rows.b, rows.a @ self.xi, multioutput)
 
     def support_metrics(self, xi_true: ArrayLike) -> dict[str, float]:
         """:func:`support_metrics` of this model against ``xi_true``."""

@@ -1,0 +1,184 @@
+"""One way to fit: data + library + solver -> :class:`SINDyModel`.
+
+:func:`fit` is the single entry point from measured (or simulated) data to an identified model.
+It accepts flights, plain arrays (PySINDy's ``fit(x, t, u)``) or prepared regression rows; it
+forms ONE default left-hand side for measured data everywhere (the held-input integral form,
+or the logged derivatives when every flight has them, as ``sindyjax fit`` does), fits it with a
+solver object (:class:`sindyjax.STLSQ`) and returns a model that records how it was made.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from .._typing import ArrayLike
+from ..data._multi import FlightSet
+from ..data._regression import (
+    REGRESSION_METHODS,
+    RegressionRows,
+    as_flights,
+    regression_rows,
+)
+from ..identification._library import Library, polynomial_library
+from ..identification._solver import STLSQ
+from ._model import FitInfo, SINDyModel, r2_score
+
+__all__ = ["fit"]
+
+
+def _state_names(data, library: Library, n: int, state_names) -> tuple[str, ...]:
+    """Explicit names, else the FlightSet's, else the library's variables, else x1..xn."""
+    if state_names is not None:
+        names = tuple(str(s) for s in state_names)
+    elif isinstance(data, FlightSet) and data.state_names:
+        names = tuple(data.state_names)
+    elif library.variables and library.n_states == n:
+        names = tuple(library.variables[:n])
+    else:
+        names = tuple(f"x{i + 1}" for i in range(n))
+    if len(names) != n:
+        raise ValueError(f"got {len(names)} state names for {n} states: {names}.")
+    return names
+
+
+def _input_names(data, library: Library, p: int, input_names) -> tuple[str, ...]:
+    if input_names is not None:
+        return tuple(str(s) for s in input_names)
+    if isinstance(data, FlightSet) and data.input_names:
+        return tuple(data.input_names)
+    if library.variables and library.n_inputs == p and library.n_states is not None:
+        return tuple(library.variables[library.n_states :])
+    return tuple(f"u{i + 1}" for i in range(p))
+
+
+def _rows(data, library, derivative, options, t, u, x_dot):
+    """(RegressionRows, n, p) for any accepted data."""
+    if isinstance(data, RegressionRows):
+        if t is not None or u is not None or x_dot is not None or options:
+            raise ValueError(
+                "RegressionRows are already a left-hand side and rows: do not pass t=, u=, "
+                "x_dot= or derivative options with them."
+            )
+        if derivative not in ("auto", data.method):
+            raise ValueError(
+                f"these rows were built with derivative={data.method!r}; got "
+                f"derivative={derivative!r}."
+            )
+        if library is None:
+            raise ValueError("fitting RegressionRows needs the library that built their columns.")
+        if data.a.shape[1] != library.n_features:
+            raise ValueError(
+                f"the rows have {data.a.shape[1]} columns but the library has "
+                f"{library.n_features} candidates."
+            )
+        return data, data.b.shape[1], library.n_inputs
+    segs = as_flights(data, t=t, u=u, x_dot=x_dot)
+    n, p = segs[0].x.shape[1], segs[0].beta.shape[1]
+    if library is None:
+        # PySINDy's default library: polynomials of degree 2 in the states and inputs.
+        library = polynomial_library(2, n, p)
+    return regression_rows(segs, library, derivative, **options), n, p
+
+
+def fit(
+    data,
+    library: Library | None = None,
+    solver: STLSQ | None = None,
+    *,
+    t: ArrayLike | float | None = None,
+    u: ArrayLike | None = None,
+    x_dot: ArrayLike | None = None,
+    mask: ArrayLike | None = None,
+    derivative: str = "auto",
+    derivative_options: Mapping | None = None,
+    state_names: Sequence[str] | None = None,
+    input_names: Sequence[str] | None = None,
+) -> SINDyModel:
+    """Identify ``dx/dt = Theta(x, u) Xi`` from data: the one fitting entry point.
+
+    ``sj.fit(x, library, t=dt)`` is PySINDy's ``ps.SINDy(feature_library=...).fit(x, t=dt)``;
+    ``sj.fit(flights, library, sj.STLSQ(1e-3), mask=Xi0)`` is the seed paper's masked SINDy on
+    logs (what ``sindyjax fit`` runs).
+
+    Left-hand side (``derivative``). ``"auto"`` (default) uses the measured derivatives when
+    every flight has them (a flight's ``dx``, or ``x_dot=``), else the held-input integral form
+    (:func:`sindyjax.integral_regression`): inputs held from each sample to the next, no
+    differentiation of noisy states, several times more accurate than pointwise derivatives
+    under state noise. This is the one default for measured data in sindyjax. Also
+    ``"integral"``, ``"given"``, ``"weak"`` (:func:`sindyjax.weak_regression`) and the pointwise
+    estimates ``"finite_difference"``, ``"savitzky_golay"``, ``"spectral"``,
+    ``"smoothed_finite_difference"`` (:func:`sindyjax.differentiate`), each with its options in
+    ``derivative_options``. A continuous input sampled finely is better served by a pointwise
+    method or by sampling it held, since the integral form holds ``u`` on each interval.
+
+    Args:
+        data: a :class:`~sindyjax.data.Flight`, a batched flight, a list of flights, a
+            :class:`~sindyjax.data.FlightSet` (rows are built flight by flight, never across
+            their ends), an array of states ``x (m, n)`` (with ``t`` and optionally ``u``,
+            ``x_dot``), or prepared :class:`~sindyjax.data.RegressionRows`.
+        library: candidate library (default: polynomials of degree 2 in states and inputs, as
+            PySINDy's default).
+        solver: the sparse regression (default ``sj.STLSQ()``, threshold 0.1 as PySINDy's).
+        t: sample times ``(m,)`` or a scalar time step (array data).
+        u: inputs ``(m, p)`` (array data), held between samples.
+        x_dot: measured derivatives ``(m, n)`` (array data).
+        mask: ``(q, n)`` structure template (masked SINDy, the paper's Listing A3).
+        derivative: the left-hand side (above).
+        derivative_options: options of that left-hand side (e.g. ``{"form": "difference"}``
+            for the integral form, ``{"window_length": 21}`` for Savitzky-Golay).
+        state_names, input_names: names of the variables: the library's candidates are renamed
+            with them (``poly + fourier`` parts alike) and the states label the left-hand sides
+            of :meth:`SINDyModel.equations`.
+
+    Returns:
+        A :class:`SINDyModel` whose :attr:`~SINDyModel.info` records the left-hand side used,
+        the solver, the number of rows and the per-equation ``R^2`` (``model.score()``).
+
+    Raises:
+        ValueError: for an unknown derivative method, data and library of different dimensions,
+            a mask of the wrong shape, arrays without ``t``, and as the regression builders and
+            :func:`sindyjax.stlsq`.
+
+    Example:
+        >>> model = sj.fit(x, sj.polynomial_library(2, 3), sj.STLSQ(0.1), t=0.002)
+        >>> model.print()
+        (x1)' = -10.000 x1 + 10.000 x2
+    """
+    if derivative not in REGRESSION_METHODS:
+        raise ValueError(
+            f"unknown derivative method {derivative!r}; choose one of {REGRESSION_METHODS}."
+        )
+    solver = STLSQ() if solver is None else solver
+    if not isinstance(solver, STLSQ):
+        raise ValueError(f"solver must be a sindyjax.STLSQ; got {type(solver).__name__}.")
+    if library is not None and not isinstance(library, Library):
+        raise ValueError(
+            f"library must be a sindyjax.Library (e.g. sj.polynomial_library(2, n)); got "
+            f"{type(library).__name__}. For a plain function use sj.custom_library."
+        )
+    options = dict(derivative_options or {})
+    if library is not None and (state_names is not None or input_names is not None):
+        library = library.rename(state_names, input_names)
+    rows, n, p = _rows(data, library, derivative, options, t, u, x_dot)
+    if library is None:
+        library = polynomial_library(2, n, p)
+        if state_names is not None or input_names is not None:
+            library = library.rename(state_names, input_names)
+    xi = solver.fit(rows.a, rows.b, mask)
+    r2 = r2_score(rows.b, rows.a @ xi, "raw_values")
+    info = FitInfo(
+        derivative=rows.method,
+        derivative_options=tuple(sorted(options.items())),
+        solver=solver,
+        masked=mask is not None,
+        n_rows=int(rows.a.shape[0]),
+        n_flights=rows.n_flights,
+        n_samples=rows.n_samples,
+        r2=tuple(float(v) for v in np.asarray(r2)),
+        input_names=_input_names(data, library, p or 0, input_names),
+    )
+    names = _state_names(data, library, n, state_names)
+    return SINDyModel(jnp.asarray(xi), library, names, info)
