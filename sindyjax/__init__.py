@@ -4,6 +4,11 @@ Layout: :mod:`sindyjax.quadcopter` (the system), :mod:`sindyjax.identification` 
 templates, STLSQ), :mod:`sindyjax.data` (flights, logs, derivatives), :mod:`sindyjax.model`
 (identified model, simulation, refinement, control), :mod:`sindyjax.discrepancy` (find, name
 and add missing effects).
+
+Precision: ``import sindyjax`` changes no global JAX setting; :func:`sindyjax.fit` identifies
+in float64 inside :func:`sindyjax.precision` and hands its coefficients back in the caller's
+precision; the functional core computes in the dtype of its inputs (see
+:mod:`sindyjax._precision`).
 """
 
 import importlib.metadata
@@ -21,6 +26,7 @@ from . import discrepancy as discrepancy
 from . import identification as identification
 from . import model as model
 from . import quadcopter as quadcopter
+from ._precision import precision as precision
 from .data import Flight as Flight
 from .data import FlightSet as FlightSet
 from .data import RegressionRows as RegressionRows

@@ -283,9 +283,9 @@ def polynomial_library(
 
     # Each monomial as a product of `degree` factors of [1, z]: index 0 is the constant 1, so
     # x1^2 is z[1] z[1] 1. Exact, and differentiable everywhere (z ** 0 is not at z = 0).
-    factors = np.zeros((len(combos), degree), dtype=int)
+    factors = np.zeros((len(combos), degree), dtype=np.int32)
     for row, c in enumerate(combos):
-        factors[row, : len(c)] = np.asarray(c, dtype=int) + 1
+        factors[row, : len(c)] = np.asarray(c, dtype=np.int32) + 1
 
     def fn(x, u):
         z = _variables(x, u, idx)

@@ -9,13 +9,18 @@ solver object (:class:`sindyjax.STLSQ`) and returns a model that records how it 
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Mapping, Sequence
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._precision import IDENTIFICATION_PRECISION
+from .._precision import precision as _precision
 from .._typing import ArrayLike
-from ..data._multi import FlightSet
+from ..data._flight import Flight
+from ..data._multi import FlightSet, flight_segments
 from ..data._regression import (
     REGRESSION_METHODS,
     RegressionRows,
@@ -54,8 +59,18 @@ def _input_names(data, library: Library, p: int, input_names) -> tuple[str, ...]
     return tuple(f"u{i + 1}" for i in range(p))
 
 
-def _rows(data, library, derivative, options, t, u, x_dot):
-    """(RegressionRows, n, p) for any accepted data."""
+def _float64(tree):
+    """Every floating array of a pytree in float64 (inside a 64-bit precision context)."""
+
+    def cast(a):
+        a = jnp.asarray(a)
+        return a.astype(jnp.float64) if jnp.issubdtype(a.dtype, jnp.floating) else a
+
+    return jax.tree_util.tree_map(cast, tree)
+
+
+def _rows(data, library, derivative, options, t, u, x_dot, wide):
+    """(RegressionRows, n, p) for any accepted data; ``wide``: cast the data to float64."""
     if isinstance(data, RegressionRows):
         if t is not None or u is not None or x_dot is not None or options:
             raise ValueError(
@@ -74,12 +89,10 @@ def _rows(data, library, derivative, options, t, u, x_dot):
                 f"the rows have {data.a.shape[1]} columns but the library has "
                 f"{library.n_features} candidates."
             )
-        return data, data.b.shape[1], library.n_inputs
+        return (_float64(data) if wide else data), data.b.shape[1], library.n_inputs
     segs = as_flights(data, t=t, u=u, x_dot=x_dot)
+    segs = _float64(segs) if wide else segs
     n, p = segs[0].x.shape[1], segs[0].beta.shape[1]
-    if library is None:
-        # PySINDy's default library: polynomials of degree 2 in the states and inputs.
-        library = polynomial_library(2, n, p)
     return regression_rows(segs, library, derivative, **options), n, p
 
 
@@ -96,6 +109,7 @@ def fit(
     derivative_options: Mapping | None = None,
     state_names: Sequence[str] | None = None,
     input_names: Sequence[str] | None = None,
+    precision: str | None = IDENTIFICATION_PRECISION,
 ) -> SINDyModel:
     """Identify ``dx/dt = Theta(x, u) Xi`` from data: the one fitting entry point.
 
@@ -132,6 +146,9 @@ def fit(
         state_names, input_names: names of the variables: the library's candidates are renamed
             with them (``poly + fourier`` parts alike) and the states label the left-hand sides
             of :meth:`SINDyModel.equations`.
+        precision: ``"float64"`` (default: identify in 64-bit whatever the global JAX setting;
+            see :func:`sindyjax.precision`), ``"float32"``, or ``None`` (the ambient
+            precision). The returned coefficients are in the caller's precision.
 
     Returns:
         A :class:`SINDyModel` whose :attr:`~SINDyModel.info` records the left-hand side used,
@@ -160,15 +177,19 @@ def fit(
             f"{type(library).__name__}. For a plain function use sj.custom_library."
         )
     options = dict(derivative_options or {})
-    if library is not None and (state_names is not None or input_names is not None):
-        library = library.rename(state_names, input_names)
-    rows, n, p = _rows(data, library, derivative, options, t, u, x_dot)
     if library is None:
+        # PySINDy's default library: polynomials of degree 2 in the states and inputs.
+        n, p = _dimensions(data, u)
         library = polynomial_library(2, n, p)
-        if state_names is not None or input_names is not None:
-            library = library.rename(state_names, input_names)
-    xi = solver.fit(rows.a, rows.b, mask)
-    r2 = r2_score(rows.b, rows.a @ xi, "raw_values")
+    if state_names is not None or input_names is not None:
+        library = library.rename(state_names, input_names)
+    context = contextlib.nullcontext() if precision is None else _precision(precision)
+    with context:
+        wide = precision == "float64"
+        rows, n, p = _rows(data, library, derivative, options, t, u, x_dot, wide)
+        xi = solver.fit(rows.a, rows.b, None if mask is None else jnp.asarray(mask))
+        r2 = r2_score(rows.b, rows.a @ xi, "raw_values")
+        xi = np.asarray(xi)
     info = FitInfo(
         derivative=rows.method,
         derivative_options=tuple(sorted(options.items())),
@@ -181,4 +202,19 @@ def fit(
         input_names=_input_names(data, library, p or 0, input_names),
     )
     names = _state_names(data, library, n, state_names)
+    # Created outside the precision context: the coefficients come back in the caller's dtype.
     return SINDyModel(jnp.asarray(xi), library, names, info)
+
+
+def _dimensions(data, u) -> tuple[int, int]:
+    """(n states, p inputs) of the data, for the default library."""
+    if isinstance(data, RegressionRows):
+        raise ValueError("fitting RegressionRows needs the library that built their columns.")
+    if isinstance(data, Flight | FlightSet) or (
+        isinstance(data, list | tuple) and data and isinstance(data[0], Flight)
+    ):
+        first = flight_segments(data)[0]
+        return first.x.shape[1], first.beta.shape[1]
+    n = np.shape(data)[1] if np.ndim(data) == 2 else 1
+    p = 0 if u is None else (np.shape(u)[1] if np.ndim(u) == 2 else 1)
+    return n, p
