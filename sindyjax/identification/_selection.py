@@ -2,8 +2,9 @@
 
 All metrics are array functions that broadcast over leading (sweep) axes, so they apply to a
 whole :class:`SweepResult` at once. The threshold is chosen per equation (STLSQ fits the
-columns independently) by an information criterion (AIC, AICc, BIC) on the threshold path, or
-by k-fold cross-validation.
+columns independently) by k-fold cross-validation on contiguous held-out blocks with the
+one-standard-error rule (the default, measured to pick the true support under state noise), or
+by an information criterion (AIC, AICc, BIC) on the threshold path.
 """
 
 from __future__ import annotations
@@ -193,7 +194,7 @@ def select_threshold(
     dxdt: Float[ArrayLike, "m n"],
     thresholds: Float[ArrayLike, " t"],
     *,
-    criterion: str = "aicc",
+    criterion: str = "cv",
     mask: ArrayLike | None = None,
     folds: int = 5,
     key: PRNGKeyArray | None = None,
@@ -212,11 +213,22 @@ def select_threshold(
     is chosen (the one-standard-error rule). Residuals below ``exact_rtol * ||dxdt_j||`` count
     as exact (rounding), so that on noise-free data the sparsest exact model wins.
 
+    Which rule (measured, ``tests/test_standard_systems.py``): on ten standard polynomial
+    systems (Lorenz, Rossler, Chen, Halvorsen, Sprott B, Van der Pol, Duffing, Lotka-Volterra,
+    the cubic oscillator, Hopf) with 0.1% white state noise, 5 seeds each (50 fits), on
+    integral rows in windows of 200 samples (``integral_regression(..., window=200)``), the
+    default ``cv`` rule picked the exact true support in all 50 fits (0 false positives, 0
+    false negatives); BIC added 10 terms in total, and on whole-flight integral rows AICc added
+    48 and BIC 21 in 20 fits (CV 3: whole-flight cumulative rows carry a random-walk error that
+    a constant candidate partly absorbs, so prefer windows for selection). The information
+    criteria assume independent residuals, which integral and smoothed-derivative rows do not
+    have; they remain available.
+
     Args:
         theta: candidate matrix ``(m, q)``.
         dxdt: derivatives ``(m, n)``.
         thresholds: 1-D grid of thresholds ``>= 0``.
-        criterion: ``"aic"``, ``"aicc"``, ``"bic"`` or ``"cv"``.
+        criterion: ``"cv"`` (default), ``"aic"``, ``"aicc"`` or ``"bic"``.
         mask: optional ``(q, n)`` template (masked STLSQ).
         folds: number of folds for ``cv`` (>= 2).
         key: optional PRNG key: random instead of contiguous folds.
