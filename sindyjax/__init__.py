@@ -21,6 +21,7 @@ from . import discrepancy as discrepancy
 from . import identification as identification
 from . import model as model
 from . import quadcopter as quadcopter
+from ._status import Status as Status
 from .data import Flight as Flight
 from .data import FlightSet as FlightSet
 from .data import add_noise as add_noise
@@ -61,18 +62,19 @@ from .model import RefineResult as RefineResult
 from .model import SINDyModel as SINDyModel
 from .model import coefficient_errors as coefficient_errors
 from .model import controllability_measure as controllability_measure
-from .model import design_lqr as design_lqr
-from .model import fly_closed_loop as fly_closed_loop
 from .model import is_controllable as is_controllable
 from .model import linearize as linearize
 from .model import lqr as lqr
-from .model import paper_model as paper_model
-from .model import physical_parameters as physical_parameters
 from .model import refine as refine
 from .model import refine_report as refine_report
 from .model import solve_continuous_are as solve_continuous_are
 from .model import support_metrics as support_metrics
 from .model import trajectory_error as trajectory_error
 from .model import trim as trim
+from .quadcopter import design_lqr as design_lqr
+from .quadcopter import fly_closed_loop as fly_closed_loop
+from .quadcopter import identified_params as identified_params
+from .quadcopter import paper_model as paper_model
+from .quadcopter import physical_parameters as physical_parameters
 
 __version__ = importlib.metadata.version("sindyjax")

@@ -8,7 +8,7 @@ import pytest
 import scipy.linalg as sla
 
 import sindyjax as sj
-from sindyjax.model import altitude_reference, closed_loop_summary, fit_paper_model
+from sindyjax.quadcopter import altitude_reference, closed_loop_summary, fit_paper_model
 
 
 @pytest.fixture(scope="module")
@@ -119,3 +119,78 @@ def test_closed_loop_bad_input(true_design):
         sj.design_lqr(jnp.zeros((12, 16)))
     with pytest.raises(ValueError, match="Q must be symmetric"):
         sj.design_lqr(sj.quadcopter.true_xi(), Q=jnp.eye(12).at[0, 3].set(1.0))
+
+
+def test_the_identified_vehicle_is_flown_and_the_old_fixed_plant_was_the_wrong_one():
+    """An exact Mambo model must fly as the Mambo (the identified vehicle is the true one); the
+    same controller on the built-in Rolling Spider, the former fixed plant of the control check,
+    comes to rest at the offset the LQR's steady state predicts: at rest beta1 = -m g, so
+    altitude error = -(beta1_trim + m g) / K[0, 2]."""
+    mambo = sj.quadcopter.mambo()
+    xi = sj.quadcopter.true_xi(mambo)
+    d = sj.design_lqr(xi)
+    assert d.status == sj.Status.successful
+    params = sj.identified_params(xi)
+    for name in ("mass", "ixx", "iyy", "izz"):
+        np.testing.assert_allclose(getattr(params, name), getattr(mambo, name), rtol=1e-12)
+    flown = sj.fly_closed_loop(d.K, d.trim.u, params)
+    truth = sj.fly_closed_loop(d.K, d.trim.u, mambo)
+    np.testing.assert_allclose(flown.flight.x, truth.flight.x, atol=1e-12)
+    s = closed_loop_summary(flown)
+    assert s["status"] == "successful" and s["settled"]
+    assert s["plant_parameters"]["mass_kg"] == pytest.approx(0.063)
+
+    spider = closed_loop_summary(sj.fly_closed_loop(d.K, d.trim.u))
+    m, g = 0.068, 9.81
+    predicted = -(float(d.trim.u[0]) + m * g) / float(d.K[0, 2])
+    assert predicted < -40  # the Mambo's trim cannot hold the heavier vehicle up
+    assert not spider["settled"] and spider["settling_time_s"] is None
+    assert spider["steady_state_error_m"] == pytest.approx(predicted, rel=5e-3)
+    # 80 s at poles -0.086 leave e^-6 of the 49 m fall: still creeping, so not "at rest".
+    assert spider["status"] == sj.Status[sj.Status.unstable] and not spider["stable"]
+
+
+def test_identified_vehicle_from_a_noisy_fit(masked_design):
+    xi, design = masked_design
+    phys = sj.physical_parameters(xi)
+    params = sj.identified_params(xi)
+    # mass="z": the plant hovers exactly at the model's trim, beta1 = -m_z g.
+    np.testing.assert_allclose(float(params.mass) * 9.81, -float(design.trim.u[0]), rtol=1e-6)
+    np.testing.assert_allclose(params.mass, 0.068, rtol=0.01)
+    np.testing.assert_allclose(
+        [params.ixx, params.iyy, params.izz], [6.86e-5, 9.2e-5, 1.366e-4], rtol=0.02
+    )
+    mean = sj.identified_params(phys, mass="mean")
+    np.testing.assert_allclose(mean.mass, phys.mass, rtol=1e-12)
+    # What cannot be identified comes from the base vehicle.
+    assert float(params.omega_max) == float(sj.quadcopter.rolling_spider().omega_max)
+    s = closed_loop_summary(sj.fly_closed_loop(design.K, design.trim.u, params))
+    assert s["settled"] and abs(s["steady_state_error_m"]) < 0.02 and s["saturated_fraction"] == 0
+
+
+def test_identified_params_rejects_a_model_that_is_no_rigid_body():
+    xi = sj.quadcopter.true_xi().at[10, 9].multiply(-1.0)  # negative roll inertia
+    with pytest.raises(ValueError, match=r"not a physical vehicle: ixx = -6.86e-05"):
+        sj.identified_params(xi)
+    with pytest.raises(ValueError, match="mass must be 'z' or 'mean'"):
+        sj.identified_params(sj.quadcopter.true_xi(), mass="x")
+    # Under vmap the same vehicle becomes NaN, so its flight reports itself as non-finite.
+    batch = jax.vmap(sj.identified_params)(jnp.stack([sj.quadcopter.true_xi(), xi]))
+    assert np.isfinite(batch.ixx[0]) and np.isnan(batch.ixx[1])
+
+
+def test_status_and_settling_are_reported_honestly(true_design, true_flight):
+    s = closed_loop_summary(true_flight)
+    assert s["status"] == "successful" and s["settling_time_s"] <= 0.9 * s["duration_s"]
+    assert s["rest_window_s"] == pytest.approx(8.0, abs=0.01) and s["settling_band"] == 0.02
+    # 20 s is too short for the paper's slow altitude loop: still moving, not "settled".
+    short = sj.fly_closed_loop(true_design.K, true_design.trim.u, duration=20.0)
+    ss = closed_loop_summary(short)
+    assert ss["status"] == sj.Status[sj.Status.unstable] and not ss["settled"]
+    assert ss["settling_time_s"] is None
+    # The R = 1e3 design diverges under the 200 Hz zero-order hold.
+    d = sj.design_lqr(sj.quadcopter.true_xi(), R=1e3 * jnp.eye(4))
+    r = sj.fly_closed_loop(d.K, d.trim.u)
+    assert r.status != sj.Status.successful and not bool(r.stable)
+    with pytest.raises(ValueError, match="takes one flight"):
+        closed_loop_summary(jax.vmap(lambda K: sj.fly_closed_loop(K, d.trim.u))(d.K[None]))

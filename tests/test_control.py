@@ -306,3 +306,41 @@ def test_state_scale_undoes_a_change_of_state_units(paper_pair):
     m_deg = float(sj.controllability_measure(A_deg, B_deg, state_scale=d))
     np.testing.assert_allclose(m_deg, m_rad, rtol=1e-10)
     assert sj.is_controllable(A_deg, B_deg)
+
+
+def test_design_status_names_the_most_severe_failure():
+    """Three models with a known defect: a constant in a kinematic equation (no equilibrium at
+    hover, but the linearisation and its LQR exist), a roll axis without input (a double
+    integrator unreachable: no LQR) and the exact model. One batched design; the batch's
+    statuses must be elementwise."""
+    xi = sj.quadcopter.true_xi()
+    offset = xi.at[0, 0].set(0.1)  # x1' = x7 + 0.1 cannot vanish at rest
+    no_roll = xi.at[10, 9].set(0.0)  # b2 drops out of eq 10
+    d = sj.design_lqr(jnp.stack([xi, offset, no_roll]))
+    S = sj.Status
+    # A batched item prints its messages elementwise.
+    assert S[d.status] == str(
+        np.array([S[S.successful], S[S.no_equilibrium], S[S.not_stabilisable]])
+    )
+    np.testing.assert_array_equal(d.status == S.successful, [True, False, False])
+    np.testing.assert_array_equal(d.lqr_ok, [True, True, False])
+    np.testing.assert_array_equal(d.trim.success, [True, False, True])
+    assert np.all(np.isnan(d.K[2]))
+    # The raising solver agrees on why.
+    with pytest.raises(ValueError, match="not stabilisable"):
+        sj.lqr(d.A[2], d.B[2], np.eye(12), 1e6 * np.eye(4))
+
+
+def test_solve_lqr_matches_lqr_and_reports_instead_of_raising(paper_pair):
+    _, A, B = paper_pair
+    Q, R = np.eye(12), 1e6 * np.eye(4)
+    sol = sj.model.solve_lqr(A, B, Q, R)
+    assert sol.status == sj.Status.successful and bool(sol.ok)
+    np.testing.assert_allclose(sol.K, sj.lqr(A, B, Q, R), rtol=1e-10, atol=1e-14)
+    # A pair with an unreachable unstable mode: a status, a NaN gain, no exception, under jit.
+    A2 = np.diag([1.0, -1.0])
+    B2 = np.array([[0.0], [1.0]])
+    bad = jax.jit(sj.model.solve_lqr)(A2, B2, np.eye(2), np.eye(1))
+    assert bad.status == sj.Status.not_stabilisable and np.all(np.isnan(bad.K))
+    assert float(sj.model.stabilisability_measure(A2, B2)) < 1e-12
+    assert np.isinf(float(sj.model.stabilisability_measure(-np.eye(2), B2)))

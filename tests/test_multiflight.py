@@ -36,9 +36,14 @@ def test_concatenate_flights_keeps_boundaries_and_metadata(batch):
     np.testing.assert_array_equal(fs.starts, [0, 301])
     np.testing.assert_array_equal(fs.x, np.concatenate([f0.x, short.x]))
     np.testing.assert_array_equal(fs.flight_index, np.repeat([0, 1], [301, 120]))
-    assert fs.state_names[9:] == ("p", "q", "r") and fs.input_units[0] == "N"
-    named = concatenate_flights(fs, input_names=("T", "L", "M", "N"))
-    assert named.input_names == ("T", "L", "M", "N") and named.state_names == fs.state_names
+    # The data layer knows no system: generic names unless the system supplies its own.
+    assert fs.state_names == tuple(f"x{i}" for i in range(1, 13)) and fs.input_units == ("",) * 4
+    assert fs.input_names == ("u1", "u2", "u3", "u4")
+    quad = concatenate_flights([f0, short], **sj.quadcopter.channel_metadata())
+    assert quad.state_names[9:] == ("p", "q", "r") and quad.input_units[0] == "N"
+    named = concatenate_flights(quad, input_names=("T", "L", "M", "N"))
+    assert named.input_names == ("T", "L", "M", "N") and named.state_names == quad.state_names
+    assert named.input_units == quad.input_units
     with pytest.raises(ValueError, match="state_names must have 12 entries"):
         concatenate_flights([f0], state_names=("a", "b"))
     bad = sj.Flight(f0.t, f0.x[:, :6], f0.beta)

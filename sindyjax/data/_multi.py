@@ -19,15 +19,10 @@ from ._flight import Flight
 
 __all__ = ["FlightSet", "concatenate_flights", "flight_segments"]
 
-_QUAD_STATE_NAMES = ("x", "y", "z", "psi", "theta", "phi", "vx", "vy", "vz", "p", "q", "r")
-_QUAD_STATE_UNITS = ("m", "m", "m", "rad", "rad", "rad", "m/s", "m/s", "m/s") + ("rad/s",) * 3
-_QUAD_INPUT_NAMES = ("beta1", "beta2", "beta3", "beta4")
-_QUAD_INPUT_UNITS = ("N", "N m", "N m", "N m")
-
 
 def _default_meta(n: int, p: int):
-    if n == 12 and p == 4:
-        return _QUAD_STATE_NAMES, _QUAD_STATE_UNITS, _QUAD_INPUT_NAMES, _QUAD_INPUT_UNITS
+    """Generic channel metadata: ``x1..xn``, ``u1..up``, no units. A system supplies its own
+    (e.g. ``sindyjax.quadcopter.channel_metadata()``); the data layer knows no system."""
     return (
         tuple(f"x{i + 1}" for i in range(n)),
         ("",) * n,
@@ -42,9 +37,9 @@ class FlightSet(eqx.Module):
     Attributes:
         flights: the flights, each a single (unbatched) :class:`Flight` with the same ``n``
             states and ``p`` inputs.
-        state_names, state_units: ``n`` names and units of the states (default: the
-            quadcopter's ``x, y, z, psi, theta, phi, vx, vy, vz, p, q, r`` in SI units).
-        input_names, input_units: ``p`` names and units of the inputs.
+        state_names, state_units: ``n`` names and units of the states (default ``x1..xn``,
+            no units).
+        input_names, input_units: ``p`` names and units of the inputs (default ``u1..up``).
     """
 
     flights: tuple[Flight, ...]
@@ -184,8 +179,9 @@ def concatenate_flights(
     Args:
         flights: flights as accepted by :func:`flight_segments` (a list, a batched flight, or
             an existing :class:`FlightSet`, whose names are kept unless overridden).
-        state_names, state_units, input_names, input_units: channel metadata (defaults: the
-            quadcopter's names and SI units for 12 states and 4 inputs, else ``x1..``/``u1..``).
+        state_names, state_units, input_names, input_units: channel metadata (defaults
+            ``x1..xn``, ``u1..up`` and empty units, or those of a given :class:`FlightSet`; for
+            the quadcopter pass ``**sindyjax.quadcopter.channel_metadata()``).
 
     Returns:
         A :class:`FlightSet`.

@@ -1,27 +1,24 @@
-"""The model that results: identified equations, simulation, refinement and control."""
+"""The model that results: identified equations, simulation, refinement and control maths.
 
-from ._closed_loop import ClosedLoopResult as ClosedLoopResult
-from ._closed_loop import LQRDesign as LQRDesign
-from ._closed_loop import PhysicalParameters as PhysicalParameters
-from ._closed_loop import altitude_reference as altitude_reference
-from ._closed_loop import closed_loop_summary as closed_loop_summary
-from ._closed_loop import design_lqr as design_lqr
-from ._closed_loop import fit_paper_model as fit_paper_model
-from ._closed_loop import fly_closed_loop as fly_closed_loop
-from ._closed_loop import lqr_controller as lqr_controller
-from ._closed_loop import physical_parameters as physical_parameters
-from ._control import TrimResult as TrimResult
-from ._control import controllability_matrix as controllability_matrix
-from ._control import controllability_measure as controllability_measure
-from ._control import is_controllable as is_controllable
-from ._control import linearize as linearize
-from ._control import lqr as lqr
-from ._control import solve_continuous_are as solve_continuous_are
-from ._control import solve_lyapunov as solve_lyapunov
-from ._control import trim as trim
+Generic layer: nothing here knows the quadcopter. The paper-specific pieces that used to live
+here (``fit_paper_model``, ``paper_model``, ``physical_parameters``, ``design_lqr``,
+``fly_closed_loop``, ...) are in :mod:`sindyjax.quadcopter`; importing them from
+``sindyjax.model`` still works but warns (``DeprecationWarning``); the quadcopter is imported
+only then, so the model layer itself never imports it (``tests/test_layers.py``).
+"""
+
+import importlib
+import warnings
+
+from ._controllability import controllability_matrix as controllability_matrix
+from ._controllability import controllability_measure as controllability_measure
+from ._controllability import is_controllable as is_controllable
+from ._controllability import stabilisability_measure as stabilisability_measure
+from ._linearise import TrimResult as TrimResult
+from ._linearise import linearize as linearize
+from ._linearise import trim as trim
 from ._model import SINDyModel as SINDyModel
 from ._model import coefficient_errors as coefficient_errors
-from ._model import paper_model as paper_model
 from ._model import support_metrics as support_metrics
 from ._refine import RefineResult as RefineResult
 from ._refine import RolloutConfig as RolloutConfig
@@ -29,3 +26,42 @@ from ._refine import refine as refine
 from ._refine import refine_report as refine_report
 from ._refine import shooting_loss as shooting_loss
 from ._refine import trajectory_error as trajectory_error
+from ._riccati import LQRSolution as LQRSolution
+from ._riccati import lqr as lqr
+from ._riccati import solve_continuous_are as solve_continuous_are
+from ._riccati import solve_lqr as solve_lqr
+from ._riccati import solve_lyapunov as solve_lyapunov
+
+#: Names that moved to :mod:`sindyjax.quadcopter` (the systems layer).
+_MOVED_TO_QUADCOPTER = frozenset(
+    {
+        "ClosedLoopResult",
+        "LQRDesign",
+        "PhysicalParameters",
+        "altitude_reference",
+        "closed_loop_summary",
+        "design_lqr",
+        "fit_paper_model",
+        "fly_closed_loop",
+        "lqr_controller",
+        "paper_model",
+        "physical_parameters",
+    }
+)
+
+
+def __getattr__(name: str):
+    # PEP 562: called only for names not defined above, i.e. the moved quadcopter names.
+    if name in _MOVED_TO_QUADCOPTER:
+        warnings.warn(
+            f"sindyjax.model.{name} moved to sindyjax.quadcopter.{name} (quadcopter code left "
+            f"the generic model layer); import it from there. The old path will be removed.",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module("sindyjax.quadcopter"), name)
+    raise AttributeError(f"module 'sindyjax.model' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | _MOVED_TO_QUADCOPTER)

@@ -10,7 +10,7 @@ import numpy as np
 from .._typing import Array, ArrayLike, Float
 from ..identification._library import Library
 
-__all__ = ["SINDyModel", "coefficient_errors", "paper_model", "support_metrics"]
+__all__ = ["SINDyModel", "coefficient_errors", "support_metrics"]
 
 
 def support_metrics(xi: ArrayLike, xi_true: ArrayLike, tol: float = 0.0) -> dict[str, float]:
@@ -202,10 +202,3 @@ class SINDyModel(eqx.Module):
     def coefficient_errors(self, xi_true: ArrayLike) -> dict[str, float]:
         """:func:`coefficient_errors` of this model against ``xi_true``."""
         return coefficient_errors(self.xi, xi_true)
-
-
-def paper_model(xi: Float[ArrayLike, "16 12"]) -> SINDyModel:
-    """A :class:`SINDyModel` on the paper's library (f1..f16, states x1..x12, inputs b1..b4)."""
-    from ..quadcopter._library import STATE_NAMES, paper_library
-
-    return SINDyModel(jnp.asarray(xi, dtype=float), paper_library(), STATE_NAMES)

@@ -7,6 +7,7 @@ import numpy as np
 
 from .._typing import Array, Float
 from ..identification._library import Library
+from ..identification._structure import genesis_xi
 from ._params import QuadParams
 
 __all__ = [
@@ -17,10 +18,18 @@ __all__ = [
     "paper_theta",
     "paper_mask",
     "true_xi",
+    "channel_metadata",
 ]
 
 STATE_NAMES = tuple(f"x{i}" for i in range(1, 13))
 INPUT_NAMES = ("b1", "b2", "b3", "b4")
+
+#: Physical names and SI units of the 12 states (NED positions, Euler angles psi/theta/phi,
+#: inertial velocities, body rates) and the 4 inputs (body-z force, three torques).
+PHYSICAL_STATE_NAMES = ("x", "y", "z", "psi", "theta", "phi", "vx", "vy", "vz", "p", "q", "r")
+STATE_UNITS = ("m", "m", "m", "rad", "rad", "rad", "m/s", "m/s", "m/s") + ("rad/s",) * 3
+PHYSICAL_INPUT_NAMES = ("beta1", "beta2", "beta3", "beta4")
+INPUT_UNITS = ("N", "N m", "N m", "N m")
 
 #: Theta_L of Section 4.1: the 1-based equation in which each candidate f1..f16 appears.
 PAPER_THETA_L = (9, 1, 2, 3, 6, 5, 4, 7, 8, 9, 10, 10, 11, 11, 12, 12)
@@ -103,8 +112,6 @@ def paper_theta(x: Float[Array, "m 12"], beta: Float[Array, "m 4"]) -> Float[Arr
 
 def paper_mask() -> np.ndarray:
     """The paper's template Xi0 (eq 26) as a boolean ``(16, 12)`` NumPy array."""
-    from ..identification._structure import genesis_xi
-
     return np.asarray(genesis_xi(PAPER_THETA_L, 12)).astype(bool)
 
 
@@ -137,3 +144,14 @@ def true_xi(params: QuadParams | None = None) -> Float[Array, "16 12"]:
     for i, j, v in entries:
         xi = xi.at[i, j].set(v)
     return xi
+
+
+def channel_metadata() -> dict[str, tuple[str, ...]]:
+    """The quadcopter's channel names and units, for
+    ``sindyjax.concatenate_flights(flights, **channel_metadata())``."""
+    return {
+        "state_names": PHYSICAL_STATE_NAMES,
+        "state_units": STATE_UNITS,
+        "input_names": PHYSICAL_INPUT_NAMES,
+        "input_units": INPUT_UNITS,
+    }

@@ -1,0 +1,65 @@
+"""One status enumeration for every sindyjax result.
+
+A result that can fail without raising (so that a sweep or a ``vmap`` over many models can
+count its failures) carries a ``status`` field of type :class:`Status`, an
+:class:`equinox.Enumeration` in the style of ``optimistix.RESULTS``: it passes through ``jit``
+and ``vmap``, compares inside traced code and prints its message::
+
+    design = sj.design_lqr(xi)
+    if design.status == sj.Status.successful: ...
+    jnp.where(design.status == sj.Status.successful, design.K, 0.0)  # traced use
+    print(sj.Status[design.status])                                 # the message
+
+The booleans that older results expose (``TrimResult.success``, ``LQRDesign.lqr_ok``,
+``ClosedLoopResult.stable``/``settled``) stay as conveniences; ``status`` says *which* check
+failed. A result with several checks reports the most severe failure (its docstring gives the
+order); :func:`first_failure` builds that from ``(ok, item)`` pairs.
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax.numpy as jnp
+
+from ._typing import ArrayLike, Bool
+
+__all__ = ["Status", "first_failure"]
+
+
+class Status(eqx.Enumeration):
+    """Outcome of a sindyjax computation (see the module docstring).
+
+    ``Status[item]`` gives the message; ``item == Status.successful`` is a boolean array.
+    """
+
+    successful = "successful"
+    no_equilibrium = "no exact equilibrium: the trim is only the least-squares point of ||f(x, u)||"
+    uncontrollable = "(A, B) is not controllable (scaled PBH measure at or below rtol)"
+    not_stabilisable = (
+        "(A, B) is not stabilisable: a mode with Re >= 0 is unreachable, so no LQR exists"
+    )
+    riccati_failed = (
+        "the Riccati equation has no stabilising solution ((Q, A) not detectable, or the "
+        "Hamiltonian has eigenvalues on the imaginary axis)"
+    )
+    nonfinite = "non-finite values (NaN or inf) in the result"
+    unstable = "the closed loop did not come to rest (diverged, oscillates or still moving)"
+    not_settled = "the closed loop came to rest but not inside the settling band"
+    not_converged = "the iteration stopped on its step budget before converging"
+    singular = "the least-squares problem is singular (rank-deficient library)"
+
+
+def first_failure(*checks: tuple[Bool[ArrayLike, "..."], Status]) -> Status:
+    """The first failed check's item, or ``Status.successful`` if every check passed.
+
+    Args:
+        checks: ``(ok, item)`` pairs, most severe first; ``ok`` may be a traced or batched
+            boolean array.
+
+    Returns:
+        A :class:`Status` item (batched like the ``ok`` arrays).
+    """
+    status = Status.successful
+    for ok, item in reversed(checks):
+        status = Status.where(jnp.asarray(ok), status, item)
+    return status

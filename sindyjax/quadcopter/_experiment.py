@@ -1,0 +1,162 @@
+"""The paper's experiment (Sections 3-4), end to end and with statistics over flights.
+
+Simulated flights of the Rolling Spider, the measurement-noise model, and the two fits of the
+paper (Listing A1, classical STLSQ; Listing A3, STLSQ masked by the template of eq 26) on the
+paper's library, scored against the simulator's exact coefficients.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..data._flight import Flight, add_noise
+from ..identification._stlsq import stlsq
+from ..model._model import coefficient_errors, support_metrics
+from . import _library as qlib
+from ._identify import paper_model
+from ._params import QuadParams
+from ._simulate import FlightConfig, simulate_batch
+
+__all__ = ["PaperExperiment", "run_paper_experiment"]
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperExperiment:
+    """Result of :func:`run_paper_experiment`.
+
+    Attributes:
+        flight: the noisy flight of the headline fit (seed ``seed``).
+        clean_flight: the same flight without noise.
+        true_xi: the simulator's exact coefficients ``(16, 12)``.
+        classical_xi, masked_xi: the headline fits ``(16, 12)`` (Listing A1 and A3).
+        classical_batch, masked_batch: fits on ``n_flights`` independent flights
+            ``(n_flights, 16, 12)`` (the first is the headline flight).
+        threshold, derivative_noise, state_noise, seed: the settings used.
+    """
+
+    flight: Flight
+    clean_flight: Flight
+    true_xi: np.ndarray
+    classical_xi: np.ndarray
+    masked_xi: np.ndarray
+    classical_batch: np.ndarray
+    masked_batch: np.ndarray
+    threshold: float
+    derivative_noise: float
+    state_noise: float
+    seed: int
+
+    def metrics(self, which: str) -> dict:
+        """Support and coefficient metrics of the headline ``"classical"`` or ``"masked"`` fit."""
+        xi = self.classical_xi if which == "classical" else self.masked_xi
+        return {**support_metrics(xi, self.true_xi), **coefficient_errors(xi, self.true_xi)}
+
+    def statistics(self, which: str) -> dict:
+        """Distribution over the ``n_flights`` flights of support size and coefficient errors."""
+        batch = self.classical_batch if which == "classical" else self.masked_batch
+        nnz = np.array([np.count_nonzero(x) for x in batch])
+        exact = np.array([support_metrics(x, self.true_xi)["exact"] for x in batch])
+        err = [coefficient_errors(x, self.true_xi) for x in batch]
+        rel_f = np.array([e["relative_frobenius"] for e in err])
+        worst = np.array([e["max_relative"] for e in err])
+        return {
+            "n_flights": int(batch.shape[0]),
+            "nonzeros_mean": float(nnz.mean()),
+            "nonzeros_min": int(nnz.min()),
+            "nonzeros_max": int(nnz.max()),
+            "exact_support_rate": float(exact.mean()),
+            "relative_frobenius_median": float(np.median(rel_f)),
+            "worst_coefficient_error_median": float(np.median(worst)),
+            "worst_coefficient_error_max": float(worst.max()),
+        }
+
+    def to_dict(self) -> dict:
+        """JSON-ready summary (the ``sindyjax reproduce --json`` payload)."""
+        out = {
+            "settings": {
+                "threshold": self.threshold,
+                "max_iter": 10,
+                "derivative_noise": self.derivative_noise,
+                "state_noise": self.state_noise,
+                "seed": self.seed,
+                "n_samples": int(self.flight.n_samples),
+                "dt": float(self.flight.t[1] - self.flight.t[0]),
+            },
+            "true_xi": self.true_xi.tolist(),
+        }
+        for which in ("classical", "masked"):
+            xi = self.classical_xi if which == "classical" else self.masked_xi
+            out[which] = {
+                "xi": xi.tolist(),
+                "equations": paper_model(xi).equations(precision=4),
+                "metrics": self.metrics(which),
+                "statistics": self.statistics(which),
+            }
+        return out
+
+
+def run_paper_experiment(
+    seed: int = 0,
+    *,
+    derivative_noise: float = 0.01,
+    state_noise: float = 0.0,
+    threshold: float = 1e-3,
+    n_flights: int = 20,
+    params: QuadParams | None = None,
+    config: FlightConfig | None = None,
+) -> PaperExperiment:
+    """Simulate the paper's experiment and fit classical and masked SINDy.
+
+    ``n_flights`` independent closed-loop flights (10 s, 2001 samples, take-off and climb to
+    1.5 m with excitation on all four inputs) are simulated in one vmapped call, the measurement
+    noise model is applied (relative to each channel's standard deviation; default 1%
+    derivative noise, as from a differentiated IMU, and exact states), and Listing A1 (classical)
+    and Listing A3 (masked with GenesisXi's template) are fitted on each with ``threshold`` and
+    10 iterations. Flight 0 (seed ``seed``) is the headline flight.
+
+    Raises:
+        ValueError: for a negative noise level, a negative threshold or ``n_flights < 1``.
+    """
+    if n_flights < 1:
+        raise ValueError(f"n_flights must be at least 1; got {n_flights}.")
+    if threshold < 0:
+        raise ValueError(f"threshold must be non-negative; got {threshold}.")
+    params = QuadParams() if params is None else params
+    key = jax.random.key(seed)
+    k_sim, k_noise = jax.random.split(key)
+    sim_keys = jnp.concatenate(
+        [k_sim[None], jax.random.split(jax.random.fold_in(k_sim, 1), n_flights - 1)]
+    )
+    noise_keys = jnp.concatenate(
+        [k_noise[None], jax.random.split(jax.random.fold_in(k_noise, 1), n_flights - 1)]
+    )
+    clean = simulate_batch(sim_keys, params, config)
+    noisy = jax.vmap(lambda k, f: add_noise(k, f, state=state_noise, derivative=derivative_noise))(
+        noise_keys, clean
+    )
+    mask = qlib.paper_mask()
+
+    theta = jax.jit(jax.vmap(qlib.paper_theta))(noisy.x, noisy.beta)
+    fits = {}
+    for name, m in (("classical", None), ("masked", mask)):
+        fits[name] = np.asarray(
+            jax.jit(jax.vmap(lambda th, dx, m=m: stlsq(th, dx, threshold, mask=m)))(theta, noisy.dx)
+        )
+    classical, masked = fits["classical"], fits["masked"]
+    return PaperExperiment(
+        flight=noisy[0],
+        clean_flight=clean[0],
+        true_xi=np.asarray(qlib.true_xi(params)),
+        classical_xi=classical[0],
+        masked_xi=masked[0],
+        classical_batch=classical,
+        masked_batch=masked,
+        threshold=float(threshold),
+        derivative_noise=float(derivative_noise),
+        state_noise=float(state_noise),
+        seed=int(seed),
+    )

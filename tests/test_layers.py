@@ -1,0 +1,138 @@
+"""The package's layers read bottom-up, and stay that way.
+
+data -> identification -> model (generic) -> quadcopter (the system) -> discrepancy -> cli.
+Every ``import`` statement of every module (at the top or inside a function) is parsed with
+``ast`` and resolved to the sindyjax subpackage it reaches; a module may import its own layer
+and the layers below it, never one above. The moved quadcopter names stay reachable from
+``sindyjax.model`` through a lazy, warning ``__getattr__`` (not an import statement).
+"""
+
+from __future__ import annotations
+
+import ast
+import warnings
+from pathlib import Path
+
+import pytest
+
+import sindyjax as sj
+
+PACKAGE = Path(sj.__file__).parent
+
+#: Rank of each top-level part of the package: a module may import ranks <= its own.
+RANK = {
+    "_typing": 0,
+    "_status": 0,
+    "data": 1,
+    "identification": 2,
+    "model": 3,
+    "quadcopter": 4,
+    "datasets": 4,
+    "_paper": 4,
+    "plotting": 4,
+    "discrepancy": 5,
+    "cli": 6,
+    "__init__": 6,  # ``import sindyjax`` pulls in everything: only the CLI may
+}
+
+#: Known violations that another branch is removing, as (module file, imported part). Each entry
+#: names its owner; delete it once the fix is merged.
+ALLOWED = {
+    # "refine": model/_refine.py defaults to the paper's library (issue 11, item 2).
+    ("model/_refine.py", "quadcopter"),
+}
+
+
+def _part(path: Path) -> str:
+    """The top-level part a module belongs to (``model`` for model/_riccati.py)."""
+    rel = path.relative_to(PACKAGE)
+    if rel.parts == ("__init__.py",):
+        return "__init__"
+    return rel.parts[0].removesuffix(".py")
+
+
+def _imported_parts(path: Path):
+    """(line, part) for every sindyjax part imported anywhere in ``path``."""
+    rel = path.relative_to(PACKAGE)
+    # The dotted package of this module, e.g. ("model",) for model/_refine.py.
+    here = ("sindyjax",) + rel.parts[:-1]
+    for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+        if isinstance(node, ast.Import):
+            targets = [alias.name.split(".") for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = list(here[: len(here) - node.level + 1]) if node.level else []
+            mod = base + (node.module.split(".") if node.module else [])
+            # ``from .. import quadcopter`` names a subpackage in the alias.
+            targets = [mod + [a.name] for a in node.names] if len(mod) == 1 else [mod]
+        else:
+            continue
+        for t in targets:
+            if t[0] != "sindyjax":
+                continue
+            part = t[1] if len(t) > 1 else "__init__"
+            if part == "__version__":
+                part = "__init__"
+            yield node.lineno, part
+
+
+def _violations():
+    out = []
+    for path in sorted(PACKAGE.rglob("*.py")):
+        rel = str(path.relative_to(PACKAGE))
+        own = _part(path)
+        for line, part in _imported_parts(path):
+            if part not in RANK:
+                out.append(f"{rel}:{line} imports unknown part sindyjax.{part} (add it to RANK)")
+            elif RANK[part] > RANK[own] and (rel, part) not in ALLOWED:
+                out.append(f"{rel}:{line} ({own}) imports sindyjax.{part}, a layer above it")
+    return out
+
+
+def test_every_part_of_the_package_has_a_layer():
+    parts = {_part(p) for p in PACKAGE.rglob("*.py")}
+    assert parts <= set(RANK), f"unranked parts: {sorted(parts - set(RANK))}"
+
+
+def test_no_module_imports_a_layer_above_its_own():
+    assert _violations() == []
+
+
+def test_the_checker_sees_top_level_function_level_and_relative_imports(tmp_path, monkeypatch):
+    """The check must fail on each way of writing the inverted import (a checker that cannot
+    fail proves nothing)."""
+    fake = tmp_path / "sindyjax"
+    (fake / "model").mkdir(parents=True)
+    (fake / "__init__.py").write_text("")
+    cases = {
+        "a.py": "from ..quadcopter import _library\n",
+        "b.py": "def f():\n    from ..quadcopter._library import paper_mask\n",
+        "c.py": "from .. import quadcopter\n",
+        "d.py": "import sindyjax.cli._main\n",
+        "e.py": "import sindyjax\n",
+        "ok.py": "from .._typing import Array\nfrom ..data import Flight\nimport numpy\n",
+    }
+    for name, text in cases.items():
+        (fake / "model" / name).write_text(text)
+    monkeypatch.setitem(globals(), "PACKAGE", fake)
+    bad = {v.split(":")[0] for v in _violations()}
+    assert bad == {f"model/{n}" for n in cases if n != "ok.py"}
+
+
+@pytest.mark.parametrize(
+    "name",
+    ["design_lqr", "fly_closed_loop", "physical_parameters", "paper_model", "fit_paper_model"],
+)
+def test_moved_names_still_import_from_model_with_a_deprecation_warning(name):
+    with pytest.warns(DeprecationWarning, match=f"sindyjax.quadcopter.{name}"):
+        old = getattr(sj.model, name)
+    assert old is getattr(sj.quadcopter, name)
+    # The top-level names are the quadcopter's, without a warning.
+    if hasattr(sj, name):
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert getattr(sj, name) is old
+
+
+def test_model_has_no_other_lazy_names():
+    with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
+        _ = sj.model.no_such_name
