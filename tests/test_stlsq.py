@@ -152,19 +152,68 @@ def test_bad_input_errors():
         sj.stlsq(theta, dx, float("nan"))
     with pytest.raises(ValueError, match="fewer samples"):
         sj.stlsq(theta[:2], dx[:2], 0.1)
+    with pytest.raises(ValueError, match="alpha"):
+        sj.stlsq(theta, dx, 0.1, alpha=-1.0)
     bad = theta.copy()
     bad[3, 1] = np.nan
-    with pytest.raises(RuntimeError, match="NaN or inf"):
-        sj.stlsq(bad, dx, 0.1)
+    for _ in range(2):  # the same exception type and short message on every call
+        with pytest.raises(ValueError, match="theta contains NaN or inf") as err:
+            sj.stlsq(bad, dx, 0.1)
+        assert len(str(err.value)) < 100
+    with pytest.raises(RuntimeError, match="alpha"):
+        jax.jit(lambda a: sj.stlsq(theta, dx, 0.1, alpha=a))(-1.0)
     bad_dx = dx.copy()
     bad_dx[0, 0] = np.inf
     with pytest.raises(RuntimeError, match="NaN or inf"):
         jax.jit(lambda a, b: sj.stlsq(a, b, 0.1))(theta, bad_dx)
     with pytest.raises(RuntimeError, match="non-negative"):
         jax.jit(lambda lam: sj.stlsq(theta, dx, lam))(-1.0)
-    dup = np.column_stack([theta[:, 0], theta[:, 0], theta[:, 1]])
-    with pytest.raises(RuntimeError, match="linearly dependent"):
-        sj.stlsq(dup, dx, 0.0)
+
+
+def _rank_deficient_fixtures():
+    """PySINDy's own fixtures: a custom library with ``0 * x`` and Identity + Polynomial."""
+    ps = pytest.importorskip("pysindy")
+    rng = np.random.default_rng(7)
+    x = rng.normal(size=(300, 3)) * np.array([1.0, 2.0, 0.5]) + np.array([0.0, 1.0, 0.0])
+    zero = ps.CustomLibrary(
+        library_functions=[lambda a: a, lambda a: 0 * a, lambda a: a * a],
+        function_names=[lambda s: s, lambda s: f"0{s}", lambda s: f"{s}^2"],
+    )
+    both = ps.IdentityLibrary() + ps.PolynomialLibrary(degree=2)
+    out = {}
+    for name, lib in (("custom_0x", zero), ("identity+poly2", both)):
+        theta = np.asarray(lib.fit_transform(x))
+        q = theta.shape[1]
+        xi = np.zeros((q, 3))
+        xi[rng.choice(q, 3, replace=False), 0] = [1.5, -2.0, 0.7]
+        xi[rng.choice(q, 2, replace=False), 1] = [3.0, -0.9]
+        xi[rng.choice(q, 4, replace=False), 2] = [1.0, 2.5, -1.2, 0.4]
+        out[name] = (theta, theta @ xi + 0.01 * rng.normal(size=(300, 3)))
+    return ps, out
+
+
+@pytest.mark.parametrize("lam, alpha", [(0.0, 0.0), (0.05, 0.0), (0.3, 0.0), (0.3, 1e-3)])
+def test_zero_and_duplicated_columns_give_pysindys_answer(lam, alpha):
+    """No silent all-zero model: the minimum-norm (or ridge) fit PySINDy 2.x returns.
+
+    At ``alpha = 0`` PySINDy's default ridge solver (a Cholesky solve of the singular Gram
+    matrix, or its SVD fallback without a relative cutoff) returns rounding-dependent
+    coefficients on duplicated columns (measured: 24 instead of 12 terms on identity+poly2 at
+    threshold 0.05); its minimum-norm solver ``lsqr`` is the well-defined reference.
+    """
+    ps, fixtures = _rank_deficient_fixtures()
+    kw = {"solver": "lsqr"} if alpha == 0 else None
+    for name, (theta, dx) in fixtures.items():
+        assert np.linalg.matrix_rank(theta) < theta.shape[1], name
+        opt = ps.STLSQ(threshold=lam, alpha=alpha, max_iter=10, ridge_kw=kw)
+        opt.fit(theta, dx)
+        ref = opt.coef_.T
+        got = np.asarray(sj.stlsq(theta, dx, lam, alpha=alpha))
+        assert np.count_nonzero(ref) >= 5, name  # a real model, not an empty one
+        assert np.array_equal(got != 0, ref != 0), name
+        np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-9, err_msg=name)
+        swept = np.asarray(sj.sweep_theta(theta, dx, [lam], alpha=alpha).xi[0, 0, 0, 0])
+        np.testing.assert_allclose(swept, ref, rtol=1e-8, atol=1e-9, err_msg=name)
 
 
 def test_float32_keeps_support_and_reports_accuracy():

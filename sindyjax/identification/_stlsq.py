@@ -75,7 +75,7 @@ def as_regression_data(theta, dxdt):
     return theta, dxdt
 
 
-def _check_inputs(theta, dxdt, threshold, mask, max_iter):
+def _check_inputs(theta, dxdt, threshold, mask, max_iter, alpha=0.0):
     if theta.ndim != 2:
         raise ValueError(f"theta must be a 2-D array (m samples, q candidates); got {theta.shape}.")
     if dxdt.ndim == 1:
@@ -114,6 +114,20 @@ def _check_inputs(theta, dxdt, threshold, mask, max_iter):
             raise ValueError(f"threshold must be finite; got {t}.")
         if t < 0:
             raise ValueError(f"threshold must be non-negative; got {t}.")
+    if jnp.ndim(alpha) != 0:
+        raise ValueError(f"alpha must be a scalar; got shape {jnp.shape(alpha)}.")
+    if _is_concrete(alpha) and not (np.isfinite(float(alpha)) and float(alpha) >= 0):
+        raise ValueError(
+            f"alpha (the ridge penalty) must be finite and non-negative; got {float(alpha)}. "
+            "Use alpha=0 for plain least squares."
+        )
+
+
+def _check_finite_host(theta, dxdt):
+    """Concrete inputs are checked here, so NaN always raises the same short ValueError."""
+    for name, a in (("theta", theta), ("dxdt", dxdt)):
+        if _is_concrete(a) and not bool(np.all(np.isfinite(np.asarray(a)))):
+            raise ValueError(f"{name} contains NaN or inf: clean or drop those samples first.")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -262,9 +276,42 @@ def _solve_qr(r, c, active, ridge):
     return jax.vmap(_solve_one_qr, in_axes=(r_axis, 1, 1, 1), out_axes=1)(r, c, active, sq)
 
 
+def _rank_rtol(dtype):
+    # Singular values of the unit-column Theta below this (relative to the largest) are treated
+    # as zero: a rank-deficient library (numpy's lstsq uses eps * max(m, q), about the same).
+    return 1000.0 * float(jnp.finfo(dtype).eps)
+
+
+def _solve_one_pinv(r, c, active):
+    """Minimum-norm least squares ``pinv(R[:, S]) c`` (zero outside ``S``), one equation."""
+    # A zero candidate (unit columns have norm 1, a zero one keeps norm 0) gets exactly 0, as
+    # in PySINDy, not the rounding error of the SVD's rotations.
+    live = active & (jnp.sum(r * r, axis=0) > 0.25)
+    a = r * live.astype(r.dtype)[None, :]
+    z = jnp.linalg.pinv(a, rtol=_rank_rtol(r.dtype)) @ c
+    return jnp.where(live, z, 0.0)
+
+
+def _solve_pinv(r, c, active, ridge):
+    """Rank-deficient libraries (duplicated or zero columns): PySINDy's answer.
+
+    Without ridge (``alpha = 0`` and every unbiased refit) the minimum-norm least-squares
+    solution, as PySINDy's ``ridge_regression``/``LinearRegression`` fall back to; with a ridge
+    penalty the regularised problem is non-singular and the stacked QR solve is exact.
+    """
+    ridge = jnp.broadcast_to(ridge, c.shape)
+    r_axis = None if r.ndim == 2 else 2
+    mn = jax.vmap(_solve_one_pinv, in_axes=(r_axis, 1, 1), out_axes=1)(r, c, active)
+    # The QR solve sees a zero ridge where the pinv is used; keep it well defined there.
+    rq = _solve_qr(r, c, active, jnp.where(ridge > 0, ridge, 1.0))
+    return jnp.where(ridge > 0, rq, mn)
+
+
 def _solve(route, r, c, active, ridge):
     if route == "qr":
         return _solve_qr(r, c, active, ridge)
+    if route == "pinv":
+        return _solve_pinv(r, c, active, ridge)
     return _solve_ne(r, c, active, ridge, refine=route == "ne+refine")
 
 
@@ -385,21 +432,25 @@ def _fit_jvp(route, max_iter, unbias, primals, tangents):
 
 
 def _route_of(r):
-    """0: normal equations, 1: with one refinement step, 2: QR (see the module docstring).
+    """0: normal equations, 1: with one refinement step, 2: QR, 3: minimum-norm (pinv).
 
     With ``kappa = cond(R)`` (``R`` of the unit-column ``Theta``, a bound for every support):
     the plain normal equations when their error bound ``eps kappa^2`` is below 1e-12; one
     refinement step when ``kappa <= eps^(-1/3) / 2`` (the refined error is then below a QR
-    solve's ``eps kappa``); QR otherwise.
+    solve's ``eps kappa``); QR while ``Theta`` has full numerical rank; the minimum-norm
+    solve of a rank-deficient library (``s_min <= 1000 eps s_max``: a zero or duplicated
+    candidate) otherwise.
     """
     s = jnp.linalg.svd(r, compute_uv=False)
     eps = float(jnp.finfo(r.dtype).eps)
     kappa = s[0] / s[-1]
     kappa = jnp.where(jnp.isfinite(kappa), kappa, jnp.inf)
-    return jnp.where(eps * kappa**2 <= 1e-12, 0, jnp.where(kappa <= 0.5 * eps ** (-1 / 3), 1, 2))
+    full = s[-1] > _rank_rtol(r.dtype) * s[0]
+    well = jnp.where(eps * kappa**2 <= 1e-12, 0, jnp.where(kappa <= 0.5 * eps ** (-1 / 3), 1, 2))
+    return jnp.where(full, well, 3)
 
 
-_ROUTES = ("ne", "ne+refine", "qr")
+_ROUTES = ("ne", "ne+refine", "qr", "pinv")
 
 
 def reduced_stlsq(r, c, thr, ridge, allowed, *, max_iter, unbias, route="auto", first=None):
@@ -412,7 +463,7 @@ def reduced_stlsq(r, c, thr, ridge, allowed, *, max_iter, unbias, route="auto", 
         ridge: per-entry ridge weights on ``z`` (``alpha / s^2``), broadcastable to (q, N).
         allowed: the mask, bool (q, N).
         max_iter, unbias: as in :func:`stlsq` (``unbias`` here means "do the unbiased refit").
-        route: "ne", "ne+refine", "qr" or "auto" (by the conditioning of ``r``, which
+        route: "ne", "ne+refine", "qr", "pinv" or "auto" (by the conditioning of ``r``, which
             must then be (q, q)).
         first: bool (q, N), the support of the first guess (default: all candidates, as in
             Listing A3; library bagging passes the kept candidates).
@@ -484,21 +535,30 @@ def stlsq(
     Returns:
         ``Xi`` of shape ``(q, n)``.
 
+    Rank-deficient libraries (a zero candidate, a duplicated one, ``IdentityLibrary() +
+    PolynomialLibrary()``) get PySINDy's answer: every least-squares solve without ridge is the
+    minimum-norm solution (duplicates share their coefficient equally, zero columns get 0),
+    with ``alpha > 0`` the ridge solve. The minimum norm is taken in unit-column coordinates,
+    which is PySINDy's (unscaled) minimum norm whenever the dependent columns have equal norms
+    (duplicates, zero columns).
+
     Raises:
         ValueError: for mismatched shapes, fewer samples than candidates, a negative or
-            non-finite threshold, a mask not of shape ``(q, n)``.
-        EquinoxRuntimeError: (inside or outside jit) for NaN or inf in ``theta`` or ``dxdt``,
-            a negative traced threshold, or a singular least-squares system (linearly
-            dependent active candidates).
+            non-finite threshold or ``alpha``, a mask not of shape ``(q, n)``, and NaN or inf
+            in a concrete (not traced) ``theta`` or ``dxdt``.
+        jax.errors.JaxRuntimeError: from ``equinox.error_if``, when the values are traced
+            (inside a user's ``jit``/``vmap``): NaN or inf in ``theta`` or ``dxdt``, a negative
+            threshold or ``alpha``. The message names the problem.
     """
-    theta_in = theta
+    theta_in, dxdt_in = theta, dxdt
     theta = jnp.asarray(theta)
     dxdt = jnp.asarray(dxdt)
     dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
     theta = theta.astype(dtype)
     dxdt = dxdt.astype(dtype)
     mask_arr = None if mask is None else jnp.asarray(mask)
-    _check_inputs(theta, dxdt, threshold, mask_arr, max_iter)
+    _check_inputs(theta, dxdt, threshold, mask_arr, max_iter, alpha)
+    _check_finite_host(theta_in, dxdt_in)
     threshold = jnp.asarray(threshold, dtype)
     q, n = theta.shape[1], dxdt.shape[1]
     allowed = jnp.ones((q, n), bool) if mask_arr is None else mask_arr.astype(bool)
@@ -551,12 +611,14 @@ def _stlsq_jit(
             ~jnp.all(jnp.isfinite(theta)),
             ~jnp.all(jnp.isfinite(dxdt)),
             ~(threshold >= 0) | ~jnp.isfinite(threshold),
+            ~(alpha >= 0) | ~jnp.isfinite(alpha),
         ]
     )
     # Sanitised inputs keep the solve well defined; the error below still fires on `bad`.
     theta = jnp.where(jnp.isfinite(theta), theta, 0.0)
     dxdt = jnp.where(jnp.isfinite(dxdt), dxdt, 0.0)
     threshold = jnp.where(jnp.isfinite(threshold), threshold, 0.0)
+    alpha = jnp.where(alpha >= 0, alpha, 0.0)
     scale, s, qmat, r = _prepare(theta, normalize_columns)
     c = qmat.T @ dxdt  # (q, n)
     z = reduced_stlsq(
@@ -578,6 +640,7 @@ _VALUE_ERRORS = (
     "theta contains NaN or inf: clean or drop those samples before fitting.",
     "dxdt contains NaN or inf: clean or drop those samples before fitting.",
     "threshold must be finite and non-negative.",
+    "alpha (the ridge penalty) must be finite and non-negative.",
     "the least-squares system is singular: some active candidate columns of theta are "
     "linearly dependent (e.g. a duplicated or constant-zero candidate). Remove them, or "
     "pass alpha > 0 for a ridge-regularised fit.",
