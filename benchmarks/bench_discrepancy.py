@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _machine import RESULTS, write_result  # noqa: E402
 
 from sindyjax.discrepancy import catalogue  # noqa: E402
-from sindyjax.discrepancy._discover import _Problem  # noqa: E402
+from sindyjax.discrepancy._rows import FlightRows  # noqa: E402
 
 Q = sj.quadcopter
 
@@ -40,7 +40,7 @@ Q = sj.quadcopter
 MAGNITUDES = {
     "linear_drag": (lambda v: {"linear_drag": [v, v, v]}, "1/s"),
     "quadratic_drag": (lambda v: {"quadratic_drag": [v, v, v]}, "1/m"),
-    "rotor_gyroscopic": (lambda v: {"rotor_inertia": v}, "kg m^2"),
+    "rotor_gyroscopic": (lambda v: {"rotor_gyroscopic": v}, "kg m^2"),
     "ground_effect": (lambda v: {"ground_effect": v}, "(gain)"),
     "motor_lag": (lambda v: {"motor_lag": v}, "s"),
     "torque_bias": (lambda v: {"torque_bias": [v, -v, v]}, "N m"),
@@ -87,7 +87,7 @@ def baseline_named(flight, threshold):
     import pysindy as ps
 
     effects = [e for e in catalogue() if not (e.needs_rotor_speeds and flight.u is None)]
-    prob = _Problem(flight, effects, 0.033, True, burn_in=0.1)
+    prob = FlightRows(flight, effects, 0.033, True, burn_in=0.1)
     named = set()
     spec = {e.name: e.settings[len(e.settings) // 2] for e in effects}
     for j in range(6, 12):
@@ -264,10 +264,10 @@ def plot(payload):
 DETECTABLE = {
     "linear_drag": 0.02,
     "quadratic_drag": 0.05,
-    "rotor_gyroscopic": 5e-9,
+    "rotor_gyroscopic": 1e-8,
     "ground_effect": 0.05,
     "motor_lag": 0.002,
-    "torque_bias": 3e-6,
+    "torque_bias": 8e-6,
     "constant_force": 5e-4,
 }
 

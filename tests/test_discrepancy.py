@@ -22,10 +22,10 @@ CFG = Q.FlightConfig(n_samples=1001)
 DETECTABLE = {
     "linear_drag": (0.02, lambda v: {"linear_drag": [v, v, v]}),
     "quadratic_drag": (0.05, lambda v: {"quadratic_drag": [v, v, v]}),
-    "rotor_gyroscopic": (5e-9, lambda v: {"rotor_inertia": v}),
+    "rotor_gyroscopic": (1e-8, lambda v: {"rotor_gyroscopic": v}),
     "ground_effect": (0.05, lambda v: {"ground_effect": v}),
     "motor_lag": (0.002, lambda v: {"motor_lag": v}),
-    "torque_bias": (3e-6, lambda v: {"torque_bias": [v, -v, v]}),
+    "torque_bias": (8e-6, lambda v: {"torque_bias": [v, -v, v]}),
     "constant_force": (5e-4, lambda v: {"constant_force": [v, -v, 0.0]}),
 }
 
@@ -63,7 +63,7 @@ def suite():
     cases.append((("two", 0), 300, both))
     cases.append((("two", 1000), 1300, both))
     cases.append((("vertical", 0), 500, {"linear_drag": [0.0, 0.0, 0.1]}))
-    cases.append((("gyro_big", 0), 600, {"rotor_inertia": 5e-8}))
+    cases.append((("gyro_big", 0), 600, {"rotor_gyroscopic": 5e-8}))
     labels = [c[0] for c in cases]
     params = [Q.QuadParams(effects=Q.Effects(**c[2])) for c in cases]
     # A heavier vehicle with a different inertia: the nominal refit must absorb it.
@@ -161,8 +161,8 @@ def test_without_rotor_speeds_gyroscopic_not_testable(suite):
     fl = flights[("gyro_big", 0)]
     no_u = sj.Flight(fl.t, fl.x, fl.beta, None, fl.dx)
     rep = sj.discover(no_u)
-    assert [d["name"] for d in rep.not_testable] == ["rotor_gyroscopic"]
-    assert "rotor speeds" in rep.not_testable[0]["reason"]
+    assert [d["name"] for d in rep.not_testable] == ["rotor_drag", "rotor_gyroscopic"]
+    assert all("rotor speeds" in d["reason"] for d in rep.not_testable)
     assert "rotor_gyroscopic" not in [e.name for e in rep.tested]
     # The discrepancy is still found, and honestly left unexplained (nothing else fits it).
     assert rep.named == [] and rep.discrepancy

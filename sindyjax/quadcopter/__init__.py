@@ -1,12 +1,14 @@
 """The system being identified: the paper's 12-state quadcopter (eqs 5-22)."""
 
 from ._dynamics import beta_to_rotor_speeds as beta_to_rotor_speeds
+from ._dynamics import euler_rates as euler_rates
 from ._dynamics import ground_effect_factor as ground_effect_factor
 from ._dynamics import mixer_matrix as mixer_matrix
 from ._dynamics import paper_rhs as paper_rhs
 from ._dynamics import plant_rhs as plant_rhs
 from ._dynamics import rotor_omega as rotor_omega
 from ._dynamics import rotor_speeds_to_beta as rotor_speeds_to_beta
+from ._dynamics import thrust_axis as thrust_axis
 from ._library import INPUT_NAMES as INPUT_NAMES
 from ._library import PAPER_THETA_L as PAPER_THETA_L
 from ._library import STATE_NAMES as STATE_NAMES
@@ -14,6 +16,8 @@ from ._library import paper_library as paper_library
 from ._library import paper_mask as paper_mask
 from ._library import paper_theta as paper_theta
 from ._library import true_xi as true_xi
+from ._params import EFFECT_ALIASES as EFFECT_ALIASES
+from ._params import EFFECT_NAMES as EFFECT_NAMES
 from ._params import Effects as Effects
 from ._params import QuadParams as QuadParams
 from ._params import mambo as mambo

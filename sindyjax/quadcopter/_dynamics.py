@@ -21,6 +21,8 @@ __all__ = [
     "rotor_omega",
     "rotor_speeds_to_beta",
     "ground_effect_factor",
+    "euler_rates",
+    "thrust_axis",
 ]
 
 
@@ -79,6 +81,51 @@ def rotor_omega(u: Float[Array, "4"]) -> Float[Array, ""]:
     return u[0] - u[1] + u[2] - u[3]
 
 
+def euler_rates(x: Float[Array, "12"]) -> Float[Array, "3"]:
+    """Exact ZYX Euler-angle rates ``(psi', theta', phi')`` from the body rates ``(p, q, r)``.
+
+    ``phi' = p + (q sin phi + r cos phi) tan theta``, ``theta' = q cos phi - r sin phi``,
+    ``psi' = (q sin phi + r cos phi) / cos theta`` (e.g. B. L. Stevens, F. L. Lewis, *Aircraft
+    Control and Simulation*, eq. 1.3-22); the paper's eqs 4-6 keep only ``(r, q, p)``.
+    """
+    theta, phi = x[4], x[5]
+    p, q, r = x[9], x[10], x[11]
+    s6, c6 = jnp.sin(phi), jnp.cos(phi)
+    w = q * s6 + r * c6
+    return jnp.stack([w / jnp.cos(theta), q * c6 - r * s6, p + w * jnp.tan(theta)])
+
+
+def thrust_axis(x: Float[Array, "12"]) -> Float[Array, "3"]:
+    """Body z axis in the inertial (NED) frame, the third column of ``R = Rz(psi) Ry(theta)
+    Rx(phi)`` (the thrust direction of eqs 7-9)."""
+    s4, c4 = jnp.sin(x[3]), jnp.cos(x[3])
+    s5, c5 = jnp.sin(x[4]), jnp.cos(x[4])
+    s6, c6 = jnp.sin(x[5]), jnp.cos(x[5])
+    return jnp.stack([s4 * s6 + c4 * c6 * s5, s4 * s5 * c6 - c4 * s6, c5 * c6])
+
+
+def _aero(x, params, rotor_speeds):
+    """Accelerations (inertial) and angular accelerations of the aerodynamic effects."""
+    eff = params.effects
+    v = x[6:9]
+    accel = -eff.linear_drag * v - eff.quadratic_drag * jnp.abs(v) * v
+    accel = accel + eff.constant_force / params.mass
+    # Rotor drag acts in the rotor plane: remove the thrust-axis component of the velocity.
+    n = thrust_axis(x)
+    sum_w = jnp.zeros(()) if rotor_speeds is None else jnp.sum(rotor_speeds)
+    accel = accel - (eff.rotor_drag * sum_w / params.mass) * (v - n * (n @ v))
+    omega = jnp.zeros(()) if rotor_speeds is None else rotor_omega(rotor_speeds)
+    p, q = x[9], x[10]
+    gyro = jnp.stack(
+        [
+            -eff.rotor_gyroscopic * q * omega / params.ixx,
+            eff.rotor_gyroscopic * p * omega / params.iyy,
+            jnp.zeros(()),
+        ]
+    )
+    return accel, gyro - eff.rate_damping * x[9:12]
+
+
 def plant_rhs(
     x: Float[Array, "12"],
     beta: Float[Array, "4"],
@@ -90,9 +137,9 @@ def plant_rhs(
     Args:
         x: state ``(12,)``.
         beta: the inputs actually produced by the rotors ``(4,)``.
-        params: vehicle parameters and effects.
+        params: vehicle parameters and effects (:class:`~sindyjax.quadcopter.Effects`).
         rotor_speeds: produced rotor speeds ``(4,)`` in rad/s, needed by the rotor gyroscopic
-            effect; ``None`` means ``Omega = 0``.
+            effect and the rotor drag; ``None`` means zero rotor speed for both.
 
     Returns:
         The state derivative ``(12,)``. With all effects zero this equals :func:`paper_rhs`.
@@ -101,19 +148,11 @@ def plant_rhs(
     beta = beta.at[0].multiply(ground_effect_factor(x, params))
     beta = beta.at[1:].add(eff.torque_bias)
     dx = paper_rhs(x, beta, params)
-    v = x[6:9]
-    accel = -eff.linear_drag * v - eff.quadratic_drag * jnp.abs(v) * v
-    accel = accel + eff.constant_force / params.mass
+    small = dx[3:6]
+    dx = dx.at[3:6].set(small + eff.euler_kinematics * (euler_rates(x) - small))
+    accel, angular = _aero(x, params, rotor_speeds)
     dx = dx.at[6:9].add(accel)
-    omega = jnp.zeros(()) if rotor_speeds is None else rotor_omega(rotor_speeds)
-    p, q = x[9], x[10]
-    gyro = jnp.stack(
-        [
-            -eff.rotor_inertia * q * omega / params.ixx,
-            eff.rotor_inertia * p * omega / params.iyy,
-        ]
-    )
-    return dx.at[9:11].add(gyro)
+    return dx.at[9:12].add(angular)
 
 
 def mixer_matrix(params: QuadParams) -> Float[Array, "4 4"]:

@@ -1,0 +1,294 @@
+"""The one forward-selection engine of :func:`discover` and :func:`find_and_name`.
+
+Find: per equation, the residual of the current model and the Durbin-Watson whiteness test
+(:func:`whiteness_test`); an equation disagrees when the one-sided p-value is below
+``alpha_find / n`` (Bonferroni) AND its residual RMS exceeds ``resolution`` times the RMS of
+its target (below that the rows' own quadrature error and round-off dominate: a noise-free
+log is not "unexplained" everywhere).
+
+Name: every candidate group (an effect at its polished setting) is added to the current model
+and must pass, to be named:
+
+1. statistical evidence: the HAC Wald test of its group, ``p < alpha``, and the
+   Schwarz-penalised evidence ``W - k ln(r) > 0``;
+2. practical significance, held out: blocked 5-fold cross-validation must lower the
+   prediction error of its equations by at least ``min_gain`` (default 2%: a real effect at
+   its documented magnitude gains 6-100%, spurious ones <= 1%, see
+   ``benchmarks/results/discrepancy_detection.json``), and in-sample it must explain at least
+   ``min_explained`` of the excess residual (above the noise floor) of the disagreeing
+   equations it enters;
+3. a setting (if any) that is identified: its optimum and 95% interval inside the search
+   range, not at its edge;
+4. physics (the ``judge`` callback of :func:`discover`): plausible readings, a causal filter.
+
+Candidates failing 3-4 are ``rejected`` with the reason; the residual they would absorb stays
+``unexplained``. The passing candidate with the largest evidence is added; repeat. Finally
+every named group must carry at least ``min_share`` (10%) of the held-out improvement its
+equations gained over the nominal model (drop-one cross-validation), else it is rejected too.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import numpy as np
+from scipy import stats
+
+from ._profile import equation_rss, polish_setting, profile_interval
+from ._report import EffectEvidence
+from ._stats import blocked_cv_rss, lstsq_fit, wald_test, whiteness_test
+
+__all__ = ["Group", "Rules", "Selection", "find", "forward_select"]
+
+
+@dataclasses.dataclass(frozen=True)
+class Rules:
+    """The decision rules (see the module docstring); defaults are those of :func:`discover`."""
+
+    alpha: float = 1e-4
+    alpha_find: float = 1e-3
+    min_explained: float = 0.25
+    min_gain: float = 0.02
+    min_share: float = 0.1
+    resolution: float = 1e-4
+    max_effects: int = 4
+
+    def __post_init__(self):
+        for name in ("alpha", "alpha_find"):
+            v = getattr(self, name)
+            if not 0 < v < 1:
+                raise ValueError(f"{name} must lie in (0, 1); got {v}.")
+        for name in ("min_explained", "min_gain", "min_share"):
+            v = getattr(self, name)
+            if not 0 <= v <= 1:
+                raise ValueError(f"{name} must lie in [0, 1]; got {v}.")
+        if not self.resolution >= 0:
+            raise ValueError(f"resolution must be non-negative; got {self.resolution}.")
+        if int(self.max_effects) < 0:
+            raise ValueError(f"max_effects must be non-negative; got {self.max_effects}.")
+
+
+@dataclasses.dataclass(frozen=True)
+class Group:
+    """A candidate group: its name, equations (1-based) and optional setting search."""
+
+    name: str
+    effect_equations: tuple[int, ...]
+    settings: tuple = (None,)
+    setting_bounds: tuple[float, float] | None = None
+    setting_name: str = ""
+
+    @property
+    def has_setting(self) -> bool:
+        return len(self.settings) > 1 and self.setting_bounds is not None
+
+
+@dataclasses.dataclass(frozen=True)
+class Selection:
+    """Outcome of :func:`forward_select`."""
+
+    spec: dict
+    named: tuple[EffectEvidence, ...]
+    rejected: tuple[EffectEvidence, ...]
+    tested: tuple[EffectEvidence, ...]
+    find_before: tuple[dict, ...]
+    find_after: tuple[dict, ...]
+    resid_before: np.ndarray
+    resid_after: np.ndarray
+
+
+def find(prob, spec: dict, rules: Rules):
+    """Per-equation whiteness statistics and residuals of the model ``spec``."""
+    out, resid = [], np.zeros_like(prob.b)
+    for j in range(prob.n_eq):
+        _, r, _ = lstsq_fit(prob.design(j, spec)[0], prob.b[:, j])
+        resid[:, j] = r
+        w = whiteness_test(r)
+        w["relative"] = float(np.sqrt(np.mean(r**2)) / max(prob.scale[j], 1e-300))
+        w["flagged"] = bool(
+            w["relative"] > rules.resolution and w["p"] < rules.alpha_find / prob.n_eq
+        )
+        out.append(w)
+    return tuple(out), resid
+
+
+class _CV:
+    """Blocked-CV residual sums of each equation, cached by model."""
+
+    def __init__(self, prob):
+        self.prob, self._cache = prob, {}
+
+    def __call__(self, spec: dict, j: int) -> float:
+        key = (tuple(sorted(spec.items(), key=lambda kv: kv[0])), j)
+        if key not in self._cache:
+            a, _ = self.prob.design(j, spec)
+            self._cache[key] = blocked_cv_rss(a, self.prob.b[:, j], self.prob.folds)
+        return self._cache[key]
+
+
+def _equations(prob, group: Group):
+    return [e - 1 for e in group.effect_equations if e - 1 < prob.n_eq]
+
+
+def _setting(prob, group, spec, eqs):
+    """Polished setting, its interval and why it is not identified ("" when it is)."""
+    if not group.has_setting:
+        return group.settings[0], None, ""
+    s = polish_setting(prob, group, spec, eqs)
+    lo_hi = profile_interval(prob, group, spec, eqs, s)
+    lo, hi = group.setting_bounds
+    what = group.setting_name or "setting"
+    if s <= lo * 1.02 or s >= hi / 1.02:
+        return s, lo_hi, f"{what} = {s:.4g} at the edge of its search range [{lo:g}, {hi:g}]"
+    if lo_hi[0] <= lo * 1.001 or lo_hi[1] >= hi / 1.001:
+        why = (
+            f"{what} not identified: its 95% interval [{lo_hi[0]:.3g}, {lo_hi[1]:.3g}] reaches "
+            f"the edge of the search range [{lo:g}, {hi:g}]"
+        )
+        return s, lo_hi, why
+    return s, lo_hi, ""
+
+
+def _statistics(prob, group, spec, trial, eqs, cv):
+    """Wald, dof, CV sums and in-sample RSS before/after, over the group's equations."""
+    w_total, k_total, cv0, cv1, rss0, rss1 = 0.0, 0, 0.0, 0.0, {}, {}
+    for j in eqs:
+        a1, labels = prob.design(j, trial)
+        group_cols = np.array([lab[0] == group.name for lab in labels])
+        w, k, _, _, r1 = wald_test(a1, prob.b[:, j], group_cols)
+        w_total, k_total = w_total + w, k_total + k
+        _, r0, _ = lstsq_fit(prob.design(j, spec)[0], prob.b[:, j])
+        rss0[j], rss1[j] = float(r0 @ r0), float(r1 @ r1)
+        cv0, cv1 = cv0 + cv(spec, j), cv1 + cv(trial, j)
+    return w_total, k_total, cv0, cv1, rss0, rss1
+
+
+def _reasons(ev: EffectEvidence, rules: Rules) -> list[str]:
+    reasons = []
+    if not ev.p_value < rules.alpha:
+        reasons.append(f"not significant (p = {ev.p_value:.2g} >= {rules.alpha:g})")
+    if not ev.evidence > 0:
+        reasons.append(f"does not pay for itself (evidence {ev.evidence:.1f} <= 0)")
+    if not ev.cv_gain >= rules.min_gain:
+        reasons.append(
+            f"held-out gain {100 * ev.cv_gain:.2f}% below the {100 * rules.min_gain:g}% "
+            "practical-significance rule"
+        )
+    if np.isfinite(ev.explained) and ev.explained < rules.min_explained:
+        reasons.append(
+            f"explains only {100 * ev.explained:.0f}% of the excess residual in the "
+            "disagreeing equations"
+        )
+    return reasons
+
+
+def evaluate(prob, group: Group, spec: dict, current, rules: Rules, cv) -> EffectEvidence:
+    """Test adding ``group`` to ``spec``: setting, Wald, evidence, CV gain, explained share."""
+    eqs = _equations(prob, group)
+    setting, interval, edge = _setting(prob, group, spec, eqs)
+    trial = dict(spec, **{group.name: setting})
+    w, k, cv0, cv1, rss0, rss1 = _statistics(prob, group, spec, trial, eqs, cv)
+    dof = k + (1 if group.has_setting else 0)
+    flagged = [j for j in eqs if current[j]["flagged"]]
+    excess = sum(max(rss0[j] - prob.rows * current[j]["noise_var"], 0.0) for j in flagged)
+    explained = sum(rss0[j] - rss1[j] for j in flagged) / excess if excess > 0 else math.nan
+    ev = EffectEvidence(
+        name=group.name,
+        equations=tuple(e + 1 for e in eqs),
+        wald=w,
+        dof=dof,
+        p_value=float(stats.chi2.sf(w, max(dof, 1))) if k else 1.0,
+        evidence=w - dof * math.log(prob.rows) if k else -math.inf,
+        cv_gain=1.0 - cv1 / cv0 if cv0 > 0 else 0.0,
+        explained=explained if (flagged and excess > 0) else math.nan,
+        setting=None if not group.has_setting else float(setting),
+        setting_interval=interval,
+    )
+    reasons = _reasons(ev, rules) + ([edge] if edge else [])
+    return dataclasses.replace(ev, reason="; ".join(reasons))
+
+
+def _step(prob, groups, spec, current, rules, cv, judge, last, rejected):
+    """One forward step: the best candidate that passes every rule, or ``None``."""
+    results = [evaluate(prob, g, spec, current, rules, cv) for g in groups if g.name not in spec]
+    for ev in results:
+        last[ev.name] = ev
+    for ev in sorted((e for e in results if not e.reason), key=lambda e: -e.evidence):
+        physical, why = judge(ev, spec) if judge is not None else ({}, "")
+        ev = dataclasses.replace(ev, physical=physical)
+        if why:
+            rejected[ev.name] = last[ev.name] = dataclasses.replace(ev, reason=why)
+            continue
+        rejected.pop(ev.name, None)
+        return dataclasses.replace(ev, named=True)
+    return None
+
+
+def _prune(prob, spec, named, rules, cv):
+    """Named groups must carry ``min_share`` of their equations' held-out improvement."""
+    keep, dropped = [], []
+    for ev in named:
+        eqs = [e - 1 for e in ev.equations]
+        without = {k: v for k, v in spec.items() if k != ev.name}
+        nominal = sum(cv({}, j) for j in eqs)
+        full = sum(cv(spec, j) for j in eqs)
+        alone = sum(cv(without, j) for j in eqs) - full
+        share = alone / (nominal - full) if nominal > full else 0.0
+        ev = dataclasses.replace(ev, share=float(share))
+        if share < rules.min_share:
+            why = (
+                f"carries only {100 * share:.1f}% of the held-out improvement of its equations "
+                f"(rule: >= {100 * rules.min_share:g}%)"
+            )
+            dropped.append(dataclasses.replace(ev, named=False, reason=why))
+        else:
+            keep.append(ev)
+    return keep, dropped
+
+
+def forward_select(prob, groups, rules: Rules, judge: Callable | None = None) -> Selection:
+    """Forward group selection over ``groups`` on the rows ``prob`` (see module docstring).
+
+    ``judge(evidence, spec) -> (physical, reason)`` reads a statistically passing candidate
+    physically; a non-empty reason rejects it.
+    """
+    cv = _CV(prob)
+    find0, resid0 = find(prob, {}, rules)
+    spec, named, last, rejected = {}, [], {}, {}
+    current = find0
+    while len(named) < rules.max_effects:
+        ev = _step(prob, groups, spec, current, rules, cv, judge, last, rejected)
+        if ev is None:
+            break
+        spec[ev.name] = ev.setting if ev.setting is not None else _seed(groups, ev.name)
+        named.append(ev)
+        current, _ = find(prob, spec, rules)
+    named, dropped = _prune(prob, spec, named, rules, cv)
+    for ev in dropped:
+        spec.pop(ev.name)
+        rejected[ev.name] = last[ev.name] = ev
+    for ev in named:
+        last[ev.name] = ev
+    find1, resid1 = find(prob, spec, rules)
+    order = [g.name for g in groups]
+    return Selection(
+        spec=dict(spec),
+        named=tuple(named),
+        rejected=tuple(rejected[n] for n in order if n in rejected),
+        tested=tuple(last[n] for n in order if n in last),
+        find_before=find0,
+        find_after=find1,
+        resid_before=resid0,
+        resid_after=resid1,
+    )
+
+
+def _seed(groups, name):
+    return next(g.settings[0] for g in groups if g.name == name)
+
+
+def rss_with(prob, spec, eqs, override=None) -> float:
+    """Total RSS of ``eqs`` for ``spec`` (``override``: ready columns of some effects)."""
+    return float(equation_rss(prob, spec, eqs, override).sum())
