@@ -13,12 +13,14 @@ from ._closed_loop import closed_loop_summary as closed_loop_summary
 from ._closed_loop import fly_closed_loop as fly_closed_loop
 from ._closed_loop import lqr_controller as lqr_controller
 from ._dynamics import beta_to_rotor_speeds as beta_to_rotor_speeds
+from ._dynamics import euler_rates as euler_rates
 from ._dynamics import ground_effect_factor as ground_effect_factor
 from ._dynamics import mixer_matrix as mixer_matrix
 from ._dynamics import paper_rhs as paper_rhs
 from ._dynamics import plant_rhs as plant_rhs
 from ._dynamics import rotor_omega as rotor_omega
 from ._dynamics import rotor_speeds_to_beta as rotor_speeds_to_beta
+from ._dynamics import thrust_axis as thrust_axis
 from ._experiment import PaperExperiment as PaperExperiment
 from ._experiment import run_paper_experiment as run_paper_experiment
 from ._identify import fit_paper_model as fit_paper_model
@@ -33,6 +35,8 @@ from ._library import paper_theta as paper_theta
 from ._library import true_xi as true_xi
 from ._lqr import LQRDesign as LQRDesign
 from ._lqr import design_lqr as design_lqr
+from ._params import EFFECT_ALIASES as EFFECT_ALIASES
+from ._params import EFFECT_NAMES as EFFECT_NAMES
 from ._params import Effects as Effects
 from ._params import QuadParams as QuadParams
 from ._params import mambo as mambo
