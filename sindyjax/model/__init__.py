@@ -14,10 +14,10 @@ from ._controllability import controllability_matrix as controllability_matrix
 from ._controllability import controllability_measure as controllability_measure
 from ._controllability import is_controllable as is_controllable
 from ._controllability import stabilisability_measure as stabilisability_measure
+from ._fit import fit as fit
 from ._linearise import TrimResult as TrimResult
 from ._linearise import linearize as linearize
 from ._linearise import trim as trim
-from ._fit import fit as fit
 from ._model import FitInfo as FitInfo
 from ._model import SINDyModel as SINDyModel
 from ._model import coefficient_errors as coefficient_errors
