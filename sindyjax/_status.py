@@ -43,6 +43,7 @@ class Status(eqx.Enumeration):
         "Hamiltonian has eigenvalues on the imaginary axis)"
     )
     nonfinite = "non-finite values (NaN or inf) in the result"
+    diverged = "a simulation (rollout) diverged: its state left the floating-point range"
     unstable = "the closed loop did not come to rest (diverged, oscillates or still moving)"
     not_settled = "the closed loop came to rest but not inside the settling band"
     not_converged = "the iteration stopped on its step budget before converging"

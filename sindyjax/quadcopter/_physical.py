@@ -150,6 +150,12 @@ def identified_params(
     vertical input gain ``s`` times the plant's: the flight then tests the controller's
     robustness to that mismatch.
 
+    What such a flight can and cannot show: by construction the plant hovers at the model's
+    trim, so it tests the controller against the nonlinear, sampled, rotor-limited plant with
+    the identified inertias, not against the identification error of the hover thrust (an
+    LQR without integral action turns a thrust error ``dF`` into an altitude offset
+    ``dF / K[0, 2]`` on the true vehicle). Fly the true vehicle, when known, for that.
+
     Args:
         xi: ``(16, 12)`` coefficients in the paper's library (a masked fit), or their
             :class:`PhysicalParameters`.
