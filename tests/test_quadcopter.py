@@ -119,3 +119,33 @@ def test_noise_model_is_relative_and_reproducible():
         sj.add_noise(jax.random.key(0), f, state=-0.1)
     with pytest.raises(ValueError, match="unknown excitation"):
         qc.Excitation(kind="square")
+
+
+def test_paper_fit_is_sj_fit_with_the_papers_library_and_mask():
+    """Listing A3 through the one fit: on exact states and held inputs the integral form
+    recovers every true coefficient (to the quadrature error of the simulator's RK4 steps); the
+    array form equals STLSQ on Theta with the template, bit for bit."""
+    flight = qc.simulate(jax.random.key(0))
+    model = qc.paper_fit(flight, derivative="integral")
+    assert model.info.derivative == "integral" and model.info.masked
+    np.testing.assert_array_equal(np.asarray(model.xi) != 0, np.asarray(qc.paper_mask()))
+    assert sj.coefficient_errors(model.xi, qc.true_xi())["max_relative"] < 1e-4
+    noisy = sj.add_noise(jax.random.key(1), flight, derivative=0.01)
+    theta = qc.paper_theta(noisy.x, noisy.beta)
+    for classical, mask in ((False, qc.paper_mask()), (True, None)):
+        xi = qc.fit_paper_model(noisy.x, noisy.beta, noisy.dx, classical=classical)
+        np.testing.assert_array_equal(xi, sj.stlsq(theta, noisy.dx, 1e-3, mask=mask))
+    with pytest.raises(ValueError, match="either threshold= or solver="):
+        qc.paper_fit(flight, sj.STLSQ(1e-3), threshold=1e-3)
+
+
+def test_paper_experiment_headline_fits_are_the_first_of_the_batch():
+    exp = qc.run_paper_experiment(n_flights=2)
+    for which in ("classical", "masked"):
+        head = getattr(exp, f"{which}_xi")
+        batch = getattr(exp, f"{which}_batch")
+        # Equal up to the rounding of a batched vs a single solve (entries span 1e-3..8e3).
+        np.testing.assert_allclose(head, batch[0], rtol=0, atol=1e-12 * np.abs(head).max())
+        np.testing.assert_array_equal(head != 0, batch[0] != 0)
+        assert getattr(exp, f"{which}_model").info.derivative == "given"
+    assert exp.metrics("masked")["exact"] and exp.statistics("classical")["nonzeros_min"] > 16

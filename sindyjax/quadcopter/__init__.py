@@ -24,6 +24,7 @@ from ._dynamics import thrust_axis as thrust_axis
 from ._experiment import PaperExperiment as PaperExperiment
 from ._experiment import run_paper_experiment as run_paper_experiment
 from ._identify import fit_paper_model as fit_paper_model
+from ._identify import paper_fit as paper_fit
 from ._identify import paper_model as paper_model
 from ._library import INPUT_NAMES as INPUT_NAMES
 from ._library import PAPER_THETA_L as PAPER_THETA_L

@@ -14,10 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..data._flight import Flight, add_noise
-from ..identification._stlsq import stlsq
-from ..model._model import coefficient_errors, support_metrics
+from ..identification._solver import STLSQ
+from ..model._model import SINDyModel, coefficient_errors, support_metrics
 from . import _library as qlib
-from ._identify import paper_model
+from ._identify import paper_fit, paper_model
 from ._params import QuadParams
 from ._simulate import FlightConfig, simulate_batch
 
@@ -36,6 +36,8 @@ class PaperExperiment:
         classical_batch, masked_batch: fits on ``n_flights`` independent flights
             ``(n_flights, 16, 12)`` (the first is the headline flight).
         threshold, derivative_noise, state_noise, seed: the settings used.
+        classical_model, masked_model: the headline fits as :class:`~sindyjax.SINDyModel`
+            (from :func:`sindyjax.fit`; ``model.info`` records how).
     """
 
     flight: Flight
@@ -49,6 +51,8 @@ class PaperExperiment:
     derivative_noise: float
     state_noise: float
     seed: int
+    classical_model: SINDyModel | None = None
+    masked_model: SINDyModel | None = None
 
     def metrics(self, which: str) -> dict:
         """Support and coefficient metrics of the headline ``"classical"`` or ``"masked"`` fit."""
@@ -115,8 +119,9 @@ def run_paper_experiment(
     1.5 m with excitation on all four inputs) are simulated in one vmapped call, the measurement
     noise model is applied (relative to each channel's standard deviation; default 1%
     derivative noise, as from a differentiated IMU, and exact states), and Listing A1 (classical)
-    and Listing A3 (masked with GenesisXi's template) are fitted on each with ``threshold`` and
-    10 iterations. Flight 0 (seed ``seed``) is the headline flight.
+    and Listing A3 (masked with GenesisXi's template) are fitted on each with
+    ``sj.STLSQ(threshold)`` (10 iterations) and the paper's library; the headline fits on
+    flight 0 (seed ``seed``) are :func:`sindyjax.fit` calls (:func:`paper_fit`).
 
     Raises:
         ValueError: for a negative noise level, a negative threshold or ``n_flights < 1``.
@@ -126,8 +131,41 @@ def run_paper_experiment(
     if threshold < 0:
         raise ValueError(f"threshold must be non-negative; got {threshold}.")
     params = QuadParams() if params is None else params
-    key = jax.random.key(seed)
-    k_sim, k_noise = jax.random.split(key)
+    clean, noisy = _flights(seed, n_flights, params, config, state_noise, derivative_noise)
+    solver = STLSQ(float(threshold))
+    # The headline fits are sindyjax's one fit (sj.fit via paper_fit) on flight 0, with the
+    # flight's (noisy) derivatives as the left-hand side, as in the paper.
+    models = {
+        name: paper_fit(noisy[0], solver, classical=name == "classical", derivative="given")
+        for name in ("classical", "masked")
+    }
+    # The statistics over flights: the same solver, vmapped over the flights in one call.
+    theta = jax.jit(jax.vmap(qlib.paper_theta))(noisy.x, noisy.beta)
+    batches = {}
+    for name, m in (("classical", None), ("masked", jnp.asarray(qlib.paper_mask()))):
+        batches[name] = np.asarray(
+            jax.jit(jax.vmap(lambda th, dx, m=m: solver.fit(th, dx, m)))(theta, noisy.dx)
+        )
+    return PaperExperiment(
+        flight=noisy[0],
+        clean_flight=clean[0],
+        true_xi=np.asarray(qlib.true_xi(params)),
+        classical_xi=np.asarray(models["classical"].xi),
+        masked_xi=np.asarray(models["masked"].xi),
+        classical_batch=batches["classical"],
+        masked_batch=batches["masked"],
+        threshold=float(threshold),
+        derivative_noise=float(derivative_noise),
+        state_noise=float(state_noise),
+        seed=int(seed),
+        classical_model=models["classical"],
+        masked_model=models["masked"],
+    )
+
+
+def _flights(seed, n_flights, params, config, state_noise, derivative_noise):
+    """``(clean, noisy)`` batches of ``n_flights``; flight 0 uses the seed's own keys."""
+    k_sim, k_noise = jax.random.split(jax.random.key(seed))
     sim_keys = jnp.concatenate(
         [k_sim[None], jax.random.split(jax.random.fold_in(k_sim, 1), n_flights - 1)]
     )
@@ -138,25 +176,4 @@ def run_paper_experiment(
     noisy = jax.vmap(lambda k, f: add_noise(k, f, state=state_noise, derivative=derivative_noise))(
         noise_keys, clean
     )
-    mask = qlib.paper_mask()
-
-    theta = jax.jit(jax.vmap(qlib.paper_theta))(noisy.x, noisy.beta)
-    fits = {}
-    for name, m in (("classical", None), ("masked", mask)):
-        fits[name] = np.asarray(
-            jax.jit(jax.vmap(lambda th, dx, m=m: stlsq(th, dx, threshold, mask=m)))(theta, noisy.dx)
-        )
-    classical, masked = fits["classical"], fits["masked"]
-    return PaperExperiment(
-        flight=noisy[0],
-        clean_flight=clean[0],
-        true_xi=np.asarray(qlib.true_xi(params)),
-        classical_xi=classical[0],
-        masked_xi=masked[0],
-        classical_batch=classical,
-        masked_batch=masked,
-        threshold=float(threshold),
-        derivative_noise=float(derivative_noise),
-        state_noise=float(state_noise),
-        seed=int(seed),
-    )
+    return clean, noisy
