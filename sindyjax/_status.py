@@ -44,8 +44,11 @@ class Status(eqx.Enumeration):
     )
     nonfinite = "non-finite values (NaN or inf) in the result"
     diverged = "a simulation (rollout) diverged: its state left the floating-point range"
-    unstable = "the closed loop did not come to rest (diverged, oscillates or still moving)"
-    not_settled = "the closed loop came to rest but not inside the settling band"
+    unstable = "the closed loop did not come to rest (it diverged or oscillates)"
+    not_settled = (
+        "the closed loop ends with small motion but not inside the settling band (it rests "
+        "off target, or is still converging slowly)"
+    )
     not_converged = "the iteration stopped on its step budget before converging"
     singular = "the least-squares problem is singular (rank-deficient library)"
 

@@ -146,8 +146,8 @@ def test_the_identified_vehicle_is_flown_and_the_old_fixed_plant_was_the_wrong_o
     assert predicted < -40  # the Mambo's trim cannot hold the heavier vehicle up
     assert not spider["settled"] and spider["settling_time_s"] is None
     assert spider["steady_state_error_m"] == pytest.approx(predicted, rel=5e-3)
-    # 80 s at poles -0.086 leave e^-6 of the 49 m fall: still creeping, so not "at rest".
-    assert spider["status"] == sj.Status[sj.Status.unstable] and not spider["stable"]
+    # 80 s at poles -0.086 leave e^-6 of the 49 m fall: still converging, stable, not settled.
+    assert spider["status"] == sj.Status[sj.Status.not_settled] and spider["stable"]
 
 
 def test_identified_vehicle_from_a_noisy_fit(masked_design):
@@ -183,11 +183,12 @@ def test_status_and_settling_are_reported_honestly(true_design, true_flight):
     s = closed_loop_summary(true_flight)
     assert s["status"] == "successful" and s["settling_time_s"] <= 0.9 * s["duration_s"]
     assert s["rest_window_s"] == pytest.approx(8.0, abs=0.01) and s["settling_band"] == 0.02
-    # 20 s is too short for the paper's slow altitude loop: still moving, not "settled".
+    # 20 s is too short for the paper's slow altitude loop (0.85 m at the end): converging
+    # (stable) but not settled.
     short = sj.fly_closed_loop(true_design.K, true_design.trim.u, duration=20.0)
     ss = closed_loop_summary(short)
-    assert ss["status"] == sj.Status[sj.Status.unstable] and not ss["settled"]
-    assert ss["settling_time_s"] is None
+    assert ss["status"] == sj.Status[sj.Status.not_settled] and ss["stable"]
+    assert not ss["settled"] and ss["settling_time_s"] is None
     # The R = 1e3 design diverges under the 200 Hz zero-order hold.
     d = sj.design_lqr(sj.quadcopter.true_xi(), R=1e3 * jnp.eye(4))
     r = sj.fly_closed_loop(d.K, d.trim.u)

@@ -94,9 +94,10 @@ class ClosedLoopResult(eqx.Module):
         band: the settling band as a fraction of ``h``.
         stable: the state stays finite and comes to rest: over the last 10% of the flight
             (the rest window) every speed is below 0.05 m/s, roll and pitch below 0.05 rad,
-            every body rate below 0.05 rad/s and the altitude moves by at most ``band * h``
-            (it may rest away from the reference). A simulation verdict over ``duration``,
-            not a proof: a loop slower than the flight is reported as not at rest.
+            every body rate below 0.05 rad/s. It may rest away from the reference or still be
+            converging slowly towards it (``settled`` tells). A simulation verdict over
+            ``duration``, not a proof: a divergence slower than 0.05 m/s by the end of the
+            flight, or a limit cycle that small, is not detected.
         settled: ``stable`` and the altitude stays in the band ``|(-z) - h| <= band * h`` over
             the whole rest window (so a flight that merely passes through the band at its
             last sample does not count).
@@ -108,7 +109,8 @@ class ClosedLoopResult(eqx.Module):
         max_tilt: the largest ``|roll|`` or ``|pitch|`` during the flight (rad).
         saturated_fraction: fraction of samples with some rotor at a speed limit.
         status: ``successful``, ``nonfinite`` (the flight diverged to NaN/inf), ``unstable``
-            (finite but not at rest) or ``not_settled`` (at rest outside the band).
+            (finite but not at rest) or ``not_settled`` (stable, but not in the band over the
+            whole rest window: resting off target, or still converging when the flight ends).
     """
 
     flight: Flight
@@ -214,14 +216,13 @@ def _score(flight: Flight, params, altitude, band) -> ClosedLoopResult:
     n = t.shape[0]
     n_rest = _rest_samples(n)
     tail = xs[n - n_rest :]
-    # Small speeds alone are not rest: a slow loop creeps at a few cm/s for tens of seconds.
-    # The altitude must also stay within the settling band's width of its final value.
-    drift = jnp.max(jnp.abs(tail[:, 2] - tail[-1, 2]))
+    # Small motion over the window. A loop much slower than the flight (the paper's weights:
+    # poles near -0.09 +- 0.09j, period ~70 s) may still be converging at a few cm/s; that
+    # counts as stable, and ``settled`` (band over the whole window) says whether it arrived.
     at_rest = (
         (jnp.max(jnp.abs(tail[:, 6:9])) < REST_TOLERANCE)
         & (jnp.max(jnp.abs(tail[:, 4:6])) < REST_TOLERANCE)
         & (jnp.max(jnp.abs(tail[:, 9:12])) < REST_TOLERANCE)
-        & (drift <= band * h)
     )
     stable = finite & at_rest
     in_band = jnp.all(inside[n - n_rest :])
