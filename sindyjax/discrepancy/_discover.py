@@ -199,7 +199,7 @@ def discover(
     min_explained: float = 0.25,
     min_gain: float = 0.02,
     min_share: float = 0.1,
-    resolution: float = 1e-4,
+    resolution: float | None = None,
     horizon: float = 0.25,
     rotor_radius: float = 0.033,
     max_effects: int = 4,
@@ -226,7 +226,10 @@ def discover(
             disagreeing equations it enters.
         min_gain: least relative drop of the held-out (blocked CV) error of its equations.
         min_share: least share of its equations' held-out improvement a named effect carries.
-        resolution: residuals below this fraction of the target's RMS are not a discrepancy.
+        resolution: residuals below this fraction of the target's RMS are not a discrepancy
+            and effects explaining less are not named. Default: 1e-4 for derivative rows
+            (round-off and simulation error), 1e-3 for integral rows (their quadrature error
+            on a noise-free 5 ms log is 5e-4 of the signal in eqs 7-9, measured).
         horizon: simulation window of the gap in s.
         rotor_radius: rotor radius in m for the ground effect (ground plane at ``z = 0``).
         max_effects: at most this many effects are named.
@@ -244,10 +247,12 @@ def discover(
     """
     flight = as_flight(flight, "flight")
     validate = None if validate is None else as_flight(validate, "validate")
-    rules = Rules(alpha, alpha_find, min_explained, min_gain, min_share, resolution, max_effects)
     _check_options(horizon, rotor_radius, burn_in)
     testable, not_testable = _testable(_pool(effects), flight, validate, rotor_radius)
     prob = FlightRows(flight, testable, rotor_radius, use_derivatives, burn_in)
+    if resolution is None:
+        resolution = 1e-4 if prob.mode == "derivatives" else 1e-3
+    rules = Rules(alpha, alpha_find, min_explained, min_gain, min_share, resolution, max_effects)
     sel = forward_select(
         prob,
         [_group(e) for e in testable],

@@ -1,7 +1,8 @@
 """The one forward-selection engine of :func:`discover` and :func:`find_and_name`.
 
 Find: per equation, the residual of the current model and the Durbin-Watson whiteness test
-(:func:`whiteness_test`); an equation disagrees when the one-sided p-value is below
+(:func:`whiteness_test`; for integral rows against differenced white noise, DW = 3); an
+equation disagrees when the one-sided p-value is below
 ``alpha_find / n`` (Bonferroni) AND its residual RMS exceeds ``resolution`` times the RMS of
 its target (below that the rows' own quadrature error and round-off dominate: a noise-free
 log is not "unexplained" everywhere).
@@ -16,7 +17,7 @@ and must pass, to be named:
    its documented magnitude gains 6-100%, spurious ones <= 1%, see
    ``benchmarks/results/discrepancy_detection.json``), and in-sample it must explain at least
    ``min_explained`` of the excess residual (above the noise floor) of the disagreeing
-   equations it enters;
+   equations it enters, and what it explains must exceed ``resolution`` times the signal;
 3. a setting (if any) that is identified: its optimum and 95% interval inside the search
    range, not at its edge;
 4. physics (the ``judge`` callback of :func:`discover`): plausible readings, a causal filter.
@@ -102,10 +103,12 @@ class Selection:
 def find(prob, spec: dict, rules: Rules):
     """Per-equation whiteness statistics and residuals of the model ``spec``."""
     out, resid = [], np.zeros_like(prob.b)
+    # Integral rows difference the state noise: their null is DW = 3, not 2.
+    null = "differenced" if getattr(prob, "mode", "") == "integral" else "white"
     for j in range(prob.n_eq):
         _, r, _ = lstsq_fit(prob.design(j, spec)[0], prob.b[:, j])
         resid[:, j] = r
-        w = whiteness_test(r)
+        w = whiteness_test(r, null)
         w["relative"] = float(np.sqrt(np.mean(r**2)) / max(prob.scale[j], 1e-300))
         w["flagged"] = bool(
             w["relative"] > rules.resolution and w["p"] < rules.alpha_find / prob.n_eq
@@ -207,6 +210,14 @@ def evaluate(prob, group: Group, spec: dict, current, rules: Rules, cv) -> Effec
         setting_interval=interval,
     )
     reasons = _reasons(ev, rules) + ([edge] if edge else [])
+    # What it explains must exceed the rows' resolution (round-off, quadrature error).
+    removed = math.sqrt(max(sum(rss0[j] - rss1[j] for j in eqs), 0.0) / (prob.rows * len(eqs)))
+    floor = rules.resolution * float(np.sqrt(np.mean(prob.scale[eqs] ** 2)))
+    if not removed > floor:
+        reasons.append(
+            f"what it explains (RMS {removed:.2g}) is below the rows' resolution "
+            f"({rules.resolution:g} x the signal = {floor:.2g})"
+        )
     return dataclasses.replace(ev, reason="; ".join(reasons))
 
 

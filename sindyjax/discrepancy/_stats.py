@@ -94,29 +94,48 @@ def wald_test(a: np.ndarray, b: np.ndarray, group: np.ndarray, lags: int | None 
     return w, int(keep.sum()), coef, cov, resid
 
 
-def whiteness_test(r: np.ndarray) -> dict[str, float]:
-    """Does a residual hold more than white noise? (Durbin-Watson / von Neumann ratio.)
+#: Durbin-Watson mean and standard deviation x sqrt(m) under each null: white noise, and
+#: differenced white noise (rows x[k+1] - x[k] of a log with white state noise: an MA(1)
+#: residual with lag-1 autocorrelation -1/2; constants from 4000 simulated series of
+#: 1000 and 4000 samples: mean 2.997, sd 1.41 / sqrt(m)).
+WHITENESS_NULLS = {"white": (2.0, 2.0), "differenced": (3.0, np.sqrt(2.0))}
+
+
+def whiteness_test(r: np.ndarray, null: str = "white") -> dict[str, float]:
+    """Does a residual hold more than noise? (Durbin-Watson / von Neumann ratio.)
 
     ``DW = sum(diff(r)^2) / sum((r - mean r)^2)`` is 2 for white noise with standard deviation
-    ``sqrt(4 / m)``; a missing smooth effect adds low-frequency power and pulls it below 2.
-    The noise floor is estimated from the data as ``sigma^2 = sum(diff(r)^2) / (2 (m - 1))``,
-    which a smooth discrepancy barely changes.
+    ``sqrt(4 / m)`` (``null="white"``), and 3 with standard deviation ``sqrt(2 / m)`` for
+    differenced white noise (``null="differenced"``, integral rows with state noise); a
+    missing smooth effect adds low-frequency power and pulls it below. The noise floor is
+    estimated from the data as ``sigma^2 = sum(diff(r)^2) / (2 (m - 1))``, which a smooth
+    discrepancy barely changes. A residual that is exactly constant (round-off) is white.
 
     Returns:
-        ``{"dw", "z", "p", "noise_var", "total_var", "excess"}`` with ``z = (2 - DW) /
-        sqrt(4 / m)``, ``p`` its one-sided normal tail and ``excess = total_var / noise_var
-        - 1`` (the discrepancy's variance in units of the noise floor).
+        ``{"dw", "z", "p", "noise_var", "total_var", "excess"}`` with ``z = (DW_null - DW) /
+        (sd_null / sqrt(m))``, ``p`` its one-sided normal tail and ``excess = total_var /
+        noise_var - 1`` (the discrepancy's variance in units of the noise floor).
     """
+    if null not in WHITENESS_NULLS:
+        raise ValueError(f"null must be one of {sorted(WHITENESS_NULLS)}; got {null!r}.")
+    mean_dw, sd_dw = WHITENESS_NULLS[null]
     r = np.asarray(r, float)
     m = r.shape[0]
     rc = r - r.mean()
     total = float(np.mean(rc**2))
     d2 = float(np.sum(np.diff(r) ** 2))
     noise = d2 / (2.0 * (m - 1))
-    if total <= 0 or noise <= 0:
-        return {"dw": 2.0, "z": 0.0, "p": 1.0, "noise_var": noise, "total_var": total, "excess": 0}
+    if not (total > 0 and noise > 0 and np.isfinite(total)):
+        return {
+            "dw": mean_dw,
+            "z": 0.0,
+            "p": 1.0,
+            "noise_var": noise,
+            "total_var": total,
+            "excess": 0,
+        }
     dw = d2 / float(np.sum(rc**2))
-    z = (2.0 - dw) / np.sqrt(4.0 / m)
+    z = (mean_dw - dw) / (sd_dw / np.sqrt(m))
     return {
         "dw": dw,
         "z": float(z),

@@ -1,0 +1,154 @@
+"""An independent multirotor simulator (NumPy) for testing discovery on worlds it did not build.
+
+Nothing here is shared with ``sindyjax.quadcopter`` or the discovery catalogue: a rigid body
+with a rotation matrix (not Euler angles) integrated by RK4 and re-orthonormalised, a
+"+"-layout vehicle of 0.5 kg with its own thrust/moment coefficients and mixer, a cascaded
+PD controller at 200 Hz with multisine excitation, and its own aerodynamics written in the
+body frame:
+
+* rotor drag ``F_b = -c (sum_i w_i) diag(1, 1, 0) R^T v`` (Martin & Salaun 2010),
+* aerodynamic rate damping ``M_b = -D omega``,
+* optionally a blade-flapping moment ``M_b = k (v_by, -v_bx, 0)`` (the vehicle pitches back
+  when flying forward) and a gusting roll torque ``I_xx A sin(2 pi 1.3 t)``, which no
+  catalogued effect describes.
+
+The logged state uses the paper's convention (NED position, ZYX Euler angles psi, theta, phi
+extracted from R, inertial velocity, body rates); ``beta`` is the commanded collective force
+(negative, NED) and body torques, ``u`` the commanded rotor speeds. The vehicle flies 1.6-2.4 m
+above the ground, never near it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+MASS = 0.5
+INERTIA = np.array([2.3e-3, 2.5e-3, 4.0e-3])
+G = 9.81
+K_F, K_M, ARM = 6.1e-6, 1.5e-7, 0.17
+W_MIN, W_MAX = 100.0, 900.0
+#: Rotor drag coefficient (kg/rad): 0.47 1/s at hover, as measured on real small quadrotors.
+ROTOR_DRAG = 0.47 * MASS / (4 * np.sqrt(MASS * G / (4 * K_F)))
+#: Rate damping (1/s) of roll, pitch, yaw.
+RATE_DAMPING = np.array([1.7, 1.7, 0.0])
+DT, SUBSTEPS = 0.005, 4
+
+_MIX = np.array(
+    [
+        [K_F, K_F, K_F, K_F],
+        [0.0, -ARM * K_F, 0.0, ARM * K_F],
+        [ARM * K_F, 0.0, -ARM * K_F, 0.0],
+        [K_M, -K_M, K_M, -K_M],
+    ]
+)
+
+
+def _hat(w):
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _euler_zyx(rot):
+    return np.array(
+        [
+            np.arctan2(rot[1, 0], rot[0, 0]),
+            -np.arcsin(np.clip(rot[2, 0], -1.0, 1.0)),
+            np.arctan2(rot[2, 1], rot[2, 2]),
+        ]
+    )
+
+
+def _rot_zyx(psi, theta, phi):
+    cz, sz, cy, sy, cx, sx = (f(a) for a in (psi, theta, phi) for f in (np.cos, np.sin))
+    rz = np.array([[cz, -sz, 0], [sz, cz, 0], [0, 0, 1]])
+    ry = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    rx = np.array([[1, 0, 0], [0, cx, -sx], [0, sx, cx]])
+    return rz @ ry @ rx
+
+
+def _rhs(state, w, aero):
+    _, v, rot, om = state
+    thrust, *torque = _MIX @ (w**2)
+    v_b = rot.T @ v
+    f_b = np.array([0.0, 0.0, -thrust]) - aero["rotor_drag"] * w.sum() * v_b * [1, 1, 0]
+    m_b = np.asarray(torque) - aero["rate_damping"] * INERTIA * om
+    m_b = m_b + aero["flapping"] * np.array([v_b[1], -v_b[0], 0.0]) + aero["gust"]
+    acc = np.array([0.0, 0.0, G]) + rot @ f_b / MASS
+    om_dot = (m_b - np.cross(om, INERTIA * om)) / INERTIA
+    return v, acc, rot @ _hat(om), om_dot
+
+
+def _add(state, k, h):
+    return tuple(s + h * d for s, d in zip(state, k, strict=True))
+
+
+def _rk4(state, w, aero, h):
+    # The gust is held over each sample interval (it varies slowly against 5 ms).
+    k1 = _rhs(state, w, aero)
+    k2 = _rhs(_add(state, k1, h / 2), w, aero)
+    k3 = _rhs(_add(state, k2, h / 2), w, aero)
+    k4 = _rhs(_add(state, k3, h), w, aero)
+    new = tuple(
+        s + h / 6 * (a + 2 * b + 2 * c + d)
+        for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True)
+    )
+    u_, _, vt = np.linalg.svd(new[2])  # re-orthonormalise the rotation
+    return new[0], new[1], u_ @ vt, new[3]
+
+
+def _reference(t):
+    pos = np.array(
+        [0.4 * np.sin(0.5 * t), 0.4 * np.sin(0.7 * t + 1.0), -2.0 - 0.3 * np.sin(0.4 * t)]
+    )
+    vel = np.array([0.2 * np.cos(0.5 * t), 0.28 * np.cos(0.7 * t + 1.0), -0.12 * np.cos(0.4 * t)])
+    return pos, vel, 0.6 * np.sin(0.3 * t)
+
+
+def _control(t, state, excite):
+    p, v, rot, om = state
+    pos_r, vel_r, psi_r = _reference(t)
+    a = 3.0 * (pos_r - p) + 3.0 * (vel_r - v)
+    psi, theta, phi = _euler_zyx(rot)
+    c, s = np.cos(psi), np.sin(psi)
+    theta_d = np.clip(-(a[0] * c + a[1] * s) / G, -0.4, 0.4)
+    phi_d = np.clip((a[1] * c - a[0] * s) / G, -0.4, 0.4)
+    thrust = MASS * (G - a[2]) / max(np.cos(theta) * np.cos(phi), 0.5)
+    err = np.array([phi_d - phi, theta_d - theta, np.angle(np.exp(1j * (psi_r - psi)))])
+    torque = INERTIA * (120.0 * err - 18.0 * om)
+    cmd = np.concatenate([[thrust * (1 + excite[0])], torque + INERTIA * excite[1:]])
+    w = np.sqrt(np.clip(np.linalg.solve(_MIX, cmd), W_MIN**2, W_MAX**2))
+    return w
+
+
+def fly(
+    seed: int,
+    n: int = 1001,
+    flapping: float = 0.0,
+    rotor_drag: float = ROTOR_DRAG,
+    damping=None,
+    gust: float = 0.0,
+):
+    """One flight: ``(t, x (n, 12), beta (n, 4), u (n, 4))`` in the paper's convention."""
+    rng = np.random.default_rng(seed)
+    aero = {
+        "rotor_drag": rotor_drag,
+        "rate_damping": RATE_DAMPING if damping is None else np.asarray(damping),
+        "flapping": flapping,
+    }
+    t = np.arange(n) * DT
+    freqs = np.geomspace(0.3, 6.0, 7)
+    phases = rng.uniform(0, 2 * np.pi, (4, 7))
+    amp = np.array([0.05, 25.0, 25.0, 3.0])[:, None] * np.sqrt(2 / 7)
+    excite = np.sum(amp[None] * np.sin(2 * np.pi * freqs * t[:, None, None] + phases), axis=-1)
+    pos0, vel0, psi0 = _reference(0.0)
+    state = (pos0, vel0, _rot_zyx(psi0, 0.0, 0.0), np.zeros(3))
+    xs, betas, us = [], [], []
+    for k in range(n):
+        w = _control(t[k], state, excite[k])
+        thrust, *torque = _MIX @ (w**2)
+        xs.append(np.concatenate([state[0], _euler_zyx(state[2]), state[1], state[3]]))
+        betas.append(np.array([-thrust, *torque]))
+        us.append(w)
+        aero["gust"] = np.array([INERTIA[0] * gust * np.sin(2 * np.pi * 1.3 * t[k]), 0.0, 0.0])
+        for _ in range(SUBSTEPS):
+            state = _rk4(state, w, aero, DT / SUBSTEPS)
+    return t, np.array(xs), np.array(betas), np.array(us)
