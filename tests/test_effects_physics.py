@@ -87,7 +87,7 @@ def test_rotor_gyroscopic_torque_sign_and_size():
     torque = -np.cross(np.array([0.7, -1.3, 0.4]), np.array([0.0, 0.0, jr * omega]))
     inertia = np.array([params.ixx, params.iyy, params.izz])
     np.testing.assert_allclose(extra[9:12], torque / inertia, rtol=1e-12, atol=1e-15)
-    # Omega > 0 with q < 0 and p > 0: dp/dt = -J_r q Omega / I_xx > 0, dq/dt = J_r p Omega / I_yy > 0.
+    # Omega > 0, q < 0, p > 0: dp/dt = -J_r q Omega / I_xx > 0 and dq/dt = J_r p Omega / I_yy > 0.
     assert extra[9] > 0 and extra[10] > 0
     assert extra[9] == pytest.approx(jr * 1.3 * omega / float(params.ixx), rel=1e-12)
     np.testing.assert_array_equal(extra[:9], 0.0)
