@@ -9,7 +9,10 @@ least by half. Flights with nothing hidden give the false-positive rate.
 
 Run: ``python benchmarks/bench_discrepancy.py [--seeds 20] [--null-seeds 100]``; logs without
 derivative columns: ``python benchmarks/bench_discrepancy.py --integral --seeds 10
---null-seeds 40`` (writes discrepancy_integral.json).
+--null-seeds 40`` (writes discrepancy_integral.json); realistic noise pipelines with nothing
+hidden: ``--nulls --seeds 20`` (discrepancy_nulls.json); the independent NumPy multirotor
+with catalogued and uncatalogued effects at 0.1/1/3% state noise: ``--mixture --seeds 5``
+(discrepancy_mixture.json).
 """
 
 from __future__ import annotations
@@ -28,6 +31,9 @@ jax.config.update("jax_enable_x64", True)
 import sindyjax as sj  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).parent))
+sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
+import _nulls  # noqa: E402
+import _plant  # noqa: E402
 from _machine import RESULTS, write_result  # noqa: E402
 
 from sindyjax.discrepancy import catalogue  # noqa: E402
@@ -45,6 +51,9 @@ MAGNITUDES = {
     "motor_lag": (lambda v: {"motor_lag": v}, "s"),
     "torque_bias": (lambda v: {"torque_bias": [v, -v, v]}, "N m"),
     "constant_force": (lambda v: {"constant_force": [v, -v, 0.0]}, "N"),
+    "rotor_drag": (lambda v: {"rotor_drag": v}, "kg/rad"),
+    "rate_damping": (lambda v: {"rate_damping": [v, v, v]}, "1/s"),
+    "euler_kinematics": (lambda v: {"euler_kinematics": v}, "(blend)"),
 }
 
 
@@ -147,15 +156,105 @@ def main_integral(seeds: int, null_seeds: int, state: float = 1e-4):
     print(write_result("discrepancy_integral", payload))
 
 
+def main_nulls(seeds: int):
+    """False-alarm rates of every realistic noise pipeline (nothing hidden)."""
+    t0 = time.time()
+    rows = {}
+    for name in _nulls.PIPELINES:
+        reps = _nulls.false_alarms(name, range(seeds))
+        rows[name] = {
+            "named_rate": float(np.mean([bool(r.named) for r in reps])),
+            "named": [list(r.named) for r in reps if r.named],
+            "unexplained_rate": float(np.mean([bool(r.unexplained) for r in reps])),
+            "rejected": sorted({e.name for r in reps for e in r.rejected}),
+            "lag_artefact_notes": int(sum(any("motor_lag" in n for n in r.notes) for r in reps)),
+            "max_cv_gain_of_any_candidate": float(
+                max((e.cv_gain for r in reps for e in r.tested), default=0.0)
+            ),
+        }
+        print(name, rows[name]["named_rate"], rows[name]["unexplained_rate"], flush=True)
+    payload = {
+        "scenario": (
+            "nothing hidden; 5 s take-off flights (1001 samples at 5 ms) from sindyjax's "
+            "simulator through the pipelines of tests/_nulls.py: 0.1% state noise then dx from "
+            "sj.differentiate (each method); AR(1) (0.9) derivative noise at 1%; integral rows "
+            "with 0.1% state noise; rate gyros quantised to 0.7 deg/s; 1 ms timestamp jitter"
+        ),
+        "seeds": seeds,
+        "false_alarm": "anything named (named_rate); unexplained_rate: an equation flagged",
+        "pipelines": rows,
+        "wall_s": time.time() - t0,
+        "note": "machine shared with other agents while this ran",
+    }
+    print(write_result("discrepancy_nulls", payload))
+
+
+def _mixture_one(seed, noise, gust):
+    t, x, beta, u = _plant.fly(seed, gust=gust, damping=None if gust == 0 else [0.0, 0.0, 0.0])
+    fl = sj.Flight(jnp.asarray(t), jnp.asarray(x), jnp.asarray(beta), jnp.asarray(u), None)
+    rep = sj.discover(sj.add_noise(jax.random.key(seed + 1), fl, state=noise))
+    read = {e.name: {k: v[0] for k, v in e.physical.items()} for e in rep.effects}
+    return {
+        "named": list(rep.named),
+        "unexplained": list(rep.unexplained),
+        "rejected": {e.name: e.reason for e in rep.rejected},
+        "readings": read,
+        "cv_gain": {e.name: e.cv_gain for e in rep.effects},
+        "mass": rep.physical["mass"][0],
+        "inertia": [v[0] for v in rep.physical["inertia"]],
+    }
+
+
+def main_mixture(seeds: int):
+    """Independent plant: (a) rotor drag + rate damping + exact kinematics; (b) rotor drag +
+    exact kinematics next to an uncatalogued gusting roll torque (8 rad/s^2, 1.3 Hz)."""
+    t0 = time.time()
+    out = {}
+    for label, gust in (("catalogued_only", 0.0), ("with_uncatalogued_gust", 8.0)):
+        for noise in (1e-3, 1e-2, 3e-2):
+            runs = [_mixture_one(s, noise, gust) for s in range(seeds)]
+            out[f"{label}@{noise:g}"] = runs
+            print(label, noise, [r["named"] for r in runs], [r["unexplained"] for r in runs])
+    payload = {
+        "scenario": (
+            "independent NumPy multirotor (tests/_plant.py: 0.5 kg, rotation-matrix rigid "
+            "body, own mixer and PD controller, 1.6-2.4 m above ground), rotor drag 0.47 1/s at "
+            "hover (k_rd = 1.31e-4 kg/rad), exact Euler kinematics; (a) with rate damping "
+            "1.7 1/s roll/pitch, (b) without, plus a gusting roll torque; integral rows, white "
+            "state noise 0.1/1/3% of each channel's std; 5 s flights"
+        ),
+        "truth": {
+            "k_rd": _plant.ROTOR_DRAG,
+            "d_p": 1.7,
+            "d_q": 1.7,
+            "mass": _plant.MASS,
+            "inertia": list(_plant.INERTIA),
+        },
+        "runs": out,
+        "wall_s": time.time() - t0,
+    }
+    print(write_result("discrepancy_mixture", payload))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--null-seeds", type=int, default=100)
-    ap.add_argument("--factors", default="0.5,1,2")
+    ap.add_argument("--factors", default="0.25,1,2")
     ap.add_argument("--integral", action="store_true", help="only the no-derivative run")
+    ap.add_argument(
+        "--nulls", action="store_true", help="realistic noise pipelines, nothing hidden"
+    )
+    ap.add_argument("--mixture", action="store_true", help="independent plant, 0.1/1/3% noise")
     args = ap.parse_args(argv)
     if args.integral:
         main_integral(args.seeds, args.null_seeds)
+        return
+    if args.nulls:
+        main_nulls(args.seeds)
+        return
+    if args.mixture:
+        main_mixture(args.seeds)
         return
     seeds = list(range(args.seeds))
     factors = [float(f) for f in args.factors.split(",")]
@@ -193,6 +292,9 @@ def main(argv=None):
                     )
                 ),
                 "named": [list(r.named) for r in reps],
+                "cv_gain_of_the_effect": [
+                    float(next((e.cv_gain for e in r.tested if e.name == name), 0.0)) for r in reps
+                ],
                 "validation_gap_before_median": float(
                     np.median([r.validation["gap_before"] for r in reps])
                 ),
@@ -213,11 +315,20 @@ def main(argv=None):
     payload = {
         "scenario": __doc__.split("Run:")[0].strip(),
         "detection": "exactly the hidden effect named AND held-out gap_after <= 0.5 gap_before",
+        "practical_significance_rule": (
+            "named only with held-out (blocked 5-fold CV) gain >= 2% in its equations and >= "
+            "10% of its equations' held-out improvement; see cv_gain_of_the_effect per seed and "
+            "the null candidates' gains"
+        ),
         "effects": rows,
         "null": {
             "seeds": args.null_seeds,
             "named_rate": float(np.mean([bool(r.named) for r in null])),
             "discrepancy_rate": float(np.mean([r.discrepancy for r in null])),
+            "candidate_cv_gain_quantiles_50_99_max": [
+                float(v)
+                for v in np.quantile([e.cv_gain for r in null for e in r.tested], [0.5, 0.99, 1.0])
+            ],
             "pysindy_baseline_named_rate": null_bl,
         },
         "seeds": args.seeds,
@@ -269,6 +380,9 @@ DETECTABLE = {
     "motor_lag": 0.002,
     "torque_bias": 8e-6,
     "constant_force": 5e-4,
+    "rotor_drag": 2e-7,
+    "rate_damping": 0.07,
+    "euler_kinematics": 1.0,
 }
 
 if __name__ == "__main__":

@@ -86,3 +86,26 @@ def test_blocked_cv_matches_direct_loop():
         c = np.linalg.lstsq(a[~te], b[~te], rcond=None)[0]
         ref += np.sum((b[te] - a[te] @ c) ** 2)
     assert blocked_cv_rss(a, b, folds) == pytest.approx(ref, rel=1e-10)
+
+
+def test_whiteness_differenced_null_is_calibrated():
+    """Integral rows x[k+1] - x[k] of white state noise: DW ~ 3 with sd sqrt(2/m), so the
+    'differenced' null holds its level where the white null would never fire."""
+    rng = np.random.default_rng(3)
+    m = 2000
+    p_diff, p_white = [], []
+    for _ in range(300):
+        r = np.diff(rng.normal(size=m + 1))
+        p_diff.append(whiteness_test(r, "differenced")["p"])
+        p_white.append(whiteness_test(r)["p"])
+    assert 0.02 <= np.mean(np.array(p_diff) < 0.05) <= 0.09
+    assert np.mean(np.array(p_white) < 0.05) == 0.0
+    # A smooth discrepancy at 1/8 of the noise variance is found against the right null only.
+    t = np.linspace(0, 10, m)
+    r = np.diff(rng.normal(size=m + 1)) + np.sqrt(0.5) * np.sin(2 * np.pi * 0.5 * t)
+    assert whiteness_test(r, "differenced")["p"] < 1e-6
+    assert whiteness_test(r)["p"] > 0.5
+    with pytest.raises(ValueError, match="null"):
+        whiteness_test(r, "pink")
+    # A residual at round-off (constant) is white, not a discrepancy.
+    assert whiteness_test(np.full(m, 1e-17))["p"] == 1.0

@@ -2,10 +2,11 @@
 
 Each ``pipeline(name, flight, key)`` turns a clean simulated flight into a log as a real
 pipeline would: state noise then ``dx`` from :func:`sindyjax.differentiate` (each method),
-AR(1) derivative noise, integral rows with white state noise, rate gyros quantised to
-0.7 deg/s, and 1 ms timestamp jitter (states sampled at jittered instants, logged times
-nominal is NOT what jitter does; here the log carries the true, jittered times and dx from
-finite differences).
+AR(1) derivative noise (coefficient 0.9, 1% of each channel's std), integral rows with white
+state noise, rate gyros quantised to 0.7 deg/s (then Savitzky-Golay dx), and 1 ms (std)
+timestamp jitter (each sample read at a jittered instant, the log carrying those times;
+Savitzky-Golay dx on the uneven grid). Shared by tests/test_discrepancy_nulls.py and
+benchmarks/bench_discrepancy.py --nulls.
 """
 
 from __future__ import annotations
@@ -61,11 +62,9 @@ def pipeline(name: str, flight: sj.Flight, seed: int, state: float = 1e-3) -> sj
 
 
 def jittered(key, params, cfg, seed: int, state: float = 1e-3):
-    """A flight logged with 1 ms (std) timestamp jitter: the plant is simulated on a 1 ms grid
-    and each 5 ms sample is read at a jittered instant, with its true time in the log."""
+    """A flight logged with 1 ms (std) timestamp jitter: each 5 ms sample is read at a jittered
+    instant (state extrapolated by the exact derivative), with its true time in the log."""
     rng = np.random.default_rng(seed)
-    fine = sj.quadcopter.FlightConfig(n_samples=5 * (cfg.n_samples - 1) + 1, dt=cfg.dt / 5)
-    del fine
     fl = sj.quadcopter.simulate(key, params, cfg)
     t = np.asarray(fl.t)
     jitter = np.clip(rng.normal(scale=1e-3, size=t.shape), -0.002, 0.002)
