@@ -76,3 +76,7 @@ from .model import trajectory_error as trajectory_error
 from .model import trim as trim
 
 __version__ = importlib.metadata.version("sindyjax")
+from .model import ParameterFit as ParameterFit
+from .model import RefineSelection as RefineSelection
+from .model import fit_parameters as fit_parameters
+from .model import refine_select as refine_select

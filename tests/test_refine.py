@@ -13,19 +13,20 @@ import pytest
 
 import sindyjax as sj
 from sindyjax.model import coefficient_errors
-from sindyjax.model._refine import (
+from sindyjax.model import (
     refine,
     refine_report,
     shooting_loss,
-    stlsq_start,
     trajectory_error,
     window_rollouts,
 )
-from sindyjax.quadcopter import Excitation, FlightConfig, paper_mask, true_xi
+from sindyjax.model._refine import stlsq_start
+from sindyjax.quadcopter import Excitation, FlightConfig, paper_library, paper_mask, true_xi
 
 N = 801
 MASK = paper_mask()
 XT = np.asarray(true_xi())
+LIB = paper_library()
 
 
 def _strip(f):
@@ -46,7 +47,7 @@ def test_noise_free_perturbed_start_recovers_true_coefficients(clean_flights):
     flight = _strip(clean_flights[0])
     pert = 1.0 + 0.05 * jax.random.normal(jax.random.key(1), XT.shape)
     start = jnp.where(MASK, XT * pert, 0.0)
-    res = refine(flight, start, MASK)
+    res = refine(flight, start, MASK, library=LIB)
     assert res.status_name == "success"
     rel = np.abs(np.asarray(res.xi)[MASK] - XT[MASK]) / np.abs(XT[MASK])
     assert coefficient_errors(start, XT)["max_relative"] > 1e-2
@@ -61,8 +62,8 @@ def test_noisy_no_derivatives_halves_error_and_lowers_heldout_error(clean_flight
     held_clean = _strip(clean_flights[1])
     assert train.dx is None
     # One-step held-input integral rows: the equation-error start the issue measures against.
-    start = stlsq_start(train, MASK, form="difference")
-    rep = refine_report(train, start, MASK, validate=held_noisy)
+    start = stlsq_start(train, MASK, library=LIB, form="difference")
+    rep = refine_report(train, start, MASK, validate=held_noisy, library=LIB)
     json.dumps(rep, allow_nan=False)  # strict JSON: no NaN or inf
     assert rep["refined"]["status"] == "success"
     xi = np.asarray(rep["refined"]["xi"])
@@ -73,10 +74,12 @@ def test_noisy_no_derivatives_halves_error_and_lowers_heldout_error(clean_flight
     v = rep["validation"]
     assert v["on"] == "held-out"
     assert v["traj_error_refined"] < v["traj_error"]
-    assert v["traj_error_refined"] == pytest.approx(trajectory_error(held_noisy, xi)["traj_error"])
+    assert v["traj_error_refined"] == pytest.approx(
+        trajectory_error(held_noisy, xi, library=LIB)["traj_error"]
+    )
     # ...and against the true held-out trajectory (pure model error): down by over a quarter.
-    c0 = trajectory_error(held_clean, start)["traj_error"]
-    c1 = trajectory_error(held_clean, xi)["traj_error"]
+    c0 = trajectory_error(held_clean, start, library=LIB)["traj_error"]
+    c1 = trajectory_error(held_clean, xi, library=LIB)["traj_error"]
     assert c1 < 0.75 * c0, (c0, c1)
     assert 0.009 < rep["refined"]["loss"] < 0.011  # the fit sits at the 1% noise floor
     # Standard errors exist for every free coefficient and nowhere else.
@@ -90,7 +93,9 @@ def test_stderr_coverage_over_repeated_flights(clean_flights):
     inside = []
     for i in range(1, 7):
         flight = _noisy(clean_flights, i)
-        res = refine(flight, stlsq_start(flight, MASK, form="difference"), MASK)
+        res = refine(
+            flight, stlsq_start(flight, MASK, library=LIB, form="difference"), MASK, library=LIB
+        )
         assert res.status_name == "success"
         z = (np.asarray(res.xi) - XT)[MASK] / np.asarray(res.stderr)[MASK]
         inside.append(np.abs(z) < 1.959964)
@@ -109,7 +114,9 @@ def test_barely_excited_coefficients_are_flagged(clean_flights):
             jax.random.key(5), sj.quadcopter.simulate(jax.random.key(4), config=cfg), state=0.01
         )
     )
-    res = refine(flight, stlsq_start(flight, MASK, form="difference"), MASK)
+    res = refine(
+        flight, stlsq_start(flight, MASK, library=LIB, form="difference"), MASK, library=LIB
+    )
     well = np.asarray(res.well_determined)
     rel = np.asarray(res.stderr) / np.maximum(np.abs(np.asarray(res.xi)), 1e-300)
     # f12 = x11 x12 in eq 10 and f14 = x10 x12 in eq 11.
@@ -133,7 +140,7 @@ def test_gradient_matches_finite_differences():
 
     @jax.jit
     def loss(xi, x0):
-        return shooting_loss(flight, xi, x0, MASK, window=100)
+        return shooting_loss(flight, xi, x0, MASK, library=LIB, window=100)
 
     g_xi, g_x0 = jax.jit(jax.grad(loss, argnums=(0, 1)))(xi, x0)
     rows, cols = np.nonzero(MASK)
@@ -152,23 +159,26 @@ def test_diverging_start_returns_failed_status_not_nan(clean_flights):
     flight = _strip(clean_flights[0])
     # Wrong-signed, huge rate couplings: the rollouts blow up within a few samples.
     bad = jnp.asarray(XT).at[11, 9].set(1e7).at[13, 10].set(-1e7).at[15, 11].set(1e7)
-    res = refine(flight, bad, MASK)
+    res = refine(flight, bad, MASK, library=LIB)
     assert res.status_name == "diverged"
     assert int(res.n_diverged) >= 1
     for leaf in (res.xi, res.loss, res.loss_start, res.x0):
         assert np.all(np.isfinite(np.asarray(leaf)))
-    _, _, ok = window_rollouts(flight, bad)
+    _, _, ok = window_rollouts(flight, bad, library=LIB)
     assert not np.all(np.asarray(ok))
-    report = refine_report(flight, bad, MASK)
+    report = refine_report(flight, bad, MASK, library=LIB)
     assert report["refined"]["status"] == "diverged"
-    assert report["validation"]["on"] == "training"
+    assert report["validation"]["on"] == "cross-validation"
+    assert report["selected"] == "stlsq"
     json.dumps(report, allow_nan=False)  # no NaN/inf anywhere
 
 
 def test_adam_option_reduces_loss(clean_flights):
     flight = _strip(clean_flights[0])
     start = jnp.where(MASK, XT * (1 + 0.01 * jax.random.normal(jax.random.key(1), XT.shape)), 0)
-    res = refine(flight, start, MASK, optimizer="adam", max_iter=30, learning_rate=3e-3)
+    res = refine(
+        flight, start, MASK, library=LIB, optimizer="adam", max_iter=30, learning_rate=3e-3
+    )
     assert res.status_name == "success"
     assert float(res.loss) < 0.5 * float(res.loss_start)
 
@@ -176,18 +186,22 @@ def test_adam_option_reduces_loss(clean_flights):
 def test_bad_inputs_raise_clear_errors(clean_flights):
     flight = _strip(clean_flights[0])
     with pytest.raises(ValueError, match="window"):
-        refine(flight, XT, MASK, window=1)
+        refine(flight, XT, MASK, library=LIB, window=1)
     with pytest.raises(ValueError, match="fewer than one window"):
-        refine(flight, XT, MASK, window=5000)
+        refine(flight, XT, MASK, library=LIB, window=5000)
     with pytest.raises(ValueError, match="mask must have the shape"):
-        refine(flight, XT, MASK[:, :5])
+        refine(flight, XT, MASK[:, :5], library=LIB)
     with pytest.raises(ValueError, match="no free coefficient"):
-        refine(flight, XT, np.zeros_like(MASK))
+        refine(flight, XT, np.zeros_like(MASK), library=LIB)
     with pytest.raises(ValueError, match="optimizer"):
-        refine(flight, XT, MASK, optimizer="bfgs")
+        refine(flight, XT, MASK, library=LIB, optimizer="bfgs")
     with pytest.raises(ValueError, match="NaN"):
-        refine(sj.Flight(flight.t, flight.x.at[3, 2].set(jnp.nan), flight.beta), XT, MASK)
+        refine(
+            sj.Flight(flight.t, flight.x.at[3, 2].set(jnp.nan), flight.beta), XT, MASK, library=LIB
+        )
     with pytest.raises(ValueError, match="NaN or inf"):
-        refine(flight, jnp.asarray(XT).at[0, 8].set(jnp.inf), MASK)
+        refine(flight, jnp.asarray(XT).at[0, 8].set(jnp.inf), MASK, library=LIB)
     with pytest.raises(ValueError, match="library"):
-        refine(flight, np.zeros((5, 12)), np.ones((5, 12), bool))
+        refine(flight, np.zeros((5, 12)), np.ones((5, 12), bool), library=LIB)
+    with pytest.raises(ValueError, match="pass library="):
+        refine(flight, XT, MASK)

@@ -174,7 +174,17 @@ def run(args: argparse.Namespace) -> int:
             raise ValueError("--refine refines on one flight; pass a single --data log.")
         validate = load_flight(args.validate) if args.validate else None
         mask = None if args.classical else _paper_mask()
-        report.update(refine_report(flights[0], np.asarray(report["xi"]), mask, validate=validate))
+        from ..quadcopter import paper_library
+
+        report.update(
+            refine_report(
+                flights[0],
+                np.asarray(report["xi"]),
+                mask,
+                validate=validate,
+                library=paper_library(),
+            )
+        )
     if not args.quiet:
         print(
             f"derivative: {report['derivative']}  masked: {report['masked']}  "
