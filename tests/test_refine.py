@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import sindyjax as sj
-from sindyjax.model import coefficient_errors
 from sindyjax.model import (
+    coefficient_errors,
     refine,
     refine_report,
     shooting_loss,
@@ -88,20 +88,27 @@ def test_noisy_no_derivatives_halves_error_and_lowers_heldout_error(clean_flight
     assert all(se[i][j] > 0 for i, j in zip(*np.nonzero(MASK), strict=True))
 
 
-def test_stderr_coverage_over_repeated_flights(clean_flights):
-    """95% intervals cover the truth at about 95% (band [0.87, 1.0] for 96 intervals)."""
-    inside = []
-    for i in range(1, 7):
-        flight = _noisy(clean_flights, i)
-        res = refine(
-            flight, stlsq_start(flight, MASK, library=LIB, form="difference"), MASK, library=LIB
-        )
-        assert res.status_name == "success"
-        z = (np.asarray(res.xi) - XT)[MASK] / np.asarray(res.stderr)[MASK]
-        inside.append(np.abs(z) < 1.959964)
-    cover = float(np.mean(inside))
-    # Binomial sd at n = 96 is 0.022: 0.87 is 3.6 sd below nominal.
-    assert 0.87 <= cover <= 1.0, cover
+def test_stderr_is_calibrated_over_independent_flights(clean_flights):
+    """Two-sided: the standard errors are neither too small nor too wide.
+
+    Seven independent 1%-noise flights refined from the package default start in one vmapped
+    call (``refine_batch``); over the 7 x 16 free coefficients the RMS of the z-scores
+    ``(xi - xi_true) / stderr`` must lie in [0.7, 1.3] (its sd is about 0.07 here) and the
+    95% intervals must cover the truth for between 85% and 99% of them.
+    """
+    flights = [_noisy(clean_flights, i) for i in range(7)]
+    batch = jax.tree.map(lambda *a: jnp.stack(a), *flights)
+    starts = np.stack([np.asarray(stlsq_start(f, MASK, library=LIB)) for f in flights])
+    res = sj.model.refine_batch(batch, starts, MASK, library=LIB)
+    assert np.all(np.asarray(res.status) == 0)
+    z = ((np.asarray(res.xi) - XT) / np.asarray(res.stderr))[:, MASK]
+    rms = float(np.sqrt(np.mean(z**2)))
+    cover = float(np.mean(np.abs(z) < 1.959964))
+    assert 0.7 <= rms <= 1.3, rms
+    assert 0.85 <= cover <= 0.99, cover
+    # A batch member is the single-flight refine of that flight.
+    one = refine(flights[3], starts[3], MASK, library=LIB)
+    np.testing.assert_allclose(np.asarray(one.xi), np.asarray(res.xi[3]), rtol=1e-9, atol=1e-12)
 
 
 def test_barely_excited_coefficients_are_flagged(clean_flights):

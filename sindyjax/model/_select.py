@@ -232,6 +232,14 @@ def refine_select(
     xi_arr, library = resolve_model(xi, library)
     if validate is None and (int(folds) != folds or folds < 2):
         raise ValueError(f"folds must be an integer >= 2; got {folds!r}.")
+    if validate is None:
+        fit_window = check_window(options.get("window", 200))
+        if flight.x.shape[0] // fit_window < 2:
+            raise ValueError(
+                f"cross-validation needs at least 2 windows of {fit_window} samples; the "
+                f"flight has {flight.x.shape[0] // fit_window}: pass validate= (a held-out "
+                "flight) or a smaller window."
+            )
     res = refine(flight, xi_arr, mask, library=library, **options)
     window = res.window if validation_window is None else check_window(validation_window)
     if validate is None:
