@@ -43,7 +43,6 @@ from _machine import RESULTS, write_result  # noqa: E402
 from _plants import add_state_noise, quad_flights  # noqa: E402
 
 import sindyjax as sj  # noqa: E402
-from sindyjax.model._refine import stlsq_start  # noqa: E402
 
 SMALL = os.environ.get("SINDYJAX_SMALL") == "1"
 SEEDS = list(range(4 if SMALL else 10))
@@ -100,7 +99,7 @@ def run_regime(name, plant, lib, mask, xt, *, n, dt, state, inputs=0.0, window, 
         train_x = np.concatenate([np.repeat(train_x[:, :1], delay, 1), train_x[:, :-delay]], 1)
     tt = np.broadcast_to(t, train_x.shape[:2])
     flights = sj.Flight(jnp.asarray(tt), jnp.asarray(train_x), jnp.asarray(train_u))
-    starts = np.stack([np.asarray(stlsq_start(flights[i], mask, library=lib, threshold=0.0))
+    starts = np.stack([np.asarray(sj.fit(flights[i], lib, sj.STLSQ(0.0), mask=mask).xi)
                        for i in range(len(SEEDS))])  # fmt: skip
     res = sj.model.refine_batch(flights, starts, mask, library=lib, window=window)
     nb = len(SEEDS)

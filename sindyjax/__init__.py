@@ -21,8 +21,10 @@ from . import discrepancy as discrepancy
 from . import identification as identification
 from . import model as model
 from . import quadcopter as quadcopter
+from ._status import Status as Status
 from .data import Flight as Flight
 from .data import FlightSet as FlightSet
+from .data import RegressionRows as RegressionRows
 from .data import add_noise as add_noise
 from .data import concatenate_flights as concatenate_flights
 from .data import differentiate as differentiate
@@ -34,6 +36,7 @@ from .discrepancy import DiscoveryReport as DiscoveryReport
 from .discrepancy import Effect as Effect
 from .discrepancy import discover as discover
 from .discrepancy import register_effect as register_effect
+from .identification import STLSQ as STLSQ
 from .identification import EnsembleResult as EnsembleResult
 from .identification import Library as Library
 from .identification import SelectionResult as SelectionResult
@@ -57,26 +60,29 @@ from .identification import structure_mask as structure_mask
 from .identification import support_recovery as support_recovery
 from .identification import sweep as sweep
 from .identification import sweep_theta as sweep_theta
+from .model import FitInfo as FitInfo
+from .model import ParameterFit as ParameterFit
 from .model import RefineResult as RefineResult
+from .model import RefineSelection as RefineSelection
 from .model import SINDyModel as SINDyModel
 from .model import coefficient_errors as coefficient_errors
 from .model import controllability_measure as controllability_measure
-from .model import design_lqr as design_lqr
-from .model import fly_closed_loop as fly_closed_loop
+from .model import fit as fit
+from .model import fit_parameters as fit_parameters
 from .model import is_controllable as is_controllable
 from .model import linearize as linearize
 from .model import lqr as lqr
-from .model import paper_model as paper_model
-from .model import physical_parameters as physical_parameters
 from .model import refine as refine
 from .model import refine_report as refine_report
+from .model import refine_select as refine_select
 from .model import solve_continuous_are as solve_continuous_are
 from .model import support_metrics as support_metrics
 from .model import trajectory_error as trajectory_error
 from .model import trim as trim
+from .quadcopter import design_lqr as design_lqr
+from .quadcopter import fly_closed_loop as fly_closed_loop
+from .quadcopter import identified_params as identified_params
+from .quadcopter import paper_model as paper_model
+from .quadcopter import physical_parameters as physical_parameters
 
 __version__ = importlib.metadata.version("sindyjax")
-from .model import ParameterFit as ParameterFit
-from .model import RefineSelection as RefineSelection
-from .model import fit_parameters as fit_parameters
-from .model import refine_select as refine_select

@@ -20,13 +20,18 @@ from sindyjax.model import (
     trajectory_error,
     window_rollouts,
 )
-from sindyjax.model._refine import stlsq_start
 from sindyjax.quadcopter import Excitation, FlightConfig, paper_library, paper_mask, true_xi
 
 N = 801
 MASK = paper_mask()
 XT = np.asarray(true_xi())
 LIB = paper_library()
+
+
+def default_start(flight, **derivative_options):
+    """The package default start: masked STLSQ (lambda = 1e-3) through ``sj.fit``."""
+    opts = derivative_options or None
+    return sj.fit(flight, LIB, sj.STLSQ(1e-3), mask=MASK, derivative_options=opts).xi
 
 
 def _strip(f):
@@ -62,7 +67,7 @@ def test_noisy_no_derivatives_halves_error_and_lowers_heldout_error(clean_flight
     held_clean = _strip(clean_flights[1])
     assert train.dx is None
     # One-step held-input integral rows: the equation-error start the issue measures against.
-    start = stlsq_start(train, MASK, library=LIB, form="difference")
+    start = default_start(train, form="difference")
     rep = refine_report(train, start, MASK, validate=held_noisy, library=LIB)
     json.dumps(rep, allow_nan=False)  # strict JSON: no NaN or inf
     assert rep["refined"]["status"] == "success"
@@ -98,7 +103,7 @@ def test_stderr_is_calibrated_over_independent_flights(clean_flights):
     """
     flights = [_noisy(clean_flights, i) for i in range(7)]
     batch = jax.tree.map(lambda *a: jnp.stack(a), *flights)
-    starts = np.stack([np.asarray(stlsq_start(f, MASK, library=LIB)) for f in flights])
+    starts = np.stack([np.asarray(default_start(f)) for f in flights])
     res = sj.model.refine_batch(batch, starts, MASK, library=LIB)
     assert np.all(np.asarray(res.status) == 0)
     z = ((np.asarray(res.xi) - XT) / np.asarray(res.stderr))[:, MASK]
@@ -121,9 +126,7 @@ def test_barely_excited_coefficients_are_flagged(clean_flights):
             jax.random.key(5), sj.quadcopter.simulate(jax.random.key(4), config=cfg), state=0.01
         )
     )
-    res = refine(
-        flight, stlsq_start(flight, MASK, library=LIB, form="difference"), MASK, library=LIB
-    )
+    res = refine(flight, default_start(flight, form="difference"), MASK, library=LIB)
     well = np.asarray(res.well_determined)
     rel = np.asarray(res.stderr) / np.maximum(np.abs(np.asarray(res.xi)), 1e-300)
     # f12 = x11 x12 in eq 10 and f14 = x10 x12 in eq 11.
@@ -212,3 +215,12 @@ def test_bad_inputs_raise_clear_errors(clean_flights):
         refine(flight, np.zeros((5, 12)), np.ones((5, 12), bool), library=LIB)
     with pytest.raises(ValueError, match="pass library="):
         refine(flight, XT, MASK)
+
+
+def test_stlsq_start_is_a_deprecated_wrapper_of_fit(clean_flights):
+    from sindyjax.model._refine import stlsq_start
+
+    flight = _noisy(clean_flights, 2)
+    with pytest.warns(DeprecationWarning, match="sindyjax.fit"):
+        xi = stlsq_start(flight, MASK, library=LIB)
+    np.testing.assert_array_equal(np.asarray(xi), np.asarray(default_start(flight)))

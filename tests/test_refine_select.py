@@ -14,10 +14,17 @@ import pytest
 from _plants import add_state_noise, quad_flights
 
 import sindyjax as sj
-from sindyjax.model._refine import stlsq_start
 from sindyjax.quadcopter import paper_library, paper_mask, true_xi
 
 LIB = paper_library()
+
+
+def default_start(flight, **derivative_options):
+    """The package default start: masked STLSQ (lambda = 1e-3) through ``sj.fit``."""
+    opts = derivative_options or None
+    return sj.fit(flight, LIB, sj.STLSQ(1e-3), mask=MASK, derivative_options=opts).xi
+
+
 MASK = paper_mask()
 XT = np.asarray(true_xi())
 
@@ -32,7 +39,7 @@ def noisy_case():
     xn = add_state_noise(x, 0.01, 5)
     noisy = [_flight(t, xn[i], b[i]) for i in range(3)]
     clean = [_flight(t, x[i], b[i]) for i in range(3)]
-    start = sj.SINDyModel(stlsq_start(noisy[0], MASK, library=LIB), LIB)
+    start = sj.fit(noisy[0], LIB, sj.STLSQ(1e-3), mask=MASK)
     return noisy, clean, start
 
 
@@ -87,7 +94,7 @@ def test_refinement_is_selected_by_cross_validation_where_it_wins():
     """At 50 Hz, noise-free, the integral rows' quadrature bias is what refinement removes."""
     t, x, b = quad_flights([0], 201, dt=0.02, substeps=32, hold=1)
     flight = _flight(t, x[0], b[0])
-    start = stlsq_start(flight, MASK, library=LIB)
+    start = default_start(flight)
     sel = sj.refine_select(flight, start, MASK, library=LIB, window=50)
     e0 = sj.coefficient_errors(start, XT)["relative_frobenius"]
     e1 = sj.coefficient_errors(sel.model.xi, XT)["relative_frobenius"]

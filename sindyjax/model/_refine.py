@@ -27,6 +27,8 @@ back a worse model.
 
 from __future__ import annotations
 
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -36,9 +38,9 @@ import optimistix as optx
 
 from .._typing import Array, ArrayLike, Bool, Float, Int
 from ..data._flight import Flight
-from ..data._integral import integral_regression
 from ..identification._library import Library
-from ..identification._stlsq import stlsq
+from ..identification._solver import STLSQ
+from ._fit import fit
 from ._model import SINDyModel
 from ._rollout import (
     RolloutConfig,
@@ -475,28 +477,24 @@ def stlsq_start(
     threshold: float = 1e-3,
     **integral_options,
 ) -> Float[Array, "q n"]:
-    """The equation-error starting point for :func:`refine`: (masked) STLSQ.
+    """Deprecated: use ``sindyjax.fit(flight, library, sindyjax.STLSQ(threshold), mask=mask)``.
 
-    With logged derivatives (``flight.dx``) it regresses them on ``Theta(x, beta)``; without,
-    on the held-input integral form (:func:`sindyjax.integral_regression`, its default
-    cumulative rows unless ``integral_options`` say otherwise, e.g. ``form="difference"``).
-
-    Args:
-        flight: one flight.
-        mask: structure ``(q, n)`` (default: none, classical STLSQ).
-        library: candidate library (required).
-        threshold: STLSQ threshold ``lambda``.
-        **integral_options: passed to ``integral_regression`` (only without derivatives).
-
-    Returns:
-        ``Xi (q, n)``.
+    A thin wrapper kept for old code: the equation-error start for :func:`refine` is the
+    package's one fit (measured derivatives if logged, else the held-input integral form;
+    ``integral_options`` become ``derivative_options``). Returns its ``Xi (q, n)``.
     """
+    warnings.warn(
+        "stlsq_start is deprecated: use sindyjax.fit(flight, library, sindyjax.STLSQ(threshold), "
+        "mask=mask, derivative_options=...) and pass the model to refine / refine_select.",
+        DeprecationWarning,
+        stacklevel=2,
+    )
     if library is None:
         raise ValueError("stlsq_start needs library= (the candidate library to fit).")
-    if flight.dx is not None:
-        return stlsq(library(flight.x, flight.beta), flight.dx, threshold, mask=mask)
-    a, b = integral_regression(flight, library, **integral_options)
-    return stlsq(a, b, threshold, mask=mask)
+    model = fit(
+        flight, library, STLSQ(threshold), mask=mask, derivative_options=integral_options or None
+    )
+    return model.xi
 
 
 # `sindyjax fit --refine` (sindyjax/cli/_fit.py) imports the report from this module; it is
