@@ -15,6 +15,8 @@ from ._controllability import controllability_measure as controllability_measure
 from ._controllability import is_controllable as is_controllable
 from ._controllability import stabilisability_measure as stabilisability_measure
 from ._fit import fit as fit
+from ._greybox import ParameterFit as ParameterFit
+from ._greybox import fit_parameters as fit_parameters
 from ._linearise import TrimResult as TrimResult
 from ._linearise import linearize as linearize
 from ._linearise import trim as trim
@@ -23,16 +25,20 @@ from ._model import SINDyModel as SINDyModel
 from ._model import coefficient_errors as coefficient_errors
 from ._model import support_metrics as support_metrics
 from ._refine import RefineResult as RefineResult
-from ._refine import RolloutConfig as RolloutConfig
 from ._refine import refine as refine
-from ._refine import refine_report as refine_report
-from ._refine import shooting_loss as shooting_loss
+from ._refine import refine_batch as refine_batch
 from ._refine import trajectory_error as trajectory_error
 from ._riccati import LQRSolution as LQRSolution
 from ._riccati import lqr as lqr
 from ._riccati import solve_continuous_are as solve_continuous_are
 from ._riccati import solve_lqr as solve_lqr
 from ._riccati import solve_lyapunov as solve_lyapunov
+from ._rollout import RolloutConfig as RolloutConfig
+from ._rollout import window_rollouts as window_rollouts
+from ._select import RefineSelection as RefineSelection
+from ._select import refine_report as refine_report
+from ._select import refine_select as refine_select
+from ._shooting import shooting_loss as shooting_loss
 
 #: Names that moved to :mod:`sindyjax.quadcopter` (the systems layer).
 _MOVED_TO_QUADCOPTER = frozenset(
