@@ -4,8 +4,14 @@ Layout: :mod:`sindyjax.quadcopter` (the system), :mod:`sindyjax.identification` 
 templates, STLSQ), :mod:`sindyjax.data` (flights, logs, derivatives), :mod:`sindyjax.model`
 (identified model, simulation, refinement, control), :mod:`sindyjax.discrepancy` (find, name
 and add missing effects).
+
+The top-level names are imported lazily (PEP 562, on first attribute access): ``import
+sindyjax`` costs milliseconds, so ``sindyjax --help`` answers before JAX (about 1 s to import)
+is loaded. ``sj.stlsq`` or ``from sindyjax import stlsq`` imports the submodule that defines it.
+To export a new name add one line to ``_EXPORTS`` (name -> submodule).
 """
 
+import importlib
 import importlib.metadata
 import os as _os
 
@@ -15,64 +21,87 @@ import os as _os
 # right for sindyjax's many small factorisations; an explicit user setting is respected.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from . import data as data
-from . import datasets as datasets
-from . import discrepancy as discrepancy
-from . import identification as identification
-from . import model as model
-from . import quadcopter as quadcopter
-from .data import Flight as Flight
-from .data import FlightSet as FlightSet
-from .data import add_noise as add_noise
-from .data import concatenate_flights as concatenate_flights
-from .data import differentiate as differentiate
-from .data import integral_regression as integral_regression
-from .data import load_flight as load_flight
-from .data import save_flight as save_flight
-from .data import weak_regression as weak_regression
-from .discrepancy import DiscoveryReport as DiscoveryReport
-from .discrepancy import Effect as Effect
-from .discrepancy import discover as discover
-from .discrepancy import register_effect as register_effect
-from .identification import EnsembleResult as EnsembleResult
-from .identification import Library as Library
-from .identification import SelectionResult as SelectionResult
-from .identification import SweepResult as SweepResult
-from .identification import coefficient_error as coefficient_error
-from .identification import custom_library as custom_library
-from .identification import ensemble as ensemble
-from .identification import fourier_library as fourier_library
-from .identification import genesis_xi as genesis_xi
-from .identification import identity_library as identity_library
-from .identification import information_criterion as information_criterion
-from .identification import masked_stlsq as masked_stlsq
-from .identification import n_terms as n_terms
-from .identification import pareto_front as pareto_front
-from .identification import polynomial_library as polynomial_library
-from .identification import residual as residual
-from .identification import select_threshold as select_threshold
-from .identification import sparsify_dynamics as sparsify_dynamics
-from .identification import stlsq as stlsq
-from .identification import structure_mask as structure_mask
-from .identification import support_recovery as support_recovery
-from .identification import sweep as sweep
-from .identification import sweep_theta as sweep_theta
-from .model import RefineResult as RefineResult
-from .model import SINDyModel as SINDyModel
-from .model import coefficient_errors as coefficient_errors
-from .model import controllability_measure as controllability_measure
-from .model import design_lqr as design_lqr
-from .model import fly_closed_loop as fly_closed_loop
-from .model import is_controllable as is_controllable
-from .model import linearize as linearize
-from .model import lqr as lqr
-from .model import paper_model as paper_model
-from .model import physical_parameters as physical_parameters
-from .model import refine as refine
-from .model import refine_report as refine_report
-from .model import solve_continuous_are as solve_continuous_are
-from .model import support_metrics as support_metrics
-from .model import trajectory_error as trajectory_error
-from .model import trim as trim
+_SUBMODULES = (
+    "data",
+    "datasets",
+    "discrepancy",
+    "identification",
+    "model",
+    "quadcopter",
+)
 
+# name -> the submodule of sindyjax that defines it
+_EXPORTS = {
+    "Flight": "data",
+    "FlightSet": "data",
+    "add_noise": "data",
+    "concatenate_flights": "data",
+    "differentiate": "data",
+    "integral_regression": "data",
+    "load_flight": "data",
+    "save_flight": "data",
+    "weak_regression": "data",
+    "DiscoveryReport": "discrepancy",
+    "Effect": "discrepancy",
+    "discover": "discrepancy",
+    "register_effect": "discrepancy",
+    "EnsembleResult": "identification",
+    "Library": "identification",
+    "SelectionResult": "identification",
+    "SweepResult": "identification",
+    "coefficient_error": "identification",
+    "custom_library": "identification",
+    "ensemble": "identification",
+    "fourier_library": "identification",
+    "genesis_xi": "identification",
+    "identity_library": "identification",
+    "information_criterion": "identification",
+    "masked_stlsq": "identification",
+    "n_terms": "identification",
+    "pareto_front": "identification",
+    "polynomial_library": "identification",
+    "residual": "identification",
+    "select_threshold": "identification",
+    "sparsify_dynamics": "identification",
+    "stlsq": "identification",
+    "structure_mask": "identification",
+    "support_recovery": "identification",
+    "sweep": "identification",
+    "sweep_theta": "identification",
+    "RefineResult": "model",
+    "SINDyModel": "model",
+    "coefficient_errors": "model",
+    "controllability_measure": "model",
+    "design_lqr": "model",
+    "fly_closed_loop": "model",
+    "is_controllable": "model",
+    "linearize": "model",
+    "lqr": "model",
+    "paper_model": "model",
+    "physical_parameters": "model",
+    "refine": "model",
+    "refine_report": "model",
+    "solve_continuous_are": "model",
+    "support_metrics": "model",
+    "trajectory_error": "model",
+    "trim": "model",
+}
+
+__all__ = [*_SUBMODULES, *_EXPORTS, "__version__"]
 __version__ = importlib.metadata.version("sindyjax")
+
+
+def __getattr__(name: str):
+    """Import a submodule or an exported name on first access (then cache it)."""
+    if name in _SUBMODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    elif name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

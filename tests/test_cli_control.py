@@ -68,16 +68,16 @@ def test_control_with_weights_classical_and_estimated_derivatives(logs):
     out = logs / "nodx.json"
     assert _run(["--data", str(logs / "nodx.csv"), "--json", str(out)]) == 0
     est = json.loads(out.read_text())
-    assert est["derivatives"] == "sindyjax.data.differentiate(method='finite_difference')"
-    # Pointwise derivative estimates of held-input data still give the mass to 0.5%.
-    np.testing.assert_allclose(est["physical_parameters"]["mass_kg"], [0.068] * 3, rtol=5e-3)
-    assert est["controllable"] and est["closed_loop"]["stable"]
+    # The same left-hand side as `sindyjax fit`: the held-input integral form without dx.
+    assert est["derivative"] == "integral"
+    np.testing.assert_allclose(est["physical_parameters"]["mass_kg"], [0.068] * 3, rtol=1e-4)
+    assert est["controllable"] and est["closed_loop"]["stable"] and est["closed_loop"]["settled"]
 
 
 def test_control_bad_input_exits_with_code_2(logs, capsys):
     out = str(logs / "bad.json")
     assert _run(["--data", str(logs / "missing.csv"), "--json", out]) == 2
-    assert "no such flight log" in capsys.readouterr().err
+    assert "missing.csv: no such file" in capsys.readouterr().err
     data = str(logs / "flight.csv")
     assert _run(["--data", data, "--q", "1,2", "--json", out]) == 2
     assert "--q needs 1 or 12 values" in capsys.readouterr().err
@@ -85,5 +85,6 @@ def test_control_bad_input_exits_with_code_2(logs, capsys):
     assert "R must be positive definite" in capsys.readouterr().err
     assert _run(["--data", data, "--duration", "0", "--json", out]) == 2
     nodx = str(logs / "nodx.csv")
-    assert _run(["--data", nodx, "--derivative-method", "magic", "--json", out]) == 2
-    assert "magic" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        _run(["--data", nodx, "--derivative", "magic", "--json", out])
+    assert exc.value.code == 2 and "magic" in capsys.readouterr().err

@@ -1,7 +1,6 @@
 """``sindyjax fit``: the default recovers the paper's coefficients from a log without dx."""
 
 import json
-import sys
 
 import equinox as eqx
 import jax
@@ -76,7 +75,7 @@ def test_auto_uses_logged_derivatives_and_options_pass_through(logs):
 
 
 def test_refine_merges_the_refinement_report(logs, monkeypatch):
-    import sindyjax.model._refine as refine_mod
+    import sindyjax.cli._fit as fit_mod
 
     calls = {}
 
@@ -84,7 +83,7 @@ def test_refine_merges_the_refinement_report(logs, monkeypatch):
         calls.update(flight=flight, xi=np.asarray(xi), mask=mask, validate=validate)
         return {"refined": {"xi": xi.tolist(), "stderr": None}, "validation": {"traj_error": 1.0}}
 
-    monkeypatch.setattr(refine_mod, "refine_report", fake_report)
+    monkeypatch.setattr(fit_mod, "refine_report", fake_report)
     out = logs["dir"] / "refine.json"
     rc, res = _fit(["--data", logs["with_dx"], "--refine", "--validate", logs["no_dx"]], out)
     assert rc == 0 and res["validation"] == {"traj_error": 1.0} and "refined" in res
@@ -93,19 +92,32 @@ def test_refine_merges_the_refinement_report(logs, monkeypatch):
     assert calls["flight"].dx is not None and calls["validate"].dx is None
 
 
-def test_refine_unavailable_is_a_clear_error(logs, monkeypatch, capsys):
-    monkeypatch.setitem(sys.modules, "sindyjax.model._refine", None)
-    rc = main(["fit", "--data", str(logs["with_dx"]), "--refine", "--quiet"])
-    assert rc == 2
-    assert "refinement is not available" in capsys.readouterr().err
-
-
 def test_bad_arguments(logs, capsys, tmp_path):
-    assert main(["fit", "--data", str(logs["with_dx"]), "--validate", "x.csv"]) == 2
+    assert main(["fit", "--data", str(logs["with_dx"]), "--validate", str(logs["no_dx"])]) == 2
     assert "--validate needs --refine" in capsys.readouterr().err
     assert main(["fit", "--data", str(tmp_path / "missing.csv")]) == 2
-    assert "does not exist" in capsys.readouterr().err
+    assert "missing.csv: no such file" in capsys.readouterr().err
     assert main(["fit", "--data", str(logs["no_dx"]), "--derivative", "given"]) == 2
     assert "no logged derivatives" in capsys.readouterr().err
     assert main(["fit", "--data", str(logs["no_dx"]), "--option", "width"]) == 2
     assert "KEY=VALUE" in capsys.readouterr().err
+
+
+def test_zero_row_padding_does_not_change_the_fit(logs):
+    """One compiled STLSQ serves a bucket of log lengths: padding must not move a digit."""
+    from sindyjax.cli._fit import bucket, padded_stlsq
+
+    flight = sj.load_flight(logs["no_dx"])
+    mask = sj.quadcopter.paper_mask()
+    for m in (801, 2001):  # 800 rows -> 1024, 2000 -> 2048
+        seg = sj.Flight(flight.t[:m], flight.x[:m], flight.beta[:m])
+        a, b = sj.integral_regression(seg, sj.quadcopter.paper_theta)
+        assert bucket(a.shape[0]) > a.shape[0]
+        for msk in (mask, None):
+            ref = np.asarray(sj.stlsq(a, b, 1e-3, mask=msk))
+            got = padded_stlsq(a, b, 1e-3, msk, 10)
+            assert np.array_equal(got != 0, ref != 0)
+            np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
+    assert [bucket(r) for r in (10, 64, 65, 800, 1024, 1025, 2000, 2048)] == [
+        64, 64, 128, 1024, 1024, 2048, 2048, 2048,
+    ]  # fmt: skip

@@ -11,11 +11,10 @@ import numpy as np
 import pytest
 
 import sindyjax as sj
+from sindyjax.cli import _main
 from sindyjax.model import coefficient_errors
 from sindyjax.model._refine import trajectory_error
 from sindyjax.quadcopter import FlightConfig, true_xi
-
-_main = pytest.importorskip("sindyjax.cli._main")
 
 
 def _log(tmp_path, name, seed):
@@ -28,8 +27,6 @@ def _log(tmp_path, name, seed):
 
 
 def test_fit_refine_validate_writes_report(tmp_path):
-    if _main._load("fit") is None:
-        pytest.fail("sindyjax/cli/_fit.py is missing: `sindyjax fit` is not available")
     train, _ = _log(tmp_path, "train.csv", 11)
     other, held = _log(tmp_path, "other.csv", 21)
     out = tmp_path / "out.json"

@@ -1,101 +1,49 @@
-"""``sindyjax fit``: fit the paper's structure (16 candidates, 12 equations) to flight logs."""
+"""``sindyjax fit``: fit the paper's structure (16 candidates, 12 equations) to flight logs.
+
+The regression rows are padded with zero rows to a bucket size (:func:`bucket`) before STLSQ:
+zero rows change neither the least-squares solutions nor the column norms, so the result is the
+same (``tests/test_fit_cli.py`` checks it) while one compiled STLSQ program, kept in the
+persistent compilation cache, serves every log whose row count falls in the same bucket.
+"""
 
 from __future__ import annotations
 
 import argparse
-import json
-import sys
-from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
-_METHOD_CHOICES = (
-    "auto",
-    "given",
-    "finite_difference",
-    "savitzky_golay",
-    "spectral",
-    "smoothed_finite_difference",
-    "integral",
-    "weak",
-)
+from .. import identification, quadcopter
+from ..data import flight_segments, regression, resolve_method
+from ..model import paper_model
+from ..model._refine import refine_report
+from ._args import parse_options
+from ._common import Progress, load_logs, write_json
+
+__all__ = ["bucket", "fit_logs", "run"]
 
 
-def _parse_options(items: list[str]) -> dict:
-    out = {}
-    for item in items:
-        if "=" not in item:
-            raise ValueError(f"--option expects KEY=VALUE (e.g. order=4); got {item!r}.")
-        key, value = (s.strip() for s in item.split("=", 1))
-        low = value.lower()
-        if low in ("true", "false"):
-            out[key] = low == "true"
-        elif low == "none":
-            out[key] = None
-        else:
-            try:
-                out[key] = int(value)
-            except ValueError:
-                try:
-                    out[key] = float(value)
-                except ValueError:
-                    out[key] = value
-    return out
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of ``sindyjax fit``."""
-    p.add_argument(
-        "--data",
-        required=True,
-        nargs="+",
-        metavar="FLIGHT",
-        help="flight log(s) (.csv/.npz, the sindyjax schema); several logs are fitted together "
-        "without differencing across their boundaries",
-    )
-    p.add_argument(
-        "--derivative",
-        choices=_METHOD_CHOICES,
-        default="auto",
-        help="how the left-hand side is formed: 'auto' (default) uses the logged derivatives "
-        "when every log has dx1..dx12, else the held-input integral form; 'weak' is weak SINDy; "
-        "the others are pointwise derivative estimates",
-    )
-    p.add_argument(
-        "--option",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="an option of the chosen method, e.g. order=4, window_length=21, width=61, "
-        "form=difference, window=200 (repeatable)",
-    )
-    p.add_argument("--threshold", type=float, default=1e-3, help="STLSQ threshold (paper: 1e-3)")
-    p.add_argument(
-        "--classical",
-        action="store_true",
-        help="classical SINDy on all 16x12 candidates (default: the paper's template Xi0)",
-    )
-    p.add_argument("--max-iter", type=int, default=10, help="STLSQ rounds (paper: 10)")
-    p.add_argument("--json", metavar="OUT", help="write the result as JSON to this file")
-    p.add_argument(
-        "--refine",
-        action="store_true",
-        help="refine the fit by trajectory matching (sindyjax.model refinement) and report it",
-    )
-    p.add_argument(
-        "--validate",
-        metavar="OTHER",
-        help="held-out flight log for the refinement's validation errors (with --refine)",
-    )
-    p.add_argument("--quiet", action="store_true", help="do not print the equations")
+def bucket(rows: int) -> int:
+    """Row count after padding: the next power of two up to 1024, then multiples of 1024."""
+    if rows <= 1024:
+        return max(64, 1 << (rows - 1).bit_length())
+    return 1024 * -(-rows // 1024)
 
 
 def _r2(a, b, xi):
-    a, b, xi = np.asarray(a), np.asarray(b), np.asarray(xi)
     res = b - a @ xi
     ss_res = np.sum(res**2, axis=0)
     ss_tot = np.sum((b - b.mean(0)) ** 2, axis=0)
     return np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0), 1.0)
+
+
+def padded_stlsq(a, b, threshold: float, mask, max_iter: int) -> np.ndarray:
+    """STLSQ on ``(a, b)`` padded with zero rows to :func:`bucket` rows (same result)."""
+    r = a.shape[0]
+    pad = bucket(r) - r
+    a = jnp.concatenate([jnp.asarray(a), jnp.zeros((pad, a.shape[1]), a.dtype)])
+    b = jnp.concatenate([jnp.asarray(b), jnp.zeros((pad, b.shape[1]), b.dtype)])
+    return np.asarray(identification.stlsq(a, b, threshold, mask=mask, max_iter=max_iter))
 
 
 def fit_logs(
@@ -112,22 +60,16 @@ def fit_logs(
         ``{"xi", "derivative", "equations", "threshold", "masked", "n_flights", "n_samples",
         "n_rows", "n_terms", "r2"}`` (``r2``: per equation, on the regression rows).
     """
-    import jax.numpy as jnp
-
-    from .. import identification, quadcopter
-    from ..data import flight_segments, regression, resolve_method
-    from ..model import paper_model
-
     segs = flight_segments(flights)
     used = resolve_method(segs, method)
     a, b = regression(segs, quadcopter.paper_theta, used, **options)
     if a.shape[1] != 16 or b.shape[1] != 12:
         raise ValueError("sindyjax fit expects 12 states and 4 inputs (the paper's quadcopter).")
     mask = None if classical else jnp.asarray(quadcopter.paper_mask())
-    xi = identification.stlsq(a, b, threshold, mask=mask, max_iter=max_iter)
-    xi_np = np.asarray(xi)
+    xi = padded_stlsq(a, b, threshold, mask, max_iter)
+    a, b = np.asarray(a), np.asarray(b)
     return {
-        "xi": xi_np.tolist(),
+        "xi": xi.tolist(),
         "derivative": used,
         "derivative_options": options,
         "equations": paper_model(xi).equations(),
@@ -136,60 +78,81 @@ def fit_logs(
         "n_flights": len(segs),
         "n_samples": int(sum(f.t.shape[0] for f in segs)),
         "n_rows": int(a.shape[0]),
-        "n_terms": int(np.count_nonzero(xi_np)),
+        "n_terms": int(np.count_nonzero(xi)),
         "r2": _r2(a, b, xi).tolist(),
     }
 
 
+def _fmt(err) -> str:
+    return "all windows diverged" if err is None else f"{err:.4g}"
+
+
+def _print_refinement(report: dict) -> None:
+    """The refinement's outcome: which model is returned and the validation error of both."""
+    val, ref = report["validation"], report["refined"]
+    on = {"held-out": "the held-out log", "training": "the training log (no --validate)"}.get(
+        val["on"], val["on"]
+    )
+    print(
+        f"refinement: {ref['status']} after {ref['iterations']} iterations; validation error "
+        f"on {on}: STLSQ start {_fmt(val['traj_error'])}, refined "
+        f"{_fmt(val['traj_error_refined'])}"
+    )
+    selected = report.get("selected")
+    if selected is None:  # a report without a selection: say which one predicts better
+        e0, e1 = val["traj_error"], val["traj_error_refined"]
+        better = e1 is not None and (e0 is None or e1 < e0)
+        print(
+            "refined model (lower validation error):"
+            if better
+            else "refined model (NOT better than the STLSQ start on validation; prefer the start):"
+        )
+        lines = paper_model(np.asarray(ref["xi"], dtype=float)).equations()
+    else:
+        print(
+            f"selected: {selected} ("
+            + ("the refined model predicts the validation data better)"
+               if selected == "refined"
+               else "refinement did not improve the validation error; the STLSQ start is kept)")
+            + ":"
+        )  # fmt: skip
+        lines = report["equations"]
+    for line in lines:
+        print(line)
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``sindyjax fit``; returns the exit code."""
-    from ..data import load_flight
-
-    if args.validate and not args.refine:
-        raise ValueError("--validate needs --refine (it is the refinement's held-out flight).")
-    if args.threshold < 0:
-        raise ValueError(f"--threshold must be non-negative; got {args.threshold}.")
-    flights = [load_flight(p) for p in args.data]
-    options = _parse_options(args.option)
-    report = fit_logs(
-        flights,
-        args.derivative,
-        args.threshold,
-        args.classical,
-        args.max_iter,
-        **options,
-    )
-    report["data"] = [str(p) for p in args.data]
-    if args.refine:
-        try:
-            from ..model._refine import refine_report
-        except ModuleNotFoundError as err:
-            if err.name != "sindyjax.model._refine":
-                raise
-            raise ValueError(
-                "refinement is not available in this installation (sindyjax.model._refine is "
-                "missing); run without --refine."
-            ) from None
-        if len(flights) != 1:
-            raise ValueError("--refine refines on one flight; pass a single --data log.")
-        validate = load_flight(args.validate) if args.validate else None
-        mask = None if args.classical else _paper_mask()
-        report.update(refine_report(flights[0], np.asarray(report["xi"]), mask, validate=validate))
+    options = parse_options(args.derivative, args.option)
+    stages = ["read logs", "fit"] + (["refine"] if args.refine else [])
+    with Progress(stages, args.quiet, "sindyjax fit") as bar:
+        bar.next("read logs")
+        flights = load_logs(args.data, args, args.derivative)
+        validate = load_logs([args.validate], args)[0] if args.validate else None
+        bar.next("fit")
+        report = fit_logs(
+            flights, args.derivative, args.threshold, args.classical, args.max_iter, **options
+        )
+        report["data"] = list(args.data)
+        if args.refine:
+            bar.next("refine (trajectory matching)")
+            mask = None if args.classical else quadcopter.paper_mask()
+            report["stlsq"] = {"xi": report["xi"], "equations": report["equations"]}
+            report.update(
+                refine_report(flights[0], np.asarray(report["xi"]), mask, validate=validate)
+            )
+    if args.json:
+        write_json(args.json, report)
     if not args.quiet:
         print(
             f"derivative: {report['derivative']}  masked: {report['masked']}  "
             f"terms: {report['n_terms']}  rows: {report['n_rows']}"
         )
-        for line in report["equations"]:
+        print("STLSQ model:")
+        for line in report.get("stlsq", report)["equations"]:
             print(line)
-    if args.json:
-        Path(args.json).write_text(json.dumps(report, indent=2) + "\n")
-        if not args.quiet:
-            print(f"wrote {args.json}", file=sys.stderr)
+        if args.refine:
+            _print_refinement(report)
+        if args.json:
+            print(f"wrote {args.json}")
     return 0
-
-
-def _paper_mask():
-    from ..quadcopter import paper_mask
-
-    return paper_mask()

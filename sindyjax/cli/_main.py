@@ -1,72 +1,106 @@
 """Entry point of the ``sindyjax`` console script.
 
-Each subcommand lives in its own module ``sindyjax.cli._<name>`` exposing
-``add_arguments(parser)`` and ``run(args) -> int``; modules are imported lazily so that
-``sindyjax --help`` is fast and JAX is configured (float64) before any array is made.
+The parsers (:mod:`sindyjax.cli._args`) and the path checks (:mod:`sindyjax.cli._io`) use the
+standard library only, so ``sindyjax --help``, a bad argument or a bad output path answers in
+milliseconds. Only then is JAX imported and configured (float64, the persistent compilation
+cache) and the command's implementation ``sindyjax.cli._<command>`` imported and run.
+
+Exit codes: 0 success, 1 an operating-system error (disk full, permission lost while writing),
+2 bad input (arguments, files, values), as argparse does.
 """
 
 from __future__ import annotations
 
-import argparse
 import importlib
+import importlib.metadata
+import os
 import sys
+from pathlib import Path
 
-SUBCOMMANDS = {
-    "reproduce": "the paper's experiment: simulate, fit classical and masked SINDy, report",
-    "simulate": "write a simulated flight log (CSV/NPZ)",
-    "fit": "fit the paper's structure to a flight log",
-    "control": "identify, trim, linearise, design an LQR and fly the closed loop",
-    "discover": "find, name and add effects missing from the model",
-}
+from ._args import build_parser, check_arguments
+from ._io import prepare_paths
+
+__all__ = ["cache_dir", "main"]
 
 
-def _load(name: str):
-    try:
-        return importlib.import_module(f"sindyjax.cli._{name}")
-    except ModuleNotFoundError as err:
-        if err.name == f"sindyjax.cli._{name}":
-            return None
-        raise
+def cache_dir() -> Path | None:
+    """The persistent compilation cache folder, or ``None`` when ``SINDYJAX_NO_CACHE`` is set.
+
+    ``$SINDYJAX_CACHE_DIR`` if set, else ``$XDG_CACHE_HOME/sindyjax/jax``, else
+    ``~/.cache/sindyjax/jax``.
+    """
+    if os.environ.get("SINDYJAX_NO_CACHE", "") not in ("", "0"):
+        return None
+    if os.environ.get("SINDYJAX_CACHE_DIR"):
+        return Path(os.environ["SINDYJAX_CACHE_DIR"]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base).expanduser() / "sindyjax" / "jax"
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every available subcommand."""
-    parser = argparse.ArgumentParser(
-        prog="sindyjax", description="Differentiable system identification in JAX."
-    )
-    from .. import __version__
+def _configure_jax(float32: bool, use_cache: bool) -> bool:
+    """float64 unless ``--float32``; the persistent compilation cache unless turned off.
 
-    parser.add_argument("--version", action="version", version=f"sindyjax {__version__}")
-    parser.add_argument(
-        "--float32",
-        action="store_true",
-        help="compute in float32 (default float64; the paper's problem is ill-conditioned)",
-    )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, help_text in SUBCOMMANDS.items():
-        mod = _load(name)
-        if mod is None:
-            continue
-        p = sub.add_parser(name, help=help_text, description=help_text)
-        mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
-    return parser
+    The cache is set up only in a fresh process (the console script, where JAX is not imported
+    yet); a Python caller of :func:`main` keeps its own JAX configuration. JAX never caches a
+    program holding a host callback, and every ``equinox.error_if`` check is one, so the cached
+    mode also sets ``EQX_ON_ERROR=nan`` (unless the user set it): a failed in-program check then
+    gives NaN, which the commands detect and report (``--no-cache`` keeps the checks' own
+    messages). Every compiled program is cached (no minimum compile time or size). Returns
+    whether the cache is on.
+    """
+    fresh = "jax" not in sys.modules
+    folder = cache_dir() if use_cache and fresh else None
+    if folder is not None:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            folder = None
+    if folder is not None:
+        os.environ.setdefault("EQX_ON_ERROR", "nan")
+    import jax
+
+    jax.config.update("jax_enable_x64", not float32)
+    if folder is None:
+        return False
+    jax.config.update("jax_compilation_cache_dir", str(folder))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    return True
+
+
+def _one_line(err: BaseException) -> str:
+    if isinstance(err, OSError) and err.strerror:
+        where = f"{err.filename}: " if err.filename else ""
+        return f"{where}{err.strerror}"
+    text = str(err).strip()
+    # equinox's runtime errors carry a traceback hint after the message; keep the message.
+    return text.splitlines()[0] if text else type(err).__name__
 
 
 def main(argv: list[str] | None = None) -> int:
     """Run the command line; returns the exit code."""
-    import jax
-
-    parser = build_parser()
+    parser = build_parser(importlib.metadata.version("sindyjax"))
     args = parser.parse_args(argv)
-    jax.config.update("jax_enable_x64", not args.float32)
-    if not getattr(args, "command", None):
+    if not args.command:
         parser.print_help()
         return 2
+    prog = f"sindyjax {args.command}"
     try:
-        return int(args._run(args) or 0)
-    except (ValueError, FileNotFoundError) as err:
-        print(f"sindyjax {args.command}: error: {err}", file=sys.stderr)
+        check_arguments(args.command, args)
+        prepare_paths(args.command, args)
+        args.cached = _configure_jax(args.float32, not args.no_cache)
+        module = importlib.import_module(f"sindyjax.cli._{args.command}")
+        return int(module.run(args) or 0)
+    except ValueError as err:
+        print(f"{prog}: error: {_one_line(err)}", file=sys.stderr)
+        return 2
+    except OSError as err:
+        print(f"{prog}: error: {_one_line(err)}", file=sys.stderr)
+        return 1
+    except RuntimeError as err:
+        if type(err).__name__ != "EquinoxRuntimeError":
+            raise
+        print(f"{prog}: error: {_one_line(err)}", file=sys.stderr)
         return 2
 
 

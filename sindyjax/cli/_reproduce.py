@@ -3,55 +3,33 @@
 from __future__ import annotations
 
 import argparse
-import json
 import time
 from pathlib import Path
 
-import numpy as np
+import matplotlib
 
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    """Options of ``sindyjax reproduce``."""
-    p.add_argument("--out", default="reproduce_out", help="directory for the PNG figures")
-    p.add_argument("--json", default=None, help="write the results as JSON to this file")
-    p.add_argument("--seed", type=int, default=0, help="PRNG seed of the headline flight")
-    p.add_argument(
-        "--noise",
-        type=float,
-        default=0.01,
-        help="derivative noise relative to each channel's std (default 0.01 = 1%%)",
-    )
-    p.add_argument("--state-noise", type=float, default=0.0, help="relative state noise")
-    p.add_argument("--threshold", type=float, default=1e-3, help="STLSQ lambda (paper: 1e-3)")
-    p.add_argument("--flights", type=int, default=20, help="flights for the statistics")
-    p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+from .._paper import run_paper_experiment  # noqa: E402
+from ..model import paper_model  # noqa: E402
+from ..plotting import plot_inputs, plot_states, plot_xi  # noqa: E402
+from ..quadcopter._library import PAPER_NAMES  # noqa: E402
+from ._common import Progress, write_json  # noqa: E402
+from ._io import write_with  # noqa: E402
+
+__all__ = ["run"]
 
 
 def _print_xi(label: str, xi: np.ndarray) -> None:
     print(f"\n{label} Xi (rows f1..f16, columns equations 1..12), {np.count_nonzero(xi)} nonzeros:")
-    with np.printoptions(precision=4, suppress=False, linewidth=200):
-        for i, row in enumerate(xi):
-            cells = " ".join(f"{v:10.4g}" if v != 0 else f"{'0':>10}" for v in row)
-            print(f"  f{i + 1:<3d}{cells}")
+    for i, row in enumerate(xi):
+        cells = " ".join(f"{v:10.4g}" if v != 0 else f"{'0':>10}" for v in row)
+        print(f"  f{i + 1:<3d}{cells}")
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the experiment, print the report, write figures and JSON."""
-    from .._paper import run_paper_experiment
-    from ..model import paper_model
-
-    for name in ("noise", "state_noise", "threshold"):
-        if getattr(args, name) < 0:
-            raise ValueError(f"--{name.replace('_', '-')} must be non-negative.")
-    t0 = time.perf_counter()
-    exp = run_paper_experiment(
-        args.seed,
-        derivative_noise=args.noise,
-        state_noise=args.state_noise,
-        threshold=args.threshold,
-        n_flights=args.flights,
-    )
-    elapsed = time.perf_counter() - t0
+def _report(args, exp, elapsed: float) -> None:
     print(
         f"sindyjax reproduce: {args.flights} simulated flights of {exp.flight.n_samples} samples "
         f"(T = 5 ms, climb to 1.5 m, excitation on beta1..beta4), derivative noise "
@@ -60,9 +38,8 @@ def run(args: argparse.Namespace) -> int:
     )
     _print_xi("True", exp.true_xi)
     for which, xi in (("classical", exp.classical_xi), ("masked", exp.masked_xi)):
-        _print_xi(
-            f"{which.capitalize()} SINDy (Listing {'A1' if which == 'classical' else 'A3'})", xi
-        )
+        listing = "A1" if which == "classical" else "A3"
+        _print_xi(f"{which.capitalize()} SINDy (Listing {listing})", xi)
         print(f"\n{which.capitalize()} SINDy, identified equations:")
         for line in paper_model(xi).equations(precision=4):
             print("  " + line)
@@ -85,31 +62,57 @@ def run(args: argparse.Namespace) -> int:
             f"coefficient error median {s['worst_coefficient_error_median']:.2e} / max "
             f"{s['worst_coefficient_error_max']:.2e}"
         )
-    if not args.no_figures:
-        import matplotlib
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
 
-        from ..plotting import plot_inputs, plot_states, plot_xi
+def _short_names() -> list[str]:
+    """Candidate labels for the heatmap's y axis (f8..f10 shortened; see PAPER_NAMES)."""
+    short = {7: "b1 (thrust, x)", 8: "b1 (thrust, y)", 9: "b1 c5 c6 (thrust, z)"}
+    return [f"f{i + 1}: {short.get(i, n)}" for i, n in enumerate(PAPER_NAMES)]
 
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        figs = {
-            "inputs.png": plot_inputs(exp.flight, "Inputs beta1..beta4 (cf. the paper's Fig 4)"),
-            "states.png": plot_states(exp.clean_flight, "States of the headline flight"),
-            "xi.png": plot_xi(
-                {"true": exp.true_xi, "classical": exp.classical_xi, "masked": exp.masked_xi},
-                [f"f{i + 1}" for i in range(16)],
-                f"Identified Xi at lambda = {args.threshold:g}",
-            ),
-        }
-        for name, fig in figs.items():
-            fig.savefig(out / name, dpi=110)
-            plt.close(fig)
-        print(f"figures: {', '.join(str(out / n) for n in figs)}")
+
+def _figures(args, exp) -> list[Path]:
+    out = Path(args.out)
+    figs = {
+        "inputs.png": plot_inputs(exp.flight, "Inputs beta1..beta4 of the headline flight"),
+        "states.png": plot_states(exp.clean_flight, "States of the headline flight"),
+        "xi.png": plot_xi(
+            {"true": exp.true_xi, "classical": exp.classical_xi, "masked": exp.masked_xi},
+            _short_names(),
+            f"Identified Xi at lambda = {args.threshold:g} (headline flight)",
+        ),
+    }
+    paths = []
+    for name, fig in figs.items():
+        write_with(out / name, lambda tmp, fig=fig: fig.savefig(tmp, dpi=110))
+        plt.close(fig)
+        paths.append(out / name)
+    return paths
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the experiment, print the report, write figures and JSON."""
+    stages = ["simulate and fit"] + ([] if args.no_figures else ["figures"])
+    with Progress(stages, args.quiet, "sindyjax reproduce") as bar:
+        bar.next(f"simulate {args.flights} flights, fit classical and masked SINDy")
+        t0 = time.perf_counter()
+        exp = run_paper_experiment(
+            args.seed,
+            derivative_noise=args.noise,
+            state_noise=args.state_noise,
+            threshold=args.threshold,
+            n_flights=args.flights,
+        )
+        elapsed = time.perf_counter() - t0
+        paths = []
+        if not args.no_figures:
+            bar.next("figures")
+            paths = _figures(args, exp)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(exp.to_dict(), indent=1) + "\n")
-        print(f"results: {args.json}")
+        write_json(args.json, exp.to_dict())
+    if not args.quiet:
+        _report(args, exp, elapsed)
+        if paths:
+            print(f"figures: {', '.join(map(str, paths))}")
+        if args.json:
+            print(f"results: {args.json}")
     return 0

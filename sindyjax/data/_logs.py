@@ -11,13 +11,26 @@ from __future__ import annotations
 import csv
 import io
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ._flight import Flight
 
-__all__ = ["REQUIRED_COLUMNS", "OPTIONAL_COLUMNS", "load_flight", "save_flight", "flight_columns"]
+__all__ = [
+    "OPTIONAL_COLUMNS",
+    "REQUIRED_COLUMNS",
+    "TIME_UNITS",
+    "Sampling",
+    "flight_columns",
+    "load_flight",
+    "sampling",
+    "save_flight",
+]
+
+#: unit of the ``t`` column -> factor to seconds.
+TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 
 STATE_COLS = tuple(f"x{i}" for i in range(1, 13))
 BETA_COLS = tuple(f"beta{i}" for i in range(1, 5))
@@ -59,9 +72,23 @@ def save_flight(path: str | os.PathLike, flight: Flight) -> None:
         np.savetxt(fh, data, delimiter=",", fmt="%.17g")
 
 
+def _delimiter(first_line: str) -> str:
+    """The field separator of the header: ``,`` unless it has none and ``;``/tab/space has."""
+    if "," in first_line:
+        return ","
+    for sep in (";", "\t", "|"):
+        if sep in first_line:
+            return sep
+    return " " if len(first_line.split()) > 1 else ","
+
+
 def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
     text = path.read_text()
-    reader = csv.reader(io.StringIO(text))
+    sep = _delimiter(text.split("\n", 1)[0])
+    if sep == " ":
+        text = "\n".join(",".join(line.split()) for line in text.splitlines())
+        sep = ","
+    reader = csv.reader(io.StringIO(text), delimiter=sep)
     try:
         header = [h.strip() for h in next(reader)]
     except StopIteration:
@@ -97,22 +124,90 @@ def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
     return cols, header
 
 
+def _edit_distance(a: str, b: str) -> int:
+    """Optimal-string-alignment distance: insertions, deletions, substitutions and swaps of
+    two neighbouring characters each cost 1 (``beat1`` -> ``beta1`` is 1)."""
+    d = [[i + j if i * j == 0 else 0 for j in range(len(b) + 1)] for i in range(len(a) + 1)]
+    for i in range(1, len(a) + 1):
+        for j in range(1, len(b) + 1):
+            d[i][j] = min(
+                d[i - 1][j] + 1, d[i][j - 1] + 1, d[i - 1][j - 1] + (a[i - 1] != b[j - 1])
+            )
+            if i > 1 and j > 1 and a[i - 1] == b[j - 2] and a[i - 2] == b[j - 1]:
+                d[i][j] = min(d[i][j], d[i - 2][j - 2] + 1)
+    return d[len(a)][len(b)]
+
+
 def _suggest(missing: str, present: list[str]) -> str:
-    import difflib
+    """A rename hint: the closest header name that is not itself a schema column, by edit
+    distance on the whole (case-folded, stripped) name, at most 2 edits and less than half of
+    the name."""
+    schema = set(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)
+    unknown = [p for p in present if p not in schema]
+    scored = sorted((_edit_distance(missing, p.strip().lower()), p) for p in unknown)
+    if scored and scored[0][0] <= min(2, (len(missing) - 1) // 2 + 1):
+        return f" (found {scored[0][1]!r}: rename it to {missing!r})"
+    return ""
 
-    lower = {p.strip().lower(): p for p in present}
-    if missing.lower() in lower:
-        close = [lower[missing.lower()]]
-    else:
-        close = [lower[c] for c in difflib.get_close_matches(missing.lower(), list(lower), n=1)]
-    return f" (found {close[0]!r}: rename it to {missing!r})" if close else ""
+
+@dataclass(frozen=True)
+class Sampling:
+    """How a log was sampled (from its ``t`` column, in s).
+
+    Attributes:
+        median_dt: median step (s).
+        spread: standard deviation of the steps relative to ``median_dt`` (0 for a uniform
+            grid up to rounding).
+        ratio: largest step over the smallest.
+        largest: the largest step (s).
+        largest_at: the time (s) at which the largest step starts.
+    """
+
+    median_dt: float
+    spread: float
+    ratio: float
+    largest: float
+    largest_at: float
+
+    @property
+    def uniform(self) -> bool:
+        """Steps equal to 1e-6 relative (what the spectral method needs)."""
+        return self.spread <= 1e-6 and self.ratio <= 1 + 1e-5
+
+    def describe(self) -> str:
+        """One line with the numbers (ms)."""
+        return (
+            f"median step {1e3 * self.median_dt:.4g} ms, spread {100 * self.spread:.3g}% "
+            f"(std {1e3 * self.spread * self.median_dt:.3g} ms), largest/smallest step "
+            f"{self.ratio:.3g}"
+        )
 
 
-def load_flight(path: str | os.PathLike) -> Flight:
+def sampling(t) -> Sampling:
+    """The :class:`Sampling` of strictly increasing times ``t`` (s)."""
+    t = np.asarray(t, dtype=float)
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    k = int(np.argmax(dt))
+    return Sampling(
+        median_dt=med,
+        spread=float(np.std(dt) / med),
+        ratio=float(dt.max() / dt.min()),
+        largest=float(dt[k]),
+        largest_at=float(t[k]),
+    )
+
+
+def load_flight(path: str | os.PathLike, time_unit: str = "s") -> Flight:
     """Read a flight log (``.csv`` or ``.npz``) in the sindyjax schema.
+
+    CSV fields may be separated by ``,`` (the schema), ``;``, tabs or spaces (detected from
+    the header row).
 
     Args:
         path: the log file.
+        time_unit: unit of the ``t`` column, ``"s"``, ``"ms"`` or ``"us"``; times are returned
+            in seconds.
 
     Returns:
         A :class:`Flight` (float64 NumPy-backed arrays; ``u``/``dx`` ``None`` if absent).
@@ -124,6 +219,8 @@ def load_flight(path: str | os.PathLike) -> Flight:
         FileNotFoundError: if the file does not exist.
     """
     path = Path(path)
+    if time_unit not in TIME_UNITS:
+        raise ValueError(f"time_unit must be one of {', '.join(TIME_UNITS)}; got {time_unit!r}.")
     if not path.exists():
         raise FileNotFoundError(f"flight log {path} does not exist.")
     if path.suffix.lower() == ".npz":
@@ -152,8 +249,8 @@ def load_flight(path: str | os.PathLike) -> Flight:
         bad = np.flatnonzero(~np.isfinite(vals))
         if bad.size:
             raise ValueError(
-                f"{path}: column {name!r}, data row {bad[0] + 1}: value {vals[bad[0]]} is not "
-                "finite; remove or repair that sample."
+                f"{path}: column {name!r}, data row {bad[0] + 1}: value "
+                f"{float(vals[bad[0]])} is not finite; remove or repair that sample."
             )
     t = cols["t"]
     if m < 2:
@@ -164,8 +261,10 @@ def load_flight(path: str | os.PathLike) -> Flight:
         i = bad[0]
         raise ValueError(
             f"{path}: column 't' is not strictly increasing at data row {i + 2} "
-            f"(t = {t[i + 1]!r} after {t[i]!r}); sort the samples and drop repeated times."
+            f"(t = {float(t[i + 1])!r} after {float(t[i])!r}); sort the samples and drop "
+            "repeated times."
         )
+    t = t * TIME_UNITS[time_unit]
     x = np.column_stack([cols[c] for c in STATE_COLS])
     beta = np.column_stack([cols[c] for c in BETA_COLS])
     u = np.column_stack([cols[c] for c in U_COLS]) if U_COLS[0] in cols else None

@@ -1,0 +1,113 @@
+"""Benchmark: wall time of every ``sindyjax`` command, cold (empty compilation cache) and warm.
+
+Each command runs as a user runs it, a fresh ``sindyjax`` process, in a temporary folder with
+``SINDYJAX_CACHE_DIR`` pointing at a private cache: first with the cache emptied (cold: import,
+tracing, XLA compilation, run), then again with the cache filled by that run (warm: import,
+tracing, cache load, run), and once with ``--no-cache`` (the pre-cache behaviour). The ratio
+cold / warm is the cache's gain. Also measured: ``sindyjax --help`` and the import times of
+JAX and of a command's implementation, which no cache removes, and a warm ``fit`` on a log of
+another length in the same row bucket (zero-row padding lets the STLSQ program be reused).
+
+Results: ``benchmarks/results/cli.json`` (with the machine and its load average).
+
+Run: ``/work/venv/bin/python benchmarks/bench_cli.py`` (``SINDYJAX_SMALL=1``: one warm
+repeat instead of two).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _machine import write_result  # noqa: E402
+
+SMALL = os.environ.get("SINDYJAX_SMALL") == "1"
+REPEATS = 1 if SMALL else 2
+EXE = [sys.executable, "-m", "sindyjax.cli._main"]
+
+COMMANDS = {
+    "simulate": ["simulate", "--out", "sim.csv"],
+    "fit": ["fit", "--data", "flight.csv", "--json", "fit.json"],
+    "control": ["control", "--data", "flight.csv", "--json", "control.json"],
+    "discover": ["discover", "--data", "drag.csv", "--json", "report.json"],
+    "reproduce": ["reproduce", "--flights", "2", "--out", "figs", "--json", "figs/r.json"],
+}
+
+
+def _run(argv: list[str], env: dict, cwd: Path) -> tuple[float, int, str]:
+    t0 = time.perf_counter()
+    res = subprocess.run(EXE + argv, env=env, cwd=cwd, capture_output=True, text=True)
+    return time.perf_counter() - t0, res.returncode, res.stderr.strip().splitlines()[-1:]
+
+
+def _python(code: str, env: dict) -> float:
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-c", code], env=env, check=True)
+    return time.perf_counter() - t0
+
+
+def main() -> None:
+    work = Path(tempfile.mkdtemp(prefix="bench_cli_"))
+    cache = work / "cache"
+    env = dict(os.environ, SINDYJAX_CACHE_DIR=str(cache), SINDYJAX_NO_CACHE="")
+    env.pop("EQX_ON_ERROR", None)
+    load = os.getloadavg()
+    for argv in (
+        ["simulate", "--out", "flight.csv", "--seed", "1", "--noise", "0.001", "--no-derivatives"],
+        ["simulate", "--out", "short.csv", "--seed", "5", "--noise", "0.001", "--no-derivatives",
+         "--samples", "1901"],
+        ["simulate", "--out", "drag.csv", "--seed", "2", "--effect", "linear_drag=0.3"],
+    ):  # fmt: skip
+        _, rc, err = _run(argv + ["--quiet"], env, work)
+        assert rc == 0, err
+    results = {
+        "help_s": min(_run(["--help"], env, work)[0] for _ in range(3)),
+        "import_jax_s": _python("import jax", env),
+        "import_fit_implementation_s": _python("import sindyjax.cli._fit", env),
+        "commands": {},
+    }
+    for name, argv in COMMANDS.items():
+        shutil.rmtree(cache, ignore_errors=True)
+        cold, rc, err = _run(argv + ["--quiet"], env, work)
+        warm = [_run(argv + ["--quiet"], env, work) for _ in range(REPEATS)]
+        no_cache, rc_nc, _ = _run(argv + ["--quiet", "--no-cache"], env, work)
+        row = {
+            "argv": ["sindyjax", *argv],
+            "cold_s": cold,
+            "warm_s": min(w[0] for w in warm),
+            "no_cache_s": no_cache,
+            "exit_codes": [rc, *(w[1] for w in warm), rc_nc],
+            "cache_mb": sum(p.stat().st_size for p in cache.rglob("*") if p.is_file()) / 2**20,
+        }
+        row["cold_over_warm"] = row["cold_s"] / row["warm_s"]
+        if rc != 0:
+            row["error"] = err
+        if name == "fit":
+            other = ["fit", "--data", "short.csv", "--json", "short.json", "--quiet"]
+            row["warm_other_length_s"] = _run(other, env, work)[0]
+        results["commands"][name] = row
+        print(
+            f"{name:9s} cold {row['cold_s']:6.2f} s  warm {row['warm_s']:6.2f} s  "
+            f"({row['cold_over_warm']:.1f}x)  --no-cache {row['no_cache_s']:6.2f} s"
+            + (f"  ERROR {err}" if rc else ""),
+            flush=True,
+        )
+    print(f"--help {results['help_s']:.3f} s; import jax {results['import_jax_s']:.2f} s")
+    results["load_average_at_start"] = list(load)
+    results["load_average_at_end"] = list(os.getloadavg())
+    results["note"] = (
+        "fresh processes, private cache; cold = empty cache, warm = best of "
+        f"{REPEATS} reruns; the machine is shared (see load averages)"
+    )
+    print(write_result("cli", results))
+    shutil.rmtree(work, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
