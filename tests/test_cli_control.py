@@ -88,3 +88,37 @@ def test_control_bad_input_exits_with_code_2(logs, capsys):
     with pytest.raises(SystemExit) as exc:
         _run(["--data", nodx, "--derivative", "magic", "--json", out])
     assert exc.value.code == 2 and "magic" in capsys.readouterr().err
+
+
+def test_control_flies_the_identified_vehicle_not_the_rolling_spider(logs, capsys):
+    """A Mambo log (63 g): the closed loop is flown on the vehicle read from the fit."""
+    p = sj.quadcopter.mambo()
+    flight = sj.quadcopter.simulate(jax.random.key(4), p)
+    sj.save_flight(logs / "mambo.csv", flight)
+    out = logs / "mambo.json"
+    assert _run(["--data", str(logs / "mambo.csv"), "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    phys = r["physical_parameters"]
+    np.testing.assert_allclose(phys["plant_mass_kg"], 0.063, rtol=1e-6)
+    np.testing.assert_allclose(phys["inertia_kg_m2"], [p.ixx, p.iyy, p.izz], rtol=1e-6)
+    np.testing.assert_allclose(r["trim"][0], -0.063 * 9.81, rtol=1e-6)
+    cl = r["closed_loop"]
+    assert cl["settled"] and abs(cl["final_altitude_m"] - 1.0) < 0.02
+    text = capsys.readouterr().out
+    assert "identified mass 0.063 kg" in text and "stable True" in text
+    assert "rotors saturated 0.0% of the time" in text and "settled within 2% of 1 m" in text
+
+
+def test_verdict_says_why_not_and_what_to_change():
+    from types import SimpleNamespace
+
+    from sindyjax.cli._control import verdict
+
+    args = SimpleNamespace(altitude=1.0, duration=20.0)
+    base = {"settled": False, "stable": True, "saturated_fraction": 0.0, "final_altitude_m": 0.9}
+    assert "raise --duration" in verdict(base, -0.086, args, 1.3, 0.67)  # 4/0.086 = 46 s > 20 s
+    assert "use a smaller --r" in verdict(base, -1.0, args, 1.3, 0.67)  # rests 0.1 m low
+    sat = dict(base, saturated_fraction=0.5)
+    assert "sat at a speed limit 50%" in verdict(sat, -1.0, args, 1.3, 0.67)
+    assert "cannot hover" in verdict(base, -1.0, args, 1.3, 2.0)
+    assert "did not come to rest" in verdict(dict(base, stable=False), -1.0, args, 1.3, 0.67)

@@ -17,6 +17,7 @@ import pytest
 
 import sindyjax as sj
 from sindyjax.cli import _args, _io
+from sindyjax.cli import _simulate as sim_mod
 from sindyjax.cli._main import main
 from sindyjax.data._logs import flight_columns
 
@@ -84,10 +85,10 @@ def _cases(d):
          "t is not uniformly sampled (median step"),
         (fit + ["--threshold", "nan"], 2, "--threshold must be a non-negative number; got nan"),
         (sim + ["--effect", "linear_drag=nan"], 2,
-         "--effect linear_drag=nan: each value must be >= 0 (1/s)"),
-        (sim + ["--effect", "quadratic_drag=-0.1"], 2, "each value must be >= 0 (1/m)"),
-        (sim + ["--effect", "motor_lag=inf"], 2, "--effect motor_lag=inf: each value must be >= 0"),
-        (sim + ["--effect", "ground_effect=2"], 2, "each value must be [0, 1] (-)"),
+         "--effect linear_drag=nan: each value must be in [0, 5] (1/s)"),
+        (sim + ["--effect", "quadratic_drag=-0.1"], 2, "each value must be in [0, 5] (1/m)"),
+        (sim + ["--effect", "motor_lag=inf"], 2, "must be in [0, 0.5] (s)"),
+        (sim + ["--effect", "ground_effect=2"], 2, "each value must be in [0, 1.5] (1 (gain))"),
         (sim + ["--effect", "torque_bias=nan"], 2, "each value must be any finite number (N m)"),
         (sim + ["--effect", "linear_drag=1,2"], 2, "--effect linear_drag takes 1 or 3 values"),
         (sim + ["--effect", "wind=1"], 2, "unknown effect 'wind'; known effects: linear_drag,"),
@@ -164,9 +165,15 @@ def test_help_lists_defaults_units_and_keys(capsys):
 
 def test_vocabularies_match_the_functions_they_feed():
     fields = {f.name for f in dataclasses.fields(sj.quadcopter.Effects)}
-    assert set(_args.EFFECTS) == fields
-    for name, (size, *_rest) in _args.EFFECTS.items():
-        assert np.shape(getattr(sj.quadcopter.Effects(), name)) == ((3,) if size == 3 else ())
+    assert set(_args.EFFECTS) == fields == set(sj.quadcopter.EFFECT_NAMES)
+    assert _args.EFFECT_ALIASES == sj.quadcopter.EFFECT_ALIASES
+    for name, (size, unit, lo, hi) in _args.EFFECTS.items():
+        spec = sj.quadcopter.EFFECT_NAMES[name]
+        assert spec["shape"] == ((3,) if size == 3 else ()) and spec["unit"] == unit
+        assert tuple(spec["range"]) == (lo, hi)
+        assert np.shape(getattr(sj.quadcopter.Effects(), name)) == spec["shape"]
+    # The discovery catalogue names its effects in the same vocabulary.
+    assert {e.name for e in sj.discrepancy.catalogue()} == fields
 
     def kw(fn):
         return {
@@ -233,9 +240,8 @@ def test_outputs_get_their_folders_and_writes_are_atomic(d, tmp_path, monkeypatc
         "keep.txt",
         "new",
     ]
-    # Every OSError is one line with exit code 1.
-    import sindyjax.cli._simulate as sim_mod
 
+    # Every OSError is one line with exit code 1.
     def full(path, flight):
         raise OSError(28, "No space left on device", str(path))
 

@@ -105,17 +105,19 @@ def test_bad_arguments(logs, capsys, tmp_path):
 
 def test_zero_row_padding_does_not_change_the_fit(logs):
     """One compiled STLSQ serves a bucket of log lengths: padding must not move a digit."""
-    from sindyjax.cli._fit import bucket, padded_stlsq
+    from sindyjax.cli._fit import bucket, pad_rows
 
     flight = sj.load_flight(logs["no_dx"])
     mask = sj.quadcopter.paper_mask()
+    lib = sj.quadcopter.paper_library()
     for m in (801, 2001):  # 800 rows -> 1024, 2000 -> 2048
         seg = sj.Flight(flight.t[:m], flight.x[:m], flight.beta[:m])
-        a, b = sj.integral_regression(seg, sj.quadcopter.paper_theta)
-        assert bucket(a.shape[0]) > a.shape[0]
+        rows = sj.data.regression_rows(seg, lib)
+        padded = pad_rows(rows)
+        assert padded.a.shape[0] == bucket(rows.a.shape[0]) > rows.a.shape[0]
         for msk in (mask, None):
-            ref = np.asarray(sj.stlsq(a, b, 1e-3, mask=msk))
-            got = padded_stlsq(a, b, 1e-3, msk, 10)
+            ref = np.asarray(sj.fit(seg, lib, sj.STLSQ(1e-3), mask=msk).xi)
+            got = np.asarray(sj.fit(padded, lib, sj.STLSQ(1e-3), mask=msk).xi)
             assert np.array_equal(got != 0, ref != 0)
             np.testing.assert_allclose(got, ref, rtol=1e-9, atol=1e-12)
     assert [bucket(r) for r in (10, 64, 65, 800, 1024, 1025, 2000, 2048)] == [

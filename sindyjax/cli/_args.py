@@ -48,16 +48,23 @@ INPUTS = {
     "discover": ("data", "validate"),
 }
 
-#: effect of :class:`sindyjax.quadcopter.Effects` -> (values, unit, lower, upper, meaning).
+#: effect -> (values, unit, lower, upper): a copy of :data:`sindyjax.quadcopter.EFFECT_NAMES`
+#: (shape, unit, valid range) that needs no JAX import; tests/test_cli_errors.py keeps the two
+#: identical.
 EFFECTS = {
-    "linear_drag": (3, "1/s", 0.0, math.inf, "linear drag rate k: dv/dt += -k v"),
-    "quadratic_drag": (3, "1/m", 0.0, math.inf, "quadratic drag c: dv/dt += -c |v| v"),
-    "rotor_inertia": (1, "kg m^2", 0.0, math.inf, "rotor inertia J_r (gyroscopic torque)"),
-    "ground_effect": (1, "-", 0.0, 1.0, "ground-effect gain (1 = Cheeseman-Bennett)"),
-    "motor_lag": (1, "s", 0.0, math.inf, "first-order motor time constant"),
-    "torque_bias": (3, "N m", -math.inf, math.inf, "constant body torque on beta2..beta4"),
-    "constant_force": (3, "N", -math.inf, math.inf, "constant inertial force (steady wind)"),
+    "linear_drag": (3, "1/s", 0.0, 5.0),
+    "quadratic_drag": (3, "1/m", 0.0, 5.0),
+    "rotor_drag": (1, "kg/rad", 0.0, 1e-3),
+    "rate_damping": (3, "1/s", 0.0, 50.0),
+    "rotor_gyroscopic": (1, "kg m^2", 0.0, 1e-5),
+    "ground_effect": (1, "1 (gain)", 0.0, 1.5),
+    "motor_lag": (1, "s", 0.0, 0.5),
+    "euler_kinematics": (1, "1 (blend)", 0.0, 1.0),
+    "torque_bias": (3, "N m", -math.inf, math.inf),
+    "constant_force": (3, "N", -math.inf, math.inf),
 }
+#: deprecated effect name -> its name (:data:`sindyjax.quadcopter.EFFECT_ALIASES`).
+EFFECT_ALIASES = {"rotor_inertia": "rotor_gyroscopic"}
 
 #: derivative method of ``sindyjax fit`` -> its ``--option`` keys and their types.
 OPTION_KEYS = {
@@ -124,18 +131,17 @@ def parse_effects(items: list[str]) -> dict:
         if "=" not in item:
             raise ArgumentError(f"--effect expects NAME=VALUE (e.g. motor_lag=0.03); got {item!r}.")
         name, value = (s.strip() for s in item.split("=", 1))
+        name = EFFECT_ALIASES.get(name, name)
         if name not in EFFECTS:
             raise ArgumentError(f"unknown effect {name!r}; known effects: {', '.join(EFFECTS)}.")
-        size, unit, lo, hi, _ = EFFECTS[name]
+        size, unit, lo, hi = EFFECTS[name]
         vals = [_number(v, f"--effect {name}") for v in value.split(",")]
         if len(vals) not in ((1, 3) if size == 3 else (1,)):
             want = "1 or 3 values" if size == 3 else "one value"
             raise ArgumentError(f"--effect {name} takes {want}; got {len(vals)}.")
         for v in vals:
             if not (math.isfinite(v) and lo <= v <= hi):
-                rng = f"[{lo:g}, {hi:g}]" if math.isfinite(hi) else f">= {lo:g}"
-                if not math.isfinite(lo):
-                    rng = "any finite number"
+                rng = f"in [{lo:g}, {hi:g}]" if math.isfinite(hi) else "any finite number"
                 raise ArgumentError(f"--effect {name}={value}: each value must be {rng} ({unit}).")
         out[name] = vals * 3 if size == 3 and len(vals) == 1 else (vals if size == 3 else vals[0])
     return out
@@ -263,16 +269,17 @@ def _add_simulate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-rotor-speeds", action="store_true", help="omit the u1..u4 columns")
     effects = "; ".join(
         f"{n} ({'1 or 3 values' if s == 3 else '1 value'}, {u}, "
-        + (f"in [{lo:g}, {hi:g}]" if math.isfinite(hi) else (f">= {lo:g}" if lo == 0 else "any"))
+        + (f"in [{lo:g}, {hi:g}]" if math.isfinite(hi) else "any")
         + ")"
-        for n, (s, u, lo, hi, _) in EFFECTS.items()
+        for n, (s, u, lo, hi) in EFFECTS.items()
     )
     p.add_argument(
         "--effect",
         action="append",
         default=[],
         metavar="NAME=VALUE",
-        help=f"hide a physical effect in the plant, repeatable; effects: {effects}",
+        help=f"hide a physical effect in the plant, repeatable (values outside the valid range "
+        f"are refused; rotor_inertia is a deprecated name of rotor_gyroscopic); {effects}",
     )
     _common(p, log_input=False)
 

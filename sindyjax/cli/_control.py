@@ -5,9 +5,9 @@ side: the logged derivatives when present, else the held-input integral form; ma
 the paper's library, or classical with ``--classical``), finds the hover trim, linearises
 (eqs 40-42), tests controllability, designs the LQR (eqs 43-44, default ``Q = I12``,
 ``R = 1e6 I4``) and flies ``beta = trim - K (x - x_ref)`` to a hover at ``--altitude`` on the
-nonlinear plant of the IDENTIFIED vehicle: mass and inertias read from the fitted model
-(:func:`sindyjax.model.physical_parameters`), the rotor constants and speed limits of the Rolling
-Spider preset (a log does not identify them). It prints stability, rotor saturation and the
+nonlinear plant of the IDENTIFIED vehicle (:func:`sindyjax.quadcopter.identified_params`:
+mass and inertias read from the fitted model, the rotor constants and speed limits of the
+Rolling Spider preset, which a log does not identify). It prints stability, rotor saturation and the
 settling time (2% band), and when the flight does not settle, one line on why and what to change.
 """
 
@@ -17,41 +17,27 @@ import argparse
 
 import numpy as np
 
-from .. import model, quadcopter
+from .. import quadcopter
+from ..model import lqr
 from ._args import weights
 from ._common import Progress, load_logs, require_finite, write_json
 from ._fit import fit_logs
-from ._io import CliError
 
 __all__ = ["identified_vehicle", "run", "verdict"]
 
 
 def identified_vehicle(xi) -> tuple[quadcopter.QuadParams, dict]:
-    """The plant flown by ``sindyjax control``: the Rolling Spider preset with the mass (of eq
-    9) and inertias read from ``xi``; returns it and a JSON-ready description."""
-    phys = model.physical_parameters(xi)
-    # The mass of eq 9 (the altitude channel) is the one consistent with the model's hover
-    # trim (m_z g = -beta1_trim); with R = 1e6 a 1e-4 relative mismatch in hover thrust already
-    # shows as a few cm of altitude offset, since the LQR has no integral action.
-    values = {
-        "mass": float(phys.mass_z),
-        "ixx": float(phys.ixx),
-        "iyy": float(phys.iyy),
-        "izz": float(phys.izz),
-    }
-    for name, v in values.items():
-        if not (np.isfinite(v) and v > 0):
-            raise CliError(
-                f"the identified model gives {name} = {v:.4g}, not a positive number, so no "
-                "vehicle can be flown from it; use the masked fit (drop --classical) or a log "
-                "with more excitation."
-            )
-    params = quadcopter.rolling_spider(**values)
+    """The plant flown by ``sindyjax control``: :func:`sindyjax.quadcopter.identified_params`
+    (mass of eq 9, which makes the plant hover exactly at the model's trim, and the identified
+    inertias; rotor constants and limits of the Rolling Spider); returns it and a JSON-ready
+    description."""
+    phys = quadcopter.physical_parameters(xi)
+    params = quadcopter.identified_params(phys)
     info = {
         "mass_kg": [float(phys.mass_x), float(phys.mass_y), float(phys.mass_z)],
-        "plant_mass_kg": values["mass"],
+        "plant_mass_kg": float(params.mass),
         "gravity_scale": float(phys.gravity_scale),
-        "inertia_kg_m2": [values["ixx"], values["iyy"], values["izz"]],
+        "inertia_kg_m2": [float(params.ixx), float(params.iyy), float(params.izz)],
     }
     return params, info
 
@@ -92,7 +78,7 @@ def verdict(cl: dict, slowest_pole: float, args, max_thrust: float, trim_thrust:
 def _closed_loop(design, args, params) -> tuple[dict, float]:
     A, B, K = np.asarray(design.A), np.asarray(design.B), np.asarray(design.K)
     poles = np.linalg.eigvals(A - B @ K)
-    result = model.fly_closed_loop(
+    result = quadcopter.fly_closed_loop(
         design.K,
         design.trim.u,
         params,
@@ -100,7 +86,7 @@ def _closed_loop(design, args, params) -> tuple[dict, float]:
         climb_time=args.climb_time,
         duration=args.duration,
     )
-    cl = model.closed_loop_summary(result)
+    cl = quadcopter.closed_loop_summary(result)
     cl["poles"] = sorted(([z.real, z.imag] for z in poles), key=lambda z: z[0])
     cl["settling_definition"] = (
         "first time after which the altitude stays within 2% of the target until the end"
@@ -118,10 +104,9 @@ def run(args: argparse.Namespace) -> int:
         bar.next("fit")
         fit = fit_logs([flight], args.derivative, args.threshold, args.classical)
         xi = np.asarray(fit["xi"])
-        require_finite("the fitted coefficients", xi)
         bar.next("design (trim, A, B, LQR)")
         params, phys = identified_vehicle(xi)
-        design = model.design_lqr(xi, Q, R, free_attitude=args.free_attitude)
+        design = quadcopter.design_lqr(xi, Q, R, free_attitude=args.free_attitude)
         require_finite("the trim and linearisation", design.trim.u, design.A, design.B)
         out = {
             "data": args.data,
@@ -158,7 +143,7 @@ def run(args: argparse.Namespace) -> int:
             out["closed_loop"] = cl
         else:
             try:
-                model.lqr(design.A, design.B, Q, R)
+                lqr(design.A, design.B, Q, R)
                 out["lqr_error"] = "the Riccati solve failed"
             except ValueError as err:
                 out["lqr_error"] = str(err)

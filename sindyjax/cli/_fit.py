@@ -1,5 +1,8 @@
 """``sindyjax fit``: fit the paper's structure (16 candidates, 12 equations) to flight logs.
 
+The fit is :func:`sindyjax.fit` on the paper's library with :class:`sindyjax.STLSQ` (masked
+by the template of eq 26 unless ``--classical``), the one fit path of the package; the rows
+are built by :func:`sindyjax.data.regression_rows` (the same left-hand sides as ``sj.fit``).
 The regression rows are padded with zero rows to a bucket size (:func:`bucket`) before STLSQ:
 zero rows change neither the least-squares solutions nor the column norms, so the result is the
 same (``tests/test_fit_cli.py`` checks it) while one compiled STLSQ program, kept in the
@@ -13,14 +16,15 @@ import argparse
 import jax.numpy as jnp
 import numpy as np
 
-from .. import identification, quadcopter
-from ..data import flight_segments, regression, resolve_method
-from ..model import paper_model
-from ..model._refine import refine_report
+from .. import quadcopter
+from ..data import RegressionRows, regression_rows
+from ..identification import STLSQ
+from ..model import fit, refine_report
+from ..quadcopter import paper_model
 from ._args import parse_options
-from ._common import Progress, load_logs, write_json
+from ._common import Progress, load_logs, require_finite, write_json
 
-__all__ = ["bucket", "fit_logs", "run"]
+__all__ = ["bucket", "fit_logs", "pad_rows", "run"]
 
 
 def bucket(rows: int) -> int:
@@ -37,13 +41,13 @@ def _r2(a, b, xi):
     return np.where(ss_tot > 0, 1.0 - ss_res / np.where(ss_tot > 0, ss_tot, 1.0), 1.0)
 
 
-def padded_stlsq(a, b, threshold: float, mask, max_iter: int) -> np.ndarray:
-    """STLSQ on ``(a, b)`` padded with zero rows to :func:`bucket` rows (same result)."""
-    r = a.shape[0]
+def pad_rows(rows: RegressionRows) -> RegressionRows:
+    """``rows`` with zero rows appended up to :func:`bucket` rows (the fit is unchanged)."""
+    r = rows.a.shape[0]
     pad = bucket(r) - r
-    a = jnp.concatenate([jnp.asarray(a), jnp.zeros((pad, a.shape[1]), a.dtype)])
-    b = jnp.concatenate([jnp.asarray(b), jnp.zeros((pad, b.shape[1]), b.dtype)])
-    return np.asarray(identification.stlsq(a, b, threshold, mask=mask, max_iter=max_iter))
+    a = jnp.concatenate([rows.a, jnp.zeros((pad, rows.a.shape[1]), rows.a.dtype)])
+    b = jnp.concatenate([rows.b, jnp.zeros((pad, rows.b.shape[1]), rows.b.dtype)])
+    return RegressionRows(a, b, rows.method, rows.n_flights, rows.n_samples)
 
 
 def fit_logs(
@@ -54,29 +58,32 @@ def fit_logs(
     max_iter: int = 10,
     **options,
 ) -> dict:
-    """Fit the paper's library to flights; the JSON-ready core of ``sindyjax fit``.
+    """Fit the paper's library to flights with :func:`sindyjax.fit`; the JSON-ready core of
+    ``sindyjax fit`` (and of ``sindyjax control``, so both give the same model).
 
     Returns:
-        ``{"xi", "derivative", "equations", "threshold", "masked", "n_flights", "n_samples",
-        "n_rows", "n_terms", "r2"}`` (``r2``: per equation, on the regression rows).
+        ``{"xi", "derivative", "derivative_options", "equations", "threshold", "masked",
+        "n_flights", "n_samples", "n_rows", "n_terms", "r2"}`` (``r2``: per equation, on the
+        regression rows before padding).
     """
-    segs = flight_segments(flights)
-    used = resolve_method(segs, method)
-    a, b = regression(segs, quadcopter.paper_theta, used, **options)
-    if a.shape[1] != 16 or b.shape[1] != 12:
+    library = quadcopter.paper_library()
+    rows = regression_rows(flights, library, method, **options)
+    if rows.a.shape[1] != 16 or rows.b.shape[1] != 12:
         raise ValueError("sindyjax fit expects 12 states and 4 inputs (the paper's quadcopter).")
-    mask = None if classical else jnp.asarray(quadcopter.paper_mask())
-    xi = padded_stlsq(a, b, threshold, mask, max_iter)
-    a, b = np.asarray(a), np.asarray(b)
+    mask = None if classical else quadcopter.paper_mask()
+    model = fit(pad_rows(rows), library, STLSQ(threshold, max_iter=max_iter), mask=mask)
+    xi = np.asarray(model.xi)
+    require_finite("the fitted coefficients", xi)
+    a, b = np.asarray(rows.a), np.asarray(rows.b)
     return {
         "xi": xi.tolist(),
-        "derivative": used,
+        "derivative": rows.method,
         "derivative_options": options,
         "equations": paper_model(xi).equations(),
         "threshold": threshold,
         "masked": not classical,
-        "n_flights": len(segs),
-        "n_samples": int(sum(f.t.shape[0] for f in segs)),
+        "n_flights": rows.n_flights,
+        "n_samples": rows.n_samples,
         "n_rows": int(a.shape[0]),
         "n_terms": int(np.count_nonzero(xi)),
         "r2": _r2(a, b, xi).tolist(),
