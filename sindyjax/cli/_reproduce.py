@@ -12,9 +12,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from ..quadcopter import run_paper_experiment  # noqa: E402
-from ..quadcopter import paper_model  # noqa: E402
 from ..plotting import plot_inputs, plot_states, plot_xi  # noqa: E402
+from ..quadcopter import paper_model, run_paper_experiment  # noqa: E402
 from ..quadcopter._library import PAPER_NAMES  # noqa: E402
 from ._common import Progress, write_json  # noqa: E402
 from ._io import write_with  # noqa: E402
