@@ -18,11 +18,6 @@ import sindyjax as sj
 
 ps = pytest.importorskip("pysindy")
 
-# The zero/duplicated-column fix lives in stlsq's solver internals (the "speed" branch).
-_SINGULAR_XFAIL = pytest.mark.xfail(
-    strict=False, reason="singular first solve: fixed on the speed branch (issue 11 item 4)"
-)
-
 
 def _lorenz_rhs(t, z, sigma=10.0, rho=28.0, beta=8 / 3):
     x, y, w = z
@@ -290,7 +285,6 @@ def _ps_coef(theta, dx, **kw):
         return ps.STLSQ(**kw).fit(theta, dx).coef_.T
 
 
-@_SINGULAR_XFAIL
 def test_zero_column_gives_pysindys_fit():
     x, dx = _dynamics_data()
     ref_lib = _pysindy_custom_library(False).fit(x)
@@ -302,17 +296,26 @@ def test_zero_column_gives_pysindys_fit():
     np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-8)
 
 
-@_SINGULAR_XFAIL
 @pytest.mark.parametrize("alpha", [0.0, 1e-6])
 def test_duplicated_columns_give_pysindys_minimum_norm_fit(alpha):
+    # PySINDy's fixture IdentityLibrary() + PolynomialLibrary() duplicates x0, x1, x2. Its
+    # answer at its default ridge (alpha = 0.05, then the unbiased minimum-norm refit) splits
+    # each coefficient evenly between the two copies; sindyjax's alpha = 0 gives that
+    # minimum-norm fit directly. (PySINDy at alpha = 0 exactly retries with growing ridge
+    # penalties, a heuristic not reproduced.)
     x, dx = _dynamics_data()
     ref_lib = (ps.IdentityLibrary() + ps.PolynomialLibrary()).fit(x)
     theta = np.asarray((sj.identity_library(3) + sj.polynomial_library(2, 3))(x))
     np.testing.assert_allclose(theta, ref_lib.transform(x), rtol=1e-13)
-    ref = _ps_coef(theta, dx, threshold=0.1, alpha=alpha)
+    ref = (
+        _ps_coef(theta, dx, threshold=0.1)
+        if alpha == 0
+        else _ps_coef(theta, dx, threshold=0.1, alpha=alpha)
+    )
     ours = np.asarray(sj.STLSQ(0.1, alpha=alpha).fit(theta, dx))
     np.testing.assert_array_equal(ours != 0, ref != 0)
     np.testing.assert_allclose(ours, ref, rtol=1e-6, atol=1e-8)
+    np.testing.assert_allclose(ours[:3], ours[4:7], rtol=1e-9)  # the even split
 
 
 # ---------------------------------------------------------------------------------------------

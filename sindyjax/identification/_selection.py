@@ -213,7 +213,8 @@ def select_threshold(
     is chosen (the one-standard-error rule). Residuals below ``exact_rtol * ||dxdt_j||`` count
     as exact (rounding), so that on noise-free data the sparsest exact model wins.
 
-    Which rule (measured, ``tests/test_standard_systems.py``): on ten standard polynomial
+    Which rule (measured in ``notebooks/01_standard_systems.ipynb``, asserted in
+    ``tests/test_standard_systems.py``): on ten standard polynomial
     systems (Lorenz, Rossler, Chen, Halvorsen, Sprott B, Van der Pol, Duffing, Lotka-Volterra,
     the cubic oscillator, Hopf) with 0.1% white state noise, 5 seeds each (50 fits), on
     integral rows in windows of 200 samples (``integral_regression(..., window=200)``), the
