@@ -95,7 +95,7 @@ def test_state_noise_default_integral_form_and_pysindys_finite_differences(name,
     model = sj.fit(xn, lib, sj.STLSQ(threshold), t=t)
     assert model.derivative == "integral"
     assert _support_errors(model.xi, truth) == (0, 0)
-    assert _max_rel(model.xi, truth) < 0.005  # measured 1.6e-3 (Lorenz), 3.1e-3 (Rossler)
+    assert _max_rel(model.xi, truth) < 0.005  # measured 2-3e-3 (notebook 01)
     # PySINDy's default (second-order finite differences) on the same noisy states, and ours.
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -106,7 +106,7 @@ def test_state_noise_default_integral_form_and_pysindys_finite_differences(name,
     fd = sj.fit(xn, lib, sj.STLSQ(threshold), t=t, derivative="finite_difference")
     np.testing.assert_allclose(np.asarray(fd.xi), ref.coefficients().T, rtol=1e-7, atol=1e-9)
     # Stated, not hidden: without inputs, on these finely sampled smooth trajectories, the
-    # pointwise estimate is the more accurate one (measured 2.6e-4 and 9.4e-4); the integral
+    # pointwise estimate is the more accurate one (see notebook 01); the integral
     # form's advantage is held inputs (test_forced_damped_pendulum_with_held_input).
     assert _max_rel(fd.xi, truth) < _max_rel(model.xi, truth)
 
