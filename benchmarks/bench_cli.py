@@ -10,12 +10,15 @@ another length in the same row bucket (zero-row padding lets the STLSQ program b
 
 Results: ``benchmarks/results/cli.json`` (with the machine and its load average).
 
-Run: ``/work/venv/bin/python benchmarks/bench_cli.py`` (``SINDYJAX_SMALL=1``: one warm
-repeat instead of two).
+Run: ``/work/venv/bin/python benchmarks/bench_cli.py [COMMAND ...]`` (``SINDYJAX_SMALL=1``:
+one warm repeat instead of two). With command names only those are rerun and merged into the
+existing results file; the file is rewritten after every command, so a run cut short keeps
+what it measured.
 """
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -25,7 +28,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _machine import write_result  # noqa: E402
+from _machine import RESULTS, write_result  # noqa: E402
 
 SMALL = os.environ.get("SINDYJAX_SMALL") == "1"
 REPEATS = 1 if SMALL else 2
@@ -66,13 +69,22 @@ def main() -> None:
     ):  # fmt: skip
         _, rc, err = _run(argv + ["--quiet"], env, work)
         assert rc == 0, err
-    results = {
-        "help_s": min(_run(["--help"], env, work)[0] for _ in range(3)),
-        "import_jax_s": _python("import jax", env),
-        "import_fit_implementation_s": _python("import sindyjax.cli._fit", env),
-        "commands": {},
-    }
-    for name, argv in COMMANDS.items():
+    only = sys.argv[1:] or list(COMMANDS)
+    old = RESULTS / "cli.json"
+    results = json.loads(old.read_text()) if sys.argv[1:] and old.exists() else {"commands": {}}
+    results.pop("machine", None)
+    results.update(
+        help_s=min(_run(["--help"], env, work)[0] for _ in range(3)),
+        import_jax_s=_python("import jax", env),
+        import_fit_implementation_s=_python("import sindyjax.cli._fit", env),
+        load_average_at_start=list(load),
+        note=(
+            "fresh processes, private cache; cold = empty cache, warm = best of "
+            f"{REPEATS} reruns; the machine is shared (see load averages)"
+        ),
+    )
+    for name in only:
+        argv = COMMANDS[name]
         shutil.rmtree(cache, ignore_errors=True)
         cold, rc, err = _run(argv + ["--quiet"], env, work)
         warm = [_run(argv + ["--quiet"], env, work) for _ in range(REPEATS)]
@@ -91,7 +103,9 @@ def main() -> None:
         if name == "fit":
             other = ["fit", "--data", "short.csv", "--json", "short.json", "--quiet"]
             row["warm_other_length_s"] = _run(other, env, work)[0]
+        row["load_average"] = list(os.getloadavg())
         results["commands"][name] = row
+        write_result("cli", results)
         print(
             f"{name:9s} cold {row['cold_s']:6.2f} s  warm {row['warm_s']:6.2f} s  "
             f"({row['cold_over_warm']:.1f}x)  --no-cache {row['no_cache_s']:6.2f} s"
@@ -99,12 +113,7 @@ def main() -> None:
             flush=True,
         )
     print(f"--help {results['help_s']:.3f} s; import jax {results['import_jax_s']:.2f} s")
-    results["load_average_at_start"] = list(load)
     results["load_average_at_end"] = list(os.getloadavg())
-    results["note"] = (
-        "fresh processes, private cache; cold = empty cache, warm = best of "
-        f"{REPEATS} reruns; the machine is shared (see load averages)"
-    )
     print(write_result("cli", results))
     shutil.rmtree(work, ignore_errors=True)
 

@@ -79,7 +79,7 @@ def test_refine_merges_the_refinement_report(logs, monkeypatch):
 
     calls = {}
 
-    def fake_report(flight, xi, mask, validate=None):
+    def fake_report(flight, xi, mask, validate=None, library=None):
         calls.update(flight=flight, xi=np.asarray(xi), mask=mask, validate=validate)
         return {"refined": {"xi": xi.tolist(), "stderr": None}, "validation": {"traj_error": 1.0}}
 
@@ -123,3 +123,35 @@ def test_zero_row_padding_does_not_change_the_fit(logs):
     assert [bucket(r) for r in (10, 64, 65, 800, 1024, 1025, 2000, 2048)] == [
         64, 64, 128, 1024, 1024, 2048, 2048, 2048,
     ]  # fmt: skip
+
+
+@pytest.mark.parametrize("selected", [None, "stlsq", "refined"])
+def test_refine_prints_the_returned_model_and_both_errors(logs, monkeypatch, capsys, selected):
+    """Without a selection the printout says which model predicts better; with one
+    (``selected``) it prints the selected model's equations."""
+    import sindyjax.cli._fit as fit_mod
+
+    def fake_report(flight, xi, mask, validate=None, library=None):
+        refined = np.asarray(xi) * 1.5
+        rep = {
+            "refined": {"xi": refined.tolist(), "status": "success", "iterations": 7},
+            "validation": {"traj_error": 0.02, "traj_error_refined": 0.01, "on": "held-out"},
+        }
+        if selected is not None:
+            chosen = refined if selected == "refined" else np.asarray(xi)
+            rep.update(selected=selected, xi=chosen.tolist(),
+                       equations=sj.quadcopter.paper_model(chosen).equations())  # fmt: skip
+        return rep
+
+    monkeypatch.setattr(fit_mod, "refine_report", fake_report)
+    argv = ["fit", "--data", str(logs["with_dx"]), "--refine", "--validate", str(logs["no_dx"])]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert "validation error on the held-out log: STLSQ start 0.02, refined 0.01" in out
+    refined_eq = sj.quadcopter.paper_model(XI * 1.5).equations()[6]
+    if selected is None:
+        assert "refined model (lower validation error):" in out and refined_eq in out
+    elif selected == "refined":
+        assert "selected: refined (the refined model predicts" in out and refined_eq in out
+    else:
+        assert "selected: stlsq (refinement did not improve" in out and refined_eq not in out

@@ -146,7 +146,13 @@ def run(args: argparse.Namespace) -> int:
             mask = None if args.classical else quadcopter.paper_mask()
             report["stlsq"] = {"xi": report["xi"], "equations": report["equations"]}
             report.update(
-                refine_report(flights[0], np.asarray(report["xi"]), mask, validate=validate)
+                refine_report(
+                    flights[0],
+                    np.asarray(report["xi"]),
+                    mask,
+                    validate=validate,
+                    library=quadcopter.paper_library(),
+                )
             )
     if args.json:
         write_json(args.json, report)
