@@ -43,10 +43,15 @@ from _machine import RESULTS, write_result  # noqa: E402
 
 import sindyjax as sj  # noqa: E402
 from sindyjax.model import _refine as R  # noqa: E402
-from sindyjax.model import coefficient_errors  # noqa: E402
+from sindyjax.model import (  # noqa: E402
+    _rollout,
+    _shooting,
+    coefficient_errors,  # noqa: E402
+)
 from sindyjax.quadcopter import FlightConfig, paper_mask, true_xi  # noqa: E402
 
 SMALL = os.environ.get("SINDYJAX_SMALL") == "1"
+LIB = sj.quadcopter.paper_library()
 N = 401 if SMALL else 801
 WINDOW = 100 if SMALL else 200
 LOADED = (
@@ -94,7 +99,9 @@ def make_problem(seed=0):
     clean = sj.quadcopter.simulate(jax.random.key(seed), config=FlightConfig(n_samples=N))
     noisy = sj.add_noise(jax.random.key(seed + 1000), clean, state=0.01)
     flight = sj.Flight(noisy.t, noisy.x, noisy.beta)
-    start = R.stlsq_start(flight, paper_mask(), form="difference")
+    start = sj.fit(
+        flight, LIB, sj.STLSQ(1e-3), mask=paper_mask(), derivative_options={"form": "difference"}
+    ).xi
     return flight, start
 
 
@@ -109,7 +116,7 @@ class ScipyShooting:
     """The same residuals as sindyjax.refine (scaled unknowns), in NumPy/SciPy."""
 
     def __init__(self, flight, start, mask, window, rtol=1e-8, atol=1e-10):
-        w = R._make_windows(flight, window)
+        w = _rollout.make_windows(flight, window)
         self.x = np.asarray(w.x)
         self.u = np.asarray(w.u)
         self.dt = np.asarray(w.dt)
@@ -207,23 +214,23 @@ def part1(flight, start, mask):
         nfev = None
 
     t0 = time.perf_counter()
-    res = R.refine(flight, start, mask, window=WINDOW)
+    res = R.refine(flight, start, mask, library=LIB, window=WINDOW)
     jax.block_until_ready(res.xi)
     t_first = time.perf_counter() - t0
     times = []
     for _ in range(3):
         t0 = time.perf_counter()
-        res = R.refine(flight, start, mask, window=WINDOW)
+        res = R.refine(flight, start, mask, library=LIB, window=WINDOW)
         jax.block_until_ready(res.xi)
         times.append(time.perf_counter() - t0)
     t_jax = min(times)
     # Time for sindyjax to get below SciPy's final loss: the smallest LM budget that does.
     t_reach, it_reach = None, None
     for it in range(1, int(res.iterations) + 1):
-        r_it = R.refine(flight, start, mask, window=WINDOW, max_iter=it)
+        r_it = R.refine(flight, start, mask, library=LIB, window=WINDOW, max_iter=it)
         if float(r_it.loss) <= loss_scipy * (1 + 1e-9):
             t0 = time.perf_counter()
-            r_it = R.refine(flight, start, mask, window=WINDOW, max_iter=it)
+            r_it = R.refine(flight, start, mask, library=LIB, window=WINDOW, max_iter=it)
             jax.block_until_ready(r_it.xi)
             t_reach, it_reach = time.perf_counter() - t0, it
             break
@@ -281,32 +288,27 @@ def _time(f, *args, reps=3):
 
 
 def part2(flight, start, mask):
-    w = R._make_windows(flight, WINDOW)
+    w = _rollout.make_windows(flight, WINDOW)
     rows, cols = np.nonzero(mask)
     s = np.asarray(start)[rows, cols]
     out = {"jacobian_eval_s": {}, "residual_eval_s": {}, "loss_gradient_s": {}}
     configs = {
-        "step": R.RolloutConfig(zoh="step"),
-        "interval": R.RolloutConfig(zoh="interval"),
-        "window_adaptive": R.RolloutConfig(
+        "step": _rollout.RolloutConfig(zoh="step"),
+        "interval": _rollout.RolloutConfig(zoh="interval"),
+        "window_adaptive": _rollout.RolloutConfig(
             zoh="window", adaptive=True, rtol=1e-8, atol=1e-10, max_steps=16 * WINDOW
         ),
     }
 
     def problem(cfg, mode):
-        return R._Problem(
-            w,
-            jnp.where(mask, start, 0.0),
-            jnp.asarray(np.where(s != 0, np.abs(s), 1.0)),
-            jnp.asarray(rows),
-            jnp.asarray(cols),
-            sj.quadcopter.paper_library(),
-            cfg,
-            True,
-            mode,
-            1e3,
-            1e6,
+        model = _shooting.SINDyField(
+            xi_start=jnp.where(mask, start, 0.0),
+            scale=jnp.asarray(np.where(s != 0, np.abs(s), 1.0)),
+            rows=jnp.asarray(rows),
+            cols=jnp.asarray(cols),
+            library=LIB,
         )
+        return _shooting.make_problem(flight, model, WINDOW, rollout_cfg=cfg, jacobian=mode)
 
     th = jnp.zeros(rows.size)
     de = jnp.zeros(w.x.shape[::2])
@@ -327,7 +329,7 @@ def part2(flight, start, mask):
     # (the custom JVP, as refine uses it) vs plain reverse mode through diffrax.
     pf = problem(configs["step"], "forward")
     pr = problem(configs["step"], "reverse")
-    g_fwd = jax.jit(jax.grad(lambda p: 0.5 * jnp.sum(R._residual_vector(p, pf) ** 2)))
+    g_fwd = jax.jit(jax.grad(lambda p: 0.5 * jnp.sum(_shooting.residual_vector(p, pf) ** 2)))
     g_rev = jax.jit(jax.grad(lambda p: 0.5 * jnp.sum(pr.residuals_and_ok(*p)[0] ** 2)))
     out["loss_gradient_s"]["forward_blocks_transposed"] = _time(g_fwd, (th, de))
     out["loss_gradient_s"]["reverse_RecursiveCheckpointAdjoint"] = _time(g_rev, (th, de))
@@ -336,9 +338,9 @@ def part2(flight, start, mask):
     print("grad", out, flush=True)
     out["refine_s"] = {}
     for ls in ("normal", "qr"):
-        R.refine(flight, start, mask, window=WINDOW, linear_solver=ls)
+        R.refine(flight, start, mask, library=LIB, window=WINDOW, linear_solver=ls)
         t0 = time.perf_counter()
-        r = R.refine(flight, start, mask, window=WINDOW, linear_solver=ls)
+        r = R.refine(flight, start, mask, library=LIB, window=WINDOW, linear_solver=ls)
         jax.block_until_ready(r.xi)
         out["refine_s"][ls] = {
             "time_s": time.perf_counter() - t0,

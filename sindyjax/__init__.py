@@ -5,6 +5,11 @@ templates, STLSQ), :mod:`sindyjax.data` (flights, logs, derivatives), :mod:`sind
 (identified model, simulation, refinement, control), :mod:`sindyjax.discrepancy` (find, name
 and add missing effects).
 
+Precision: ``import sindyjax`` changes no global JAX setting; :func:`sindyjax.fit` identifies
+in float64 inside :func:`sindyjax.precision` and hands its coefficients back in the caller's
+precision; the functional core computes in the dtype of its inputs (see
+:mod:`sindyjax._precision`).
+
 The top-level names are imported lazily (PEP 562, on first attribute access): ``import
 sindyjax`` costs milliseconds, so ``sindyjax --help`` answers before JAX (about 1 s to import)
 is loaded. ``sj.stlsq`` or ``from sindyjax import stlsq`` imports the submodule that defines it.
@@ -33,6 +38,7 @@ _SUBMODULES = (
 # name -> the submodule of sindyjax that defines it
 _EXPORTS = {
     "Status": "_status",
+    "precision": "_precision",
     "Flight": "data",
     "FlightSet": "data",
     "RegressionRows": "data",
@@ -72,16 +78,20 @@ _EXPORTS = {
     "sweep": "identification",
     "sweep_theta": "identification",
     "FitInfo": "model",
+    "ParameterFit": "model",
     "RefineResult": "model",
+    "RefineSelection": "model",
     "SINDyModel": "model",
     "coefficient_errors": "model",
     "controllability_measure": "model",
     "fit": "model",
+    "fit_parameters": "model",
     "is_controllable": "model",
     "linearize": "model",
     "lqr": "model",
     "refine": "model",
     "refine_report": "model",
+    "refine_select": "model",
     "solve_continuous_are": "model",
     "support_metrics": "model",
     "trajectory_error": "model",
