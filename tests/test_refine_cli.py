@@ -34,7 +34,7 @@ def test_fit_refine_validate_writes_report(tmp_path):
     code = _main.main(argv + ["--json", str(out), "--quiet"])
     assert code == 0
     rep = json.loads(out.read_text())  # strict JSON: no NaN/Infinity tokens
-    xi = np.asarray(rep["xi"], dtype=float)
+    xi = np.asarray(rep["stlsq"]["xi"], dtype=float)  # the STLSQ start
     refined = np.asarray(rep["refined"]["xi"], dtype=float)
     assert xi.shape == refined.shape == (16, 12)
     se = rep["refined"]["stderr"]
@@ -53,6 +53,10 @@ def test_fit_refine_validate_writes_report(tmp_path):
     assert v["on"] == "held-out"
     # The numbers are the documented simulation error of the two models on the held-out log.
     assert v["traj_error_refined"] == pytest.approx(
-        trajectory_error(held, refined)["traj_error"], rel=1e-6
+        trajectory_error(held, refined, library=sj.quadcopter.paper_library())["traj_error"],
+        rel=1e-6,
     )
     assert v["traj_error_refined"] < v["traj_error"]
+    # The refined model validates better, so it is the one returned; the start is kept too.
+    assert rep["selected"] == "refined" and np.array_equal(np.asarray(rep["xi"]), refined)
+    assert np.asarray(rep["stlsq"]["xi"]).shape == (16, 12)

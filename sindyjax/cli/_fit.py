@@ -97,9 +97,11 @@ def _fmt(err) -> str:
 def _print_refinement(report: dict) -> None:
     """The refinement's outcome: which model is returned and the validation error of both."""
     val, ref = report["validation"], report["refined"]
-    on = {"held-out": "the held-out log", "training": "the training log (no --validate)"}.get(
-        val["on"], val["on"]
-    )
+    on = {
+        "held-out": "the held-out log",
+        "training": "the training log (no --validate)",
+        "cross-validation": "blocked cross-validation of the training log (no --validate)",
+    }.get(val["on"], val["on"])
     print(
         f"refinement: {ref['status']} after {ref['iterations']} iterations; validation error "
         f"on {on}: STLSQ start {_fmt(val['traj_error'])}, refined "
