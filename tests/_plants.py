@@ -56,8 +56,12 @@ def _controller(t, x):
     )
 
 
-def quad_flights(seeds, n_samples, dt=0.005, substeps=8, hold=5):
-    """Noise-free closed-loop flights ``(t (m,), x (B, m, 12), beta (B, m, 4))``."""
+def quad_flights(seeds, n_samples, dt=0.005, substeps=8, hold=5, lag=0.0):
+    """Noise-free closed-loop flights ``(t (m,), x (B, m, 12), beta (B, m, 4))``.
+
+    ``lag > 0``: the commanded (logged) ``beta`` reaches the rigid body through a first-order
+    lag of that time constant (a motor lag), integrated with the body.
+    """
     rng = [np.random.default_rng(1000 + s) for s in seeds]
     n_steps = n_samples // hold + 1
     scale = np.array([0.08 * M * G, 40.0 * IXX, 40.0 * IYY, 25.0 * IZZ])
@@ -67,15 +71,23 @@ def quad_flights(seeds, n_samples, dt=0.005, substeps=8, hold=5):
     xs = np.zeros((len(seeds), n_samples, 12))
     bs = np.zeros((len(seeds), n_samples, 4))
     h = dt / substeps
+    # Augmented state [x, beta_produced]; without a lag the produced input is the command.
+    y = np.concatenate([x, _controller(0.0, x) + steps[:, 0]], axis=1)
+
+    def f(y, b):
+        bp = y[:, 12:] if lag > 0 else b
+        db = (b - y[:, 12:]) / lag if lag > 0 else np.zeros_like(b)
+        return np.concatenate([quad_rhs(y[:, :12], bp), db], axis=1)
+
     for k in range(n_samples):
-        b = _controller(k * dt, x) + steps[:, k // hold]
-        xs[:, k], bs[:, k] = x, b
+        b = _controller(k * dt, y[:, :12]) + steps[:, k // hold]
+        xs[:, k], bs[:, k] = y[:, :12], b
         for _ in range(substeps):
-            k1 = quad_rhs(x, b)
-            k2 = quad_rhs(x + h / 2 * k1, b)
-            k3 = quad_rhs(x + h / 2 * k2, b)
-            k4 = quad_rhs(x + h * k3, b)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            k1 = f(y, b)
+            k2 = f(y + h / 2 * k1, b)
+            k3 = f(y + h / 2 * k2, b)
+            k4 = f(y + h * k3, b)
+            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
     return np.arange(n_samples) * dt, xs, bs
 
 

@@ -80,8 +80,10 @@ def test_refine_merges_the_refinement_report(logs, monkeypatch):
 
     calls = {}
 
-    def fake_report(flight, xi, mask, validate=None):
-        calls.update(flight=flight, xi=np.asarray(xi), mask=mask, validate=validate)
+    def fake_report(flight, xi, mask, validate=None, library=None):
+        calls.update(
+            flight=flight, xi=np.asarray(xi), mask=mask, validate=validate, library=library
+        )
         return {"refined": {"xi": xi.tolist(), "stderr": None}, "validation": {"traj_error": 1.0}}
 
     monkeypatch.setattr(refine_mod, "refine_report", fake_report)
@@ -91,6 +93,7 @@ def test_refine_merges_the_refinement_report(logs, monkeypatch):
     np.testing.assert_array_equal(calls["xi"], np.asarray(res["xi"]))
     assert calls["mask"].shape == (16, 12) and calls["validate"] is not None
     assert calls["flight"].dx is not None and calls["validate"].dx is None
+    assert calls["library"].n_features == 16  # the paper library, passed explicitly
 
 
 def test_refine_unavailable_is_a_clear_error(logs, monkeypatch, capsys):

@@ -56,6 +56,7 @@ def test_fit_refine_validate_writes_report(tmp_path):
     assert v["on"] == "held-out"
     # The numbers are the documented simulation error of the two models on the held-out log.
     assert v["traj_error_refined"] == pytest.approx(
-        trajectory_error(held, refined)["traj_error"], rel=1e-6
+        trajectory_error(held, refined, library=sj.quadcopter.paper_library())["traj_error"],
+        rel=1e-6,
     )
     assert v["traj_error_refined"] < v["traj_error"]

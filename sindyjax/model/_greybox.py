@@ -12,7 +12,7 @@ Unknowns are scaled by the start (``p = p0 + |p0| theta``), so parameters of ver
 magnitudes (a 30 ms lag and a 1e-5 kg m^2 inertia) are equally well conditioned. A batch of
 flights (a leading axis on every array of the :class:`~sindyjax.Flight`) is fitted flight by
 flight in one vmapped, jitted call: this is how coverage over many independent flights is
-measured cheaply (``benchmarks/bench_refine_regimes.py``).
+measured cheaply (``benchmarks/bench_refine_greybox.py``, ``results/refine_greybox.json``).
 """
 
 from __future__ import annotations

@@ -113,8 +113,10 @@ class RefineSelection:
         m = np.asarray(res.mask)
         return {
             "selected": self.selected,
-            "xi": _json_matrix(self.model.xi),
-            "equations": self.model.equations(),
+            "selected_model": {
+                "xi": _json_matrix(self.model.xi),
+                "equations": self.model.equations(),
+            },
             "refined": {
                 "xi": _json_matrix(res.xi),
                 "stderr": _json_matrix(res.stderr, keep=m),
@@ -290,7 +292,7 @@ def refine_report(
     """:func:`refine_select` as a JSON-ready dict (what ``sindyjax fit --refine`` reports).
 
     Returns:
-        ``{"selected", "xi" (the selected model's), "equations", "refined": {"xi", "stderr"
+        ``{"selected", "selected_model": {"xi", "equations"}, "refined": {"xi", "stderr"
         (None where not free or singular), "well_determined", "status", "iterations",
         "loss_start", "loss", "n_diverged", "window", "free_x0", "loss_definition"},
         "validation": {"traj_error" (start), "traj_error_refined", "selected", "on"
