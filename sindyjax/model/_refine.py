@@ -17,12 +17,17 @@ maximum-likelihood (output-error) estimate for white Gaussian state noise. The p
 The reported **loss** is the normalised RMS state error ``sqrt(mean r^2)`` over the fitted
 windows (residuals in units of each channel's standard deviation over the flight).
 
-When refinement helps (``benchmarks/results/refine_regimes.json``): where the equation-error
-fit is biased or inefficient. When the start is already near-efficient (the package's default
-cumulative integral rows at low state noise on a well-excited flight) refinement with short
-windows can be slightly *worse*, because every window spends ``n`` unknowns on its initial
-state; :func:`~sindyjax.refine_select` makes that choice on held-out data instead of handing
-back a worse model.
+When refinement helps (``benchmarks/results/refine_regimes.json``, 10 seeds per regime,
+independent NumPy plants, medians of STLSQ-default / refined): on an oscillator with quadratic
+drag ``|x2| x2``, coefficient error x2.5-2.6 and held-out simulation error x3.6-4.2 lower at
+1-30% state noise, x36 / x140 at 10 Hz sampling, x1.5 / x2.0 on 2-s flights, x2.2 / x3.8 with
+10-s windows; only x1.3 / x1.3 with 5% input noise and x1.4 / x1.15 with a one-sample sensor
+delay (neither is modelled). On the quadcopter (801-sample flights, 1-s windows) x1.1 in
+coefficients and x1.6-1.8 held out at 1-10% noise. It is not guaranteed: the package's default
+cumulative integral rows are near-efficient at low noise, and every window spends ``n``
+unknowns on its initial state, so on a given flight the refined model can be worse
+(tests/test_refine_select.py reproduces such a case); :func:`~sindyjax.refine_select` makes the
+choice on held-out data instead of handing back a worse model.
 """
 
 from __future__ import annotations
