@@ -4,8 +4,19 @@ Layout: :mod:`sindyjax.quadcopter` (the system), :mod:`sindyjax.identification` 
 templates, STLSQ), :mod:`sindyjax.data` (flights, logs, derivatives), :mod:`sindyjax.model`
 (identified model, simulation, refinement, control), :mod:`sindyjax.discrepancy` (find, name
 and add missing effects).
+
+Precision: ``import sindyjax`` changes no global JAX setting; :func:`sindyjax.fit` identifies
+in float64 inside :func:`sindyjax.precision` and hands its coefficients back in the caller's
+precision; the functional core computes in the dtype of its inputs (see
+:mod:`sindyjax._precision`).
+
+The top-level names are imported lazily (PEP 562, on first attribute access): ``import
+sindyjax`` costs milliseconds, so ``sindyjax --help`` answers before JAX (about 1 s to import)
+is loaded. ``sj.stlsq`` or ``from sindyjax import stlsq`` imports the submodule that defines it.
+To export a new name add one line to ``_EXPORTS`` (name -> submodule).
 """
 
+import importlib
 import importlib.metadata
 import os as _os
 
@@ -15,74 +26,98 @@ import os as _os
 # right for sindyjax's many small factorisations; an explicit user setting is respected.
 _os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
-from . import data as data
-from . import datasets as datasets
-from . import discrepancy as discrepancy
-from . import identification as identification
-from . import model as model
-from . import quadcopter as quadcopter
-from ._status import Status as Status
-from .data import Flight as Flight
-from .data import FlightSet as FlightSet
-from .data import RegressionRows as RegressionRows
-from .data import add_noise as add_noise
-from .data import concatenate_flights as concatenate_flights
-from .data import differentiate as differentiate
-from .data import integral_regression as integral_regression
-from .data import load_flight as load_flight
-from .data import save_flight as save_flight
-from .data import weak_regression as weak_regression
-from .discrepancy import DiscoveryReport as DiscoveryReport
-from .discrepancy import Effect as Effect
-from .discrepancy import discover as discover
-from .discrepancy import register_effect as register_effect
-from .identification import STLSQ as STLSQ
-from .identification import EnsembleResult as EnsembleResult
-from .identification import Library as Library
-from .identification import SelectionResult as SelectionResult
-from .identification import SweepResult as SweepResult
-from .identification import coefficient_error as coefficient_error
-from .identification import custom_library as custom_library
-from .identification import ensemble as ensemble
-from .identification import fourier_library as fourier_library
-from .identification import genesis_xi as genesis_xi
-from .identification import identity_library as identity_library
-from .identification import information_criterion as information_criterion
-from .identification import masked_stlsq as masked_stlsq
-from .identification import n_terms as n_terms
-from .identification import pareto_front as pareto_front
-from .identification import polynomial_library as polynomial_library
-from .identification import residual as residual
-from .identification import select_threshold as select_threshold
-from .identification import sparsify_dynamics as sparsify_dynamics
-from .identification import stlsq as stlsq
-from .identification import structure_mask as structure_mask
-from .identification import support_recovery as support_recovery
-from .identification import sweep as sweep
-from .identification import sweep_theta as sweep_theta
-from .model import FitInfo as FitInfo
-from .model import ParameterFit as ParameterFit
-from .model import RefineResult as RefineResult
-from .model import RefineSelection as RefineSelection
-from .model import SINDyModel as SINDyModel
-from .model import coefficient_errors as coefficient_errors
-from .model import controllability_measure as controllability_measure
-from .model import fit as fit
-from .model import fit_parameters as fit_parameters
-from .model import is_controllable as is_controllable
-from .model import linearize as linearize
-from .model import lqr as lqr
-from .model import refine as refine
-from .model import refine_report as refine_report
-from .model import refine_select as refine_select
-from .model import solve_continuous_are as solve_continuous_are
-from .model import support_metrics as support_metrics
-from .model import trajectory_error as trajectory_error
-from .model import trim as trim
-from .quadcopter import design_lqr as design_lqr
-from .quadcopter import fly_closed_loop as fly_closed_loop
-from .quadcopter import identified_params as identified_params
-from .quadcopter import paper_model as paper_model
-from .quadcopter import physical_parameters as physical_parameters
+_SUBMODULES = (
+    "data",
+    "datasets",
+    "discrepancy",
+    "identification",
+    "model",
+    "quadcopter",
+)
 
+# name -> the submodule of sindyjax that defines it
+_EXPORTS = {
+    "Status": "_status",
+    "precision": "_precision",
+    "Flight": "data",
+    "FlightSet": "data",
+    "RegressionRows": "data",
+    "add_noise": "data",
+    "concatenate_flights": "data",
+    "differentiate": "data",
+    "integral_regression": "data",
+    "load_flight": "data",
+    "save_flight": "data",
+    "weak_regression": "data",
+    "DiscoveryReport": "discrepancy",
+    "Effect": "discrepancy",
+    "discover": "discrepancy",
+    "register_effect": "discrepancy",
+    "STLSQ": "identification",
+    "EnsembleResult": "identification",
+    "Library": "identification",
+    "SelectionResult": "identification",
+    "SweepResult": "identification",
+    "coefficient_error": "identification",
+    "custom_library": "identification",
+    "ensemble": "identification",
+    "fourier_library": "identification",
+    "genesis_xi": "identification",
+    "identity_library": "identification",
+    "information_criterion": "identification",
+    "masked_stlsq": "identification",
+    "n_terms": "identification",
+    "pareto_front": "identification",
+    "polynomial_library": "identification",
+    "residual": "identification",
+    "select_threshold": "identification",
+    "sparsify_dynamics": "identification",
+    "stlsq": "identification",
+    "structure_mask": "identification",
+    "support_recovery": "identification",
+    "sweep": "identification",
+    "sweep_theta": "identification",
+    "FitInfo": "model",
+    "ParameterFit": "model",
+    "RefineResult": "model",
+    "RefineSelection": "model",
+    "SINDyModel": "model",
+    "coefficient_errors": "model",
+    "controllability_measure": "model",
+    "fit": "model",
+    "fit_parameters": "model",
+    "is_controllable": "model",
+    "linearize": "model",
+    "lqr": "model",
+    "refine": "model",
+    "refine_report": "model",
+    "refine_select": "model",
+    "solve_continuous_are": "model",
+    "support_metrics": "model",
+    "trajectory_error": "model",
+    "trim": "model",
+    "design_lqr": "quadcopter",
+    "fly_closed_loop": "quadcopter",
+    "identified_params": "quadcopter",
+    "paper_model": "quadcopter",
+    "physical_parameters": "quadcopter",
+}
+
+__all__ = [*_SUBMODULES, *_EXPORTS, "__version__"]
 __version__ = importlib.metadata.version("sindyjax")
+
+
+def __getattr__(name: str):
+    """Import a submodule or an exported name on first access (then cache it)."""
+    if name in _SUBMODULES:
+        value = importlib.import_module(f".{name}", __name__)
+    elif name in _EXPORTS:
+        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    else:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
