@@ -75,8 +75,8 @@ def test_selected_model_is_never_worse_on_held_out_data(noisy_case):
     e_sel = _truth_error(clean, sel.model)
     assert e_ref > e_start, (e_start, e_ref)  # the failing case of issue 14 reproduced
     assert sel.selected == "stlsq" and e_sel == e_start
-    np.testing.assert_array_equal(np.asarray(rep["selected_model"]["xi"]), np.asarray(start.xi))
-    assert rep["selected_model"]["equations"] == start.equations()
+    np.testing.assert_array_equal(np.asarray(rep["xi"]), np.asarray(start.xi))
+    assert rep["equations"] == start.equations()
     # The data resolve the models only weakly: the report says so.
     assert abs(v["difference"]) < 5 * v["difference_se"]
 

@@ -113,10 +113,8 @@ class RefineSelection:
         m = np.asarray(res.mask)
         return {
             "selected": self.selected,
-            "selected_model": {
-                "xi": _json_matrix(self.model.xi),
-                "equations": self.model.equations(),
-            },
+            "xi": _json_matrix(self.model.xi),
+            "equations": self.model.equations(),
             "refined": {
                 "xi": _json_matrix(res.xi),
                 "stderr": _json_matrix(res.stderr, keep=m),
@@ -292,12 +290,14 @@ def refine_report(
     """:func:`refine_select` as a JSON-ready dict (what ``sindyjax fit --refine`` reports).
 
     Returns:
-        ``{"selected", "selected_model": {"xi", "equations"}, "refined": {"xi", "stderr"
-        (None where not free or singular), "well_determined", "status", "iterations",
-        "loss_start", "loss", "n_diverged", "window", "free_x0", "loss_definition"},
-        "validation": {"traj_error" (start), "traj_error_refined", "selected", "on"
-        ("held-out" | "cross-validation"), "window", "folds", "n_diverged",
-        "n_diverged_refined", "noise_floor", "definition", "rule"}}``.
+        ``{"selected", "xi" and "equations" (of the selected model: merged into a ``fit``
+        report they replace the start's, which ``sindyjax fit`` keeps under "stlsq"),
+        "refined": {"xi", "stderr" (None where not free or singular), "well_determined",
+        "status", "iterations", "loss_start", "loss", "n_diverged", "window", "free_x0",
+        "loss_definition"}, "validation": {"traj_error" (start), "traj_error_refined",
+        "selected", "on" ("held-out" | "cross-validation"), "window", "folds", "n_diverged",
+        "n_diverged_refined", "noise_floor", "difference", "difference_se", "resolved",
+        "definition", "rule"}}``.
     """
     sel = refine_select(flight, xi, mask, library=library, validate=validate,
                         validation_window=validation_window, **options)  # fmt: skip
