@@ -23,6 +23,7 @@ PACKAGE = Path(sj.__file__).parent
 RANK = {
     "_typing": 0,
     "_status": 0,
+    "_precision": 0,
     "data": 1,
     "identification": 2,
     "model": 3,
@@ -35,12 +36,10 @@ RANK = {
     "__init__": 6,  # ``import sindyjax`` pulls in everything: only the CLI may
 }
 
-#: Known violations that another branch is removing, as (module file, imported part). Each entry
-#: names its owner; delete it once the fix is merged.
-ALLOWED = {
-    # "refine": model/_refine.py defaults to the paper's library (issue 11, item 2).
-    ("model/_refine.py", "quadcopter"),
-}
+#: Known violations that another branch is removing, as (module file, imported part), each with
+#: its owner; delete an entry once the fix is merged. Empty: model/_refine.py's imports of the
+#: paper's library were the last ones (removed by "refine").
+ALLOWED: set[tuple[str, str]] = set()
 
 
 def _part(path: Path) -> str:
