@@ -373,10 +373,10 @@ def plot(payload):
 
 
 DETECTABLE = {
-    "linear_drag": 0.02,
-    "quadratic_drag": 0.05,
+    "linear_drag": 0.016,
+    "quadratic_drag": 0.025,
     "rotor_gyroscopic": 1e-8,
-    "ground_effect": 0.05,
+    "ground_effect": 0.008,
     "motor_lag": 0.002,
     "torque_bias": 8e-6,
     "constant_force": 5e-4,
