@@ -379,7 +379,7 @@ DETECTABLE = {
     "ground_effect": 0.008,
     "motor_lag": 0.002,
     "torque_bias": 8e-6,
-    "constant_force": 5e-4,
+    "constant_force": 4e-4,
     "rotor_drag": 2e-7,
     "rate_damping": 0.07,
     "euler_kinematics": 1.0,

@@ -30,7 +30,7 @@ DETECTABLE = {
     "ground_effect": (0.008, lambda v: {"ground_effect": v}),
     "motor_lag": (0.002, lambda v: {"motor_lag": v}),
     "torque_bias": (8e-6, lambda v: {"torque_bias": [v, -v, v]}),
-    "constant_force": (5e-4, lambda v: {"constant_force": [v, -v, 0.0]}),
+    "constant_force": (4e-4, lambda v: {"constant_force": [v, -v, 0.0]}),
     "rate_damping": (0.07, lambda v: {"rate_damping": [v, v, v]}),
     "euler_kinematics": (1.0, lambda v: {"euler_kinematics": v}),
 }
