@@ -79,28 +79,41 @@ def masked_pysindy(mask):
     return MaskedSTLSQ
 
 
-def part_a(repeat, n_pysindy):
+def _pysindy_median(fit_all, repeats):
+    """Median wall and CPU time of ``repeats`` runs of ``fit_all`` (PySINDy is noisy here)."""
+    ws, cs = [], []
+    for _ in range(repeats):
+        c0, t0 = time.process_time(), time.perf_counter()
+        fit_all()
+        ws.append(time.perf_counter() - t0)
+        cs.append(time.process_time() - c0)
+    return float(np.median(ws)), float(np.median(cs)), ws
+
+
+def part_a(repeat, n_pysindy, masked=True, ps_repeats=3):
     import jax
     import jax.numpy as jnp
     from _ports import sparsify_dynamics_np
 
     sj, qc, flight, theta = paper_data()
-    mask = qc.paper_mask()
+    mask = qc.paper_mask() if masked else np.ones((16, 12))
     levels = np.linspace(0.0, 0.05, 10)
     lams = np.logspace(-4, 0, 50)
     key = jax.random.key(42)
     keys = jax.random.split(key, 1)
     noisy = [np.asarray(sj.add_noise(keys[0], flight, derivative=float(lv)).dx) for lv in levels]
-    out = {"problem": "paper 2001 x 16 x 12, masked (Listing A3), float64", "fits": 500}
+    kind = "masked (Listing A3, GenesisXi template)" if masked else "classical (mask all ones)"
+    out = {"problem": f"paper 2001 x 16 x 12, {kind}, float64", "fits": 500}
 
     # sindyjax: sweep API.
     t0 = time.perf_counter()
-    res = sj.sweep_theta(theta, flight.dx, lams, noise=levels, masks=mask, key=key)
+    smask = mask if masked else None
+    res = sj.sweep_theta(theta, flight.dx, lams, noise=levels, masks=smask, key=key)
     res.xi.block_until_ready()
     out["sweep_first_call_s"] = time.perf_counter() - t0
     t_sweep, res = _best(
         lambda: sj.sweep_theta(
-            theta, flight.dx, lams, noise=levels, masks=mask, key=key
+            theta, flight.dx, lams, noise=levels, masks=smask, key=key
         ).xi.block_until_ready(),
         repeat,
         "sweep",
@@ -124,21 +137,24 @@ def part_a(repeat, n_pysindy):
     xi_user = np.asarray(xi_user)
     out["user_vmap_s"] = t_user
 
-    # PySINDy loop (all 500 fits unless --quick).
-    ps_cls = masked_pysindy(mask)
+    # PySINDy loop (all 500 fits unless --quick), median of ps_repeats runs.
+    ps_cls = masked_pysindy(mask) if masked else None
     order = [(i, j) for i in range(10) for j in range(50)]
     sub = order if n_pysindy >= 500 else order[:: max(1, 500 // n_pysindy)]
     xi_ps = {}
     warnings.filterwarnings("ignore")
-    t0 = time.perf_counter()
-    c0 = time.process_time()
-    for i, j in sub:
-        opt = ps_cls(threshold=float(lams[j]), alpha=0.0, max_iter=10)
-        opt.fit(theta, noisy[i])
-        xi_ps[i, j] = opt.coef_.T
-    t_ps = (time.perf_counter() - t0) * 500 / len(sub)
-    c_ps = (time.process_time() - c0) * 500 / len(sub)
+    import pysindy as ps
+
+    def fit_all():
+        for i, j in sub:
+            opt = (ps_cls or ps.STLSQ)(threshold=float(lams[j]), alpha=0.0, max_iter=10)
+            opt.fit(theta, noisy[i])
+            xi_ps[i, j] = opt.coef_.T
+
+    t_ps, c_ps, all_ps = _pysindy_median(fit_all, ps_repeats)
+    t_ps, c_ps = t_ps * 500 / len(sub), c_ps * 500 / len(sub)
     out["pysindy_fits_timed"] = len(sub)
+    out["pysindy_repeats_s_for_500"] = [w * 500 / len(sub) for w in all_ps]
     out["pysindy_s_for_500"] = t_ps
 
     # NumPy lstsq port of the listing, looped.
@@ -191,18 +207,47 @@ def part_a(repeat, n_pysindy):
     out["cpu_time_speedup_sweep_vs_pysindy"] = c_ps / _CPU["sweep"]
     out["cpu_time_speedup_user_vmap_vs_pysindy"] = c_ps / _CPU["user_vmap"]
 
-    # Flop count of the work actually done: every fit runs the same number of solves (the
-    # batch's while loop), each a q x q Cholesky (q^3/3) + 2 triangular solves (2 q^2) + masked
-    # Gram formation (q^2) per equation, plus Q^T dX once per noise level.
+    # The limit. Flops of the work actually done: every fit of a block runs the same number of
+    # solves (the block's while loop), each a k x k Cholesky (k^3/3) + 2 triangular solves +
+    # the masked Gram (3 k^2) per equation, k = q (classical) or the compressed support size
+    # (masked: the template allows at most 2 of 16 candidates per equation), plus the fixed
+    # work: one QR of Theta (2 m q^2), the 10 noise draws and their Q^T E (2 m q n each).
     trips = _loop_trips(theta, noisy, lams, mask, sparsify_dynamics_np)
-    q, n = 16, 12
-    per_solve = q**3 / 3 + 3 * q**2
-    flops = 500 * n * trips * per_solve + 10 * 2 * 2001 * q * n
-    out["flops"] = {
-        "solves_per_fit": trips,
-        "total": flops,
-        "gflops_per_s_sweep": flops / t_sweep / 1e9,
-        "gflops_per_s_user_vmap": flops / t_user / 1e9,
+    q, n, m_ = 16, 12, theta.shape[0]
+    k = int(np.asarray(mask != 0).sum(0).max())
+    per_solve = k**3 / 3 + 3 * k**2
+    fit_flops = 500 * n * trips * per_solve
+    fixed_flops = 2 * m_ * q**2 + 10 * 2 * m_ * q * n
+    # Bytes: Theta and the 10 noisy right-hand sides read once; per fit and solve the k x k
+    # Gram and factor of each equation (8 bytes each, written and read).
+    fixed_bytes = 8 * m_ * (q + 10 * n)
+    fit_bytes = 500 * n * trips * 8 * 2 * (k * k + 4 * k)
+    t_fixed, _ = _best(
+        lambda: sj.sweep_theta(
+            theta, flight.dx, lams[:1], noise=levels[:2], masks=smask, key=key
+        ).xi.block_until_ready(),
+        repeat,
+    )
+    t_first, _ = _best(
+        lambda: sj.sweep_theta(
+            theta, flight.dx, lams, noise=levels, masks=smask, key=key, max_iter=0
+        ).xi.block_until_ready(),
+        repeat,
+    )
+    out["limit"] = {
+        "solves_per_fit_worst": trips,
+        "solve_size_k": k,
+        "flops_fits": fit_flops,
+        "flops_fixed": fixed_flops,
+        "bytes_fits": fit_bytes,
+        "bytes_fixed": fixed_bytes,
+        "gflops_per_s_sweep": (fit_flops + fixed_flops) / t_sweep / 1e9,
+        "sweep_s_fixed_cost_2_fits": t_fixed,
+        "sweep_s_no_refit_rounds_500_fits": t_first,
+        "sweep_s_refit_rounds": max(t_sweep - t_first, 0.0),
+        "ideal_s_at_10_gflops_and_10_gbytes_per_s": max(
+            (fit_flops + fixed_flops) / 1e10, (fit_bytes + fixed_bytes) / 1e10
+        ),
     }
     return out, xi_sweep
 
@@ -331,6 +376,98 @@ def part_c(sample_sizes, n_vars):
     return out
 
 
+SYSTEMS = {  # 3-state polynomial systems (degree <= 3), right-hand sides and sampling scale
+    "lorenz": (lambda x, y, z: (10 * (y - x), x * (28 - z) - y, x * y - 8 / 3 * z), 8, 25),
+    "rossler": (lambda x, y, z: (-y - z, x + 0.2 * y, 0.2 + z * (x - 5.7)), 5, 0),
+    "chen": (lambda x, y, z: (35 * (y - x), -7 * x - x * z + 28 * y, x * y - 3 * z), 8, 20),
+    "lu": (lambda x, y, z: (36 * (y - x), -x * z + 20 * y, x * y - 3 * z), 8, 20),
+    "sprott_b": (lambda x, y, z: (0.4 * y * z, x - y, 1.2 - x * y), 2, 0),
+    "halvorsen": (
+        lambda x, y, z: (
+            -1.3 * x - 4 * y - 4 * z - y * y,
+            -1.3 * y - 4 * z - 4 * x - z * z,
+            -1.3 * z - 4 * x - 4 * y - x * x,
+        ),
+        4,
+        0,
+    ),
+    "rabinovich_fabrikant": (
+        lambda x, y, z: (
+            y * (z - 1 + x * x) + 0.87 * x,
+            x * (3 * z + 1 - x * x) + 0.87 * y,
+            -2 * z * (1.1 + x * y),
+        ),
+        1,
+        0,
+    ),
+    "arneodo": (lambda x, y, z: (y, z, 5.5 * x - 3.5 * y - z - x**3), 1, 0),
+    "genesio_tesi": (lambda x, y, z: (y, z, -x - 1.1 * y - 0.44 * z + x * x), 1, 0),
+    "nose_hoover": (lambda x, y, z: (y, -x + y * z, 1 - y * y), 2, 0),
+}
+
+
+def part_e(repeat, ps_repeats, n_thr=51, m=2000):
+    """Threshold paths: 51 thresholds, degree-3 library (q = 20), 2000 samples, 1% noise."""
+    import jax
+    import jax.numpy as jnp
+    import pysindy as ps
+
+    import sindyjax as sj
+    from sindyjax.identification import polynomial_library
+
+    warnings.filterwarnings("ignore")
+    lib = polynomial_library(3, 3)
+    feats = jax.jit(jax.vmap(lib.fn, (0, None)))
+    lams = np.logspace(-3, 1, n_thr)
+    rows = {}
+    for name, (f, scale, offset) in SYSTEMS.items():
+        rng = np.random.default_rng(len(name))
+        x = rng.normal(size=(m, 3)) * scale + np.array([0.0, 0.0, offset])
+        dx = np.stack(f(*x.T), axis=1)
+        dx = dx + 0.01 * dx.std(0) * rng.normal(size=dx.shape)
+        theta = np.asarray(feats(jnp.asarray(x), jnp.zeros((0,))))
+        t_sw, xi_sw = _best(lambda th=theta, d=dx: sj.sweep_theta(th, d, lams).xi, repeat)
+        th = jnp.asarray(theta)
+        user = jax.jit(jax.vmap(lambda lam, th=th, d=dx: sj.stlsq(th, d, lam)))
+        t_us, xi_us = _best(lambda u=user: u(jnp.asarray(lams)).block_until_ready(), repeat)
+        refs = {}
+
+        def fit_all(th=theta, d=dx, refs=refs):
+            for j, lam in enumerate(lams):
+                opt = ps.STLSQ(threshold=float(lam), alpha=0.0, max_iter=10)
+                opt.fit(th, d)
+                refs[j] = opt.coef_.T
+
+        t_ps, c_ps, _ = _pysindy_median(fit_all, ps_repeats)
+        xs, xu = np.asarray(xi_sw)[0, :, 0, 0], np.asarray(xi_us)
+        rows[name] = {
+            "pysindy_s": t_ps,
+            "pysindy_cpu_s": c_ps,
+            "sweep_s": t_sw,
+            "user_vmap_s": t_us,
+            "speedup_sweep": t_ps / t_sw,
+            "speedup_user_vmap": t_ps / t_us,
+            "supports_equal_sweep": int(
+                sum(np.array_equal(xs[j] != 0, refs[j] != 0) for j in range(n_thr))
+            ),
+            "supports_equal_user_vmap": int(
+                sum(np.array_equal(xu[j] != 0, refs[j] != 0) for j in range(n_thr))
+            ),
+            "of": n_thr,
+        }
+        print("path", name, rows[name], flush=True)
+    ratios = [r["speedup_sweep"] for r in rows.values()]
+    ratios_u = [r["speedup_user_vmap"] for r in rows.values()]
+    return {
+        "problem": f"{len(rows)} systems, degree-3 library q=20, m={m}, {n_thr} thresholds",
+        "systems": rows,
+        "min_speedup_sweep": min(ratios),
+        "median_speedup_sweep": float(np.median(ratios)),
+        "min_speedup_user_vmap": min(ratios_u),
+        "median_speedup_user_vmap": float(np.median(ratios_u)),
+    }
+
+
 def part_d(xi64_sweep):
     """float32: the same 500 masked fits, against the float64 results."""
     import jax
@@ -411,29 +548,43 @@ def plot(result, path):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--skip-scaling", action="store_true")
     args = ap.parse_args()
     import jax
 
     jax.config.update("jax_enable_x64", True)
     load = os.getloadavg()
     t0 = time.time()
-    a, xi64 = part_a(repeat=3 if args.quick else 5, n_pysindy=50 if args.quick else 500)
+    rep = 3 if args.quick else 7
+    n_ps = 50 if args.quick else 500
+    ps_rep = 3
+    a, xi64 = part_a(repeat=rep, n_pysindy=n_ps, masked=True, ps_repeats=ps_rep)
     print(json.dumps(a, indent=1), flush=True)
+    a_cl, _ = part_a(repeat=rep, n_pysindy=n_ps, masked=False, ps_repeats=ps_rep)
+    print(json.dumps(a_cl, indent=1), flush=True)
+    e = part_e(rep, ps_rep)
+    print(json.dumps(e, indent=1), flush=True)
     d = part_d(xi64)
     print(json.dumps(d, indent=1), flush=True)
     sj, qc, flight, theta = paper_data()
     b = part_b(theta, np.asarray(flight.dx), RESULTS / "_first_call_tmp.npz")
     (RESULTS / "_first_call_tmp.npz").unlink()
     print(json.dumps(b, indent=1), flush=True)
-    sizes = [2000, 20000, 200000] if args.quick else [2000, 20000, 200000, 2000000]
-    nv = [2, 3, 4] if args.quick else [2, 3, 4, 5, 6]
-    c = part_c(sizes, nv)
+    c = {"samples": [], "candidates": []}
+    if not args.skip_scaling:
+        sizes = [2000, 20000, 200000] if args.quick else [2000, 20000, 200000, 2000000]
+        nv = [2, 3, 4] if args.quick else [2, 3, 4, 5, 6]
+        c = part_c(sizes, nv)
     result = {
         "note": (
-            f"load average at start {load[0]:.1f} (the machine is shared with other agents); "
-            "times are best-of-N wall clock"
+            f"load average at start {load[0]:.1f}, at end {os.getloadavg()[0]:.1f}: the 2-core "
+            "machine is shared with 5 other engineers' jobs running at the same time; sindyjax "
+            "times are best-of-N wall clock, PySINDy times the median of "
+            f"{ps_rep} runs; CPU-time ratios (process time, all threads) are given too"
         ),
         "paper_500_fits": a,
+        "paper_500_fits_classical": a_cl,
+        "degree3_paths": e,
         "first_call": b,
         "scaling": c,
         "float32": d,
@@ -441,7 +592,8 @@ def main():
     }
     name = "stlsq_quick" if args.quick else "stlsq"
     path = write_result(name, result)
-    plot(result, RESULTS / f"{name}.png")
+    if c["samples"]:
+        plot(result, RESULTS / f"{name}.png")
     print("wrote", path)
 
 

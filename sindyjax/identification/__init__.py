@@ -16,6 +16,7 @@ from ._selection import residual as residual
 from ._selection import select_threshold as select_threshold
 from ._selection import support_recovery as support_recovery
 from ._sharding import fit_mesh as fit_mesh
+from ._sharding import sweep_flights as sweep_flights
 from ._stlsq import masked_stlsq as masked_stlsq
 from ._stlsq import sparsify_dynamics as sparsify_dynamics
 from ._stlsq import stlsq as stlsq

@@ -1,25 +1,32 @@
-"""Multi-device sweeps: split each chunk of fits over a 1-D device mesh with ``shard_map``.
+"""Multi-device and multi-process sweeps: each chunk of fits split over a 1-D device mesh.
 
-Every fit is independent, so the fit axis is simply partitioned: each device runs the STLSQ
-loop on its share (with its own stopping test) while the factorised data (``R``, ``Q^T dX``)
-are replicated. The same code runs on several CPU devices
-(``XLA_FLAGS=--xla_force_host_platform_device_count=4``), on several GPUs, and on many hosts
-after ``jax.distributed.initialize()`` (``jax.devices()`` then lists every host's devices).
+Every fit is independent, so the fit axis is simply partitioned with ``shard_map``: each
+device runs the STLSQ loop on its share (with its own stopping test) while the factorised data
+(``R``, ``Q^T dX``) are replicated. The same code runs on several CPU devices
+(``XLA_FLAGS=--xla_force_host_platform_device_count=4``), on several GPUs, and on many
+processes or hosts after ``jax.distributed.initialize(...)``: ``jax.devices()`` then lists
+every process's devices, each process passes the same (host) inputs, feeds its own devices
+their share, and every process receives the whole result (gathered with
+``multihost_utils.process_allgather``).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import functools
+from collections.abc import Sequence
 
 import jax
 import numpy as np
-from jax.sharding import Mesh, PartitionSpec
+from jax.experimental import multihost_utils
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-__all__ = ["fit_mesh", "shard_chunk"]
+from .._typing import Array, ArrayLike, Float
+
+__all__ = ["fit_mesh", "shard_chunk", "sweep_flights"]
 
 
 def fit_mesh(devices: Sequence | None = None) -> Mesh:
-    """A 1-D mesh named ``"fits"`` over ``devices`` (default: all devices).
+    """A 1-D mesh named ``"fits"`` over ``devices`` (default: all devices of all processes).
 
     Raises:
         ValueError: for an empty device list.
@@ -30,16 +37,26 @@ def fit_mesh(devices: Sequence | None = None) -> Mesh:
     return Mesh(np.asarray(devices), ("fits",))
 
 
-def shard_chunk(body: Callable, devices: Sequence) -> Callable:
+def _global(a, sharding):
+    """A host array as a global ``jax.Array`` (each process supplies its addressable shards)."""
+    a = np.asarray(a)
+    return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
+
+
+def shard_chunk(body, devices: Sequence):
     """Jit ``body(*replicated, idx)`` with ``idx`` (and the output) split over ``devices``.
 
     ``idx`` must have a leading length divisible by ``len(devices)`` (the sweep pads chunks).
+    When the devices span several processes, the inputs are made global arrays and the output
+    is gathered, so every process gets the full (host-side) result.
     """
     mesh = fit_mesh(devices)
     rep = PartitionSpec()
     split = PartitionSpec("fits")
+    multi = len({d.process_index for d in mesh.devices.flat}) > 1
 
-    def call(*args):
+    @jax.jit
+    def run(*args):
         n_rep = len(args) - 1
         f = jax.shard_map(
             body,
@@ -50,4 +67,115 @@ def shard_chunk(body: Callable, devices: Sequence) -> Callable:
         )
         return f(*args)
 
-    return jax.jit(call)
+    def call(*args):
+        if not multi:
+            return run(*args)
+        rs, ss = NamedSharding(mesh, rep), NamedSharding(mesh, split)
+        reps = jax.tree.map(lambda a: _global(a, rs), args[:-1])
+        out = run(*reps, _global(args[-1], ss))
+        return jax.numpy.asarray(multihost_utils.process_allgather(out, tiled=True))
+
+    return call
+
+
+@functools.cache
+def _prep_flights(normalize_columns):
+    """Jitted once per option: (R, s, scale, Q^T dX, route) of every flight."""
+    from ._stlsq import _prepare, _route_of
+
+    def prep(th, d):
+        scale, s, qmat, r = _prepare(th, normalize_columns)
+        return r, s, scale, qmat.T @ d, _route_of(r)
+
+    return jax.jit(jax.vmap(prep))
+
+
+def sweep_flights(
+    theta: Float[ArrayLike, "f m q"],
+    dxdt: Float[ArrayLike, "f m n"],
+    thresholds: Float[ArrayLike, " t"],
+    *,
+    masks=None,
+    max_iter: int = 10,
+    alpha: float = 0.0,
+    normalize_columns: bool = False,
+    unbias: bool = True,
+    chunk_size: int | None = None,
+    memory_limit: float = 2**30,
+    devices="all",
+) -> Float[Array, "f t k q n"]:
+    """STLSQ on many flights x thresholds x masks, split over all devices of all processes.
+
+    Fit ``(f, j, k)`` is exactly ``stlsq(theta[f], dxdt[f], thresholds[j], mask=masks[k])``.
+    Each flight's ``Theta`` is factorised once and shared by its thresholds and masks; the fits
+    are split over ``devices`` (default: every device of every process, so after
+    ``jax.distributed.initialize`` one call uses the whole cluster). Every process must call
+    it with the same inputs; every process gets the whole result.
+
+    Args:
+        theta: candidate matrices ``(f, m, q)``, one per flight.
+        dxdt: derivatives ``(f, m, n)``.
+        thresholds: 1-D grid of ``lambda >= 0``.
+        masks: as in :func:`sindyjax.sweep_theta` (``None``: classical).
+        max_iter, alpha, normalize_columns, unbias: as in :func:`sindyjax.stlsq`.
+        chunk_size, memory_limit: as in :func:`sindyjax.sweep_theta`.
+        devices: ``"all"``, ``None`` (the default device only) or a list of devices.
+
+    Returns:
+        ``xi`` of shape ``(flight, threshold, mask, q, n)``.
+
+    Raises:
+        ValueError: for arrays that are not 3-D with matching flights and samples, fewer
+            samples than candidates, NaN or inf, or a bad grid or mask.
+        EquinoxRuntimeError: for a singular least-squares system.
+    """
+    from ._stlsq import _ROUTES
+    from ._sweep import _finite, _grid, _masks, _resolve_devices, _run_fits
+
+    theta = np.asarray(theta, dtype=float if np.asarray(theta).dtype.kind != "f" else None)
+    dxdt = np.asarray(dxdt, dtype=theta.dtype)
+    if theta.ndim != 3 or dxdt.ndim != 3 or theta.shape[:2] != dxdt.shape[:2]:
+        raise ValueError(
+            "theta must be (flights, m, q) and dxdt (flights, m, n) with the same flights and "
+            f"samples; got {theta.shape} and {dxdt.shape}."
+        )
+    n_f, m, q = theta.shape
+    n = dxdt.shape[2]
+    if m < q:
+        raise ValueError(f"fewer samples ({m}) than candidates ({q}).")
+    _finite(theta, "theta")
+    _finite(dxdt, "dxdt")
+    thr = _grid(thresholds, "thresholds")
+    mask_stack, _ = _masks(masks, q, n)
+    if int(max_iter) != max_iter or max_iter < 0:
+        raise ValueError(f"max_iter must be a non-negative integer; got {max_iter!r}.")
+    if not (np.isfinite(alpha) and alpha >= 0):
+        raise ValueError(f"alpha must be finite and non-negative; got {alpha}.")
+    # Factorise flights in chunks (each holds an (m, q) Theta), on this process's device.
+    per = 8 * m * (3 * q + 2 * n)
+    pc = max(1, min(n_f, int(memory_limit // per)))
+    f = _prep_flights(bool(normalize_columns))
+    parts = [f(theta[a : a + pc], dxdt[a : a + pc]) for a in range(0, n_f, pc)]
+    r_all, s_all, scale_all, c_all, routes = (
+        np.concatenate([np.asarray(p[i]) for p in parts]) for i in range(5)
+    )
+    xi = _run_fits(
+        False,
+        r_all,
+        s_all,
+        scale_all,
+        c_all,
+        thr,
+        mask_stack,
+        n_f,
+        1,
+        route=_ROUTES[int(routes.max())],
+        max_iter=max_iter,
+        unbias=bool(unbias) and float(alpha) != 0.0,
+        alpha=alpha,
+        chunk_size=chunk_size,
+        memory_limit=memory_limit,
+        progress=False,
+        devices=_resolve_devices(devices),
+    )
+    return xi[:, :, :, 0]
