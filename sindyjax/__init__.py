@@ -77,6 +77,7 @@ _EXPORTS = {
     "support_recovery": "identification",
     "sweep": "identification",
     "sweep_theta": "identification",
+    "sweep_flights": "identification",
     "FitInfo": "model",
     "ParameterFit": "model",
     "RefineResult": "model",
