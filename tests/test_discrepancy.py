@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import sindyjax as sj
+from sindyjax.quadcopter._simulate import _controller
 
 Q = sj.quadcopter
 CFG = Q.FlightConfig(n_samples=1001)
@@ -173,23 +174,40 @@ def test_two_effects_both_named(suite):
     assert rep.validation["gap_after"] <= 0.5 * rep.validation["gap_before"]
 
 
-def test_disturbance_outside_catalogue_is_unexplained(suite):
+def test_disturbance_outside_catalogue_is_unexplained():
     """A periodic roll torque the log does not know about: flagged, nothing named.
 
-    The torque ``A sin(2 pi f t)`` is added to the logged roll acceleration (derivative
-    column dx10) of a flight with nothing hidden; no logged input or catalogued term carries
-    it. (The notebook injects the same torque through the plant with simulate's controller
-    hook; the derivative-level analysis sees the same thing.)
+    The torque ``A sin(2 pi f t)`` acts through the plant (simulate's controller hook, the
+    built-in PD controller wrapped) and is removed from the logged beta2, so it is in the
+    states and the logged derivatives alike (an equation counts as disagreeing only if the
+    integral rows built from the states confirm it); no logged input or catalogued term
+    carries it.
     """
-    flights, _ = suite
-    fl = flights[("null", 5)]
-    amp, freq = 5.0, 1.3  # rad/s^2, Hz
-    dx = fl.dx.at[:, 9].add(amp * jnp.sin(2 * jnp.pi * freq * fl.t))
-    rep = sj.discover(sj.Flight(fl.t, fl.x, fl.beta, fl.u, dx))
+    amp, freq = 5.0 * 6.86e-5, 1.3  # N m (5 rad/s^2 of roll), Hz
+    p = Q.QuadParams()
+
+    def ctrl(t, x):
+        torque = jnp.stack([0.0, amp * jnp.sin(2 * jnp.pi * freq * t), 0.0, 0.0])
+        return _controller(t, x, CFG, p) + torque
+
+    fl = sj.add_noise(
+        jax.random.key(9), Q.simulate(jax.random.key(105), p, CFG, ctrl), derivative=0.01
+    )
+    beta = fl.beta.at[:, 1].add(-amp * jnp.sin(2 * jnp.pi * freq * fl.t))
+    rep = sj.discover(sj.Flight(fl.t, fl.x, beta, fl.u, fl.dx))
     assert rep.discrepancy and 10 in rep.equations, rep.summary()
     assert rep.named == [], rep.summary()
     assert rep.unexplained == [10], rep.summary()
     assert "Unexplained" in rep.summary()
+    # The same torque only in the logged dx (not in the states) is a dx artefact, not a
+    # discrepancy: the integral rows do not confirm it, and the report says so.
+    clean = sj.add_noise(
+        jax.random.key(9), Q.simulate(jax.random.key(105), p, CFG), derivative=0.01
+    )
+    dx = clean.dx.at[:, 9].add(5.0 * jnp.sin(2 * jnp.pi * freq * clean.t))
+    art = sj.discover(sj.Flight(clean.t, clean.x, clean.beta, clean.u, dx))
+    assert not art.discrepancy and art.unexplained == [], art.summary()
+    assert any("not on the held-input integral rows" in n for n in art.notes), art.notes
 
 
 def test_without_rotor_speeds_gyroscopic_not_testable(suite):

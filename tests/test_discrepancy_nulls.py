@@ -1,9 +1,12 @@
 """Realistic nulls: nothing hidden, logs through real noise pipelines (tests/_nulls.py).
 
-False-alarm rate (anything named) <= 5% over 20 seeds for dx from sj.differentiate (finite
-differences and Savitzky-Golay, the smoothing that once read as a motor lag), AR(1)
-derivative noise and quantised rate gyros. The benchmark (bench_discrepancy.py --nulls) runs
-every pipeline, integral rows and timestamp jitter included, over more seeds.
+False-alarm rate <= 5% over 20 seeds, counting both anything named and any equation flagged
+(a discrepancy or "unexplained"), for dx from sj.differentiate (finite differences and
+Savitzky-Golay, the smoothing that once read as a motor lag), AR(1) derivative noise and
+quantised rate gyros. Before the integral-row confirmation (sindyjax/discrepancy/_select.py
+``find``) nothing was named but 100% of these logs were flagged. The benchmark
+(bench_discrepancy.py --nulls) runs every pipeline, integral rows and timestamp jitter
+included, over more seeds.
 """
 
 import jax
@@ -30,5 +33,11 @@ def test_false_alarm_rate(clean, name):
     reps = [sj.discover(pipeline(name, clean[s], s)) for s in range(N)]
     named = [r.named for r in reps if r.named]
     assert len(named) <= 0.05 * N, named
+    flagged = [(s, r.equations, r.unexplained) for s, r in enumerate(reps) if r.discrepancy]
+    assert len(flagged) <= 0.05 * N, flagged
+    assert all(r.unexplained == [] or r.discrepancy for r in reps)
     # Nothing rejected is ever printed as named, and a lag artefact is never motor_lag.
     assert all("motor_lag" not in r.named for r in reps)
+    # The derivative rows alone flag these logs (the differentiator's coloured error); the
+    # report says why they are not a discrepancy.
+    assert sum(any("integral rows" in n for n in r.notes) for r in reps) >= N // 2

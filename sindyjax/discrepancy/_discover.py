@@ -8,12 +8,13 @@ The workflow of :func:`discover` (each step in its own module):
    and is not mistaken for a missing effect. Rows are the logged derivatives when the log has
    them, else the held-input integral form (rows ``x[k+1] - x[k]``).
 2. **Find and name** (:mod:`._select`, one engine shared with :func:`find_and_name`): the
-   Durbin-Watson whiteness test per equation, then forward group selection over the
-   catalogue with statistical, practical (held-out) and physical rules; candidates with an
-   implausible reading, a setting at its search range's edge or a non-causal filter are
-   ``rejected`` with the reason, and the residual they would absorb stays ``unexplained``.
-   A lag time constant is polished continuously with a profile-likelihood interval
-   (:mod:`._profile`).
+   Durbin-Watson whiteness test per equation (on logged-derivative rows confirmed on the
+   held-input integral rows built from the states, see :func:`._select.find`), then forward
+   group selection over the catalogue with statistical, practical (held-out) and physical
+   rules; candidates with an implausible reading, a setting at its search range's edge or a
+   non-causal filter are ``rejected`` with the reason, and the residual they would absorb
+   stays ``unexplained``. A lag time constant is polished continuously with a
+   profile-likelihood interval (:mod:`._profile`).
 3. **Add** (:mod:`._physical`): the chosen effects' terms augment the library and the mask;
    least squares refits the whole model, with HAC standard errors, physical readings,
    vehicle constants and the coefficient pairs the flight cannot separate.
@@ -170,6 +171,17 @@ def _notes(sel, prob) -> tuple[str, ...]:
                 "spreads each held-input step over both sides); compare with integral rows "
                 "(use_derivatives=False)."
             )
+    unconfirmed = [
+        j + 1
+        for j, w in enumerate(sel.find_before)
+        if w.get("derivative_flagged") and not w["flagged"]
+    ]
+    if unconfirmed:
+        notes.append(
+            f"eqs {unconfirmed} disagree on the logged dx but not on the held-input integral "
+            "rows built from the states: an artefact of how dx was computed (differentiator "
+            "error, quantisation, timing), not counted as a discrepancy."
+        )
     return tuple(notes)
 
 
@@ -250,9 +262,23 @@ def discover(
     _check_options(horizon, rotor_radius, burn_in)
     testable, not_testable = _testable(_pool(effects), flight, validate, rotor_radius)
     prob = FlightRows(flight, testable, rotor_radius, use_derivatives, burn_in)
+    confirm_resolution = 1e-3 if resolution is None else resolution
     if resolution is None:
         resolution = 1e-4 if prob.mode == "derivatives" else 1e-3
-    rules = Rules(alpha, alpha_find, min_explained, min_gain, min_share, resolution, max_effects)
+    if prob.mode == "derivatives":
+        # Confirmation on the states: the held-input integral rows (derivative-free, so free of
+        # the differentiator's coloured error) must flag an equation too (see _select.find).
+        prob.confirm = FlightRows(flight, testable, rotor_radius, False, burn_in)
+    rules = Rules(
+        alpha,
+        alpha_find,
+        min_explained,
+        min_gain,
+        min_share,
+        resolution,
+        max_effects,
+        confirm_resolution,
+    )
     sel = forward_select(
         prob,
         [_group(e) for e in testable],

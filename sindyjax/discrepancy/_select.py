@@ -55,6 +55,7 @@ class Rules:
     min_share: float = 0.1
     resolution: float = 1e-4
     max_effects: int = 4
+    confirm_resolution: float = 1e-3
 
     def __post_init__(self):
         for name in ("alpha", "alpha_find"):
@@ -101,10 +102,34 @@ class Selection:
 
 
 def find(prob, spec: dict, rules: Rules):
-    """Per-equation whiteness statistics and residuals of the model ``spec``."""
-    out, resid = [], np.zeros_like(prob.b)
+    """Per-equation whiteness statistics and residuals of the model ``spec``.
+
+    Rows with a ``confirm`` attribute (logged-derivative rows of a flight, whose states give
+    the held-input integral rows too) count an equation as disagreeing only if the integral
+    rows of the same model also flag it, at ``rules.confirm_resolution``: a differentiator's
+    coloured error is in dx but not in the states, a real effect is in both. The confirmation
+    tests against the white null (DW = 2), not the differenced one: the integral rows' noise
+    is a mixture of differenced state noise (DW = 3) and white errors (timestamp jitter
+    against the held input: DW = 2.08 measured at 1 ms), and only a residual with positive
+    lag-1 correlation (DW < 2) is structure that no such noise makes. Each entry then carries
+    ``"derivative_flagged"`` and the integral rows' ``"integral"`` statistics.
+    """
     # Integral rows difference the state noise: their null is DW = 3, not 2.
     null = "differenced" if getattr(prob, "mode", "") == "integral" else "white"
+    out, resid = _find(prob, spec, rules, null)
+    confirm = getattr(prob, "confirm", None)
+    if confirm is not None:
+        rules_c = dataclasses.replace(rules, resolution=rules.confirm_resolution)
+        check, _ = _find(confirm, spec, rules_c, "white")
+        for w, c in zip(out, check, strict=True):
+            w["derivative_flagged"] = w["flagged"]
+            w["integral"] = {k: c[k] for k in ("dw", "p", "relative", "flagged")}
+            w["flagged"] = bool(w["flagged"] and c["flagged"])
+    return out, resid
+
+
+def _find(prob, spec: dict, rules: Rules, null: str):
+    out, resid = [], np.zeros_like(prob.b)
     for j in range(prob.n_eq):
         _, r, _ = lstsq_fit(prob.design(j, spec)[0], prob.b[:, j])
         resid[:, j] = r
@@ -194,7 +219,11 @@ def evaluate(prob, group: Group, spec: dict, current, rules: Rules, cv) -> Effec
     trial = dict(spec, **{group.name: setting})
     w, k, cv0, cv1, rss0, rss1 = _statistics(prob, group, spec, trial, eqs, cv)
     dof = k + (1 if group.has_setting else 0)
-    flagged = [j for j in eqs if current[j]["flagged"]]
+    # The naming rules judge the rows they fit: the share explained is of the equations these
+    # rows flag (before the integral-row confirmation, which only decides what is reported
+    # as a discrepancy); without that share, spurious effects soak up a differentiator's
+    # coloured error (AR(1) dx: 2 of 20 null logs named, measured).
+    flagged = [j for j in eqs if current[j].get("derivative_flagged", current[j]["flagged"])]
     excess = sum(max(rss0[j] - prob.rows * current[j]["noise_var"], 0.0) for j in flagged)
     explained = sum(rss0[j] - rss1[j] for j in flagged) / excess if excess > 0 else math.nan
     ev = EffectEvidence(
