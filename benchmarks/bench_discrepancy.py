@@ -156,6 +156,10 @@ def main_integral(seeds: int, null_seeds: int, state: float = 1e-4):
     print(write_result("discrepancy_integral", payload))
 
 
+def _dx_flag(find) -> bool:
+    return any(w.get("derivative_flagged", w["flagged"]) for w in find)
+
+
 def main_nulls(seeds: int):
     """False-alarm rates of every realistic noise pipeline (nothing hidden)."""
     t0 = time.time()
@@ -166,13 +170,18 @@ def main_nulls(seeds: int):
             "named_rate": float(np.mean([bool(r.named) for r in reps])),
             "named": [list(r.named) for r in reps if r.named],
             "unexplained_rate": float(np.mean([bool(r.unexplained) for r in reps])),
+            "discrepancy_rate": float(np.mean([r.discrepancy for r in reps])),
+            # The rule before the integral-row confirmation: the dx rows' own flags.
+            "unconfirmed_unexplained_rate": float(np.mean([_dx_flag(r.find_after) for r in reps])),
+            "unconfirmed_discrepancy_rate": float(np.mean([_dx_flag(r.find_before) for r in reps])),
             "rejected": sorted({e.name for r in reps for e in r.rejected}),
             "lag_artefact_notes": int(sum(any("motor_lag" in n for n in r.notes) for r in reps)),
             "max_cv_gain_of_any_candidate": float(
                 max((e.cv_gain for r in reps for e in r.tested), default=0.0)
             ),
         }
-        print(name, rows[name]["named_rate"], rows[name]["unexplained_rate"], flush=True)
+        r = rows[name]
+        print(name, r["named_rate"], r["unexplained_rate"], r["discrepancy_rate"], flush=True)
     payload = {
         "scenario": (
             "nothing hidden; 5 s take-off flights (1001 samples at 5 ms) from sindyjax's "
@@ -181,7 +190,11 @@ def main_nulls(seeds: int):
             "with 0.1% state noise; rate gyros quantised to 0.7 deg/s; 1 ms timestamp jitter"
         ),
         "seeds": seeds,
-        "false_alarm": "anything named (named_rate); unexplained_rate: an equation flagged",
+        "false_alarm": (
+            "anything named (named_rate); an equation flagged unexplained (unexplained_rate) or "
+            "as a discrepancy (discrepancy_rate), dx-row flags confirmed on the held-input "
+            "integral rows; unconfirmed_*: the dx rows' flags alone (the rule before)"
+        ),
         "pipelines": rows,
         "wall_s": time.time() - t0,
         "note": "machine shared with other agents while this ran",
