@@ -12,6 +12,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _nulls import pipeline
 
 import sindyjax as sj
 from sindyjax.quadcopter._simulate import _controller
@@ -199,6 +200,18 @@ def test_disturbance_outside_catalogue_is_unexplained():
     assert rep.named == [], rep.summary()
     assert rep.unexplained == [10], rep.summary()
     assert "Unexplained" in rep.summary()
+    # Realistic pipeline at 1/10 the torque (0.5 rad/s^2): 0.1% state noise, Savitzky-Golay
+    # dx; the confirmation (MA(1)-robust) still sees it (5/5 seeds at 0.25 rad/s^2, measured).
+    amp = amp / 10
+
+    def weak(t, x):
+        torque = jnp.stack([0.0, amp * jnp.sin(2 * jnp.pi * freq * t), 0.0, 0.0])
+        return _controller(t, x, CFG, p) + torque
+
+    fl = Q.simulate(jax.random.key(106), p, CFG, weak)
+    beta = fl.beta.at[:, 1].add(-amp * jnp.sin(2 * jnp.pi * freq * fl.t))
+    rep = sj.discover(pipeline("savitzky_golay", sj.Flight(fl.t, fl.x, beta, fl.u, fl.dx), 1))
+    assert rep.named == [] and 10 in rep.unexplained, rep.summary()
     # The same torque only in the logged dx (not in the states) is a dx artefact, not a
     # discrepancy: the integral rows do not confirm it, and the report says so.
     clean = sj.add_noise(

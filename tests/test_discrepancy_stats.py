@@ -9,6 +9,7 @@ from sindyjax.discrepancy._stats import (
     cv_folds,
     hac_covariance,
     lstsq_fit,
+    ma1_structure_test,
     wald_test,
     whiteness_test,
 )
@@ -109,3 +110,25 @@ def test_whiteness_differenced_null_is_calibrated():
         whiteness_test(r, "pink")
     # A residual at round-off (constant) is white, not a discrepancy.
     assert whiteness_test(np.full(m, 1e-17))["p"] == 1.0
+
+
+@pytest.mark.parametrize("white_share", [0.0, 0.5, 1.0])
+def test_ma1_structure_test_is_calibrated_for_any_ma1(white_share):
+    """Integral-row noise is MA(1) between differenced (lag-1 -1/2) and white (timestamp
+    jitter): the lag 2..10 test holds its 5% level for each mixture (the DW differenced null
+    fires on white noise every time), and finds a smooth residual at 1/8 of the noise."""
+    rng = np.random.default_rng(5)
+    m = 2000
+
+    def noise():
+        d = np.diff(rng.normal(size=m + 1))
+        return np.sqrt(1 - white_share) * d + np.sqrt(2 * white_share) * rng.normal(size=m)
+
+    p = np.array([ma1_structure_test(noise())["p"] for _ in range(400)])
+    assert 0.02 <= np.mean(p < 0.05) <= 0.08, np.mean(p < 0.05)
+    if white_share == 1.0:
+        assert whiteness_test(noise(), "differenced")["p"] < 1e-6
+    t = np.linspace(0, 10, m)
+    r = noise() + np.sqrt(0.25) * np.sin(2 * np.pi * 0.5 * t)
+    assert ma1_structure_test(r)["p"] < 1e-6
+    assert ma1_structure_test(np.full(m, 3.0))["p"] == 1.0

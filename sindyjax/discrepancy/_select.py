@@ -39,7 +39,7 @@ from scipy import stats
 
 from ._profile import equation_rss, polish_setting, profile_interval
 from ._report import EffectEvidence
-from ._stats import blocked_cv_rss, lstsq_fit, wald_test, whiteness_test
+from ._stats import blocked_cv_rss, lstsq_fit, ma1_structure_test, wald_test, whiteness_test
 
 __all__ = ["Group", "Rules", "Selection", "find", "forward_select"]
 
@@ -108,11 +108,12 @@ def find(prob, spec: dict, rules: Rules):
     the held-input integral rows too) count an equation as disagreeing only if the integral
     rows of the same model also flag it, at ``rules.confirm_resolution``: a differentiator's
     coloured error is in dx but not in the states, a real effect is in both. The confirmation
-    tests against the white null (DW = 2), not the differenced one: the integral rows' noise
-    is a mixture of differenced state noise (DW = 3) and white errors (timestamp jitter
-    against the held input: DW = 2.08 measured at 1 ms), and only a residual with positive
-    lag-1 correlation (DW < 2) is structure that no such noise makes. Each entry then carries
-    ``"derivative_flagged"`` and the integral rows' ``"integral"`` statistics.
+    uses :func:`~._stats.ma1_structure_test` (autocorrelations at lags 2-10), not the
+    differenced DW null: the integral rows' noise mixes differenced state noise (DW = 3) with
+    white errors (timestamp jitter against the held input: DW = 2.08 measured at 1 ms, which
+    the differenced null flags on every log), and any such MA(1) noise has no correlation
+    beyond lag 1. Each entry then carries ``"derivative_flagged"`` and the integral rows'
+    ``"integral"`` statistics.
     """
     # Integral rows difference the state noise: their null is DW = 3, not 2.
     null = "differenced" if getattr(prob, "mode", "") == "integral" else "white"
@@ -120,7 +121,7 @@ def find(prob, spec: dict, rules: Rules):
     confirm = getattr(prob, "confirm", None)
     if confirm is not None:
         rules_c = dataclasses.replace(rules, resolution=rules.confirm_resolution)
-        check, _ = _find(confirm, spec, rules_c, "white")
+        check, _ = _find(confirm, spec, rules_c, "ma1")
         for w, c in zip(out, check, strict=True):
             w["derivative_flagged"] = w["flagged"]
             w["integral"] = {k: c[k] for k in ("dw", "p", "relative", "flagged")}
@@ -133,7 +134,7 @@ def _find(prob, spec: dict, rules: Rules, null: str):
     for j in range(prob.n_eq):
         _, r, _ = lstsq_fit(prob.design(j, spec)[0], prob.b[:, j])
         resid[:, j] = r
-        w = whiteness_test(r, null)
+        w = ma1_structure_test(r) if null == "ma1" else whiteness_test(r, null)
         w["relative"] = float(np.sqrt(np.mean(r**2)) / max(prob.scale[j], 1e-300))
         w["flagged"] = bool(
             w["relative"] > rules.resolution and w["p"] < rules.alpha_find / prob.n_eq

@@ -146,6 +146,43 @@ def whiteness_test(r: np.ndarray, null: str = "white") -> dict[str, float]:
     }
 
 
+def ma1_structure_test(r: np.ndarray, lags: int = 10) -> dict[str, float]:
+    """Does a residual hold more than MA(1) noise? (Autocorrelations at lags 2..``lags``.)
+
+    Integral rows carry a mixture of differenced state noise (lag-1 autocorrelation -1/2) and
+    white errors (timestamp jitter against the held input): MA(1) noise, whose
+    autocorrelations beyond lag 1 vanish whatever its lag-1 value. A smooth discrepancy makes
+    them positive. ``S = sum_{k=2}^{lags} r_k`` has, under MA(1) with lag-1 value ``rho``
+    (Bartlett), variance ``((L-1)(1+2 rho^2) + 4 (L-2) rho + 2 (L-3) rho^2) / m`` with
+    ``L = lags``: ``1 / m`` for differenced noise, ``(L-1) / m`` for white. ``rho`` is the
+    sample lag-1 value clipped to [-1/2, 0] (a discrepancy raises it: conservative).
+
+    Returns:
+        ``{"dw", "z", "p", "noise_var", "total_var", "excess"}`` as :func:`whiteness_test`,
+        with ``z = S / sd`` and ``p`` its one-sided normal tail.
+    """
+    r = np.asarray(r, float)
+    m = r.shape[0]
+    rc = r - r.mean()
+    ss = float(np.sum(rc**2))
+    d2 = float(np.sum(np.diff(r) ** 2))
+    noise, total = d2 / (2.0 * (m - 1)), ss / m
+    if not (ss > 0 and noise > 0 and np.isfinite(ss)) or m <= 4 * lags:
+        return {"dw": 2.0, "z": 0.0, "p": 1.0, "noise_var": noise, "total_var": total, "excess": 0}
+    acf = np.array([float(rc[:-k] @ rc[k:]) / ss for k in range(1, lags + 1)])
+    rho, n_lag = float(np.clip(acf[0], -0.5, 0.0)), lags - 1
+    var = (n_lag * (1 + 2 * rho**2) + 4 * (n_lag - 1) * rho + 2 * (n_lag - 2) * rho**2) / m
+    z = float(acf[1:].sum() / np.sqrt(max(var, 1.0 / m)))
+    return {
+        "dw": d2 / ss,
+        "z": z,
+        "p": float(stats.norm.sf(z)),
+        "noise_var": noise,
+        "total_var": total,
+        "excess": total / noise - 1.0,
+    }
+
+
 def cv_folds(m: int, n_folds: int = 5, block: int = 20) -> np.ndarray:
     """Fold index of every row: contiguous blocks of ``block`` rows, assigned cyclically."""
     return (np.arange(m) // block) % n_folds
