@@ -187,7 +187,8 @@ def main_nulls(seeds: int):
             "nothing hidden; 5 s take-off flights (1001 samples at 5 ms) from sindyjax's "
             "simulator through the pipelines of tests/_nulls.py: 0.1% state noise then dx from "
             "sj.differentiate (each method); AR(1) (0.9) derivative noise at 1%; integral rows "
-            "with 0.1% state noise; rate gyros quantised to 0.7 deg/s; 1 ms timestamp jitter"
+            "with 0.1% state noise; rate gyros quantised to 0.7 deg/s; 1 ms timestamp jitter "
+            "(SG dx, or integral rows)"
         ),
         "seeds": seeds,
         "false_alarm": (

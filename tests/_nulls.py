@@ -5,8 +5,8 @@ pipeline would: state noise then ``dx`` from :func:`sindyjax.differentiate` (eac
 AR(1) derivative noise (coefficient 0.9, 1% of each channel's std), integral rows with white
 state noise, rate gyros quantised to 0.7 deg/s (then Savitzky-Golay dx), and 1 ms (std)
 timestamp jitter (each sample read at a jittered instant, the log carrying those times;
-Savitzky-Golay dx on the uneven grid). Shared by tests/test_discrepancy_nulls.py and
-benchmarks/bench_discrepancy.py --nulls.
+Savitzky-Golay dx on the uneven grid; or no dx, integral rows). Shared by
+tests/test_discrepancy_nulls.py and benchmarks/bench_discrepancy.py --nulls.
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ PIPELINES = (
     "integral_state",
     "quantised_gyro",
     "jitter_1ms",
+    "jitter_1ms_integral",
 )
 
 
@@ -90,8 +91,10 @@ def false_alarms(name, seeds, cfg=None, state=1e-3, **discover):
     batch = sj.quadcopter.simulate_batch(keys, params, cfg)
     out = []
     for i, s in enumerate(seeds):
-        if name == "jitter_1ms":
+        if name.startswith("jitter_1ms"):
             fl = jittered(jax.random.key(20_000 + s), params, cfg, s, state)
+            if name == "jitter_1ms_integral":  # the same log without dx: integral rows
+                fl = sj.Flight(fl.t, fl.x, fl.beta, fl.u, None)
         else:
             fl = pipeline(name, batch[i], s, state)
         rep = sj.discover(fl, **discover)

@@ -1,8 +1,10 @@
 """The one forward-selection engine of :func:`discover` and :func:`find_and_name`.
 
 Find: per equation, the residual of the current model and the Durbin-Watson whiteness test
-(:func:`whiteness_test`; for integral rows against differenced white noise, DW = 3); an
-equation disagrees when the one-sided p-value is below
+(:func:`whiteness_test`; for integral rows, whose noise is MA(1) between differenced state
+noise and white timing errors, :func:`ma1_structure_test` on lags 2-10 instead: the
+differenced DW null flagged eqs 10-11 on 5/5 logs with 1 ms timestamp jitter); an equation
+disagrees when the one-sided p-value is below
 ``alpha_find / n`` (Bonferroni) AND its residual RMS exceeds ``resolution`` times the RMS of
 its target (below that the rows' own quadrature error and round-off dominate: a noise-free
 log is not "unexplained" everywhere).
@@ -115,8 +117,8 @@ def find(prob, spec: dict, rules: Rules):
     beyond lag 1. Each entry then carries ``"derivative_flagged"`` and the integral rows'
     ``"integral"`` statistics.
     """
-    # Integral rows difference the state noise: their null is DW = 3, not 2.
-    null = "differenced" if getattr(prob, "mode", "") == "integral" else "white"
+    # Integral rows: differenced state noise plus white timing errors (MA(1) noise).
+    null = "ma1" if getattr(prob, "mode", "") == "integral" else "white"
     out, resid = _find(prob, spec, rules, null)
     confirm = getattr(prob, "confirm", None)
     if confirm is not None:
