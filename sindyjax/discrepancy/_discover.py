@@ -433,7 +433,10 @@ def find_and_name(
     (HAC Wald, Schwarz evidence, held-out gain, share of the excess explained, share of the
     held-out improvement) and forward-selected. Candidates have no physical reading here, so
     no plausibility check: interpret the named coefficients yourself. Rows should be in time
-    order (the whiteness test and the CV blocks rely on it).
+    order (the whiteness test and the CV blocks rely on it). Nor is there the integral-row
+    confirmation of :func:`discover` (given rows carry no states to build it from): if the
+    targets are differentiated signals, their differentiator's coloured error can be flagged
+    as a discrepancy here.
 
     Args:
         theta: nominal candidate columns ``(r, q)``.
