@@ -1,8 +1,10 @@
 """The one forward-selection engine of :func:`discover` and :func:`find_and_name`.
 
 Find: per equation, the residual of the current model and the Durbin-Watson whiteness test
-(:func:`whiteness_test`; for integral rows against differenced white noise, DW = 3); an
-equation disagrees when the one-sided p-value is below
+(:func:`whiteness_test`; for integral rows, whose noise is MA(1) between differenced state
+noise and white timing errors, :func:`ma1_structure_test` on lags 2-10 instead: the
+differenced DW null flagged eqs 10-11 on 5/5 logs with 1 ms timestamp jitter); an equation
+disagrees when the one-sided p-value is below
 ``alpha_find / n`` (Bonferroni) AND its residual RMS exceeds ``resolution`` times the RMS of
 its target (below that the rows' own quadrature error and round-off dominate: a noise-free
 log is not "unexplained" everywhere).
@@ -39,7 +41,7 @@ from scipy import stats
 
 from ._profile import equation_rss, polish_setting, profile_interval
 from ._report import EffectEvidence
-from ._stats import blocked_cv_rss, lstsq_fit, wald_test, whiteness_test
+from ._stats import blocked_cv_rss, lstsq_fit, ma1_structure_test, wald_test, whiteness_test
 
 __all__ = ["Group", "Rules", "Selection", "find", "forward_select"]
 
@@ -55,6 +57,7 @@ class Rules:
     min_share: float = 0.1
     resolution: float = 1e-4
     max_effects: int = 4
+    confirm_resolution: float = 1e-3
 
     def __post_init__(self):
         for name in ("alpha", "alpha_find"):
@@ -101,14 +104,39 @@ class Selection:
 
 
 def find(prob, spec: dict, rules: Rules):
-    """Per-equation whiteness statistics and residuals of the model ``spec``."""
+    """Per-equation whiteness statistics and residuals of the model ``spec``.
+
+    Rows with a ``confirm`` attribute (logged-derivative rows of a flight, whose states give
+    the held-input integral rows too) count an equation as disagreeing only if the integral
+    rows of the same model also flag it, at ``rules.confirm_resolution``: a differentiator's
+    coloured error is in dx but not in the states, a real effect is in both. The confirmation
+    uses :func:`~._stats.ma1_structure_test` (autocorrelations at lags 2-10), not the
+    differenced DW null: the integral rows' noise mixes differenced state noise (DW = 3) with
+    white errors (timestamp jitter against the held input: DW = 2.08 measured at 1 ms, which
+    the differenced null flags on every log), and any such MA(1) noise has no correlation
+    beyond lag 1. Each entry then carries ``"derivative_flagged"`` and the integral rows'
+    ``"integral"`` statistics.
+    """
+    # Integral rows: differenced state noise plus white timing errors (MA(1) noise).
+    null = "ma1" if getattr(prob, "mode", "") == "integral" else "white"
+    out, resid = _find(prob, spec, rules, null)
+    confirm = getattr(prob, "confirm", None)
+    if confirm is not None:
+        rules_c = dataclasses.replace(rules, resolution=rules.confirm_resolution)
+        check, _ = _find(confirm, spec, rules_c, "ma1")
+        for w, c in zip(out, check, strict=True):
+            w["derivative_flagged"] = w["flagged"]
+            w["integral"] = {k: c[k] for k in ("dw", "p", "relative", "flagged")}
+            w["flagged"] = bool(w["flagged"] and c["flagged"])
+    return out, resid
+
+
+def _find(prob, spec: dict, rules: Rules, null: str):
     out, resid = [], np.zeros_like(prob.b)
-    # Integral rows difference the state noise: their null is DW = 3, not 2.
-    null = "differenced" if getattr(prob, "mode", "") == "integral" else "white"
     for j in range(prob.n_eq):
         _, r, _ = lstsq_fit(prob.design(j, spec)[0], prob.b[:, j])
         resid[:, j] = r
-        w = whiteness_test(r, null)
+        w = ma1_structure_test(r) if null == "ma1" else whiteness_test(r, null)
         w["relative"] = float(np.sqrt(np.mean(r**2)) / max(prob.scale[j], 1e-300))
         w["flagged"] = bool(
             w["relative"] > rules.resolution and w["p"] < rules.alpha_find / prob.n_eq
@@ -194,7 +222,11 @@ def evaluate(prob, group: Group, spec: dict, current, rules: Rules, cv) -> Effec
     trial = dict(spec, **{group.name: setting})
     w, k, cv0, cv1, rss0, rss1 = _statistics(prob, group, spec, trial, eqs, cv)
     dof = k + (1 if group.has_setting else 0)
-    flagged = [j for j in eqs if current[j]["flagged"]]
+    # The naming rules judge the rows they fit: the share explained is of the equations these
+    # rows flag (before the integral-row confirmation, which only decides what is reported
+    # as a discrepancy); without that share, spurious effects soak up a differentiator's
+    # coloured error (AR(1) dx: 2 of 20 null logs named, measured).
+    flagged = [j for j in eqs if current[j].get("derivative_flagged", current[j]["flagged"])]
     excess = sum(max(rss0[j] - prob.rows * current[j]["noise_var"], 0.0) for j in flagged)
     explained = sum(rss0[j] - rss1[j] for j in flagged) / excess if excess > 0 else math.nan
     ev = EffectEvidence(
