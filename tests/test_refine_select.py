@@ -103,6 +103,13 @@ def test_refinement_is_selected_by_cross_validation_where_it_wins():
     assert sel.selected == "refined" and sel.resolved
     assert e0 > 1e-6 and e1 < 1e-9, (e0, e1)
     assert sel.error_refined < 1e-3 * sel.error_start
+    # The same choice through the one fit: sj.fit(..., refine=...) returns the selected model.
+    model = sj.fit(flight, LIB, sj.STLSQ(1e-3), mask=MASK, refine={"window": 50})
+    assert model.info.selected == "refined"
+    assert model.info.validation == (sel.error_start, sel.error_refined)
+    np.testing.assert_allclose(np.asarray(model.xi), np.asarray(sel.model.xi), rtol=0, atol=1e-12)
+    with pytest.raises(ValueError, match="pass refine=True"):
+        sj.fit(flight, LIB, sj.STLSQ(1e-3), mask=MASK, validate=flight)
 
 
 def test_bad_selection_inputs_raise():

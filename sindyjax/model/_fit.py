@@ -10,6 +10,7 @@ solver object (:class:`sindyjax.STLSQ`) and returns a model that records how it 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from collections.abc import Mapping, Sequence
 
 import jax
@@ -30,6 +31,7 @@ from ..data._regression import (
 from ..identification._library import Library, polynomial_library
 from ..identification._solver import STLSQ
 from ._model import FitInfo, SINDyModel, r2_score
+from ._select import refine_select
 
 __all__ = ["fit"]
 
@@ -110,6 +112,8 @@ def fit(
     state_names: Sequence[str] | None = None,
     input_names: Sequence[str] | None = None,
     precision: str | None = IDENTIFICATION_PRECISION,
+    refine: bool | Mapping | None = None,
+    validate: Flight | None = None,
 ) -> SINDyModel:
     """Identify ``dx/dt = Theta(x, u) Xi`` from data: the one fitting entry point.
 
@@ -149,6 +153,13 @@ def fit(
         precision: ``"float64"`` (default: identify in 64-bit whatever the global JAX setting;
             see :func:`sindyjax.precision`), ``"float32"``, or ``None`` (the ambient
             precision). The returned coefficients are in the caller's precision.
+        refine: ``True`` or a dict of :func:`sindyjax.refine` options (``window``,
+            ``free_x0``, ...): refine the fit by trajectory matching and return whichever of
+            the STLSQ fit and the refined model predicts unseen data better
+            (:func:`sindyjax.refine_select`; ``model.info.selected`` says which, and
+            ``model.info.validation`` gives both errors). Needs a single flight as ``data``.
+        validate: the held-out flight for that choice (default: blocked cross-validation over
+            the training flight's windows).
 
     Returns:
         A :class:`SINDyModel` whose :attr:`~SINDyModel.info` records the left-hand side used,
@@ -203,7 +214,30 @@ def fit(
     )
     names = _state_names(data, library, n, state_names)
     # Created outside the precision context: the coefficients come back in the caller's dtype.
-    return SINDyModel(jnp.asarray(xi), library, names, info)
+    model = SINDyModel(jnp.asarray(xi), library, names, info)
+    if refine is None or refine is False:
+        if validate is not None:
+            raise ValueError("validate= is the refinement's held-out flight: pass refine=True.")
+        return model
+    return _refined(model, data, mask, refine, validate)
+
+
+def _refined(model: SINDyModel, data, mask, refine, validate) -> SINDyModel:
+    """The better predictor of unseen data, the STLSQ fit or its refinement."""
+    if not isinstance(data, Flight) or data.x.ndim != 2:
+        raise ValueError(
+            "refine= refines on one flight: pass a single Flight as data (for several flights, "
+            "fit them together and call sindyjax.refine_select on one of them)."
+        )
+    if refine is not True and not isinstance(refine, Mapping):
+        raise ValueError(f"refine must be True or a dict of refine options; got {refine!r}.")
+    options = {} if refine is True else dict(refine)
+    mask = None if mask is None else np.asarray(mask, dtype=bool)
+    sel = refine_select(data, model, mask, validate=validate, **options)
+    info = dataclasses.replace(
+        model.info, selected=sel.selected, validation=(sel.error_start, sel.error_refined)
+    )
+    return SINDyModel(jnp.asarray(sel.model.xi), model.library, model.state_names, info)
 
 
 def _dimensions(data, u) -> tuple[int, int]:

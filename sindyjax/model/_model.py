@@ -89,6 +89,10 @@ class FitInfo:
         n_samples: samples the rows come from.
         r2: per-equation ``R^2`` of the fit on its own regression rows.
         input_names: names of the inputs.
+        selected: with ``sindyjax.fit(..., refine=...)``, which model was returned:
+            ``"refined"`` or ``"stlsq"`` (the equation-error fit; ``None`` without refinement).
+        validation: ``(error of the STLSQ fit, error of the refined model)`` on the held-out
+            flight or by blocked cross-validation (``None`` without refinement).
     """
 
     derivative: str
@@ -100,6 +104,8 @@ class FitInfo:
     n_samples: int
     r2: tuple[float, ...]
     input_names: tuple[str, ...] = ()
+    selected: str | None = None
+    validation: tuple[float | None, float | None] | None = None
 
 
 def r2_score(b, pred, multioutput: str = "uniform_average"):

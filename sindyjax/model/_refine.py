@@ -45,7 +45,6 @@ from .._typing import Array, ArrayLike, Bool, Float, Int
 from ..data._flight import Flight
 from ..identification._library import Library
 from ..identification._solver import STLSQ
-from ._fit import fit
 from ._model import SINDyModel
 from ._rollout import (
     RolloutConfig,
@@ -496,12 +495,11 @@ def stlsq_start(
     )
     if library is None:
         raise ValueError("stlsq_start needs library= (the candidate library to fit).")
+    # Imported here, not at the top: sindyjax.fit(refine=...) builds on this module
+    # (_fit -> _select -> _refine), so a top-level import would be a cycle.
+    from ._fit import fit
+
     model = fit(
         flight, library, STLSQ(threshold), mask=mask, derivative_options=integral_options or None
     )
     return model.xi
-
-
-# `sindyjax fit --refine` (sindyjax/cli/_fit.py) imports the report from this module; it is
-# defined with the selection it reports on in ._select, which itself builds on this module.
-from ._select import refine_report as refine_report  # noqa: E402
