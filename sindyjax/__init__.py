@@ -56,8 +56,8 @@ from .identification import stlsq as stlsq
 from .identification import structure_mask as structure_mask
 from .identification import support_recovery as support_recovery
 from .identification import sweep as sweep
-from .identification import sweep_theta as sweep_theta
 from .identification import sweep_flights as sweep_flights
+from .identification import sweep_theta as sweep_theta
 from .model import RefineResult as RefineResult
 from .model import SINDyModel as SINDyModel
 from .model import coefficient_errors as coefficient_errors

@@ -110,7 +110,9 @@ def test_chunked_equals_unchunked():
         chunk_size=5,  # 24 fits -> 5 chunks, the last one padded
         progress=True,
     )
-    _assert_close(chunked.xi, whole.xi, rtol=1e-13)
+    # Same supports; values to rounding: chunks of fewer than 256 equations factor with
+    # LAPACK's Cholesky, larger ones with the unrolled one (same algorithm, other op order).
+    _assert_close(chunked.xi, whole.xi, rtol=1e-12)
     # A memory limit below one fit's need gives chunks of a single fit.
     tiny = sj.sweep(
         _flight(),
@@ -122,7 +124,7 @@ def test_chunked_equals_unchunked():
         key=jax.random.key(7),
         memory_limit=1,
     )
-    _assert_close(tiny.xi, whole.xi, rtol=1e-13)
+    _assert_close(tiny.xi, whole.xi, rtol=1e-12)
 
 
 def _theta_dx():

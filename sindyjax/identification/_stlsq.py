@@ -37,6 +37,7 @@ the derivative of the final least-squares solve on the final (piecewise-constant
 from __future__ import annotations
 
 import functools
+import math
 
 import equinox as eqx
 import jax
@@ -51,6 +52,9 @@ __all__ = ["stlsq", "masked_stlsq", "sparsify_dynamics"]
 # Up to this many candidates the Cholesky factorisation is unrolled in Python (compile time
 # grows like q^2); above it the batched LAPACK factorisation is used.
 _UNROLL_MAX = 40
+# Below this many right-hand sides (e.g. one fit: n equations) the batched LAPACK factorisation
+# is used as well: it runs as fast there and compiles in a fraction of the unrolled code's time.
+_UNROLL_MIN_BATCH = 256
 
 
 def _is_concrete(x) -> bool:
@@ -210,7 +214,7 @@ def _chol_solve_cols(cols, b):
 
 
 def _factor(m):
-    if m.shape[0] <= _UNROLL_MAX:
+    if m.shape[0] <= _UNROLL_MAX and math.prod(m.shape[2:]) >= _UNROLL_MIN_BATCH:
         return ("cols", _chol_unrolled(m))
     return ("lapack", _chol_lapack(m))
 
@@ -236,9 +240,9 @@ def _solve_ne(r, c, active, ridge, refine=True):
     ``min ||R[:, S] z - c||^2 + sum_S ridge z^2`` with ``z[~S] = 0`` for every column at once.
     ``r``: (q, q) or (q, q, N); ``c``, ``active``: (q, N); ``ridge``: broadcastable to (q, N).
     """
-    q = c.shape[0]
+    q = active.shape[0]  # c has more rows than z when the support is compressed
     act = active.astype(c.dtype)
-    ridge = jnp.broadcast_to(ridge, c.shape)
+    ridge = jnp.broadcast_to(ridge, active.shape)
     g = r.T @ r if r.ndim == 2 else jnp.einsum("kin,kjn->ijn", r, r)
     if g.ndim == 2:
         g = g[:, :, None]
@@ -271,7 +275,7 @@ def _solve_one_qr(r, c, active, sqrt_ridge):
 
 
 def _solve_qr(r, c, active, ridge):
-    sq = jnp.sqrt(jnp.broadcast_to(ridge, c.shape))
+    sq = jnp.sqrt(jnp.broadcast_to(ridge, active.shape))
     r_axis = None if r.ndim == 2 else 2
     return jax.vmap(_solve_one_qr, in_axes=(r_axis, 1, 1, 1), out_axes=1)(r, c, active, sq)
 
@@ -299,7 +303,7 @@ def _solve_pinv(r, c, active, ridge):
     solution, as PySINDy's ``ridge_regression``/``LinearRegression`` fall back to; with a ridge
     penalty the regularised problem is non-singular and the stacked QR solve is exact.
     """
-    ridge = jnp.broadcast_to(ridge, c.shape)
+    ridge = jnp.broadcast_to(ridge, active.shape)
     r_axis = None if r.ndim == 2 else 2
     mn = jax.vmap(_solve_one_pinv, in_axes=(r_axis, 1, 1), out_axes=1)(r, c, active)
     # The QR solve sees a zero ridge where the pinv is used; keep it well defined there.
@@ -319,17 +323,34 @@ def _solve(route, r, c, active, ridge):
 # The STLSQ loop on the reduced problem.
 
 
-def _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first):
-    """Returns (z, the support of the final solve).
+def _start(max_iter, unbias, z0, thr, allowed, first):
+    """The carry after the first guess ``z0`` (the solve on the support ``first``)."""
+    kept = (jnp.abs(z0) >= thr) & allowed
+    more = (max_iter > 0) & jnp.any(kept != first)
+    phase = jnp.where(more, 1, 2 if unbias else 3)
+    # With max_iter = 0 the support is the mask itself (Listing A3's `Xi .* Xi0`). Otherwise,
+    # if no round runs, the thresholded guess is the answer: it equals `first` (the support
+    # z0 was solved on), or is empty on compressed supports (`first` = none).
+    support = kept if max_iter > 0 else allowed
+    return jnp.where(support, z0, 0.0), support, jnp.asarray(0), phase
+
+
+def _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
+    """Returns (z, the support of the final solve), starting from the first guess ``z0``.
 
     One ``while_loop`` with a single solve in its body (so the solver is compiled once), in
-    phases: 0 = first guess on all candidates (then masked, Listing A3), 1 = threshold-and-refit
-    rounds, 2 = the unbiased refit, 3 = done. A round whose thresholded support equals the
-    support it was solved on is a fixed point, so the rounds stop there.
+    phases: 1 = threshold-and-refit rounds, 2 = the unbiased refit, 3 = done. The first
+    guess (phase 0 of the listing: the solve on all candidates, then masked) is an input: it
+    does not depend on the threshold, so a sweep or a user's vmap over thresholds computes it
+    once per right-hand side. A round whose thresholded support equals the support it was
+    solved on is a fixed point, so the rounds stop there.
+
+    ``in_loop``: the first guess is phase 0 of the loop instead (``z0`` is ignored). Used
+    where the route is traced (``lax.switch``): a first-guess QR/SVD outside the loops, in
+    every route's branch, puts several batched LAPACK calls side by side in the program, and
+    jaxlib 0.10's batched LAPACK kernels fan out onto the XLA:CPU thread pool and block on it
+    (``ParallelBatchMap``): run concurrently on every pool thread they deadlock.
     """
-    # `first`: the support of the first guess, every candidate in Listing A3 (E-SINDy's
-    # library bagging restricts it to the kept candidates).
-    ones = first
     zero = jnp.zeros((), c.dtype)
 
     def thresholded(z):
@@ -340,20 +361,63 @@ def _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first):
 
     def body(carry):
         z, support, it, phase = carry
-        active = jnp.where(phase == 0, ones, jnp.where(phase == 1, thresholded(z), support))
+        active = jnp.where(phase == 1, thresholded(z), support)
+        if in_loop:
+            active = jnp.where(phase == 0, first, active)
         sol = _solve(route, r, c, active, jnp.where(phase == 2, zero, ridge))
-        z = jnp.where((phase == 0) & ~allowed, 0.0, sol)
-        # With max_iter = 0 the support is the mask itself (Listing A3's `Xi .* Xi0`).
-        support = jnp.where(phase == 0, allowed, active)
+        z = jnp.where((phase == 0) & ~allowed, 0.0, sol) if in_loop else sol
         it = it + (phase == 1)
         more = (it < max_iter) & jnp.any(thresholded(z) != active)
         after = jnp.where(more, 1, 2 if unbias else 3)
-        phase = jnp.where(phase == 2, 3, after)
-        return z, support, it, phase
+        phase_out = jnp.where(phase == 2, 3, after)
+        # With max_iter = 0 the support is the mask itself (Listing A3's `Xi .* Xi0`).
+        support = jnp.where(phase == 0, allowed, active) if in_loop else active
+        return z, support, it, phase_out
 
-    init = (jnp.zeros(c.shape, c.dtype), allowed, jnp.asarray(0), jnp.asarray(0))
+    if in_loop:
+        init = (jnp.zeros(c.shape, c.dtype), allowed, jnp.asarray(0), jnp.asarray(0))
+    else:
+        init = _start(max_iter, unbias, z0, thr, allowed, first)
     z, support, _, _ = jax.lax.while_loop(cond, body, init)
     return z, support
+
+
+def _block_size(q):
+    # Columns per block: the masked Gram matrices of a block (q x q x B) stay in L2 cache,
+    # and every block stops on its own (neighbouring fits, e.g. consecutive thresholds,
+    # converge together), instead of all fits running as long as the slowest.
+    return max(64, min(1024, 2 ** int(np.log2(max(1, _BLOCK_BYTES // (8 * q * q))))))
+
+
+_BLOCK_BYTES = 2**19
+
+
+def _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
+    """:func:`_loop` over blocks of columns of the batch (``lax.map``), see :func:`_block_size`."""
+    q, big_n = thr.shape  # q: the coordinates of z (fewer than c's rows when compressed)
+    bs = _block_size(q)
+    if big_n <= bs:
+        return _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0)
+    nb = -(-big_n // bs)
+    pad = nb * bs - big_n
+    ridge = jnp.broadcast_to(ridge, thr.shape)
+
+    def blocks(a):  # (..., N) -> (nb, ..., bs), padded with copies of the last column
+        a = jnp.concatenate([a, jnp.repeat(a[..., -1:], pad, axis=-1)], axis=-1) if pad else a
+        return jnp.moveaxis(a.reshape(a.shape[:-1] + (nb, bs)), -2, 0)
+
+    per_col = (c, thr, ridge, allowed, first, z0) + ((r,) if r.ndim == 3 else ())
+
+    def one(args):
+        rb = args[6] if r.ndim == 3 else r
+        return _loop(route, max_iter, unbias, in_loop, rb, *args[:6])
+
+    z, sup = jax.lax.map(one, tuple(blocks(a) for a in per_col))
+
+    def unblock(a):
+        return jnp.moveaxis(a, 0, -2).reshape(q, nb * bs)[:, :big_n]
+
+    return unblock(z), unblock(sup)
 
 
 def _flat_batch(a, batched, size):
@@ -364,38 +428,38 @@ def _flat_batch(a, batched, size):
 
 
 @functools.cache
-def _batched_loop(route, max_iter, unbias):
-    """:func:`_loop` with a vmap rule that folds vmapped axes into the trailing column axis.
+def _batched_loop(route, max_iter, unbias, in_loop):
+    """:func:`_blocked_loop` with a vmap rule that folds vmapped axes into the column axis.
 
     Under a user's ``vmap`` the default batching puts the batch axes in front, so every
     elementwise step of the unrolled factorisation loops over short ``q``-length rows; folding
-    the batch into the last axis keeps the long axis contiguous (several times faster) and
-    gives all fits one shared stopping test (extra rounds at a fixed point change nothing).
+    the batch into the last axis keeps the long axis contiguous (several times faster). The
+    first guess ``z0`` arrives unbatched when only thresholds or masks are vmapped: it was
+    computed once, outside the rule.
     """
 
     @jax.custom_batching.custom_vmap
-    def loop(r, c, thr, ridge, allowed, first):
-        return _loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first)
+    def loop(r, c, thr, ridge, allowed, first, z0):
+        return _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0)
 
     @loop.def_vmap
-    def _rule(size, in_batched, r, c, thr, ridge, allowed, first):
-        rb, cb, tb, gb, ab, fb = in_batched
+    def _rule(size, in_batched, r, c, thr, ridge, allowed, first, z0):
+        rb, cb, tb, gb, ab, fb, zb = in_batched
         n = c.shape[-1]
-        shape = c.shape[1:] if cb else c.shape
+        shape = thr.shape[1:] if tb else thr.shape  # (K, n): z's coordinates
         ridge = jnp.broadcast_to(ridge, ((size,) if gb else ()) + shape)
-        cf = _flat_batch(c, cb, size)
-        tf = _flat_batch(thr, tb, size)
-        gf = _flat_batch(ridge, gb, size)
-        af = _flat_batch(allowed, ab, size)
-        ff = _flat_batch(first, fb, size)
+        flat = [
+            _flat_batch(a, b, size)
+            for a, b in ((c, cb), (thr, tb), (ridge, gb), (allowed, ab), (first, fb), (z0, zb))
+        ]
         if rb:
-            q = r.shape[-1]
             if r.ndim == 3:  # (B, q, q): one R per vmapped fit, repeated over its columns
                 r = jnp.broadcast_to(r[..., None], r.shape + (n,))
-            r = jnp.moveaxis(r, 0, -2).reshape(q, q, size * n)
+            # (B, q, K, n) -> (q, K, B n)
+            r = jnp.moveaxis(r, 0, -2).reshape(r.shape[1], r.shape[2], size * n)
         elif r.ndim == 3:  # (q, q, N) shared by the batch
             r = jnp.tile(r, (1, 1, size))
-        z, sup = loop(r, cf, tf, gf, af, ff)
+        z, sup = loop(r, *flat)
 
         def unflat(a):
             return jnp.moveaxis(a.reshape(a.shape[0], size, n), 1, 0)
@@ -405,16 +469,24 @@ def _batched_loop(route, max_iter, unbias):
     return loop
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2))
-def _fit(route, max_iter, unbias, r, c, thr, ridge, allowed, first):
-    return _batched_loop(route, max_iter, unbias)(r, c, thr, ridge, allowed, first)[0]
+def _first_guess(route, r, c, ridge, first):
+    """The first guess: one solve per right-hand side, shared by every threshold and mask."""
+    return _solve(route, r, c, first, ridge)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
+def _fit(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
+    loop = _batched_loop(route, max_iter, unbias, in_loop)
+    return loop(r, c, thr, ridge, allowed, first, z0)[0]
 
 
 @_fit.defjvp
-def _fit_jvp(route, max_iter, unbias, primals, tangents):
-    r, c, thr, ridge, allowed, first = primals
-    dr, dc, _, dridge, _, _ = tangents
-    z, last = _batched_loop(route, max_iter, unbias)(r, c, thr, ridge, allowed, first)
+def _fit_jvp(route, max_iter, unbias, in_loop, primals, tangents):
+    # The derivative of the final solve on the final support; z0 only picks that support.
+    r, c, thr, ridge, allowed, first, z0 = primals
+    dr, dc, _, dridge, _, _, _ = tangents
+    loop = _batched_loop(route, max_iter, unbias, in_loop)
+    z, last = loop(r, c, thr, ridge, allowed, first, z0)
     ridge_final = jnp.zeros_like(ridge) if unbias else ridge
     if max_iter == 0 and not unbias:
 
@@ -453,7 +525,64 @@ def _route_of(r):
 _ROUTES = ("ne", "ne+refine", "qr", "pinv")
 
 
-def reduced_stlsq(r, c, thr, ridge, allowed, *, max_iter, unbias, route="auto", first=None):
+def support_index(masks: np.ndarray):
+    """Compressed supports of concrete masks, or None when that would not pay.
+
+    ``masks`` (..., q, N) bool -> ``(idx, valid)`` of shape (..., K, N): column ``j``'s allowed
+    candidates (``K`` = the most any column allows), padded with candidate 0 marked invalid.
+    The refits of a masked fit then work on ``K x K`` systems instead of ``q x q`` (the paper's
+    template allows 1-2 candidates per equation of 16).
+    """
+    masks = np.asarray(masks) != 0
+    q = masks.shape[-2]
+    k = max(1, int(masks.sum(-2).max()))
+    if 2 * k > q:
+        return None
+    order = np.argsort(~masks, axis=-2, kind="stable")[..., :k, :]
+    valid = np.take_along_axis(masks, order, axis=-2)
+    return np.where(valid, order, 0).astype(np.int32), valid
+
+
+def _fit_in_loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first):
+    """The fit with the first guess as phase 0 of its loop (see :func:`_loop`)."""
+    dummy = jnp.zeros(c.shape, c.dtype)
+    return _fit(route, max_iter, unbias, True, r, c, thr, ridge, allowed, first, dummy)
+
+
+def _fit_from_scratch(route, max_iter, unbias, r, c, thr, ridge, allowed, first, z0, support):
+    if z0 is None:
+        z0 = _first_guess(route, r, c, ridge, first)
+    if support is None or max_iter == 0:
+        return _fit(route, max_iter, unbias, False, r, c, thr, ridge, allowed, first, z0)
+    # Compressed: z0 (the guess on every candidate) is gathered onto each column's allowed
+    # candidates; the rounds and refits run on (K, N). `first` = no candidate marks that z0
+    # was not solved on the compressed support, so the first round always runs (the listing).
+    idx, valid = (jnp.asarray(a) for a in support)
+
+    def take(a):
+        return jnp.take_along_axis(jnp.broadcast_to(a, c.shape), idx, axis=0)
+
+    rc = r[:, idx] if r.ndim == 2 else jnp.take_along_axis(r, idx[None], axis=1)
+    none = jnp.zeros(idx.shape, bool)
+    zc = _fit(route, max_iter, unbias, False, rc, c, take(thr), take(ridge), valid, none, take(z0))
+    cols = jnp.broadcast_to(jnp.arange(c.shape[1]), idx.shape)
+    return jnp.zeros(c.shape, c.dtype).at[idx, cols].add(jnp.where(valid, zc, 0.0))
+
+
+def reduced_stlsq(
+    r,
+    c,
+    thr,
+    ridge,
+    allowed,
+    *,
+    max_iter,
+    unbias,
+    route="auto",
+    first=None,
+    z0=None,
+    support=None,
+):
     """STLSQ on a QR-reduced, column-scaled problem (shared by :func:`stlsq` and the sweeps).
 
     Args:
@@ -467,6 +596,10 @@ def reduced_stlsq(r, c, thr, ridge, allowed, *, max_iter, unbias, route="auto", 
             must then be (q, q)).
         first: bool (q, N), the support of the first guess (default: all candidates, as in
             Listing A3; library bagging passes the kept candidates).
+        z0: the first guess (the solve on ``first``) when the caller computed it once for
+            many fits (a sweep: once per right-hand side); default: computed here.
+        support: ``(idx, valid)`` from :func:`support_index` of the (concrete) mask ``allowed``,
+            to run the refits on compressed supports; ignored when ``first`` is given.
 
     Returns:
         ``z`` of shape (q, N) (divide by ``s`` to get coefficients).
@@ -474,17 +607,23 @@ def reduced_stlsq(r, c, thr, ridge, allowed, *, max_iter, unbias, route="auto", 
     thr = jnp.broadcast_to(thr, c.shape)
     ridge = jnp.asarray(ridge, c.dtype)
     allowed = jnp.broadcast_to(allowed, c.shape)
+    if first is not None:
+        support = None
     first = jnp.ones(c.shape, bool) if first is None else jnp.broadcast_to(first, c.shape)
+    args = (r, c, thr, ridge, allowed, first)
     if route != "auto":
-        return _fit(route, max_iter, unbias, r, c, thr, ridge, allowed, first)
+        return _fit_from_scratch(route, max_iter, unbias, *args, z0, support)
     if r.ndim != 2:
         raise ValueError("route='auto' needs a single R of shape (q, q).")
     which = _route_of(r)
     if _is_concrete(which):
         rt = _ROUTES[int(which)]
-        return _fit(rt, max_iter, unbias, r, c, thr, ridge, allowed, first)
-    branches = [functools.partial(_fit, rt, max_iter, unbias) for rt in _ROUTES]
-    return jax.lax.switch(which, branches, r, c, thr, ridge, allowed, first)
+        return _fit_from_scratch(rt, max_iter, unbias, *args, z0, support)
+
+    # A traced route: every branch runs under vmap; the first guess stays inside each loop
+    # and the supports are not compressed (see :func:`_loop` on batched LAPACK calls).
+    branches = [functools.partial(_fit_in_loop, rt, max_iter, unbias) for rt in _ROUTES]
+    return jax.lax.switch(which, branches, *args)
 
 
 def _unit_columns(theta):
@@ -572,12 +711,16 @@ def stlsq(
         with jax.ensure_compile_time_eval():
             th = jnp.asarray(theta_in).astype(dtype)
             route = _ROUTES[int(_route_jit(th, bool(normalize_columns)))]
+    # A concrete mask (also one closed over inside a user's jit) compresses the refits onto
+    # each equation's allowed candidates.
+    support = None if mask is None or not _is_concrete(mask) else support_index(np.asarray(mask))
     return _stlsq_jit(
         theta,
         dxdt,
         threshold,
         allowed,
         alpha,
+        support,
         max_iter=int(max_iter),
         unbias=unbias,
         normalize_columns=bool(normalize_columns),
@@ -601,7 +744,7 @@ def _route_jit(theta, normalize_columns):
 
 @functools.partial(jax.jit, static_argnames=("max_iter", "unbias", "normalize_columns", "route"))
 def _stlsq_jit(
-    theta, dxdt, threshold, allowed, alpha, *, max_iter, unbias, normalize_columns, route
+    theta, dxdt, threshold, allowed, alpha, support, *, max_iter, unbias, normalize_columns, route
 ):
     # All value checks go into ONE error_if per call: on XLA:CPU (jax 0.10) several error_if
     # callbacks in one program, e.g. two vmapped stlsq calls under one jit, can deadlock the
@@ -630,6 +773,7 @@ def _stlsq_jit(
         max_iter=max_iter,
         unbias=unbias,
         route=route,
+        support=support,
     )
     xi = z / (s * scale)[:, None]
     bad = jnp.concatenate([bad, ~jnp.all(jnp.isfinite(xi))[None]])

@@ -26,7 +26,15 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
-from ._stlsq import _ROUTES, _prepare, _route_of, as_regression_data, reduced_stlsq
+from ._stlsq import (
+    _ROUTES,
+    _first_guess,
+    _prepare,
+    _route_of,
+    as_regression_data,
+    reduced_stlsq,
+    support_index,
+)
 
 __all__ = ["SweepResult", "sweep", "sweep_theta"]
 
@@ -148,14 +156,17 @@ def _fit_chunk(
     masks_all,
     idx,
     first_all=None,
+    support_all=None,
     *,
     cfg,
 ):
     """Fits ``idx`` (C, 3) = (data pair, threshold, mask) indices; returns (C, q, n).
 
     A data pair is one (noise level, seed) combination: its ``Q^T dX`` (and ``R`` when
-    ``Theta`` is not shared).
+    ``Theta`` is not shared). Its first guess (the solve on every candidate) does not depend
+    on the threshold or the mask, so it is computed once per pair, not once per fit.
     ``first_all`` (optional, like ``masks_all``): the support of each mask's first guess.
+    ``support_all`` (optional): :func:`support_index` of ``masks_all``, (M, K, n) twice.
     """
     max_iter, unbias, route, alpha = cfg
     pair = idx[:, 0]
@@ -167,11 +178,14 @@ def _fit_chunk(
     lam = thr_all[idx[:, 1]]  # (C,)
     allowed = masks_all[idx[:, 2]]  # (C, q, n)
 
-    def flat(a):  # (C, q, n) -> (q, C n): every equation of every fit is one batch column
-        return jnp.transpose(a, (1, 0, 2)).reshape(q, big_c * n)
+    def flat(a):  # (C, k, n) -> (k, C n): every equation of every fit is one batch column
+        return jnp.transpose(a, (1, 0, 2)).reshape(a.shape[1], big_c * n)
 
     thr = flat(jnp.broadcast_to((lam[:, None] * s)[:, :, None], c.shape))
     ridge = flat(jnp.broadcast_to((alpha / s**2)[:, :, None], c.shape))
+    z0 = None
+    if first_all is None:
+        z0 = flat(_first_guesses(shared_r, route, r_all, s_all, c_all, alpha)[pair])
     if shared_r:
         r = r_all[0]
     else:
@@ -179,6 +193,9 @@ def _fit_chunk(
         r = jnp.transpose(jnp.broadcast_to(rr[:, :, :, None], (big_c, q, q, n)), (1, 2, 0, 3))
         r = r.reshape(q, q, big_c * n)
     first = None if first_all is None else flat(first_all[idx[:, 2]])
+    support = None
+    if support_all is not None:
+        support = tuple(flat(a[idx[:, 2]]) for a in support_all)
     z = reduced_stlsq(
         r,
         flat(c),
@@ -189,10 +206,24 @@ def _fit_chunk(
         unbias=unbias,
         route=route,
         first=first,
+        z0=z0,
+        support=support,
     )
     z = jnp.transpose(z.reshape(q, big_c, n), (1, 0, 2))
     xi = z / (s * scale)[:, :, None]
     return xi
+
+
+def _first_guesses(shared_r, route, r_all, s_all, c_all, alpha):
+    """The first guess of every data pair, (P, q, n): one solve on all candidates each."""
+    p, q, n = c_all.shape
+    every = jnp.ones((q, n), bool)
+    ridge = (alpha / s_all**2)[:, :, None]  # (P or 1, q, 1)
+    if shared_r:
+        cf = jnp.transpose(c_all, (1, 0, 2)).reshape(q, p * n)
+        z = _first_guess(route, r_all[0], cf, ridge[0], jnp.ones((q, p * n), bool))
+        return jnp.transpose(z.reshape(q, p, n), (1, 0, 2))
+    return jax.vmap(lambda r, c, g: _first_guess(route, r, c, g, every))(r_all, c_all, ridge)
 
 
 def _resolve_devices(devices):
@@ -253,8 +284,10 @@ def _run_fits(
     grid = np.stack([i_n * n_seeds + i_s, i_t, i_m], axis=1).astype(np.int32)
 
     cfg = (int(max_iter), bool(unbias), route, float(alpha))
-    fn = _chunk_callable(bool(shared_r), cfg, None if devices is None else tuple(devices))
+    fn = _sweep_callable(bool(shared_r), cfg, None if devices is None else tuple(devices))
     dt = c_all.dtype
+    # Concrete masks that allow few candidates per equation: refits on compressed supports.
+    support = support_index(masks) if int(max_iter) > 0 else None
     args = (
         jnp.asarray(r_all),
         jnp.asarray(s_all),
@@ -262,6 +295,7 @@ def _run_fits(
         jnp.asarray(c_all),
         jnp.asarray(thresholds, dt),
         jnp.asarray(masks),
+        None if support is None else tuple(jnp.asarray(a) for a in support),
     )
     outs = []
     for k in tqdm(range(n_chunks), desc="sweep", unit="chunk", disable=not progress):
@@ -276,6 +310,32 @@ def _run_fits(
         "them, or pass alpha > 0.",
     )
     return xi.reshape(n_noise, n_thr, n_mask, n_seeds, q, n)
+
+
+@functools.lru_cache(maxsize=64)
+def _sweep_callable(shared_r, cfg, devices):
+    """``fn(r, s, scale, c, thresholds, masks, support, idx)``, jitted (and sharded over idx)."""
+
+    def body(r_all, s_all, scale_all, c_all, thr_all, masks_all, support_all, idx):
+        return _fit_chunk(
+            shared_r,
+            r_all,
+            s_all,
+            scale_all,
+            c_all,
+            thr_all,
+            masks_all,
+            idx,
+            None,
+            support_all,
+            cfg=cfg,
+        )
+
+    if devices is None:
+        return jax.jit(body)
+    from ._sharding import shard_chunk
+
+    return shard_chunk(body, list(devices))
 
 
 @functools.lru_cache(maxsize=64)
