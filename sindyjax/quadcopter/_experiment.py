@@ -139,13 +139,17 @@ def run_paper_experiment(
         name: paper_fit(noisy[0], solver, classical=name == "classical", derivative="given")
         for name in ("classical", "masked")
     }
-    # The statistics over flights: the same solver, vmapped over the flights in one call.
+    # The statistics over flights: the same solver on every flight in one compiled call. The
+    # flights go through `lax.map`, not `vmap`: a vmap over Theta batches jaxlib 0.10.2's CPU
+    # LAPACK kernels (QR, SVD), whose nested use of XLA's thread pool can deadlock on a 2-core
+    # machine; one flight at a time keeps every factorisation unbatched.
     theta = jax.jit(jax.vmap(qlib.paper_theta))(noisy.x, noisy.beta)
     batches = {}
     for name, m in (("classical", None), ("masked", jnp.asarray(qlib.paper_mask()))):
-        batches[name] = np.asarray(
-            jax.jit(jax.vmap(lambda th, dx, m=m: solver.fit(th, dx, m)))(theta, noisy.dx)
+        fit_all = jax.jit(
+            lambda th, dx, m=m: jax.lax.map(lambda a: solver.fit(a[0], a[1], m), (th, dx))
         )
+        batches[name] = np.asarray(fit_all(theta, noisy.dx))
     return PaperExperiment(
         flight=noisy[0],
         clean_flight=clean[0],
