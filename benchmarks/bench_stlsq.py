@@ -515,31 +515,34 @@ def plot(result, path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    a = result["paper_500_fits"]
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
-    names = ["PySINDy loop", "NumPy lstsq port", "sindyjax sweep", "sindyjax jit(vmap(vmap))"]
-    vals = [a["pysindy_s_for_500"], a["numpy_port_s_for_500"], a["sweep_s"], a["user_vmap_s"]]
-    ax[0].bar(names, vals, color=["gray", "silver", "C0", "C1"])
-    ax[0].set_yscale("log")
-    ax[0].set_ylabel("seconds for 500 masked fits")
-    ax[0].set_title(
-        f"paper problem: {a['speedup_sweep_vs_pysindy']:.0f}x (sweep), "
-        f"{a['speedup_user_vmap_vs_pysindy']:.0f}x (vmap)"
-    )
-    ax[0].tick_params(axis="x", rotation=20)
     c = result["scaling"]
-    ms = [r["m"] for r in c["samples"]]
-    ax[1].loglog(ms, [r["s"] for r in c["samples"]], "o-", label="sweep of 20 thresholds")
-    ax[1].loglog(ms, [c["samples"][0]["s"] * m / ms[0] for m in ms], "k--", label="linear")
-    ax[1].set_xlabel("samples m (q = 20)")
-    ax[1].set_ylabel("s")
-    ax[1].legend()
-    ax[1].set_title("samples")
-    qs = [r["q"] for r in c["candidates"]]
-    ax[2].loglog(qs, [r["s"] for r in c["candidates"]], "o-")
-    ax[2].set_xlabel("candidates q (degree-4 library, m = 2e4)")
-    ax[2].set_ylabel("s")
-    ax[2].set_title("candidates")
+    panels = [("paper_500_fits", "masked"), ("paper_500_fits_classical", "classical")]
+    fig, ax = plt.subplots(1, 4 if c["samples"] else 2, figsize=(20 if c["samples"] else 11, 4.2))
+    names = ["PySINDy loop", "NumPy lstsq port", "sindyjax sweep", "sindyjax jit(vmap(vmap))"]
+    for k, (key, kind) in enumerate(panels):
+        a = result[key]
+        vals = [a["pysindy_s_for_500"], a["numpy_port_s_for_500"], a["sweep_s"], a["user_vmap_s"]]
+        ax[k].bar(names, vals, color=["gray", "silver", "C0", "C1"])
+        ax[k].set_yscale("log")
+        ax[k].set_ylabel(f"seconds for 500 {kind} fits")
+        ax[k].set_title(
+            f"{kind}: {a['speedup_sweep_vs_pysindy']:.0f}x (sweep), "
+            f"{a['speedup_user_vmap_vs_pysindy']:.0f}x (vmap) wall clock"
+        )
+        ax[k].tick_params(axis="x", rotation=20)
+    if c["samples"]:
+        ms = [r["m"] for r in c["samples"]]
+        ax[2].loglog(ms, [r["s"] for r in c["samples"]], "o-", label="sweep of 20 thresholds")
+        ax[2].loglog(ms, [c["samples"][0]["s"] * m / ms[0] for m in ms], "k--", label="linear")
+        ax[2].set_xlabel("samples m (q = 20)")
+        ax[2].set_ylabel("s")
+        ax[2].legend()
+        ax[2].set_title("samples")
+        qs = [r["q"] for r in c["candidates"]]
+        ax[3].loglog(qs, [r["s"] for r in c["candidates"]], "o-")
+        ax[3].set_xlabel("candidates q (degree-4 library, m = 2e4)")
+        ax[3].set_ylabel("s")
+        ax[3].set_title("candidates")
     fig.suptitle(result["note"][:120])
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -577,10 +580,12 @@ def main():
         c = part_c(sizes, nv)
     result = {
         "note": (
-            f"load average at start {load[0]:.1f}, at end {os.getloadavg()[0]:.1f}: the 2-core "
-            "machine is shared with 5 other engineers' jobs running at the same time; sindyjax "
-            "times are best-of-N wall clock, PySINDy times the median of "
+            f"LOADED machine: load average at start {load[0]:.1f}, at end "
+            f"{os.getloadavg()[0]:.1f}: the 2-core machine is shared with 5 other engineers' "
+            "jobs running at the same time; sindyjax times are best-of-N wall clock, "
+            "PySINDy times the median of "
             f"{ps_rep} runs; CPU-time ratios (process time, all threads) are given too"
+            + ("; scaling not run (--skip-scaling)" if args.skip_scaling else "")
         ),
         "paper_500_fits": a,
         "paper_500_fits_classical": a_cl,
@@ -592,8 +597,7 @@ def main():
     }
     name = "stlsq_quick" if args.quick else "stlsq"
     path = write_result(name, result)
-    if c["samples"]:
-        plot(result, RESULTS / f"{name}.png")
+    plot(result, RESULTS / f"{name}.png")
     print("wrote", path)
 
 
