@@ -87,7 +87,9 @@ def _prep_flights(normalize_columns):
         scale, s, qmat, r = _prepare(th, normalize_columns)
         return r, s, scale, qmat.T @ d, _route_of(r)
 
-    return jax.jit(jax.vmap(prep))
+    # lax.map, not vmap: a vmap would batch jaxlib 0.10.2's CPU LAPACK QR/SVD, which can
+    # deadlock XLA's thread pool on a 2-core machine (see the README's runtime notes).
+    return jax.jit(lambda th, d: jax.lax.map(lambda a: prep(*a), (th, d)))
 
 
 def sweep_flights(

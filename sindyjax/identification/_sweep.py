@@ -599,7 +599,9 @@ def sweep(
     n_pairs = levels.shape[0]
     per_pair = 8 * m * (3 * q + 2 * n)
     pc = max(1, min(n_pairs, int(memory_limit // per_pair)))
-    prep = jax.jit(jax.vmap(prep_pair))
+    # lax.map, not vmap: a vmap would batch jaxlib 0.10.2's CPU LAPACK QR/SVD, which can
+    # deadlock XLA's thread pool on a 2-core machine (see the README's runtime notes).
+    prep = jax.jit(lambda lv, ks: jax.lax.map(lambda a: prep_pair(*a), (lv, ks)))
     parts = []
     for a in range(0, n_pairs, pc):
         sl = np.arange(a, a + pc) % n_pairs
