@@ -90,7 +90,9 @@ def _prep_bag(theta, dxdt, w, normalize_columns):
 
 @functools.partial(jax.jit, static_argnames=("normalize_columns",))
 def _prep_bags(theta, dxdt, w, normalize_columns):
-    return jax.vmap(_prep_bag, in_axes=(None, None, 0, None))(theta, dxdt, w, normalize_columns)
+    # lax.map, not vmap, over the bags: a vmap would batch jaxlib 0.10.2's CPU LAPACK QR/SVD,
+    # which can deadlock XLA's thread pool on a 2-core machine (see the README's runtime notes).
+    return jax.lax.map(lambda wb: _prep_bag(theta, dxdt, wb, normalize_columns), w)
 
 
 def ensemble(
