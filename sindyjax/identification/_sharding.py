@@ -132,7 +132,7 @@ def sweep_flights(
         EquinoxRuntimeError: for a singular least-squares system.
     """
     from ._stlsq import _ROUTES
-    from ._sweep import _finite, _grid, _masks, _resolve_devices, _run_fits
+    from ._sweep import _finite, _grid, _masks, _prep_chunk, _resolve_devices, _run_fits
 
     theta = np.asarray(theta, dtype=float if np.asarray(theta).dtype.kind != "f" else None)
     dxdt = np.asarray(dxdt, dtype=theta.dtype)
@@ -154,8 +154,7 @@ def sweep_flights(
     if not (np.isfinite(alpha) and alpha >= 0):
         raise ValueError(f"alpha must be finite and non-negative; got {alpha}.")
     # Factorise flights in chunks (each holds an (m, q) Theta), on this process's device.
-    per = 8 * m * (3 * q + 2 * n)
-    pc = max(1, min(n_f, int(memory_limit // per)))
+    pc = _prep_chunk(n_f, m, q, n, memory_limit)
     f = _prep_flights(bool(normalize_columns))
     parts = [f(theta[a : a + pc], dxdt[a : a + pc]) for a in range(0, n_f, pc)]
     r_all, s_all, scale_all, c_all, routes = (

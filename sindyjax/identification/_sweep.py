@@ -244,6 +244,11 @@ def _bytes_per_fit(q, n, shared_r, itemsize):
     return itemsize * n * (q * q * (3 + (0 if shared_r else 2)) + 20 * q)
 
 
+def _prep_chunk(n_items, m, q, n, memory_limit):
+    """How many Thetas to factorise at once: each holds an ``(m, q)`` Theta, its Q and rows."""
+    return max(1, min(n_items, int(memory_limit // (8 * m * (3 * q + 2 * n)))))
+
+
 def _run_fits(
     shared_r,
     r_all,
@@ -597,8 +602,7 @@ def sweep(
     pair_keys = jnp.tile(keys, (lev.size,)) if keys.ndim == 1 else jnp.tile(keys, (lev.size, 1))
     # Pairs are prepared in chunks too: each holds an (m, q) Theta while it is factorised.
     n_pairs = levels.shape[0]
-    per_pair = 8 * m * (3 * q + 2 * n)
-    pc = max(1, min(n_pairs, int(memory_limit // per_pair)))
+    pc = _prep_chunk(n_pairs, m, q, n, memory_limit)
     # lax.map, not vmap: a vmap would batch jaxlib 0.10.2's CPU LAPACK QR/SVD, which can
     # deadlock XLA's thread pool on a 2-core machine (see the README's runtime notes).
     prep = jax.jit(lambda lv, ks: jax.lax.map(lambda a: prep_pair(*a), (lv, ks)))
