@@ -18,13 +18,10 @@ To export a new name add one line to ``_EXPORTS`` (name -> submodule).
 
 import importlib
 import importlib.metadata
-import os as _os
 
-# jaxlib's CPU LAPACK kernels (QR, Cholesky, triangular solves) run on SciPy's OpenBLAS, which is
-# loaded lazily at the first decomposition. Its worker threads compete with XLA's own thread
-# pool: a (2001, 16) QR took 0.5 s instead of 0.4 ms on a busy 2-core machine. One BLAS thread is
-# right for sindyjax's many small factorisations; an explicit user setting is respected.
-_os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# No environment variable is set here: a library must not change its host process. The
+# ``sindyjax`` command sets OPENBLAS_NUM_THREADS=1 at its entry point (cli/_main.py); see the
+# README's runtime notes for the measured trade-off and how a library user opts in.
 
 _SUBMODULES = (
     "data",

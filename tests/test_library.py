@@ -70,3 +70,78 @@ def test_library_composition_and_custom_terms():
     np.testing.assert_allclose(np.asarray(prod(x)), [[0.3**3, -0.09], [1.0, 2.0]])
     with pytest.raises(ValueError, match="samples"):
         lib(x, u[:1])
+
+
+def test_paper_library_declares_its_widths():
+    lib = qc.paper_library()
+    assert (lib.n_states, lib.n_inputs) == (12, 4)
+    rng = np.random.default_rng(2)
+    x, b = rng.normal(size=(6, 12)), rng.normal(size=(6, 4))
+    # Before it declared them, 3-state (Lorenz) data gave a 16-column matrix of clamped indices.
+    with pytest.raises(ValueError, match="built for 12 states but the data has 3"):
+        lib(x[:, :3], b)
+    with pytest.raises(ValueError, match="built for 4 inputs but the data has 3"):
+        lib(x, b[:, :3])
+    with pytest.raises(ValueError, match="built for 4 inputs but the data has 0"):
+        lib(x)
+    with pytest.raises(ValueError, match="built for 12 states"):
+        lib.evaluate_one(x[0, :11], b[0])
+    # sums and products keep the widths (the check cannot be lost by composing)
+    extra = sj.custom_library([lambda x, u: x[0] * u[0]], ["x1 b1"])
+    for combo in (lib + extra, extra + lib, lib * extra):
+        assert (combo.n_states, combo.n_inputs) == (12, 4)
+        with pytest.raises(ValueError, match="built for 12 states"):
+            combo(x[:, :3], b)
+    with pytest.raises(ValueError, match="cannot combine libraries built for 12 and 3 states"):
+        lib + sj.polynomial_library(2, 3, 4)
+
+
+@pytest.mark.parametrize(
+    "make",
+    [
+        lambda: sj.polynomial_library(2, 3),
+        lambda: sj.polynomial_library(2, 3, interaction_only=True, include_bias=False),
+        lambda: sj.fourier_library(2, 3),
+        lambda: sj.identity_library(3),
+        lambda: sj.custom_library([lambda x, u: x[2] ** 2], ["x3^2"], n_states=3, n_inputs=0),
+        lambda: sj.polynomial_library(2, 3) + sj.fourier_library(1, 3),
+        lambda: sj.polynomial_library(1, 3) * sj.fourier_library(1, 3),
+        lambda: sj.custom_library([lambda x, u: x[0]], ["x1"]) + sj.identity_library(3),
+    ],
+)
+def test_every_constructor_checks_the_width_of_the_data(make):
+    lib = make()
+    z = np.random.default_rng(3).normal(size=(5, 4))
+    assert lib(z[:, :3]).shape == (5, lib.n_features)
+    for width in (2, 4):
+        with pytest.raises(ValueError, match=f"built for 3 states but the data has {width}"):
+            lib(z[:, :width])
+    with pytest.raises(ValueError, match="built for 0 inputs but the data has 1"):
+        lib(z[:, :3], z[:, 3:])
+
+
+def test_generalized_library_as_pysindy_builds_it():
+    """PySINDy's GeneralizedLibrary (libraries on chosen inputs, plus their tensor product) is
+    ``a + b + a * b`` with ``variables=``; the values agree and the names stay readable
+    (PySINDy 2.1 prints the tensored names as ``x{k} sin(1 x{k})``)."""
+    ps = pytest.importorskip("pysindy")
+    z = np.random.default_rng(4).normal(size=(12, 3))
+    a = sj.polynomial_library(2, 3, variables=[0, 1])
+    b = sj.fourier_library(1, 3, variables=[2])
+    ours = a + b + a * b
+    ref = ps.GeneralizedLibrary(
+        [ps.PolynomialLibrary(degree=2), ps.FourierLibrary(n_frequencies=1)],
+        inputs_per_library=[[0, 1], [2]],
+        tensor_array=[[1, 1]],
+    ).fit(z)
+    np.testing.assert_allclose(np.asarray(ours(z)), ref.transform(z), rtol=1e-12, atol=1e-14)
+    # PySINDy names variables from x0, sindyjax from x1
+    shifted = [n.replace("x1", "x2").replace("x0", "x1") for n in ref.get_feature_names()[:6]]
+    assert list(ours.names[:8]) == shifted + ["sin(x3)", "cos(x3)"]
+    assert ours.names[8:12] == ("1 sin(x3)", "1 cos(x3)", "x1 sin(x3)", "x1 cos(x3)")
+    # names flow through + and * when the variables are renamed
+    named = ours.rename(["p", "q", "r"])
+    assert named.names[:8] == ("1", "p", "q", "p^2", "p q", "q^2", "sin(r)", "cos(r)")
+    assert named.names[-1] == "q^2 cos(r)"
+    with pytest.raises(ValueError, match="the library has 3 states; got 2"):
+        ours.rename(["p", "q"])

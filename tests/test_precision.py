@@ -18,7 +18,8 @@ import sindyjax as sj
 
 _SCRIPT = textwrap.dedent(
     """
-    import json, sys
+    import json, os, sys
+    env_at_start = dict(os.environ)
     import numpy as np
     from scipy.integrate import solve_ivp
     if sys.argv[1] == "x64":
@@ -52,6 +53,10 @@ _SCRIPT = textwrap.dedent(
     with sj.precision("float32"):
         out["inside32_dtype"] = str(jnp.ones(1).dtype)
     out["dtype_at_end"] = str(jnp.ones(1).dtype)
+    out["x64_at_end"] = bool(jax.config.jax_enable_x64)
+    env = dict(os.environ)
+    out["env_changed"] = sorted(k for k in set(env) | set(env_at_start)
+                                if env.get(k) != env_at_start.get(k))
     print("RESULT" + json.dumps(out))
     """
 )
@@ -59,6 +64,7 @@ _SCRIPT = textwrap.dedent(
 
 def _run(mode):
     env = dict(os.environ, JAX_ENABLE_X64="0", JAX_PLATFORMS="cpu")
+    env.pop("OPENBLAS_NUM_THREADS", None)  # so that a library setting it would be seen
     proc = subprocess.run(
         [sys.executable, "-c", _SCRIPT, mode],
         capture_output=True,
@@ -81,6 +87,34 @@ def test_import_changes_no_global_setting(runs):
     x32, x64 = runs
     assert x32["x64_after_import"] is False and x32["default_dtype"] == "float32"
     assert x64["x64_after_import"] is True and x64["default_dtype"] == "float64"
+
+
+def test_import_fit_and_stlsq_leave_the_environment_unchanged(runs):
+    # Neither importing sindyjax nor sj.fit / sj.stlsq / sj.precision sets an environment
+    # variable (OPENBLAS_NUM_THREADS used to be set on import); the command line sets it.
+    for run in runs:
+        assert run["env_changed"] == []
+    x32, x64 = runs
+    assert x32["x64_at_end"] is False and x64["x64_at_end"] is True
+
+
+_CLI_ENV = (
+    "import os, sys; import sindyjax.cli._main; "
+    "print(os.environ.get('OPENBLAS_NUM_THREADS'), 'numpy' in sys.modules, 'jax' in sys.modules)"
+)
+
+
+@pytest.mark.parametrize("user", [None, "2"])
+def test_the_command_line_sets_one_blas_thread_before_numpy_loads(user):
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    if user is not None:
+        env["OPENBLAS_NUM_THREADS"] = user
+    out = subprocess.run(
+        [sys.executable, "-c", _CLI_ENV], env=env, capture_output=True, text=True, timeout=60
+    )
+    assert out.returncode == 0, out.stderr
+    # Set at the entry point, with neither numpy nor JAX loaded yet; a user's setting is kept.
+    assert out.stdout.split() == [user or "1", "False", "False"]
 
 
 def test_fit_identifies_in_float64_in_a_float32_program(runs):

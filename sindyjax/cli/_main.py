@@ -11,11 +11,18 @@ Exit codes: 0 success, 1 an operating-system error (disk full, permission lost w
 
 from __future__ import annotations
 
-import importlib
-import importlib.metadata
 import os
-import sys
-from pathlib import Path
+
+# This process is sindyjax's own, so it may set process state the library must not: one
+# OpenBLAS thread for jaxlib's CPU LAPACK kernels (SciPy's OpenBLAS, loaded at the first
+# factorisation), set before numpy or JAX load; an explicit user setting is kept. Measured in
+# benchmarks/results/openblas_threads.json and the README's runtime notes.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import importlib  # noqa: E402
+import importlib.metadata  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 from ._args import build_parser, check_arguments
 from ._io import prepare_paths

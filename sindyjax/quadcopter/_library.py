@@ -83,8 +83,12 @@ def _paper_features(x: Float[Array, "12"], beta: Float[Array, "4"]) -> Float[Arr
 
 
 def paper_library() -> Library:
-    """The paper's library (Section 3) as a :class:`~sindyjax.Library` of 16 named candidates."""
-    return Library(_paper_features, PAPER_NAMES)
+    """The paper's library (Section 3) as a :class:`~sindyjax.Library` of 16 named candidates.
+
+    Built for the quadcopter's 12 states and 4 inputs (``n_states=12, n_inputs=4``): data of
+    another width raises ``ValueError`` naming the expected widths.
+    """
+    return Library(_paper_features, PAPER_NAMES, n_states=12, n_inputs=4)
 
 
 def paper_theta(x: Float[Array, "m 12"], beta: Float[Array, "m 4"]) -> Float[Array, "m 16"]:

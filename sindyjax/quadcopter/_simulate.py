@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
+import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -243,8 +244,6 @@ def _step_rk4(x, u_cmd, w0, params, dt, substeps):
 
 
 def _step_diffrax(x, u_cmd, w0, params, dt, config):
-    import diffrax as dfx
-
     solver = dfx.Tsit5() if config.integrator == "tsit5" else dfx.Dopri8()
     term = dfx.ODETerm(lambda s, y, args: _interval_rhs(s, y, u_cmd, w0, params))
     sol = dfx.diffeqsolve(
