@@ -125,7 +125,20 @@ def fit(
     every flight has them (a flight's ``dx``, or ``x_dot=``), else the held-input integral form
     (:func:`sindyjax.integral_regression`): inputs held from each sample to the next, no
     differentiation of noisy states, several times more accurate than pointwise derivatives
-    under state noise. This is the one default for measured data in sindyjax. Also
+    under state noise. This is the one default for measured data in sindyjax.
+
+    Measured trade-off (``benchmarks/bench_lhs_default.py``, ``results/lhs_default.json``;
+    degree-2 polynomials, ``STLSQ(0.1)``, 5 seeds): on smooth autonomous data the default is
+    not the most accurate. Median relative coefficient error, default vs the best alternative:
+    Lorenz 1.1e-4 vs 2.7e-6 (Savitzky-Golay) noise-free, 2.2e-4 vs 7.0e-5 (integral
+    ``form="difference"``) at 0.1% state noise, 1.9e-3 vs 5.1e-4 (weak) at 1%, where the
+    default also kept one spurious term in 1 of 5 seeds (weak: none); Rossler 7.8e-5 vs
+    2.3e-5, 1.7e-4 vs 9.9e-5 and 1.6e-3 vs 8.3e-4, all supports exact. No alternative wins
+    everywhere: on the paper's held-input quadcopter flight (``results/derivatives.json``,
+    masked, 1% noise) the default's worst coefficient error is 1.2% against 5.9% (weak),
+    13% (integral difference) and 65-140% (pointwise derivatives), so the default stays the
+    integral form; on smooth autonomous records pass ``derivative="weak"`` or
+    ``"savitzky_golay"``. Also
     ``"integral"``, ``"given"``, ``"weak"`` (:func:`sindyjax.weak_regression`) and the pointwise
     estimates ``"finite_difference"``, ``"savitzky_golay"``, ``"spectral"``,
     ``"smoothed_finite_difference"`` (:func:`sindyjax.differentiate`), each with its options in
