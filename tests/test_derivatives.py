@@ -141,26 +141,33 @@ def test_bad_input_gives_clear_errors():
     x = np.sin(t)[:, None]
     rep = t.copy()
     rep[5] = rep[4]
-    with pytest.raises(eqx.EquinoxRuntimeError, match="strictly increasing"):
+    with pytest.raises(ValueError, match=r"strictly increasing .*t\[5\] = 0.2105.* follows t\[4\]"):
         differentiate(x, rep)
     # Under an outer jax.jit the same message arrives wrapped in JAX's runtime error.
     with pytest.raises((eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError), match="strictly"):
         jax.jit(differentiate)(x, rep)
     bad = x.copy()
     bad[3] = np.nan
-    with pytest.raises(eqx.EquinoxRuntimeError, match="NaN"):
+    with pytest.raises(ValueError, match="NaN or inf: sample 3, column 0"):
         differentiate(bad, t)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        smooth(bad, t, 5, 2)
+    with pytest.raises((eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError), match="NaN"):
+        jax.jit(differentiate)(bad, t)
     with pytest.raises(ValueError, match="at least 31 samples"):
         differentiate(x, t, "savitzky_golay", window_length=31)
     with pytest.raises(ValueError, match="at least 5 samples"):
         differentiate(x[:4], t[:4], order=4)
-    with pytest.raises(ValueError, match="order must be 2 or 4"):
-        differentiate(x, t, order=3)
+    for order in (0, -1, 0.5, True):
+        with pytest.raises(ValueError, match="order must be a positive integer"):
+            differentiate(x, t, order=order)
     with pytest.raises(ValueError, match="polyorder"):
         differentiate(x, t, "savitzky_golay", window_length=5, polyorder=5)
     with pytest.raises(ValueError, match="unknown derivative method"):
         differentiate(x, t, "magic")
-    with pytest.raises(eqx.EquinoxRuntimeError, match="uniformly sampled"):
+    with pytest.raises(ValueError, match="uniformly sampled"):
         differentiate(x, _uneven(20), "spectral")
+    with pytest.raises((eqx.EquinoxRuntimeError, jax.errors.JaxRuntimeError), match="uniformly"):
+        jax.jit(lambda x, t: differentiate(x, t, "spectral"))(x, _uneven(20))
     with pytest.raises(ValueError, match="samples"):
         differentiate(x, t[:-1])

@@ -79,7 +79,7 @@ OPTION_KEYS = {
         "nodes": int,
     },
     "weak": {"width": int, "stride": int, "degree": int, "rule": str, "nodes": int},
-    "finite_difference": {"order": int},
+    "finite_difference": {"order": int, "periodic": bool},
     "savitzky_golay": {"window_length": int, "polyorder": int},
     "spectral": {"cutoff": float, "detrend": bool},
     "smoothed_finite_difference": {

@@ -18,9 +18,12 @@ offsets scaled by the mean sample spacing, so float32 stays usable.
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._typing import Array, ArrayLike, Float
 
@@ -40,12 +43,24 @@ def _window_starts(m: int, w: int) -> Array:
     return jnp.clip(jnp.arange(m) - half, 0, m - w)
 
 
-def _stencil_weights(t: Float[Array, " m"], w: int, degree: int, deriv: int):
-    """Weights and indices ``(m, w)``: ``f^(d)(t_i) ~ sum_j W_ij f[idx_ij]``."""
+def _stencil_weights(
+    t: Float[Array, " m"], w: int, degree: int, deriv: int, periodic: bool = False
+):
+    """Weights and indices ``(m, w)``: ``f^(d)(t_i) ~ sum_j W_ij f[idx_ij]``.
+
+    ``periodic``: centred windows wrap around the record, offsets taken modulo the period
+    ``t[-1] - t[0] + (t[1] - t[0])`` (PySINDy's ``periodic=True``).
+    """
     m = t.shape[0]
-    idx = _window_starts(m, w)[:, None] + jnp.arange(w)[None, :]
     scale = (t[-1] - t[0]) / (m - 1)
-    tau = (t[idx] - t[:, None]) / scale  # (m, w), dimensionless offsets
+    if periodic:
+        idx = (jnp.arange(m)[:, None] - (w - 1) // 2 + jnp.arange(w)[None, :]) % m
+        period = t[-1] - t[0] + (t[1] - t[0])
+        offsets = jnp.mod(t[idx] - t[:, None] + period / 2, period) - period / 2
+    else:
+        idx = _window_starts(m, w)[:, None] + jnp.arange(w)[None, :]
+        offsets = t[idx] - t[:, None]
+    tau = offsets / scale  # (m, w), dimensionless offsets
     powers = jnp.arange(degree + 1)
 
     def one(tau_i):
@@ -76,18 +91,23 @@ def _as_2d(x):
     return x, False
 
 
-def _check(x, t, method_name, min_samples):
+def _check_shapes(x, t, method_name, min_samples):
     if t.ndim != 1:
         raise ValueError(f"t must be a 1-D array of sample times; got shape {t.shape}.")
     if t.shape[0] != x.shape[0]:
         raise ValueError(
-            f"x has {x.shape[0]} samples (rows) but t has {t.shape[0]}; they must match."
+            f"x has {x.shape[0]} samples along its time axis but t has {t.shape[0]}; they "
+            "must match (pass axis= if time is not the first axis of x)."
         )
     if x.shape[0] < min_samples:
         raise ValueError(
             f"{method_name} needs at least {min_samples} samples; got {x.shape[0]}. Use a "
             "shorter window or a lower order, or supply a longer record."
         )
+
+
+def _check(x, t, method_name, min_samples):
+    _check_shapes(x, t, method_name, min_samples)
     dt = jnp.diff(t)
     # One error_if per call (several callbacks in one XLA:CPU program can deadlock; see stlsq).
     bad = jnp.stack([~jnp.all(dt > 0), ~jnp.all(jnp.isfinite(x)) | ~jnp.all(jnp.isfinite(t))])
@@ -136,25 +156,37 @@ def smooth(
         The smoothed samples, same shape as ``x``.
 
     Raises:
-        ValueError: for a window longer than the record or ``polyorder >= window_length``.
-        EquinoxRuntimeError: for non-increasing times or non-finite samples.
+        ValueError: for a window longer than the record, ``polyorder >= window_length``,
+            non-increasing times or non-finite samples.
+        EquinoxRuntimeError: for those value faults under ``jax.jit`` (traced inputs).
     """
     x, squeeze = _as_2d(x)
     t = jnp.asarray(t)
     dtype = jnp.result_type(x.dtype, t.dtype, float)
     x, t = x.astype(dtype), t.astype(dtype)
     _check_window(window_length, polyorder, "smooth")
+    _check_shapes(x, t, f"smoothing with window_length={window_length}", window_length)
+    _value_checks(x, t, "smooth")
     x = _check(x, t, f"smoothing with window_length={window_length}", window_length)
     w, idx = _stencil_weights(t, int(window_length), int(polyorder), 0)
     out = _apply(w, idx, x)
     return out[:, 0] if squeeze else out
 
 
-def _finite_difference(x, t, order):
-    if order not in (2, 4):
-        raise ValueError(f"finite_difference: order must be 2 or 4; got {order!r}.")
+def _finite_difference(x, t, order, periodic=False):
+    if isinstance(order, bool) or not isinstance(order, int | np.integer) or order < 1:
+        raise ValueError(
+            f"finite_difference: order must be a positive integer (the accuracy order, as "
+            f"PySINDy's FiniteDifference(order=...)); got {order!r}."
+        )
+    order = int(order)
+    if periodic and order % 2:
+        raise ValueError(
+            f"finite_difference: periodic=True needs an even order (a centred stencil); got "
+            f"order={order}."
+        )
     x = _check(x, t, f"finite_difference of order {order}", order + 1)
-    w, idx = _stencil_weights(t, order + 1, order, 1)
+    w, idx = _stencil_weights(t, order + 1, order, 1, periodic)
     return _apply(w, idx, x)
 
 
@@ -174,12 +206,7 @@ def _spectral(x, t, cutoff, detrend):
     m = x.shape[0]
     dt = jnp.diff(t)
     mean_dt = (t[-1] - t[0]) / (m - 1)
-    x = eqx.error_if(
-        x,
-        jnp.max(jnp.abs(dt - mean_dt)) > 1e-6 * mean_dt,
-        "spectral differentiation needs uniformly sampled t; resample the record or use "
-        "method='finite_difference' or 'savitzky_golay', which accept uneven times.",
-    )
+    x = eqx.error_if(x, jnp.max(jnp.abs(dt - mean_dt)) > _UNIFORM_RTOL * mean_dt, _UNEVEN)
     if detrend:
         # Removing the chord through the end points makes the signal periodic in value (not in
         # slope), which removes the largest Gibbs ringing of a non-periodic record.
@@ -198,10 +225,82 @@ def _spectral(x, t, cutoff, detrend):
     return dxdt
 
 
+_UNIFORM_RTOL = 1e-6
+_UNEVEN = (
+    "spectral differentiation needs uniformly sampled t; resample the record or use "
+    "method='finite_difference' or 'savitzky_golay', which accept uneven times."
+)
+
+
+class _Options(NamedTuple):
+    """The static options of :func:`differentiate` (one jit cache key)."""
+
+    order: int
+    window_length: int
+    polyorder: int
+    smoother_window: int
+    smoother_polyorder: int
+    cutoff: float
+    detrend: bool
+    periodic: bool
+
+
+def _times(t, m: int, dtype):
+    """Sample times ``(m,)`` from an array, or from a scalar time step (PySINDy's ``t=dt``)."""
+    if jnp.ndim(t) == 0:
+        try:
+            dt = float(t)
+        except (TypeError, jax.errors.ConcretizationTypeError) as err:
+            raise ValueError(f"a scalar t is the time step; got {t!r}.") from err
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"a scalar t is the time step and must be > 0; got {t!r}.")
+        return jnp.arange(m, dtype=dtype) * dt
+    t = jnp.asarray(t).astype(dtype)
+    if t.ndim != 1:
+        raise ValueError(f"t must be a 1-D array of sample times; got shape {t.shape}.")
+    return t
+
+
+def _value_checks(x, t, method: str) -> None:
+    """The value checks as ``ValueError`` with the place of the fault, on concrete inputs.
+
+    Under ``jax.jit`` the inputs are traced and the same checks run inside the program
+    (``equinox.error_if``, an ``EquinoxRuntimeError``).
+    """
+    try:
+        xn, tn = np.asarray(x), np.asarray(t)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return
+    if xn.shape[0] != tn.shape[0] or tn.shape[0] < 2:
+        return  # reported by the shape checks
+    dt = np.diff(tn)
+    if not np.all(np.isfinite(tn)):
+        k = int(np.argmin(np.isfinite(tn)))
+        raise ValueError(f"x or t contains NaN or inf: t[{k}] = {tn[k]}. Repair or drop it.")
+    if not np.all(dt > 0):
+        k = int(np.argmin(dt > 0))
+        raise ValueError(
+            f"sample times t must be strictly increasing (no repeated or out-of-order times): "
+            f"t[{k + 1}] = {tn[k + 1]} follows t[{k}] = {tn[k]}. Sort the samples and drop "
+            "duplicates."
+        )
+    finite = np.isfinite(xn)
+    if not np.all(finite):
+        row, col = np.argwhere(~finite)[0]
+        raise ValueError(
+            f"x or t contains NaN or inf: sample {row}, column {col} of x is {xn[row, col]}. "
+            "Remove or repair those samples before differentiating."
+        )
+    mean_dt = (tn[-1] - tn[0]) / (tn.shape[0] - 1)
+    if method == "spectral" and np.max(np.abs(dt - mean_dt)) > _UNIFORM_RTOL * mean_dt:
+        raise ValueError(_UNEVEN)
+
+
 def differentiate(
-    x: Float[ArrayLike, "m n"],
-    t: Float[ArrayLike, " m"],
+    x: Float[ArrayLike, "m *n"],
+    t: Float[ArrayLike, " m"] | float,
     method: str = "finite_difference",
+    axis: int = 0,
     *,
     order: int = 2,
     window_length: int = 11,
@@ -210,15 +309,20 @@ def differentiate(
     smoother_polyorder: int = 3,
     cutoff: float = 1.0,
     detrend: bool = False,
-) -> Float[Array, "m n"]:
+    periodic: bool = False,
+) -> Float[Array, "m *n"]:
     """Time derivatives of sampled signals (jittable, vmappable).
 
     Methods:
-        ``"finite_difference"``: central differences of ``order`` 2 (3 points) or 4 (5 points)
-        on the actual, possibly uneven, times; one-sided stencils of the same order at the two
-        ends (as PySINDy's ``FiniteDifference``).
+        ``"finite_difference"``: the finite-difference stencil of accuracy ``order`` (any
+        positive integer; ``order + 1`` points: centred for even orders, one point
+        left-off-centre for odd ones) on the actual, possibly uneven, times; the same
+        one-sided stencil at the two ends, or, with ``periodic=True`` (even orders), the
+        centred stencil wrapped around the record (period ``t[-1] - t[0] + (t[1] - t[0])``).
+        This is PySINDy's ``FiniteDifference(order=order, periodic=periodic)``.
         ``"savitzky_golay"``: derivative of the local least-squares polynomial of degree
-        ``polyorder`` over ``window_length`` samples (uneven times allowed).
+        ``polyorder`` over ``window_length`` samples (uneven times allowed; SciPy's
+        ``savgol_filter(..., deriv=1, mode="interp")`` on uniform times).
         ``"spectral"``: FFT derivative (uniform times; the record is treated as periodic; with
         ``detrend=True`` the chord through the end points is removed first and added back;
         ``cutoff`` keeps frequencies up to that fraction of Nyquist).
@@ -226,69 +330,80 @@ def differentiate(
         ``smoother_polyorder``) then finite differences of ``order`` (PySINDy's
         ``SmoothedFiniteDifference``).
 
+    Deliberate differences from PySINDy (``tests/test_pysindy_differentiation.py`` runs both):
+        * No ``drop_endpoints``: the ends always get the one-sided stencil of the same order
+          (PySINDy's default), never NaN. PySINDy's ``drop_endpoints=True`` interior is
+          ``out[k:-k]`` with ``k = order // 2`` (``k = 1`` at the start for ``order=1``).
+        * First derivatives only (PySINDy's ``d=1``): SINDy needs ``dx/dt``.
+        * Uneven times are used as they are by the smoother of
+          ``"smoothed_finite_difference"`` (PySINDy's SciPy smoother assumes uniform samples)
+          and refused by ``"spectral"`` (PySINDy uses ``t[1] - t[0]`` silently).
+
     Pointwise derivatives ignore that a controller holds its inputs between samples; for
     fitting held-input data prefer :func:`sindyjax.data.integral_regression`.
 
     Args:
-        x: samples ``(m, n)`` (or ``(m,)``).
-        t: sample times ``(m,)``.
+        x: samples, time along ``axis`` (e.g. ``(m,)``, ``(m, n)`` or ``(..., m, n)``).
+        t: sample times ``(m,)``, or the time step as a scalar (uniform sampling).
         method: one of :data:`DERIVATIVE_METHODS`.
-        order, window_length, polyorder, smoother_window, smoother_polyorder, cutoff, detrend:
-            the options above.
+        axis: the time axis of ``x`` (default 0; negative counts from the end, as PySINDy's
+            ``axis=-2`` for ``(..., m, n)`` data).
+        order, window_length, polyorder, smoother_window, smoother_polyorder, cutoff, detrend,
+            periodic: the options above.
 
     Returns:
         ``dx/dt`` with the shape of ``x``.
 
     Raises:
-        ValueError: for an unknown method, bad options, mismatched shapes, or a record shorter
-            than the method's stencil or window.
-        EquinoxRuntimeError: (inside or outside jit) for repeated or decreasing times, NaN or
-            inf samples, or uneven times with ``method="spectral"``.
+        ValueError: for an unknown method, bad options, an ``axis`` outside ``x``, ``t`` of
+            the wrong length or a non-positive time step, a record shorter than the method's
+            stencil or window, repeated or decreasing times, NaN or inf samples, or uneven
+            times with ``method="spectral"``.
+        EquinoxRuntimeError: for those value faults when ``x`` or ``t`` is traced (under
+            ``jax.jit``, where a ``ValueError`` cannot be raised).
     """
-    x, squeeze = _as_2d(x)
-    t = jnp.asarray(t)
-    dtype = jnp.result_type(x.dtype, t.dtype, float)
-    x, t = x.astype(dtype), t.astype(dtype)
-    out = _differentiate(
-        x,
-        t,
-        method,
+    x = jnp.asarray(x)
+    if not jnp.issubdtype(x.dtype, jnp.floating):
+        x = x.astype(float)
+    if isinstance(axis, bool) or not isinstance(axis, int | np.integer):
+        raise ValueError(f"axis must be an integer; got {axis!r}.")
+    if x.ndim == 0 or not -x.ndim <= axis < x.ndim:
+        raise ValueError(
+            f"axis={axis} is not an axis of x with shape {x.shape}: pass the time axis of x "
+            f"(between {-max(x.ndim, 1)} and {max(x.ndim, 1) - 1})."
+        )
+    m = x.shape[axis]
+    dtype = jnp.result_type(x.dtype, float) if jnp.ndim(t) == 0 else None
+    t = _times(t, m, dtype or jnp.result_type(x.dtype, jnp.asarray(t).dtype, float))
+    x = x.astype(t.dtype)
+    moved = jnp.moveaxis(x, axis, 0)
+    flat = moved.reshape(m, -1)
+    _check_shapes(flat, t, method, 0)
+    _value_checks(flat, t, method)
+    opts = _Options(
         order,
         window_length,
         polyorder,
         smoother_window,
         smoother_polyorder,
         cutoff,
-        detrend,
+        bool(detrend),
+        bool(periodic),
     )
-    return out[:, 0] if squeeze else out
+    out = _differentiate(flat, t, method, opts)
+    return jnp.moveaxis(out.reshape(moved.shape), 0, axis)
 
 
 @eqx.filter_jit
-def _differentiate(
-    x,
-    t,
-    method,
-    order,
-    window_length,
-    polyorder,
-    smoother_window,
-    smoother_polyorder,
-    cutoff,
-    detrend,
-):
+def _differentiate(x, t, method: str, o: _Options):
     if method == "finite_difference":
-        out = _finite_difference(x, t, order)
-    elif method == "savitzky_golay":
-        out = _savitzky_golay(x, t, window_length, polyorder)
-    elif method == "spectral":
-        out = _spectral(x, t, cutoff, detrend)
-    elif method == "smoothed_finite_difference":
-        _check_window(smoother_window, smoother_polyorder, "smoothed_finite_difference")
-        xs = smooth(x, t, smoother_window, smoother_polyorder)
-        out = _finite_difference(xs, t, order)
-    else:
-        raise ValueError(
-            f"unknown derivative method {method!r}; choose one of {DERIVATIVE_METHODS}."
-        )
-    return out
+        return _finite_difference(x, t, o.order, o.periodic)
+    if method == "savitzky_golay":
+        return _savitzky_golay(x, t, o.window_length, o.polyorder)
+    if method == "spectral":
+        return _spectral(x, t, o.cutoff, o.detrend)
+    if method == "smoothed_finite_difference":
+        _check_window(o.smoother_window, o.smoother_polyorder, "smoothed_finite_difference")
+        xs = smooth(x, t, o.smoother_window, o.smoother_polyorder)
+        return _finite_difference(xs, t, o.order, o.periodic)
+    raise ValueError(f"unknown derivative method {method!r}; choose one of {DERIVATIVE_METHODS}.")
