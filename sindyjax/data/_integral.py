@@ -44,7 +44,7 @@ import numpy as np
 from .._typing import Array, Float
 from ._multi import flight_segments
 
-__all__ = ["interval_integrals", "integral_regression"]
+__all__ = ["interval_integrals", "integral_regression", "stack_flight_rows"]
 
 
 def _features(features: Callable, x, beta):
@@ -208,27 +208,34 @@ def integral_regression(
     if window is not None and (int(window) != window or window < 2):
         raise ValueError(f"window must be None or an integer >= 2; got {window!r}.")
     span, stride = int(span), int(stride)
-    need = span + 1 if form == "difference" else 2
+    window = None if window is None else int(window)
+    return stack_flight_rows(
+        flight,
+        span + 1 if form == "difference" else 2,
+        f"integral_regression (form={form!r}, span={span})",
+        "use a shorter span",
+        lambda t, x, beta: _flight_rows(
+            t, x, beta, features, form, window, span, stride, rule, nodes
+        ),
+    )
+
+
+def stack_flight_rows(
+    flight, need: int, what: str, fix: str, rows: Callable
+) -> tuple[Float[Array, "r q"], Float[Array, "r n"]]:
+    """Rows of every flight, stacked: ``rows(t, x, beta) -> (A, b)`` or lists of blocks.
+
+    Shared by the integral and weak forms: each flight is its own regression block (nothing
+    crosses a flight's end); a flight shorter than ``need`` samples is a ``ValueError``.
+    """
     rows_a, rows_b = [], []
     for f in flight_segments(flight):
         if f.t.shape[0] < need:
             raise ValueError(
-                f"integral_regression (form={form!r}, span={span}) needs at least {need} "
-                f"samples per flight; a flight has {f.t.shape[0]}. Drop very short flights or "
-                "use a shorter span."
+                f"{what} needs at least {need} samples per flight; a flight has "
+                f"{f.t.shape[0]}. Drop very short flights or {fix}."
             )
-        a, b = _flight_rows(
-            jnp.asarray(f.t),
-            jnp.asarray(f.x),
-            jnp.asarray(f.beta),
-            features,
-            form,
-            None if window is None else int(window),
-            span,
-            stride,
-            rule,
-            nodes,
-        )
-        rows_a += a
-        rows_b += b
+        a, b = rows(jnp.asarray(f.t), jnp.asarray(f.x), jnp.asarray(f.beta))
+        rows_a += a if isinstance(a, list) else [a]
+        rows_b += b if isinstance(b, list) else [b]
     return jnp.concatenate(rows_a, axis=0), jnp.concatenate(rows_b, axis=0)

@@ -11,7 +11,7 @@ import numpy as np
 from .._typing import Array, Float
 from ._derivatives import DERIVATIVE_METHODS, differentiate
 from ._flight import Flight
-from ._integral import integral_regression
+from ._integral import _features, integral_regression
 from ._multi import FlightSet, flight_segments
 from ._weak import weak_regression
 
@@ -89,13 +89,7 @@ def derivative_regression(
             b = jnp.asarray(f.dx)
         else:
             b = differentiate(x, f.t, method, **options)
-        a = jnp.asarray(features(x, beta))
-        if a.ndim != 2 or a.shape[0] != x.shape[0]:
-            raise ValueError(
-                f"features(x, beta) must return an (m, q) array for m = {x.shape[0]}; got "
-                f"{a.shape}."
-            )
-        rows_a.append(a)
+        rows_a.append(_features(features, x, beta))
         rows_b.append(b)
     return jnp.concatenate(rows_a, axis=0), jnp.concatenate(rows_b, axis=0)
 

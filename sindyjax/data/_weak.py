@@ -27,8 +27,7 @@ import equinox as eqx
 import jax.numpy as jnp
 
 from .._typing import Array, Float
-from ._integral import _check_samples, interval_integrals
-from ._multi import flight_segments
+from ._integral import _check_samples, interval_integrals, stack_flight_rows
 
 __all__ = ["weak_test_functions", "weak_regression"]
 
@@ -116,25 +115,11 @@ def weak_regression(
         raise ValueError(f"stride must be a positive integer; got {stride!r}.")
     if int(degree) != degree or degree < 1:
         raise ValueError(f"degree must be a positive integer; got {degree!r}.")
-    rows_a, rows_b = [], []
-    for f in flight_segments(flight):
-        if f.t.shape[0] < width:
-            raise ValueError(
-                f"weak_regression with width={width} needs at least {width} samples per "
-                f"flight; a flight has {f.t.shape[0]}. Use a smaller width or drop very short "
-                "flights."
-            )
-        a, b = _flight_rows(
-            jnp.asarray(f.t),
-            jnp.asarray(f.x),
-            jnp.asarray(f.beta),
-            features,
-            width,
-            int(stride),
-            int(degree),
-            rule,
-            nodes,
-        )
-        rows_a.append(a)
-        rows_b.append(b)
-    return jnp.concatenate(rows_a, axis=0), jnp.concatenate(rows_b, axis=0)
+    stride, degree = int(stride), int(degree)
+    return stack_flight_rows(
+        flight,
+        width,
+        f"weak_regression with width={width}",
+        "use a smaller width",
+        lambda t, x, beta: _flight_rows(t, x, beta, features, width, stride, degree, rule, nodes),
+    )
