@@ -85,15 +85,15 @@ def main() -> None:
         for key, setting in (("unset", None), ("1", "1")):
             runs[key].append(_child(setting))
             print(key, runs[key][-1], flush=True)
-    summary = {}
+    summary, worst = {}, {}
+    fields = ("first_s", "warm_s", "warm_plain_s")
     for key, rs in runs.items():
-        summary[key] = {
-            f: float(np.median([r[f] for r in rs])) for f in ("first_s", "warm_s", "warm_plain_s")
-        }
+        summary[key] = {f: float(np.median([r[f] for r in rs])) for f in fields}
+        worst[key] = {f: float(np.max([r[f] for r in rs])) for f in fields}
     ratio = {
         f: summary["unset"][f] / summary["1"][f] for f in ("first_s", "warm_s", "warm_plain_s")
     }
-    print(json.dumps({"median": summary, "unset_over_1": ratio}, indent=2))
+    print(json.dumps({"median": summary, "worst": worst, "unset_over_1": ratio}, indent=2))
     write_result(
         "openblas_threads",
         {
@@ -101,6 +101,7 @@ def main() -> None:
             "fresh process per run; OPENBLAS_NUM_THREADS unset vs 1",
             "runs": runs,
             "median": summary,
+            "worst": worst,
             "unset_over_1": ratio,
             "note": "shared 2-core machine; 'load' is the 1-minute load average at the end of "
             "each run",

@@ -10,6 +10,15 @@ in float64 inside :func:`sindyjax.precision` and hands its coefficients back in 
 precision; the functional core computes in the dtype of its inputs (see
 :mod:`sindyjax._precision`).
 
+Process state: ``import sindyjax`` (and every function) sets no environment variable and no
+global JAX option; ``tests/test_precision.py`` checks both in fresh processes. The ``sindyjax``
+command, a process of its own, sets ``OPENBLAS_NUM_THREADS=1`` (unless set) before numpy and
+JAX load: jaxlib's CPU LAPACK kernels run on SciPy's OpenBLAS, whose threads compete with
+XLA's pool on a small busy machine (``benchmarks/bench_openblas.py``; numbers in the README's
+runtime notes). A library user opts in the same way, before numpy or JAX is imported:
+``OPENBLAS_NUM_THREADS=1 python script.py``, or ``os.environ["OPENBLAS_NUM_THREADS"] = "1"``
+at the top of the script.
+
 The top-level names are imported lazily (PEP 562, on first attribute access): ``import
 sindyjax`` costs milliseconds, so ``sindyjax --help`` answers before JAX (about 1 s to import)
 is loaded. ``sj.stlsq`` or ``from sindyjax import stlsq`` imports the submodule that defines it.
