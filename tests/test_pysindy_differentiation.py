@@ -82,18 +82,20 @@ def test_finite_difference_equals_pysindy_on_lorenz_and_variable_steps(data_lore
     np.testing.assert_allclose(_d(xv, tv, order=order)[:, 0], 2.0, rtol=1e-9)
 
 
-@pytest.mark.parametrize("order", [2, 4])
+@pytest.mark.parametrize("order", [1, 2, 3, 4])
 def test_drop_endpoints_is_documented_as_a_slice(data_lorenz, order):
     """PySINDy's test_nan_derivatives: with drop_endpoints the interior is unchanged and the
     ends are NaN. sindyjax never returns NaN: the ends keep the one-sided stencil of the same
-    order (PySINDy's default); PySINDy's NaN rows are ``out[:k]`` and ``out[-k:]``."""
+    order (PySINDy's default); PySINDy's interior is ``out[order // 2 : m - (order + 1) // 2]``
+    (the slice sj.differentiate's docstring gives)."""
     x, t = data_lorenz
     ours = _d(x, t, order=order)
     dropped = ps.FiniteDifference(order=order, drop_endpoints=True)(x, t)
-    k = order // 2
-    assert np.isnan(dropped[:k]).all() and np.isnan(dropped[-k:]).all()
-    assert not np.isnan(dropped[k:-k]).any() and np.isfinite(ours).all()
-    np.testing.assert_allclose(ours[k:-k], dropped[k:-k], rtol=1e-9)
+    inner = slice(order // 2, len(t) - (order + 1) // 2)
+    nan_rows = np.isnan(dropped).all(axis=1)
+    assert not nan_rows[inner].any() and nan_rows.sum() == len(t) - len(range(len(t))[inner])
+    assert np.isfinite(ours).all()
+    np.testing.assert_allclose(ours[inner], dropped[inner], rtol=1e-9)
     np.testing.assert_allclose(ours, ps.FiniteDifference(order=order)(x, t), rtol=1e-9)
 
 

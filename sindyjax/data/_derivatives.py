@@ -297,7 +297,7 @@ def _value_checks(x, t, method: str) -> None:
 
 
 def differentiate(
-    x: Float[ArrayLike, "m *n"],
+    x: Float[ArrayLike, "*shape"],
     t: Float[ArrayLike, " m"] | float,
     method: str = "finite_difference",
     axis: int = 0,
@@ -310,7 +310,7 @@ def differentiate(
     cutoff: float = 1.0,
     detrend: bool = False,
     periodic: bool = False,
-) -> Float[Array, "m *n"]:
+) -> Float[Array, "*shape"]:
     """Time derivatives of sampled signals (jittable, vmappable).
 
     Methods:
@@ -333,7 +333,7 @@ def differentiate(
     Deliberate differences from PySINDy (``tests/test_pysindy_differentiation.py`` runs both):
         * No ``drop_endpoints``: the ends always get the one-sided stencil of the same order
           (PySINDy's default), never NaN. PySINDy's ``drop_endpoints=True`` interior is
-          ``out[k:-k]`` with ``k = order // 2`` (``k = 1`` at the start for ``order=1``).
+          ``out[order // 2 : m - (order + 1) // 2]`` (its NaN rows are the rest).
         * First derivatives only (PySINDy's ``d=1``): SINDy needs ``dx/dt``.
         * Uneven times are used as they are by the smoother of
           ``"smoothed_finite_difference"`` (PySINDy's SciPy smoother assumes uniform samples)
