@@ -145,3 +145,14 @@ def test_generalized_library_as_pysindy_builds_it():
     assert named.names[-1] == "q^2 cos(r)"
     with pytest.raises(ValueError, match="the library has 3 states; got 2"):
         ours.rename(["p", "q"])
+
+
+def test_custom_library_width_is_checked_only_when_declared():
+    """Documented limitation: an undeclared custom library cannot see an index beyond the
+    data (JAX clamps it); declaring n_states turns the same mistake into a ValueError."""
+    z = np.arange(12.0).reshape(4, 3)
+    loose = sj.custom_library([lambda x, u: x[5]], ["x6"])
+    np.testing.assert_array_equal(np.asarray(loose(z))[:, 0], z[:, 2])  # clamped, as stated
+    strict = sj.custom_library([lambda x, u: x[5]], ["x6"], n_states=6)
+    with pytest.raises(ValueError, match="built for 6 states but the data has 3"):
+        strict(z)

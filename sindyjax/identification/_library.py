@@ -362,7 +362,11 @@ def custom_library(
     Args:
         functions: the candidates, each ``f(x (n,), u (p,)) -> ()``.
         names: one name per candidate (kept as given; :meth:`Library.rename` leaves them).
-        n_states, n_inputs: optional dimensions, checked against the data on every call.
+        n_states, n_inputs: the dimensions the functions are written for, checked against
+            the data on every call. Pass them: without them nothing can check the data's
+            width, and JAX clamps an out-of-range index (``x[5]`` of 3-state data reads
+            ``x[2]``), a silent wrong answer. Combined with a library that declares its
+            dimensions (``poly + custom``), the sum or product takes them over.
 
     Raises:
         ValueError: for unequal numbers of functions and names, no function, or bad

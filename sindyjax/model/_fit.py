@@ -133,10 +133,11 @@ def fit(
     Lorenz 1.1e-4 vs 2.7e-6 (Savitzky-Golay) noise-free, 2.2e-4 vs 7.0e-5 (integral
     ``form="difference"``) at 0.1% state noise, 1.9e-3 vs 5.1e-4 (weak) at 1%, where the
     default also kept one spurious term in 1 of 5 seeds (weak: none); Rossler 7.8e-5 vs
-    2.3e-5, 1.7e-4 vs 9.9e-5 and 1.6e-3 vs 8.3e-4, all supports exact. No alternative wins
+    2.3e-5 (integral ``window=100``), 1.7e-4 vs 9.9e-5 and 1.6e-3 vs 8.3e-4 (Savitzky-Golay),
+    all supports exact. No alternative wins
     everywhere: on the paper's held-input quadcopter flight (``results/derivatives.json``,
     masked, 1% noise) the default's worst coefficient error is 1.2% against 5.9% (weak),
-    13% (integral difference) and 65-140% (pointwise derivatives), so the default stays the
+    13% (integral difference) and 46-140% (pointwise derivatives), so the default stays the
     integral form; on smooth autonomous records pass ``derivative="weak"`` or
     ``"savitzky_golay"``. Also
     ``"integral"``, ``"given"``, ``"weak"`` (:func:`sindyjax.weak_regression`) and the pointwise
