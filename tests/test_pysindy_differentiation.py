@@ -10,6 +10,7 @@ wrappers) and the ``smoothed_x_`` attribute (sindyjax's functions hold no state;
 is ``sindyjax.data.smooth``).
 """
 
+import jax
 import numpy as np
 import pysindy as ps
 import pytest
@@ -282,6 +283,8 @@ def test_bad_input_raises_value_error_with_the_fix():
     for step in (-1, 0.0, np.nan):
         with pytest.raises(ValueError, match="time step and must be > 0"):
             sj.differentiate(x, step)
+    with pytest.raises(ValueError, match="must be a concrete number"):
+        jax.jit(lambda x, dt: sj.differentiate(x, dt))(x, 0.1)
     with pytest.raises(ValueError, match=r"axis=2 is not an axis of x with shape \(20, 1\)"):
         sj.differentiate(x, t, axis=2)
     with pytest.raises(ValueError, match="axis=-3 is not an axis"):

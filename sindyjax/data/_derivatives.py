@@ -251,7 +251,10 @@ def _times(t, m: int, dtype):
         try:
             dt = float(t)
         except (TypeError, jax.errors.ConcretizationTypeError) as err:
-            raise ValueError(f"a scalar t is the time step; got {t!r}.") from err
+            raise ValueError(
+                f"a scalar t is the time step and must be a concrete number (under jax.jit pass "
+                f"the sample times as an array); got {t!r}."
+            ) from err
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"a scalar t is the time step and must be > 0; got {t!r}.")
         return jnp.arange(m, dtype=dtype) * dt
