@@ -28,6 +28,8 @@ _SCRIPT = textwrap.dedent(
     import jax
     import jax.numpy as jnp
     import sindyjax as sj
+    for name in sj._SUBMODULES:  # every layer, not only the lazy top level
+        getattr(sj, name)
 
     out = {"x64_after_import": bool(jax.config.jax_enable_x64),
            "default_dtype": str(jnp.zeros(1).dtype)}
