@@ -100,7 +100,7 @@ def bench_lag(n_flights):
     res = summary(fit, P.LAG_TRUE)
     return {"n_flights": n_flights, "n_samples": 1001, "dt": 0.005, "state_noise": 0.001,
             "start": start, "window": 200, "parameters": res,
-            "n_success": int(np.sum(np.asarray(fit.status) == 0)),
+            "n_success": int(np.sum(fit.status == sj.Status.successful)),
             "seconds": time.perf_counter() - t0}  # fmt: skip
 
 
@@ -118,7 +118,7 @@ def bench_quad(n_flights):
     res = summary(fit, truth)
     return {"n_flights": n_flights, "n_samples": 801, "dt": 0.005, "state_noise": 0.001,
             "start": start, "window": 200, "parameters": res,
-            "n_success": int(np.sum(np.asarray(fit.status) == 0)),
+            "n_success": int(np.sum(fit.status == sj.Status.successful)),
             "seconds": time.perf_counter() - t0}  # fmt: skip
 
 

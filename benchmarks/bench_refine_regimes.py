@@ -40,7 +40,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).parent.parent / "tests"))
 from _machine import RESULTS, write_result  # noqa: E402
-from _plants import add_state_noise, quad_flights  # noqa: E402
+from _plants import add_state_noise, quad_flights, rk4_held  # noqa: E402
 
 import sindyjax as sj  # noqa: E402
 
@@ -67,17 +67,7 @@ def osc_flights(seeds, n, dt, substeps=20, hold=4):
             [v, -p["k"] * y[:, 0] - p["c"] * v - p["d"] * np.abs(v) * v + p["b"] * uk], 1
         )
 
-    y = np.zeros((len(seeds), 2))
-    ys = np.zeros((len(seeds), n, 2))
-    h = dt / substeps
-    for k in range(n):
-        ys[:, k] = y
-        for _ in range(substeps):
-            k1 = f(y, u[:, k])
-            k2 = f(y + h / 2 * k1, u[:, k])
-            k3 = f(y + h / 2 * k2, u[:, k])
-            k4 = f(y + h * k3, u[:, k])
-            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    ys = rk4_held(f, np.zeros((len(seeds), 2)), u, dt, substeps)
     return np.arange(n) * dt, ys, u[:, :, None]
 
 
@@ -119,7 +109,7 @@ def run_regime(name, plant, lib, mask, xt, *, n, dt, state, inputs=0.0, window, 
                 "coef_refined": _rel(xi_r, xt),
                 "heldout_stlsq": held_err(starts[i], i),
                 "heldout_refined": held_err(xi_r, i),
-                "status": int(res.status[i]),
+                "status": str(res.status_name[i]),
             }
         )
     med = {k: float(np.median([r[k] for r in rows])) for k in rows[0] if k != "status"}

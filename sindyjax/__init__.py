@@ -38,6 +38,7 @@ _SUBMODULES = (
 # name -> the submodule of sindyjax that defines it
 _EXPORTS = {
     "Status": "_status",
+    "status_name": "_status",
     "precision": "_precision",
     "Flight": "data",
     "FlightSet": "data",

@@ -13,17 +13,19 @@ and ``vmap``, compares inside traced code and prints its message::
 The booleans that older results expose (``TrimResult.success``, ``LQRDesign.lqr_ok``,
 ``ClosedLoopResult.stable``/``settled``) stay as conveniences; ``status`` says *which* check
 failed. A result with several checks reports the most severe failure (its docstring gives the
-order); :func:`first_failure` builds that from ``(ok, item)`` pairs.
+order); :func:`first_failure` builds that from ``(ok, item)`` pairs. JSON reports (the
+command line, ``RefineSelection.to_dict``) carry the item's name, :func:`status_name`.
 """
 
 from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from ._typing import ArrayLike, Bool
 
-__all__ = ["Status", "first_failure"]
+__all__ = ["Status", "first_failure", "status_name"]
 
 
 class Status(eqx.Enumeration):
@@ -50,7 +52,11 @@ class Status(eqx.Enumeration):
         "off target, or is still converging slowly)"
     )
     not_converged = "the iteration stopped on its step budget before converging"
-    singular = "the least-squares problem is singular (rank-deficient library)"
+    singular = (
+        "the library is rank-deficient (a zero, constant-zero or duplicated candidate column): "
+        "the least-squares solves are minimum-norm (PySINDy's answer) and the coefficients of "
+        "linearly dependent candidates are not identifiable"
+    )
 
 
 def first_failure(*checks: tuple[Bool[ArrayLike, "..."], Status]) -> Status:
@@ -67,3 +73,29 @@ def first_failure(*checks: tuple[Bool[ArrayLike, "..."], Status]) -> Status:
     for ok, item in reversed(checks):
         status = Status.where(jnp.asarray(ok), status, item)
     return status
+
+
+def status_name(item: Status) -> str | np.ndarray:
+    """The name of a :class:`Status` item (``"successful"``, ``"not_converged"``, ...).
+
+    The message is ``Status[item]``; the name is the short, stable key that JSON reports and
+    comparisons use. A batched item gives a NumPy array of names.
+
+    Args:
+        item: a (concrete, possibly batched) :class:`Status` item.
+
+    Returns:
+        A ``str`` for a single item, an array of ``str`` for a batch.
+    """
+    names = np.empty(len(Status), dtype=object)
+    for name, it in Status._name_to_item.items():
+        names[int(it._value)] = name
+    index = np.asarray(item._value)
+    return str(names[index]) if index.ndim == 0 else names[index].astype(str)
+
+
+def as_bool(ok) -> bool | np.ndarray:
+    """A concrete boolean result (e.g. ``status == Status.successful``) as a ``bool``, or a
+    NumPy array for a batch: what the ``success``-style conveniences of results return."""
+    ok = np.asarray(ok)
+    return bool(ok) if ok.ndim == 0 else ok

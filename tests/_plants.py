@@ -13,6 +13,27 @@ M, G = 0.068, 9.81
 IXX, IYY, IZZ = 6.86e-5, 9.2e-5, 1.366e-4
 
 
+def rk4_step(f, y, uk, h):
+    """One classical RK4 step of ``y' = f(y, uk)`` with the input held at ``uk``."""
+    k1 = f(y, uk)
+    k2 = f(y + h / 2 * k1, uk)
+    k3 = f(y + h / 2 * k2, uk)
+    k4 = f(y + h * k3, uk)
+    return y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def rk4_held(f, y0, u, dt, substeps):
+    """States ``(B, m, d)`` at the samples of ``y' = f(y, u_k)``, ``u_k = u[:, k]`` held over
+    each interval and integrated by ``substeps`` RK4 steps; row 0 is ``y0 (B, d)``."""
+    y, h = y0, dt / substeps
+    ys = np.zeros((y0.shape[0], u.shape[1], y0.shape[1]))
+    for k in range(u.shape[1]):
+        ys[:, k] = y
+        for _ in range(substeps):
+            y = rk4_step(f, y, u[:, k], h)
+    return ys
+
+
 def quad_rhs(x, b):
     """Eqs 5-17 for a batch of states ``(B, 12)`` and held inputs ``(B, 4)``."""
     s4, c4 = np.sin(x[:, 3]), np.cos(x[:, 3])
@@ -83,11 +104,7 @@ def quad_flights(seeds, n_samples, dt=0.005, substeps=8, hold=5, lag=0.0):
         b = _controller(k * dt, y[:, :12]) + steps[:, k // hold]
         xs[:, k], bs[:, k] = y[:, :12], b
         for _ in range(substeps):
-            k1 = f(y, b)
-            k2 = f(y + h / 2 * k1, b)
-            k3 = f(y + h / 2 * k2, b)
-            k4 = f(y + h * k3, b)
-            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            y = rk4_step(f, y, b, h)
     return np.arange(n_samples) * dt, xs, bs
 
 
@@ -116,15 +133,5 @@ def lag_flights(seeds, n_samples, p=LAG_TRUE, dt=0.005, substeps=20):
             axis=1,
         )
 
-    y = np.zeros((len(seeds), 3))
-    ys = np.zeros((len(seeds), n_samples, 3))
-    h = dt / substeps
-    for k in range(n_samples):
-        ys[:, k] = y
-        for _ in range(substeps):
-            k1 = f(y, u[:, k])
-            k2 = f(y + h / 2 * k1, u[:, k])
-            k3 = f(y + h / 2 * k2, u[:, k])
-            k4 = f(y + h * k3, u[:, k])
-            y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    ys = rk4_held(f, np.zeros((len(seeds), 3)), u, dt, substeps)
     return np.arange(n_samples) * dt, ys[:, :, :2], u[:, :, None]

@@ -15,6 +15,7 @@ def test_reproduce_shows_the_papers_phenomenon(tmp_path, capsys):
     )
     assert code == 0
     res = json.loads(out.read_text())
+    assert res["status"] == res["classical"]["status"] == res["masked"]["status"] == "successful"
     true_xi = np.array(res["true_xi"])
     np.testing.assert_allclose(true_xi, np.asarray(sj.quadcopter.true_xi()), rtol=1e-15)
     classical, masked = np.array(res["classical"]["xi"]), np.array(res["masked"]["xi"])

@@ -43,10 +43,12 @@ def test_control_on_a_simulated_log_recovers_the_true_linearisation(logs):
     )
     np.testing.assert_allclose(r["trim"], [-0.068 * 9.81, 0, 0, 0], atol=1e-7)
     assert r["controllable"] is True and r["method"] == "masked"
+    assert r["status"] == r["fit_status"] == r["design_status"] == "successful"
     np.testing.assert_allclose(K, sj.lqr(A, B, np.eye(12), 1e6 * np.eye(4)), rtol=1e-8, atol=1e-13)
     np.testing.assert_allclose(r["physical_parameters"]["mass_kg"], [0.068] * 3, rtol=1e-6)
     cl = r["closed_loop"]
     assert cl["settled"] is True and 40 < cl["settling_time_s"] < 55
+    assert cl["status"] == "successful"
     assert abs(cl["final_altitude_m"] - 1.0) < 0.02
 
 
@@ -72,6 +74,18 @@ def test_control_with_weights_classical_and_estimated_derivatives(logs):
     assert est["derivative"] == "integral"
     np.testing.assert_allclose(est["physical_parameters"]["mass_kg"], [0.068] * 3, rtol=1e-4)
     assert est["controllable"] and est["closed_loop"]["stable"] and est["closed_loop"]["settled"]
+
+
+def test_control_reports_a_flight_too_short_to_settle(logs, capsys):
+    """The paper's weights need about 45 s to settle: 20 s ends converging, not settled."""
+    out = logs / "short.json"
+    assert _run(["--data", str(logs / "flight.csv"), "--duration", "20", "--json", str(out)]) == 0
+    r = json.loads(out.read_text())
+    assert r["status"] == r["closed_loop"]["status"] == "not_settled"
+    assert r["design_status"] == "successful" and r["closed_loop"]["stable"]
+    message = sj.Status[sj.Status.not_settled]
+    assert r["closed_loop"]["status_message"] == message
+    assert f"status not_settled: {message}" in capsys.readouterr().err
 
 
 def test_control_bad_input_exits_with_code_2(logs, capsys):

@@ -147,7 +147,7 @@ def test_the_identified_vehicle_is_flown_and_the_old_fixed_plant_was_the_wrong_o
     assert not spider["settled"] and spider["settling_time_s"] is None
     assert spider["steady_state_error_m"] == pytest.approx(predicted, rel=5e-3)
     # 80 s at poles -0.086 leave e^-6 of the 49 m fall: still converging, stable, not settled.
-    assert spider["status"] == sj.Status[sj.Status.not_settled] and spider["stable"]
+    assert spider["status"] == "not_settled" and spider["stable"]
 
 
 def test_identified_vehicle_from_a_noisy_fit(masked_design):
@@ -187,11 +187,13 @@ def test_status_and_settling_are_reported_honestly(true_design, true_flight):
     # (stable) but not settled.
     short = sj.fly_closed_loop(true_design.K, true_design.trim.u, duration=20.0)
     ss = closed_loop_summary(short)
-    assert ss["status"] == sj.Status[sj.Status.not_settled] and ss["stable"]
+    assert ss["status"] == "not_settled" and ss["stable"]
     assert not ss["settled"] and ss["settling_time_s"] is None
     # The R = 1e3 design diverges under the 200 Hz zero-order hold.
     d = sj.design_lqr(sj.quadcopter.true_xi(), R=1e3 * jnp.eye(4))
     r = sj.fly_closed_loop(d.K, d.trim.u)
-    assert r.status != sj.Status.successful and not bool(r.stable)
+    assert r.status == sj.Status.unstable and not bool(r.stable)
+    assert closed_loop_summary(r)["status"] == "unstable"
+    assert closed_loop_summary(r)["status_message"] == sj.Status[sj.Status.unstable]
     with pytest.raises(ValueError, match="takes one flight"):
         closed_loop_summary(jax.vmap(lambda K: sj.fly_closed_loop(K, d.trim.u))(d.K[None]))

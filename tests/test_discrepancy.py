@@ -350,7 +350,7 @@ def test_trajectory_refinement_of_the_augmented_model(suite):
     rep = sj.discover(flights[label])
     assert rep.named == ["linear_drag"]
     res = rep.refine(clean[label], window=100, max_iter=20)
-    assert int(res.status) == 0
+    assert res.status == sj.Status.successful
     assert float(res.loss) < 1e-3 * float(res.loss_start)
     names = rep.model.library.names
     xi = np.asarray(res.xi)

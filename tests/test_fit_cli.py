@@ -37,7 +37,7 @@ def _fit(args, out):
 def test_default_meets_the_target_on_a_log_without_derivatives(logs):
     rc, res = _fit(["--data", logs["no_dx"]], logs["dir"] / "default.json")
     assert rc == 0
-    assert res["derivative"] == "integral" and res["masked"]
+    assert res["derivative"] == "integral" and res["masked"] and res["status"] == "successful"
     xi = np.asarray(res["xi"])
     assert xi.shape == (16, 12)
     err = sj.coefficient_errors(xi, XI)
@@ -45,6 +45,20 @@ def test_default_meets_the_target_on_a_log_without_derivatives(logs):
     assert sj.support_metrics(xi, XI)["exact"]
     assert res["equations"] == sj.paper_model(xi).equations()
     assert len(res["equations"]) == 12
+
+
+def test_rank_deficient_log_reports_singular(logs, capsys):
+    """A log whose yaw input beta4 is never excited makes candidate f16 a zero column: the fit
+    still runs (minimum norm) and says so in its status, JSON and a warning line."""
+    f = sj.load_flight(logs["with_dx"])
+    path = logs["dir"] / "no_yaw_input.csv"
+    beta = np.array(f.beta)
+    beta[:, 3] = 0.0
+    sj.save_flight(path, sj.Flight(f.t, f.x, beta, f.u, f.dx))
+    rc, res = _fit(["--data", path], logs["dir"] / "singular.json")
+    assert rc == 0 and res["status"] == "singular"
+    assert np.all(np.asarray(res["xi"])[14] == 0.0)  # the zero column (b4) gets coefficient 0
+    assert f"status singular: {sj.Status[sj.Status.singular]}" in capsys.readouterr().err
 
 
 def test_central_differences_on_the_same_log_miss_the_target(logs):
@@ -83,12 +97,15 @@ def test_refine_merges_the_refinement_report(logs, monkeypatch):
         calls.update(
             flight=flight, xi=np.asarray(xi), mask=mask, validate=validate, library=library
         )
-        return {"refined": {"xi": xi.tolist(), "stderr": None}, "validation": {"traj_error": 1.0}}
+        refined = {"xi": xi.tolist(), "stderr": None, "status": "not_converged"}
+        return {"refined": refined, "validation": {"traj_error": 1.0}}
 
     monkeypatch.setattr(fit_mod, "refine_report", fake_report)
     out = logs["dir"] / "refine.json"
     rc, res = _fit(["--data", logs["with_dx"], "--refine", "--validate", logs["no_dx"]], out)
     assert rc == 0 and res["validation"] == {"traj_error": 1.0} and "refined" in res
+    # The command's status is its first failed stage: here the refinement's step budget.
+    assert res["status"] == "not_converged" and res["stlsq"]["status"] == "successful"
     np.testing.assert_array_equal(calls["xi"], np.asarray(res["xi"]))
     assert calls["mask"].shape == (16, 12) and calls["validate"] is not None
     assert calls["flight"].dx is not None and calls["validate"].dx is None
@@ -137,7 +154,7 @@ def test_refine_prints_the_returned_model_and_both_errors(logs, monkeypatch, cap
     def fake_report(flight, xi, mask, validate=None, library=None):
         refined = np.asarray(xi) * 1.5
         rep = {
-            "refined": {"xi": refined.tolist(), "status": "success", "iterations": 7},
+            "refined": {"xi": refined.tolist(), "status": "successful", "iterations": 7},
             "validation": {"traj_error": 0.02, "traj_error_refined": 0.01, "on": "held-out"},
         }
         if selected is not None:

@@ -38,7 +38,7 @@ def batch():
 
 def test_lag_read_within_one_percent_and_intervals_cover(batch):
     _, fit = batch
-    assert np.all(np.asarray(fit.status) == 0)
+    assert np.all(fit.status == sj.Status.successful) and np.all(fit.success)
     tau, se = np.asarray(fit.params["tau"]), np.asarray(fit.stderr["tau"])
     # A 30 ms lag from a 20 ms start, 0.1% state noise: within 1% on every one of 20 flights.
     assert np.max(np.abs(tau / LAG_TRUE["tau"] - 1)) < 0.01
@@ -56,7 +56,7 @@ def test_lag_read_within_one_percent_and_intervals_cover(batch):
 def test_held_parameters_stay_at_their_start(batch):
     flights, fit = batch
     held = _fit(flights[0], free={"tau": True, "k": False, "c": True, "b": True})
-    assert held.status_name == "success"
+    assert held.status == sj.Status.successful and held.status_name == "successful"
     assert float(held.params["k"]) == START["k"] and float(held.stderr["k"]) == 0.0
     # With the stiffness held wrong the model cannot fit: the loss says so.
     assert float(held.loss) > 5 * float(fit.loss[0])

@@ -53,7 +53,7 @@ def test_noise_free_perturbed_start_recovers_true_coefficients(clean_flights):
     pert = 1.0 + 0.05 * jax.random.normal(jax.random.key(1), XT.shape)
     start = jnp.where(MASK, XT * pert, 0.0)
     res = refine(flight, start, MASK, library=LIB)
-    assert res.status_name == "success"
+    assert res.status == sj.Status.successful and res.status_name == "successful"
     rel = np.abs(np.asarray(res.xi)[MASK] - XT[MASK]) / np.abs(XT[MASK])
     assert coefficient_errors(start, XT)["max_relative"] > 1e-2
     assert rel.max() < 1e-6
@@ -70,7 +70,7 @@ def test_noisy_no_derivatives_halves_error_and_lowers_heldout_error(clean_flight
     start = default_start(train, form="difference")
     rep = refine_report(train, start, MASK, validate=held_noisy, library=LIB)
     json.dumps(rep, allow_nan=False)  # strict JSON: no NaN or inf
-    assert rep["refined"]["status"] == "success"
+    assert rep["refined"]["status"] == "successful"
     xi = np.asarray(rep["refined"]["xi"])
     e0 = coefficient_errors(start, XT)["relative_frobenius"]
     e1 = coefficient_errors(xi, XT)["relative_frobenius"]
@@ -105,7 +105,7 @@ def test_stderr_is_calibrated_over_independent_flights(clean_flights):
     batch = jax.tree.map(lambda *a: jnp.stack(a), *flights)
     starts = np.stack([np.asarray(default_start(f)) for f in flights])
     res = sj.model.refine_batch(batch, starts, MASK, library=LIB)
-    assert np.all(np.asarray(res.status) == 0)
+    assert np.all(res.status == sj.Status.successful) and np.all(res.success)
     z = ((np.asarray(res.xi) - XT) / np.asarray(res.stderr))[:, MASK]
     rms = float(np.sqrt(np.mean(z**2)))
     cover = float(np.mean(np.abs(z) < 1.959964))
@@ -170,7 +170,7 @@ def test_diverging_start_returns_failed_status_not_nan(clean_flights):
     # Wrong-signed, huge rate couplings: the rollouts blow up within a few samples.
     bad = jnp.asarray(XT).at[11, 9].set(1e7).at[13, 10].set(-1e7).at[15, 11].set(1e7)
     res = refine(flight, bad, MASK, library=LIB)
-    assert res.status_name == "diverged"
+    assert res.status == sj.Status.diverged and res.status_name == "diverged"
     assert int(res.n_diverged) >= 1
     for leaf in (res.xi, res.loss, res.loss_start, res.x0):
         assert np.all(np.isfinite(np.asarray(leaf)))
@@ -189,7 +189,7 @@ def test_adam_option_reduces_loss(clean_flights):
     res = refine(
         flight, start, MASK, library=LIB, optimizer="adam", max_iter=30, learning_rate=3e-3
     )
-    assert res.status_name == "success"
+    assert res.status == sj.Status.successful and res.status_name == "successful"
     assert float(res.loss) < 0.5 * float(res.loss_start)
 
 

@@ -47,7 +47,7 @@ def test_fit_refine_validate_writes_report(tmp_path):
         [se[i][j] for i, j in zip(*np.nonzero(mask), strict=True)]
     )
     assert np.all(np.abs(z) < 4), z
-    assert rep["refined"]["status"] == "success"
+    assert rep["refined"]["status"] == "successful"
     assert coefficient_errors(refined, xt)["relative_frobenius"] < 2e-3
     v = rep["validation"]
     assert v["on"] == "held-out"

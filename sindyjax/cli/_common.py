@@ -21,11 +21,20 @@ import threading
 import numpy as np
 from tqdm.auto import tqdm
 
+from .._status import Status
 from ..data import Flight, load_flight
 from ..data._logs import sampling
 from ._io import CliError, write_text
 
-__all__ = ["Progress", "load_logs", "require_finite", "warn", "write_json"]
+__all__ = [
+    "Progress",
+    "first_failed",
+    "load_logs",
+    "report_status",
+    "require_finite",
+    "warn",
+    "write_json",
+]
 
 #: spread of the steps (relative std) above which a log counts as unevenly sampled.
 JITTER = 1e-3
@@ -109,6 +118,18 @@ def require_finite(what: str, *arrays) -> None:
         "linearly dependent candidates or a diverging solve); rerun with --no-cache to see "
         "that check's own message."
     )
+
+
+def first_failed(*names: str) -> str:
+    """The first of the stages' :class:`~sindyjax.Status` names that is not ``"successful"``
+    (stages in the order they ran), else ``"successful"``: a command's overall ``"status"``."""
+    return next((n for n in names if n != "successful"), "successful")
+
+
+def report_status(name: str) -> None:
+    """On failure, the :class:`~sindyjax.Status` message of ``name`` as a warning line."""
+    if name != "successful":
+        warn(f"status {name}: {Status[getattr(Status, name)]}")
 
 
 def _json_safe(obj):

@@ -9,6 +9,11 @@ nonlinear plant of the IDENTIFIED vehicle (:func:`sindyjax.quadcopter.identified
 mass and inertias read from the fitted model, the rotor constants and speed limits of the
 Rolling Spider preset, which a log does not identify). It prints stability, rotor saturation and the
 settling time (2% band), and when the flight does not settle, one line on why and what to change.
+
+The JSON's ``"status"`` is the :class:`~sindyjax.Status` name of the first stage that failed
+(``fit_status``: ``singular``; ``design_status``: ``no_equilibrium``, ``not_stabilisable``,
+``riccati_failed``, ``uncontrollable``; ``closed_loop.status``: ``nonfinite``, ``unstable``,
+``not_settled``), else ``"successful"``; a failure also prints its message on stderr.
 """
 
 from __future__ import annotations
@@ -18,9 +23,10 @@ import argparse
 import numpy as np
 
 from .. import quadcopter
+from .._status import Status, status_name
 from ..model import lqr
 from ._args import weights
-from ._common import Progress, load_logs, require_finite, write_json
+from ._common import Progress, first_failed, load_logs, report_status, require_finite, write_json
 from ._fit import fit_logs
 
 __all__ = ["identified_vehicle", "run", "verdict"]
@@ -86,12 +92,71 @@ def _closed_loop(design, args, params) -> tuple[dict, float]:
         climb_time=args.climb_time,
         duration=args.duration,
     )
-    cl = quadcopter.closed_loop_summary(result)
-    cl["poles"] = sorted(([z.real, z.imag] for z in poles), key=lambda z: z[0])
-    cl["settling_definition"] = (
-        "first time after which the altitude stays within 2% of the target until the end"
-    )
+    cl = {
+        **quadcopter.closed_loop_summary(result),
+        "poles": sorted(([z.real, z.imag] for z in poles), key=lambda z: z[0]),
+        "settling_definition": (
+            "first time after which the altitude stays within 2% of the target until the end"
+        ),
+        "plant": (
+            "identified vehicle: mass and inertias from the fit, rotor constants and limits "
+            "of sindyjax.quadcopter.rolling_spider(), no hidden effects"
+        ),
+    }
     return cl, float(np.max(poles.real))
+
+
+def _design_report(args, fit: dict, phys: dict, design, Q, R) -> dict:
+    """The JSON report of the fit and the design (``K`` and ``closed_loop`` filled later)."""
+    return {
+        "status": first_failed(fit["status"], status_name(design.status)),
+        "fit_status": fit["status"],
+        "design_status": status_name(design.status),
+        "data": args.data,
+        "method": "classical" if args.classical else "masked",
+        "derivative": fit["derivative"],
+        "threshold": args.threshold,
+        "n_terms": fit["n_terms"],
+        "xi": fit["xi"],
+        "physical_parameters": phys,
+        "trim": np.asarray(design.trim.u).tolist(),
+        "trim_state": np.asarray(design.trim.x).tolist(),
+        "trim_residual": float(design.trim.residual_norm),
+        "trim_exact": bool(design.trim.success),
+        "A": np.asarray(design.A).tolist(),
+        "B": np.asarray(design.B).tolist(),
+        "controllable": bool(design.controllable),
+        "controllability_measure": float(design.controllability),
+        "Q_diag": np.diag(Q).tolist(),
+        "R_diag": np.diag(R).tolist(),
+        "lqr_ok": bool(design.lqr_ok),
+        "K": None,
+        "closed_loop": None,
+    }
+
+
+def _fly(out: dict, design, args, params) -> dict:
+    """``out`` with the gain, the closed loop flown on the identified vehicle and the status."""
+    cl, slowest = _closed_loop(design, args, params)
+    max_thrust = 4 * float(params.k_thrust) * float(params.omega_max) ** 2
+    cl = {**cl, "verdict": verdict(cl, slowest, args, max_thrust, -out["trim"][0])}
+    return {
+        **out,
+        "status": first_failed(out["status"], cl["status"]),
+        "K": np.asarray(design.K).tolist(),
+        "closed_loop": cl,
+    }
+
+
+def _lqr_error(design, Q, R) -> str:
+    """Why there is no gain: :func:`sindyjax.lqr`'s own message (it names the mode)."""
+    try:
+        lqr(design.A, design.B, Q, R)
+    except ValueError as err:
+        return str(err)
+    # solve_lqr and lqr test stabilisability with different tolerances; near the boundary
+    # lqr can succeed where the design's solve did not: then the design's status says why.
+    return Status[design.status]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -108,45 +173,13 @@ def run(args: argparse.Namespace) -> int:
         params, phys = identified_vehicle(xi)
         design = quadcopter.design_lqr(xi, Q, R, free_attitude=args.free_attitude)
         require_finite("the trim and linearisation", design.trim.u, design.A, design.B)
-        out = {
-            "data": args.data,
-            "method": "classical" if args.classical else "masked",
-            "derivative": fit["derivative"],
-            "threshold": args.threshold,
-            "n_terms": fit["n_terms"],
-            "xi": fit["xi"],
-            "physical_parameters": phys,
-            "trim": np.asarray(design.trim.u).tolist(),
-            "trim_state": np.asarray(design.trim.x).tolist(),
-            "trim_residual": float(design.trim.residual_norm),
-            "trim_exact": bool(design.trim.success),
-            "A": np.asarray(design.A).tolist(),
-            "B": np.asarray(design.B).tolist(),
-            "controllable": bool(design.controllable),
-            "controllability_measure": float(design.controllability),
-            "Q_diag": np.diag(Q).tolist(),
-            "R_diag": np.diag(R).tolist(),
-            "lqr_ok": bool(design.lqr_ok),
-            "K": None,
-            "closed_loop": None,
-        }
+        out = _design_report(args, fit, phys, design, Q, R)
         if design.lqr_ok:
-            out["K"] = np.asarray(design.K).tolist()
             bar.next(f"fly {args.duration:g} s")
-            cl, slowest = _closed_loop(design, args, params)
-            cl["plant"] = (
-                "identified vehicle: mass and inertias from the fit, rotor constants and limits "
-                "of sindyjax.quadcopter.rolling_spider(), no hidden effects"
-            )
-            max_thrust = 4 * float(params.k_thrust) * float(params.omega_max) ** 2
-            cl["verdict"] = verdict(cl, slowest, args, max_thrust, -out["trim"][0])
-            out["closed_loop"] = cl
+            out = _fly(out, design, args, params)
         else:
-            try:
-                lqr(design.A, design.B, Q, R)
-                out["lqr_error"] = "the Riccati solve failed"
-            except ValueError as err:
-                out["lqr_error"] = str(err)
+            out = {**out, "lqr_error": _lqr_error(design, Q, R)}
+    report_status(out["status"])
     write_json(args.json, out)
     if not args.quiet:
         _print(out, phys, args)

@@ -7,6 +7,11 @@ The regression rows are padded with zero rows to a bucket size (:func:`bucket`) 
 zero rows change neither the least-squares solutions nor the column norms, so the result is the
 same (``tests/test_fit_cli.py`` checks it) while one compiled STLSQ program, kept in the
 persistent compilation cache, serves every log whose row count falls in the same bucket.
+
+The JSON's ``"status"`` is the :class:`~sindyjax.Status` name of the first stage that failed
+(the fit: ``singular`` for a rank-deficient library; with ``--refine`` the refinement:
+``not_converged``, ``diverged``), else ``"successful"``; a failure also prints its message on
+stderr.
 """
 
 from __future__ import annotations
@@ -22,7 +27,7 @@ from ..identification import STLSQ
 from ..model import fit, refine_report
 from ..quadcopter import paper_model
 from ._args import parse_options
-from ._common import Progress, load_logs, require_finite, write_json
+from ._common import Progress, first_failed, load_logs, report_status, require_finite, write_json
 
 __all__ = ["bucket", "fit_logs", "pad_rows", "run"]
 
@@ -62,9 +67,10 @@ def fit_logs(
     ``sindyjax fit`` (and of ``sindyjax control``, so both give the same model).
 
     Returns:
-        ``{"xi", "derivative", "derivative_options", "equations", "threshold", "masked",
-        "n_flights", "n_samples", "n_rows", "n_terms", "r2"}`` (``r2``: per equation, on the
-        regression rows before padding).
+        ``{"status", "xi", "derivative", "derivative_options", "equations", "threshold",
+        "masked", "n_flights", "n_samples", "n_rows", "n_terms", "r2"}`` (``status``: the
+        fit's :class:`~sindyjax.Status` name, ``"singular"`` for a rank-deficient library;
+        ``r2``: per equation, on the regression rows before padding).
     """
     library = quadcopter.paper_library()
     rows = regression_rows(flights, library, method, **options)
@@ -76,6 +82,7 @@ def fit_logs(
     require_finite("the fitted coefficients", xi)
     a, b = np.asarray(rows.a), np.asarray(rows.b)
     return {
+        "status": model.info.status_name,
         "xi": xi.tolist(),
         "derivative": rows.method,
         "derivative_options": options,
@@ -130,6 +137,25 @@ def _print_refinement(report: dict) -> None:
         print(line)
 
 
+def _with_refinement(report: dict, flight, validate, classical: bool) -> dict:
+    """``report`` with the refinement merged in (:func:`sindyjax.refine_report`): the selected
+    model's ``xi``/``equations`` replace the start's, which stay under ``"stlsq"``."""
+    refined = refine_report(
+        flight,
+        np.asarray(report["xi"]),
+        None if classical else quadcopter.paper_mask(),
+        validate=validate,
+        library=quadcopter.paper_library(),
+    )
+    return {
+        **report,
+        "stlsq": {k: report[k] for k in ("xi", "equations", "status")},
+        **refined,
+        # The command's status: the first stage that failed (fit, then refinement).
+        "status": first_failed(report["status"], refined["refined"]["status"]),
+    }
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``sindyjax fit``; returns the exit code."""
     options = parse_options(args.derivative, args.option)
@@ -139,23 +165,14 @@ def run(args: argparse.Namespace) -> int:
         flights = load_logs(args.data, args, args.derivative)
         validate = load_logs([args.validate], args)[0] if args.validate else None
         bar.next("fit")
-        report = fit_logs(
+        fitted = fit_logs(
             flights, args.derivative, args.threshold, args.classical, args.max_iter, **options
         )
-        report["data"] = list(args.data)
+        report = {**fitted, "data": list(args.data)}
         if args.refine:
             bar.next("refine (trajectory matching)")
-            mask = None if args.classical else quadcopter.paper_mask()
-            report["stlsq"] = {"xi": report["xi"], "equations": report["equations"]}
-            report.update(
-                refine_report(
-                    flights[0],
-                    np.asarray(report["xi"]),
-                    mask,
-                    validate=validate,
-                    library=quadcopter.paper_library(),
-                )
-            )
+            report = _with_refinement(report, flights[0], validate, args.classical)
+    report_status(report["status"])
     if args.json:
         write_json(args.json, report)
     if not args.quiet:

@@ -70,14 +70,16 @@ def _check_output(flag: str, value: str, kind: str) -> None:
 
 def prepare_paths(command: str, args) -> None:
     """Check the inputs and prepare the outputs of ``command`` (see the module docstring)."""
+    # Every attribute named in INPUTS/OUTPUTS is an option of that command's parser, so it is
+    # always set on ``args`` (no default needed).
     for attr in INPUTS.get(command, ()):
-        value = getattr(args, attr, None)
+        value = getattr(args, attr)
         for v in value if isinstance(value, list) else ([value] if value else []):
             _check_input(attr.replace("_", "-"), v)
     for attr, kind in OUTPUTS.get(command, ()):
-        if kind == "dir" and getattr(args, "no_figures", False):
+        if kind == "dir" and args.no_figures:  # only `reproduce` writes a folder
             continue
-        value = getattr(args, attr, None)
+        value = getattr(args, attr)
         if value:
             _check_output(attr.replace("_", "-"), value, kind)
 

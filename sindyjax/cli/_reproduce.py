@@ -15,7 +15,7 @@ import numpy as np  # noqa: E402
 from ..plotting import plot_inputs, plot_states, plot_xi  # noqa: E402
 from ..quadcopter import paper_model, run_paper_experiment  # noqa: E402
 from ..quadcopter._library import PAPER_NAMES  # noqa: E402
-from ._common import Progress, write_json  # noqa: E402
+from ._common import Progress, report_status, write_json  # noqa: E402
 from ._io import write_with  # noqa: E402
 
 __all__ = ["run"]
@@ -102,12 +102,14 @@ def run(args: argparse.Namespace) -> int:
             n_flights=args.flights,
         )
         elapsed = time.perf_counter() - t0
+        report = exp.to_dict()
         paths = []
         if not args.no_figures:
             bar.next("figures")
             paths = _figures(args, exp)
+    report_status(report["status"])
     if args.json:
-        write_json(args.json, exp.to_dict())
+        write_json(args.json, report)
     if not args.quiet:
         _report(args, exp, elapsed)
         if paths:

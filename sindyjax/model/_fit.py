@@ -30,6 +30,7 @@ from ..data._regression import (
 )
 from ..identification._library import Library, polynomial_library
 from ..identification._solver import STLSQ
+from ..identification._stlsq import _ROUTES, _route_jit
 from ._model import FitInfo, SINDyModel, r2_score
 from ._select import refine_select
 
@@ -201,17 +202,9 @@ def fit(
         xi = solver.fit(rows.a, rows.b, None if mask is None else jnp.asarray(mask))
         r2 = r2_score(rows.b, rows.a @ xi, "raw_values")
         xi = np.asarray(xi)
-    info = FitInfo(
-        derivative=rows.method,
-        derivative_options=tuple(sorted(options.items())),
-        solver=solver,
-        masked=mask is not None,
-        n_rows=int(rows.a.shape[0]),
-        n_flights=rows.n_flights,
-        n_samples=rows.n_samples,
-        r2=tuple(float(v) for v in np.asarray(r2)),
-        input_names=_input_names(data, library, p or 0, input_names),
-    )
+        status = _fit_status(rows.a, solver)
+    inputs = _input_names(data, library, p or 0, input_names)
+    info = _fit_info(rows, options, solver, mask is not None, r2, inputs, status)
     names = _state_names(data, library, n, state_names)
     # Created outside the precision context: the coefficients come back in the caller's dtype.
     model = SINDyModel(jnp.asarray(xi), library, names, info)
@@ -220,6 +213,32 @@ def fit(
             raise ValueError("validate= is the refinement's held-out flight: pass refine=True.")
         return model
     return _refined(model, data, mask, refine, validate)
+
+
+def _fit_info(rows, options, solver, masked, r2, input_names, status) -> FitInfo:
+    """The :class:`FitInfo` of a fit on ``rows``."""
+    return FitInfo(
+        derivative=rows.method,
+        derivative_options=tuple(sorted(options.items())),
+        solver=solver,
+        masked=masked,
+        n_rows=int(rows.a.shape[0]),
+        n_flights=rows.n_flights,
+        n_samples=rows.n_samples,
+        r2=tuple(float(v) for v in np.asarray(r2)),
+        input_names=input_names,
+        status_name=status,
+    )
+
+
+def _fit_status(a, solver: STLSQ) -> str:
+    """``"singular"`` when STLSQ took its minimum-norm route (a rank-deficient ``a``).
+
+    The route is the one :func:`sindyjax.stlsq` itself picks for these rows (same function,
+    same compiled program), so the status says exactly which solve produced the fit.
+    """
+    route = _ROUTES[int(_route_jit(jnp.asarray(a), bool(solver.normalize_columns)))]
+    return "singular" if route == "pinv" else "successful"
 
 
 def _refined(model: SINDyModel, data, mask, refine, validate) -> SINDyModel:

@@ -24,11 +24,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._status import Status, as_bool, status_name
 from .._typing import Array, Float, Int
 from ..data._flight import Flight
 from ._rollout import RolloutConfig, check_window
 from ._shooting import ParametrisedField, make_problem
-from ._solver import STATUS_NAMES, solve_shooting
+from ._solver import solve_shooting
 
 __all__ = ["ParameterFit", "fit_parameters"]
 
@@ -83,7 +84,8 @@ class ParameterFit(eqx.Module):
         params_start: ``params0``.
         x0: window initial states ``(W, n + n_hidden)`` at the optimum.
         loss_start, loss: normalised RMS state error before and after.
-        iterations, status, n_diverged: as in :class:`~sindyjax.RefineResult`.
+        iterations, status, n_diverged: as in :class:`~sindyjax.RefineResult` (``status`` a
+            :class:`~sindyjax.Status`: ``diverged``, ``not_converged`` or ``successful``).
     """
 
     params: object
@@ -93,13 +95,18 @@ class ParameterFit(eqx.Module):
     loss_start: Float[Array, ""]
     loss: Float[Array, ""]
     iterations: Int[Array, ""]
-    status: Int[Array, ""]
+    status: Status
     n_diverged: Int[Array, ""]
 
     @property
-    def status_name(self) -> str:
-        """``"success"``, ``"max_steps"`` or ``"diverged"`` (a single, unbatched fit)."""
-        return STATUS_NAMES[int(self.status)]
+    def status_name(self) -> str | np.ndarray:
+        """:func:`~sindyjax.status_name` of :attr:`status` (an array of names for a batch)."""
+        return status_name(self.status)
+
+    @property
+    def success(self) -> bool | np.ndarray:
+        """Convenience: ``status == Status.successful`` (a bool; an array for a batch)."""
+        return as_bool(self.status == Status.successful)
 
 
 def _flatten(params0, free):
@@ -183,15 +190,7 @@ def fit_parameters(
             structure, a malformed or non-finite flight, a bad window.
     """
     flat, free_flat, treedef, shapes = _flatten(params0, free)
-    x = np.asarray(flight.x)
-    batched = x.ndim == 3
-    if x.ndim not in (2, 3) or np.asarray(flight.beta).ndim != x.ndim:
-        raise ValueError(f"flight.x must be (m, n) or a batch (B, m, n); got {x.shape}.")
-    for name in ("t", "x", "beta"):
-        if not np.all(np.isfinite(np.asarray(getattr(flight, name)))):
-            raise ValueError(f"flight.{name} contains NaN or inf: drop or interpolate those first.")
-    if int(n_hidden) != n_hidden or n_hidden < 0:
-        raise ValueError(f"n_hidden must be a non-negative integer; got {n_hidden!r}.")
+    batched = _check_flight(flight, n_hidden)
     index = np.nonzero(free_flat)[0]
     start = flat[index]
     model = _GreyBoxField(
@@ -212,17 +211,38 @@ def fit_parameters(
     sol, x0 = _fit_batch(
         model, data, check_window(window), cfg, bool(free_x0), int(max_iter), rtol, atol
     )
+    fit = _parameter_fit(model, sol, x0)
+    return fit if batched else jax.tree.map(lambda a: a[0], fit)
+
+
+def _check_flight(flight: Flight, n_hidden) -> bool:
+    """Refuse a malformed or non-finite flight or ``n_hidden``; whether it is a batch."""
+    x = np.asarray(flight.x)
+    if x.ndim not in (2, 3) or np.asarray(flight.beta).ndim != x.ndim:
+        raise ValueError(f"flight.x must be (m, n) or a batch (B, m, n); got {x.shape}.")
+    for name in ("t", "x", "beta"):
+        if not np.all(np.isfinite(np.asarray(getattr(flight, name)))):
+            raise ValueError(f"flight.{name} contains NaN or inf: drop or interpolate those first.")
+    if int(n_hidden) != n_hidden or n_hidden < 0:
+        raise ValueError(f"n_hidden must be a non-negative integer; got {n_hidden!r}.")
+    return x.ndim == 3
+
+
+def _parameter_fit(model: _GreyBoxField, sol, x0) -> ParameterFit:
+    """The batched :class:`ParameterFit` of the solutions ``sol`` (scaled unknowns)."""
     se_flat = (
-        jnp.zeros(sol.theta.shape[:1] + flat.shape)
-        .at[:, index]
+        jnp.zeros(sol.theta.shape[:1] + model.p0.shape)
+        .at[:, model.index]
         .set(model.scale * jnp.sqrt(sol.var_theta))
     )
-    params = jax.vmap(model.params)(sol.theta)
-    stderr = jax.vmap(lambda s: _unflatten(s, treedef, shapes))(se_flat)
-    fit = ParameterFit(
-        params=params,
-        stderr=stderr,
-        params_start=jax.vmap(lambda _: _unflatten(model.p0, treedef, shapes))(sol.theta),
+
+    def unflatten(flat):
+        return _unflatten(flat, model.treedef, model.shapes)
+
+    return ParameterFit(
+        params=jax.vmap(model.params)(sol.theta),
+        stderr=jax.vmap(unflatten)(se_flat),
+        params_start=jax.vmap(lambda _: unflatten(model.p0))(sol.theta),
         x0=x0,
         loss_start=sol.loss_start,
         loss=sol.loss,
@@ -230,4 +250,3 @@ def fit_parameters(
         status=sol.status,
         n_diverged=sol.n_diverged,
     )
-    return fit if batched else jax.tree.map(lambda a: a[0], fit)

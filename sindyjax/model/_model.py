@@ -10,6 +10,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._status import Status
 from .._typing import Array, ArrayLike, Float
 from ..data._regression import as_flights, regression_rows
 from ..identification._library import Library
@@ -93,6 +94,8 @@ class FitInfo:
             ``"refined"`` or ``"stlsq"`` (the equation-error fit; ``None`` without refinement).
         validation: ``(error of the STLSQ fit, error of the refined model)`` on the held-out
             flight or by blocked cross-validation (``None`` without refinement).
+        status_name: the name of :attr:`status` (kept as a string so that the model's static
+            metadata stays hashable under ``jit``).
     """
 
     derivative: str
@@ -106,6 +109,21 @@ class FitInfo:
     input_names: tuple[str, ...] = ()
     selected: str | None = None
     validation: tuple[float | None, float | None] | None = None
+    status_name: str = "successful"
+
+    def __post_init__(self):
+        if self.status_name not in Status._name_to_item:
+            raise ValueError(
+                f"status_name must name a sindyjax.Status item; got {self.status_name!r}."
+            )
+
+    @property
+    def status(self) -> Status:
+        """:attr:`~sindyjax.Status.singular` when the library was rank-deficient on the data
+        (a zero or duplicated candidate column: the least-squares solves were minimum-norm,
+        PySINDy's answer, and dependent candidates share their coefficient), else
+        :attr:`~sindyjax.Status.successful`. A fit that cannot be computed raises instead."""
+        return getattr(Status, self.status_name)
 
 
 def r2_score(b, pred, multioutput: str = "uniform_average"):

@@ -32,6 +32,7 @@ choice on held-out data instead of handing back a worse model.
 
 from __future__ import annotations
 
+import inspect
 import warnings
 
 import equinox as eqx
@@ -41,6 +42,7 @@ import lineax as lx
 import numpy as np
 import optimistix as optx
 
+from .._status import Status, as_bool, status_name
 from .._typing import Array, ArrayLike, Bool, Float, Int
 from ..data._flight import Flight
 from ..identification._library import Library
@@ -55,10 +57,9 @@ from ._rollout import (
     rollouts_jit,
 )
 from ._shooting import SINDyField, make_problem, residual_vector
-from ._solver import STATUS_NAMES, solve_shooting
+from ._solver import solve_shooting
 
 __all__ = [
-    "STATUS_NAMES",
     "RefineResult",
     "refine",
     "refine_batch",
@@ -82,8 +83,9 @@ class RefineResult(eqx.Module):
         x0: the window initial states ``(W, n)`` at the optimum.
         loss_start, loss: normalised RMS state error ``sqrt(mean r^2)`` before and after.
         iterations: solver iterations taken.
-        status: index into :data:`STATUS_NAMES`: 0 success, 1 the solver hit ``max_iter``,
-            2 at least one window's rollout diverged at the returned coefficients.
+        status: a :class:`~sindyjax.Status`: ``diverged`` (at least one fitted window's
+            rollout failed at the returned coefficients), else ``not_converged``
+            (Levenberg-Marquardt stopped on its ``max_iter`` budget), else ``successful``.
         n_diverged: windows whose rollout failed at the returned coefficients.
         window: window length in samples.
         library: the candidate library the coefficients multiply.
@@ -98,20 +100,21 @@ class RefineResult(eqx.Module):
     loss_start: Float[Array, ""]
     loss: Float[Array, ""]
     iterations: Int[Array, ""]
-    status: Int[Array, ""]
+    status: Status
     n_diverged: Int[Array, ""]
     window: int = eqx.field(static=True)
     library: Library | None = eqx.field(static=True, default=None)
 
     @property
-    def status_name(self) -> str:
-        """``"success"``, ``"max_steps"`` or ``"diverged"`` (a single, unbatched result)."""
-        return STATUS_NAMES[int(self.status)]
+    def status_name(self) -> str | np.ndarray:
+        """:func:`~sindyjax.status_name` of :attr:`status` (``"successful"``,
+        ``"not_converged"`` or ``"diverged"``; an array of names for a batch)."""
+        return status_name(self.status)
 
     @property
-    def success(self) -> bool:
-        """Whether :attr:`status` is ``"success"``."""
-        return int(self.status) == 0
+    def success(self) -> bool | np.ndarray:
+        """Convenience: ``status == Status.successful`` (a bool; an array for a batch)."""
+        return as_bool(self.status == Status.successful)
 
     def model(self, library: Library | None = None, state_names=()) -> SINDyModel:
         """The refined :class:`~sindyjax.SINDyModel` (default: the library it was fitted on)."""
@@ -210,24 +213,23 @@ def refine(
 
 
 def _options(kw):
-    return {k: kw[k] for k in _OPTION_NAMES}
+    return {k: kw[k] for k in _DEFAULTS}
 
 
-_OPTION_NAMES = (
-    "free_x0",
-    "optimizer",
-    "max_iter",
-    "rtol",
-    "atol",
-    "learning_rate",
-    "rollout",
-    "jacobian",
-    "linear_solver",
-    "penalty",
-    "divergence_bound",
-    "flag_rel",
-    "window_weights",
-)
+#: The solver options of :func:`refine` and their defaults (its signature is the one source).
+_DEFAULTS = {
+    name: p.default
+    for name, p in inspect.signature(refine).parameters.items()
+    if p.kind is p.KEYWORD_ONLY and name not in ("library", "window")
+}
+
+
+def _with_defaults(options: dict) -> dict:
+    """``options`` completed with :func:`refine`'s defaults; unknown names raise."""
+    unknown = sorted(set(options) - set(_DEFAULTS))
+    if unknown:
+        raise ValueError(f"unknown refine option(s) {unknown}; the options are {list(_DEFAULTS)}.")
+    return {**_DEFAULTS, **options}
 
 
 def refine_batch(
@@ -237,19 +239,7 @@ def refine_batch(
     *,
     library: Library,
     window: int = 200,
-    free_x0: bool = True,
-    optimizer: str = "lm",
-    max_iter: int = 50,
-    rtol: float = 1e-4,
-    atol: float = 1e-6,
-    learning_rate: float = 1e-3,
-    rollout: RolloutConfig | None = None,
-    jacobian: str = "forward",
-    linear_solver: str = "normal",
-    penalty: float = 1e3,
-    divergence_bound: float = 1e6,
-    flag_rel: float = 0.05,
-    window_weights: Float[ArrayLike, " W"] | None = None,
+    **options,
 ) -> RefineResult:
     """:func:`refine` of each flight of a batch in one vmapped, jitted call.
 
@@ -258,10 +248,15 @@ def refine_batch(
             ``beta``, as :func:`sindyjax.quadcopter.simulate_batch` returns).
         xi: one start ``(q, n)`` for every flight, or one per flight ``(B, q, n)``.
         mask: the free coefficients ``(q, n)``, shared by all flights.
-        library, window, ...: as in :func:`refine`.
+        library, window: as in :func:`refine`.
+        **options: the other options of :func:`refine` (``free_x0``, ``optimizer``,
+            ``max_iter``, ...), with its defaults.
 
     Returns:
         A batched :class:`RefineResult` (a leading axis ``B`` on every array).
+
+    Raises:
+        ValueError: as :func:`refine`, and for an option :func:`refine` does not have.
     """
     xi = jnp.asarray(xi, dtype=float)
     xi2 = xi if xi.ndim == 2 else xi[0]
@@ -273,7 +268,7 @@ def refine_batch(
     for b in range(x.shape[0]):
         check_flight(flights[b], xi2.shape[1])
     data = Flight(jnp.asarray(flights.t), x, jnp.asarray(flights.beta))
-    return _refine_batch(data, xis, mask_np, library, window, **_options(locals()))
+    return _refine_batch(data, xis, mask_np, library, window, **_with_defaults(options))
 
 
 def _refine_batch(flights, xis, mask_np, library, window, **o):
@@ -412,8 +407,10 @@ def trajectory_error(
         max_iter: LM iterations for the initial states.
 
     Returns:
-        ``{"traj_error": float or None, "n_windows", "n_diverged", "window", "fit_x0"}``; the
-        error is over the windows that did not diverge, ``None`` if every window diverged.
+        ``{"status", "traj_error": float or None, "n_windows", "n_diverged", "window",
+        "fit_x0"}``; the error is over the windows that did not diverge, ``None`` if every
+        window diverged; ``status`` is the :class:`~sindyjax.Status` name, ``"diverged"`` when
+        any window diverged, else ``"successful"``.
 
     Raises:
         ValueError: for a malformed flight, ``xi``, library or window.
@@ -424,6 +421,7 @@ def trajectory_error(
     mse, ok = window_errors(flight, xi, library, window, rollout, fit_x0, int(max_iter))
     err = float(np.sqrt(np.mean(mse[ok]))) if ok.any() else None
     return {
+        "status": "diverged" if (~ok).any() else "successful",
         "traj_error": err,
         "n_windows": int(ok.size),
         "n_diverged": int((~ok).sum()),

@@ -208,6 +208,15 @@ def _check_weights(Q, R, n: int, p: int):
     return Q, R
 
 
+def _check_problem(A, B, Q, R):
+    """``(A, B, Q, R)`` checked (shapes, finiteness, weights) and cast to one dtype."""
+    A, B = _check_pair(A, B)
+    n, p = B.shape
+    Q, R = _check_weights(Q, R, n, p)
+    dtype = jnp.result_type(A.dtype, Q.dtype, R.dtype)
+    return tuple(M.astype(dtype) for M in (A, B, Q, R))
+
+
 def solve_continuous_are(
     A: Float[ArrayLike, "n n"],
     B: Float[ArrayLike, "n p"],
@@ -237,11 +246,7 @@ def solve_continuous_are(
             (``(Q, A)`` not detectable). ``EquinoxRuntimeError`` under ``jit`` when the solve
             fails.
     """
-    A, B = _check_pair(A, B)
-    n, p = B.shape
-    Q, R = _check_weights(Q, R, n, p)
-    dtype = jnp.result_type(A.dtype, Q.dtype, R.dtype)
-    A, B, Q, R = (M.astype(dtype) for M in (A, B, Q, R))
+    A, B, Q, R = _check_problem(A, B, Q, R)
     if _is_concrete(A, B):
         s, lam, scale = _stabilisability_np(np.asarray(A), np.asarray(B))
         if np.min(s) <= 1e-8:
@@ -336,11 +341,7 @@ def solve_lqr(
     Raises:
         ValueError: bad shapes, non-finite ``A``/``B`` or bad weights (concrete inputs).
     """
-    A, B = _check_pair(A, B)
-    n, p = B.shape
-    Q, R = _check_weights(Q, R, n, p)
-    dtype = jnp.result_type(A.dtype, Q.dtype, R.dtype)
-    A, B, Q, R = (M.astype(dtype) for M in (A, B, Q, R))
+    A, B, Q, R = _check_problem(A, B, Q, R)
     stab = jnp.min(_stabilisability(A, B)[0])
     P, failed = _care_solve(A, B, Q, R)
     status = first_failure((stab > rtol, Status.not_stabilisable), (~failed, Status.riccati_failed))

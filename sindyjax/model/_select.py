@@ -13,10 +13,13 @@ fixed from fitted initial states) on data the refinement did not see:
   (it saw every block), so the comparison favours the start: refinement is selected only when
   it wins despite that.
 
-The refined model is selected only if its validation error is strictly lower and its
-refinement succeeded; the selected model's validation error is therefore never above the
-start's. Both errors, the choice and the noise floor (the refinement's final loss, about the
-relative state-noise level) are reported by :meth:`RefineSelection.to_dict` as JSON.
+The refined model is selected only if its validation error is strictly lower, it diverges on
+no more validation windows and its refinement did not diverge (``status`` other than
+:attr:`~sindyjax.Status.diverged`; a ``not_converged`` refinement still never ends above its
+start's loss, so the validation data decide); the selected model's validation error is
+therefore never above the start's. Both errors, the choice and the noise floor (the
+refinement's final loss, about the relative state-noise level) are reported by
+:meth:`RefineSelection.to_dict` as JSON.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import dataclasses
 
 import numpy as np
 
+from .._status import Status
 from .._typing import ArrayLike, Float
 from ..data._flight import Flight
 from ..identification._library import Library
@@ -45,8 +49,8 @@ _VALIDATION_DEFINITION = (
     "blocks of the training flight's windows, the refinement rerun without each block"
 )
 _RULE = (
-    "refined if its refinement succeeded and its validation error is strictly below the "
-    "start's, else the start (stlsq)"
+    "refined if its refinement did not diverge, it diverges on no more validation windows and "
+    "its validation error is strictly below the start's, else the start (stlsq)"
 )
 
 
@@ -96,6 +100,11 @@ class RefineSelection:
     difference: float = 0.0
     difference_se: float = float("inf")
     free_x0: bool = True
+
+    @property
+    def status(self) -> Status:
+        """The refinement's :class:`~sindyjax.Status` (``result.status``)."""
+        return self.result.status
 
     @property
     def resolved(self) -> bool:
@@ -168,14 +177,22 @@ def _compare(pairs):
     return errs, div, diff, se
 
 
-def _cv_pairs(flight, start, mask, library, fit_window, window, folds, options):
-    """Per-window errors on each held-out block, the refinement rerun without that block."""
+def _check_cv(flight, folds, options) -> None:
+    """Refuse a cross-validation that cannot run, before the (costly) refinement."""
+    if int(folds) != folds or folds < 2:
+        raise ValueError(f"folds must be an integer >= 2; got {folds!r}.")
+    fit_window = check_window(options.get("window", 200))
     n_w = flight.x.shape[0] // fit_window
     if n_w < 2:
         raise ValueError(
             f"cross-validation needs at least 2 windows of {fit_window} samples; the flight "
             f"has {n_w}: pass validate= (a held-out flight) or a smaller window."
         )
+
+
+def _cv_pairs(flight, start, mask, library, fit_window, window, folds, options):
+    """Per-window errors on each held-out block, the refinement rerun without that block."""
+    n_w = flight.x.shape[0] // fit_window
     blocks = np.array_split(np.arange(n_w), min(int(folds), n_w))
     if min(len(b) for b in blocks) * fit_window < window:
         raise ValueError(
@@ -230,16 +247,10 @@ def refine_select(
     """
     names = xi.state_names if isinstance(xi, SINDyModel) else ()
     xi_arr, library = resolve_model(xi, library)
-    if validate is None and (int(folds) != folds or folds < 2):
-        raise ValueError(f"folds must be an integer >= 2; got {folds!r}.")
     if validate is None:
-        fit_window = check_window(options.get("window", 200))
-        if flight.x.shape[0] // fit_window < 2:
-            raise ValueError(
-                f"cross-validation needs at least 2 windows of {fit_window} samples; the "
-                f"flight has {flight.x.shape[0] // fit_window}: pass validate= (a held-out "
-                "flight) or a smaller window."
-            )
+        _check_cv(flight, folds, options)
+    else:
+        check_flight(validate, xi_arr.shape[1])
     res = refine(flight, xi_arr, mask, library=library, **options)
     window = res.window if validation_window is None else check_window(validation_window)
     if validate is None:
@@ -248,7 +259,6 @@ def refine_select(
         )
         on = "cross-validation"
     else:
-        check_flight(validate, xi_arr.shape[1])
         pairs = [{
             "start": window_errors(validate, xi_arr, library, window),
             "refined": window_errors(validate, res.xi, library, window),
@@ -258,7 +268,8 @@ def refine_select(
     start = SINDyModel(xi_arr, library, names)
     e_s = np.inf if errs["start"] is None else errs["start"]
     e_r = np.inf if errs["refined"] is None else errs["refined"]
-    better = res.status_name != "diverged" and div["refined"] <= div["start"] and e_r < e_s
+    diverged = bool(res.status == Status.diverged)
+    better = not diverged and div["refined"] <= div["start"] and e_r < e_s
     return RefineSelection(
         selected="refined" if better else "stlsq",
         model=res.model(state_names=names) if better else start,

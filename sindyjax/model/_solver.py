@@ -7,7 +7,9 @@ than the transposed forward blocks for a scalar loss). It never returns a point 
 start: if the solver ends above the starting loss (e.g. a diverged start) the start is
 returned. The covariance of the parameters is ``s^2 (J^T J)^{-1}`` with the window initial
 states eliminated by a Schur complement and ``s^2 = SSR / (N - P)``; directions the data do
-not determine get an infinite variance, never NaN.
+not determine get an infinite variance, never NaN. The outcome is a :class:`~sindyjax.Status`:
+``diverged`` (a fitted window's rollout failed at the returned point), else ``not_converged``
+(Levenberg-Marquardt stopped on its ``max_iter`` budget), else ``successful``.
 """
 
 from __future__ import annotations
@@ -21,14 +23,11 @@ import lineax as lx
 import optax
 import optimistix as optx
 
+from .._status import Status, first_failure
 from .._typing import Array, Bool, Float, Int
 from ._shooting import ShootingProblem, residual_vector
 
-__all__ = ["STATUS_NAMES", "Solution", "solve_shooting"]
-
-#: Names of the status codes: 0 success, 1 the solver hit its iteration budget, 2 at least
-#: one fitted window's rollout diverged at the returned parameters.
-STATUS_NAMES = ("success", "max_steps", "diverged")
+__all__ = ["Solution", "solve_shooting"]
 
 
 class Solution(eqx.Module):
@@ -40,7 +39,7 @@ class Solution(eqx.Module):
     loss_start: Float[Array, ""]
     loss: Float[Array, ""]
     iterations: Int[Array, ""]
-    status: Int[Array, ""]
+    status: Status
     n_diverged: Int[Array, ""]
     ok: Bool[Array, " W"]
 
@@ -140,5 +139,5 @@ def solve_shooting(
     n_par = theta.size + (jnp.sum(fitted) * delta.shape[1] if problem.free_x0 else 0)
     s2 = jnp.sum(r**2) / jnp.maximum(n_obs - n_par, 1)
     var_theta = schur_variance(jt, jd, problem.free_x0) * s2
-    status = jnp.where(n_div > 0, 2, jnp.where(hit_max, 1, 0))
+    status = first_failure((n_div == 0, Status.diverged), (~hit_max, Status.not_converged))
     return Solution(theta, delta, var_theta, loss0, loss, jnp.asarray(iters), status, n_div, ok)

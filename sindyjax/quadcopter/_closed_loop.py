@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._status import Status, first_failure
+from .._status import Status, first_failure, status_name
 from .._typing import Array, ArrayLike, Bool, Float
 from ..data._flight import Flight
 from ._params import QuadParams
@@ -262,7 +262,8 @@ def _finite_or_none(v) -> float | None:
 def closed_loop_summary(result: ClosedLoopResult) -> dict:
     """The scores of a (single) :class:`ClosedLoopResult` as a JSON-ready dict.
 
-    Keys: ``status`` (the :class:`~sindyjax.Status` message), ``stable``, ``settled``,
+    Keys: ``status`` (the :class:`~sindyjax.Status` name: ``"successful"``, ``"nonfinite"``,
+    ``"unstable"`` or ``"not_settled"``), ``status_message`` (its message), ``stable``, ``settled``,
     ``settling_time_s`` (``None`` unless settled), ``final_altitude_m``, ``target_altitude_m``,
     ``steady_state_error_m``, ``overshoot_m``, ``max_tilt_rad``, ``saturated_fraction`` (of
     samples with a rotor at a speed limit: a loop that only works while saturated is not the
@@ -281,7 +282,8 @@ def closed_loop_summary(result: ClosedLoopResult) -> dict:
     p = result.params
     t = np.asarray(result.flight.t)
     return {
-        "status": Status[result.status],
+        "status": status_name(result.status),
+        "status_message": Status[result.status],
         "stable": bool(result.stable),
         "settled": bool(result.settled),
         "settling_time_s": _finite_or_none(result.settling_time),

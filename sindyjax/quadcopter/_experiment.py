@@ -26,7 +26,7 @@ __all__ = ["PaperExperiment", "run_paper_experiment"]
 
 @dataclasses.dataclass(frozen=True)
 class PaperExperiment:
-    """Result of :func:`run_paper_experiment`.
+    """Result of :func:`run_paper_experiment` (frozen; its NumPy arrays are read-only).
 
     Attributes:
         flight: the noisy flight of the headline fit (seed ``seed``).
@@ -37,7 +37,8 @@ class PaperExperiment:
             ``(n_flights, 16, 12)`` (the first is the headline flight).
         threshold, derivative_noise, state_noise, seed: the settings used.
         classical_model, masked_model: the headline fits as :class:`~sindyjax.SINDyModel`
-            (from :func:`sindyjax.fit`; ``model.info`` records how).
+            (from :func:`sindyjax.fit`; ``model.info`` records how, ``model.info.status`` whether
+            the library was rank-deficient on the flight).
     """
 
     flight: Flight
@@ -53,6 +54,19 @@ class PaperExperiment:
     seed: int
     classical_model: SINDyModel | None = None
     masked_model: SINDyModel | None = None
+
+    def __post_init__(self):
+        # Frozen all the way down: read-only copies, so no caller can edit a shared result.
+        for name in ("true_xi", "classical_xi", "masked_xi", "classical_batch", "masked_batch"):
+            a = np.array(getattr(self, name))
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+
+    def status_name(self, which: str) -> str:
+        """The :class:`~sindyjax.Status` name of the headline ``"classical"`` or ``"masked"``
+        fit (``"successful"`` when the fit was not made here)."""
+        model = self.classical_model if which == "classical" else self.masked_model
+        return "successful" if model is None or model.info is None else model.info.status_name
 
     def metrics(self, which: str) -> dict:
         """Support and coefficient metrics of the headline ``"classical"`` or ``"masked"`` fit."""
@@ -79,8 +93,11 @@ class PaperExperiment:
         }
 
     def to_dict(self) -> dict:
-        """JSON-ready summary (the ``sindyjax reproduce --json`` payload)."""
+        """JSON-ready summary (the ``sindyjax reproduce --json`` payload); ``"status"`` is the
+        first failed headline fit's :class:`~sindyjax.Status` name, else ``"successful"``."""
+        names = [self.status_name(w) for w in ("classical", "masked")]
         out = {
+            "status": next((n for n in names if n != "successful"), "successful"),
             "settings": {
                 "threshold": self.threshold,
                 "max_iter": 10,
@@ -95,6 +112,7 @@ class PaperExperiment:
         for which in ("classical", "masked"):
             xi = self.classical_xi if which == "classical" else self.masked_xi
             out[which] = {
+                "status": self.status_name(which),
                 "xi": xi.tolist(),
                 "equations": paper_model(xi).equations(precision=4),
                 "metrics": self.metrics(which),
