@@ -100,6 +100,8 @@ def test_rank_deficient_library_reports_singular_with_the_minimum_norm_fit():
     dup = sj.identity_library(2) + sj.identity_library(2)
     model = sj.fit(x, dup, sj.STLSQ(0.0), x_dot=x_dot, t=0.01)
     assert model.info.status == sj.Status.singular and model.info.status_name == "singular"
+    assert model.status == sj.Status.singular and full.status == sj.Status.successful
+    assert sj.SINDyModel(model.xi, dup).status == sj.Status.successful  # not fitted here
     # The minimum-norm answer (NumPy's lstsq, PySINDy's): duplicates share the coefficient.
     theta = np.concatenate([x, x], axis=1)
     ref = np.linalg.lstsq(theta, x_dot, rcond=None)[0]

@@ -291,6 +291,12 @@ class SINDyModel(eqx.Module):
         return None if self.info is None else self.info.derivative
 
     @property
+    def status(self) -> Status:
+        """The fit's :class:`~sindyjax.Status` (:attr:`FitInfo.status`; ``successful`` for a
+        model built from given coefficients)."""
+        return Status.successful if self.info is None else self.info.status
+
+    @property
     def n_rows(self) -> int | None:
         """Regression rows of the fit (``None`` if not fitted here)."""
         return None if self.info is None else self.info.n_rows
