@@ -130,3 +130,9 @@ def test_paper_experiment_is_frozen_with_read_only_arrays():
     with pytest.raises(ValueError, match="read-only"):
         exp.masked_xi[0, 0] = 2.0
     assert xi[0, 0] == 1.0 and exp.status_name("masked") == "successful"
+
+
+def test_refine_batch_refuses_an_option_refine_does_not_have(flight):
+    batch = jax.tree.map(lambda a: a[None], flight)
+    with pytest.raises(ValueError, match=r"unknown refine option\(s\) \['max_steps'\]"):
+        sj.model.refine_batch(batch, XI, MASK, library=LIB, window=WINDOW, max_steps=1)
