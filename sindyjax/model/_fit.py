@@ -164,7 +164,10 @@ def fit(
 
     Returns:
         A :class:`SINDyModel` whose :attr:`~SINDyModel.info` records the left-hand side used,
-        the solver, the number of rows and the per-equation ``R^2`` (``model.score()``).
+        the solver, the number of rows and the per-equation ``R^2`` (``model.score()``), and
+        whose :attr:`~SINDyModel.status` is :attr:`sindyjax.Status.singular` when the library
+        is rank-deficient on the data (a zero or duplicated candidate: the minimum-norm
+        solution, PySINDy's answer, was returned), else ``successful``.
 
     Raises:
         ValueError: for an unknown derivative method, data and library of different dimensions,
