@@ -101,7 +101,13 @@ def bench_lag(n_flights):
     return {"n_flights": n_flights, "n_samples": 1001, "dt": 0.005, "state_noise": 0.001,
             "start": start, "window": 200, "parameters": res,
             "n_success": int(np.sum(fit.status == sj.Status.successful)),
-            "seconds": time.perf_counter() - t0}  # fmt: skip
+            "statuses": _count(fit.status_name), "seconds": time.perf_counter() - t0}  # fmt: skip
+
+
+def _count(names) -> dict:
+    """How many flights ended with each sindyjax.Status name."""
+    values, counts = np.unique(np.asarray(names), return_counts=True)
+    return {str(v): int(c) for v, c in zip(values, counts, strict=True)}
 
 
 def bench_quad(n_flights):
@@ -119,7 +125,7 @@ def bench_quad(n_flights):
     return {"n_flights": n_flights, "n_samples": 801, "dt": 0.005, "state_noise": 0.001,
             "start": start, "window": 200, "parameters": res,
             "n_success": int(np.sum(fit.status == sj.Status.successful)),
-            "seconds": time.perf_counter() - t0}  # fmt: skip
+            "statuses": _count(fit.status_name), "seconds": time.perf_counter() - t0}  # fmt: skip
 
 
 def main():
