@@ -100,8 +100,14 @@ def bench_lag(n_flights):
     res = summary(fit, P.LAG_TRUE)
     return {"n_flights": n_flights, "n_samples": 1001, "dt": 0.005, "state_noise": 0.001,
             "start": start, "window": 200, "parameters": res,
-            "n_success": int(np.sum(np.asarray(fit.status) == 0)),
-            "seconds": time.perf_counter() - t0}  # fmt: skip
+            "n_success": int(np.sum(fit.status == sj.Status.successful)),
+            "statuses": _count(fit.status_name), "seconds": time.perf_counter() - t0}  # fmt: skip
+
+
+def _count(names) -> dict:
+    """How many flights ended with each sindyjax.Status name."""
+    values, counts = np.unique(np.asarray(names), return_counts=True)
+    return {str(v): int(c) for v, c in zip(values, counts, strict=True)}
 
 
 def bench_quad(n_flights):
@@ -118,8 +124,8 @@ def bench_quad(n_flights):
     res = summary(fit, truth)
     return {"n_flights": n_flights, "n_samples": 801, "dt": 0.005, "state_noise": 0.001,
             "start": start, "window": 200, "parameters": res,
-            "n_success": int(np.sum(np.asarray(fit.status) == 0)),
-            "seconds": time.perf_counter() - t0}  # fmt: skip
+            "n_success": int(np.sum(fit.status == sj.Status.successful)),
+            "statuses": _count(fit.status_name), "seconds": time.perf_counter() - t0}  # fmt: skip
 
 
 def main():
