@@ -115,11 +115,14 @@ def test_bad_input_gives_clear_errors(prbs_flight):
     f = prbs_flight
     t = np.asarray(f.t).copy()
     t[10] = t[9]
-    with pytest.raises(eqx.EquinoxRuntimeError, match="strictly increasing"):
+    with pytest.raises(ValueError, match=r"strictly increasing .*t\[10\] = .* follows t\[9\]"):
         integral_regression(sj.Flight(t, f.x, f.beta), paper_theta)
+    # Under (filter_)jit the same check runs inside the program.
+    with pytest.raises(eqx.EquinoxRuntimeError, match="strictly increasing"):
+        eqx.filter_jit(lambda t: integral_regression(sj.Flight(t, f.x, f.beta), paper_theta))(t)
     x = np.asarray(f.x).copy()
     x[7, 3] = np.nan
-    with pytest.raises(eqx.EquinoxRuntimeError, match="NaN"):
+    with pytest.raises(ValueError, match=r"NaN or inf in x: x\[7, 3\] = nan"):
         weak_regression(sj.Flight(f.t, x, f.beta), paper_theta)
     short = sj.Flight(f.t[:20], f.x[:20], f.beta[:20])
     with pytest.raises(ValueError, match="width=41 needs at least 41 samples"):

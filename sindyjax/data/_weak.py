@@ -105,7 +105,8 @@ def weak_regression(
     Raises:
         ValueError: for bad options, a flight shorter than ``width`` samples, or a
             ``features`` output of the wrong shape.
-        EquinoxRuntimeError: for repeated or decreasing times, or NaN/inf in a flight.
+        ValueError: for repeated or decreasing times, or NaN/inf in a flight, naming the
+            sample (``EquinoxRuntimeError`` under ``equinox.filter_jit``).
     """
     if int(width) != width or width < 3:
         raise ValueError(f"width must be an integer >= 3 samples; got {width!r}.")
