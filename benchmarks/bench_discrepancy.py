@@ -179,6 +179,21 @@ def main_nulls(seeds: int):
             "max_cv_gain_of_any_candidate": float(
                 max((e.cv_gain for r in reps for e in r.tested), default=0.0)
             ),
+            # Candidates that pass every rule but practical significance and physics: how
+            # close they come to the new rule (explainable share >= 50% and gain >= 3% or
+            # size >= 1% of the signal).
+            "statistically_passing_candidates": [
+                {
+                    "name": e.name,
+                    "cv_gain": e.cv_gain,
+                    "explainable_gain": e.explainable_gain,
+                    "size": e.size,
+                    "reason": e.reason,
+                }
+                for r in reps
+                for e in r.tested
+                if e.p_value < 1e-4 and e.evidence > 0 and not e.named
+            ][:40],
         }
         r = rows[name]
         print(name, r["named_rate"], r["unexplained_rate"], r["discrepancy_rate"], flush=True)
@@ -204,7 +219,8 @@ def main_nulls(seeds: int):
 
 
 def _mixture_one(seed, noise, gust):
-    t, x, beta, u = _plant.fly(seed, gust=gust, damping=None if gust == 0 else [0.0, 0.0, 0.0])
+    damping = None if gust <= 1.0 else [0.0, 0.0, 0.0]
+    t, x, beta, u = _plant.fly(seed, gust=gust, damping=damping)
     fl = sj.Flight(jnp.asarray(t), jnp.asarray(x), jnp.asarray(beta), jnp.asarray(u), None)
     rep = sj.discover(sj.add_noise(jax.random.key(seed + 1), fl, state=noise))
     read = {e.name: {k: v[0] for k, v in e.physical.items()} for e in rep.effects}
@@ -214,6 +230,15 @@ def _mixture_one(seed, noise, gust):
         "rejected": {e.name: e.reason for e in rep.rejected},
         "readings": read,
         "cv_gain": {e.name: e.cv_gain for e in rep.effects},
+        "explainable_gain": {e.name: e.explainable_gain for e in rep.effects},
+        "size": {e.name: e.size for e in rep.effects},
+        "caveats": {e.name: e.caveat for e in rep.effects if e.caveat},
+        "not_separable": [i["effects"] for i in rep.identifiability if "effects" in i],
+        "candidates_not_named": {
+            e.name: {"cv_gain": e.cv_gain, "explainable_gain": e.explainable_gain, "size": e.size}
+            for e in rep.tested
+            if not e.named and e.p_value < 1e-4
+        },
         "mass": rep.physical["mass"][0],
         "inertia": [v[0] for v in rep.physical["inertia"]],
     }
@@ -224,7 +249,12 @@ def main_mixture(seeds: int):
     exact kinematics next to an uncatalogued gusting roll torque (8 rad/s^2, 1.3 Hz)."""
     t0 = time.time()
     out = {}
-    for label, gust in (("catalogued_only", 0.0), ("with_uncatalogued_gust", 8.0)):
+    cases = (
+        ("catalogued_only", 0.0),
+        ("with_uncatalogued_gust", 8.0),
+        ("damping_with_gust_1", 1.0),
+    )
+    for label, gust in cases:
         for noise in (1e-3, 1e-2, 3e-2):
             runs = [_mixture_one(s, noise, gust) for s in range(seeds)]
             out[f"{label}@{noise:g}"] = runs
@@ -234,7 +264,9 @@ def main_mixture(seeds: int):
             "independent NumPy multirotor (tests/_plant.py: 0.5 kg, rotation-matrix rigid "
             "body, own mixer and PD controller, 1.6-2.4 m above ground), rotor drag 0.47 1/s at "
             "hover (k_rd = 1.31e-4 kg/rad), exact Euler kinematics; (a) with rate damping "
-            "1.7 1/s roll/pitch, (b) without, plus a gusting roll torque; integral rows, white "
+            "1.7 1/s roll/pitch, (b) without, plus a gusting roll torque (8 rad/s^2), (c) rate "
+            "damping 1.7 1/s plus a 1 rad/s^2 gust (the gust biases d_p: the reading must be "
+            "flagged as possibly biased and eq 10 stay unexplained); integral rows, white "
             "state noise 0.1/1/3% of each channel's std; 5 s flights"
         ),
         "truth": {
@@ -309,6 +341,9 @@ def main(argv=None):
                 "cv_gain_of_the_effect": [
                     float(next((e.cv_gain for e in r.tested if e.name == name), 0.0)) for r in reps
                 ],
+                "size_of_the_effect": [
+                    float(next((e.size for e in r.tested if e.name == name), 0.0)) for r in reps
+                ],
                 "validation_gap_before_median": float(
                     np.median([r.validation["gap_before"] for r in reps])
                 ),
@@ -330,9 +365,11 @@ def main(argv=None):
         "scenario": __doc__.split("Run:")[0].strip(),
         "detection": "exactly the hidden effect named AND held-out gap_after <= 0.5 gap_before",
         "practical_significance_rule": (
-            "named only with held-out (blocked 5-fold CV) gain >= 2% in its equations and >= "
-            "10% of its equations' held-out improvement; see cv_gain_of_the_effect per seed and "
-            "the null candidates' gains"
+            "named only when, held out (blocked 5-fold CV) in its equations, it removes >= 50% "
+            "of the explainable discrepancy (nominal CV minus the saturated all-candidates CV) "
+            "and is material: gain >= 3% of the held-out error or held-out RMS removed >= 1% "
+            "of the signal RMS; and >= 10% of its equations' held-out improvement; see "
+            "cv_gain_of_the_effect / size_of_the_effect per seed and the null candidates'"
         ),
         "effects": rows,
         "null": {

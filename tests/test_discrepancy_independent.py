@@ -52,6 +52,53 @@ def test_vehicle_constants_of_the_augmented_model(real):
     assert real.gap_after < 0.1 * real.gap_before
 
 
+@pytest.fixture(scope="module")
+def noisy():
+    """The same vehicle at 3% state noise: noise dominates the held-out error."""
+    return sj.discover(_log(*fly(0), 3e-2, 1))
+
+
+def test_real_effects_named_at_3_percent_noise(noisy):
+    """Item 3 at 3%: named on the signal scale of the practical-significance rule (they remove
+    < 1% of the held-out error, noise dominates, but 5-10% of the signal RMS)."""
+    assert set(noisy.named) == TRUE, noisy.summary()
+    ph = {e.name: e.physical for e in noisy.effects}
+    assert ph["rotor_drag"]["k_rd"][0] == pytest.approx(ROTOR_DRAG, rel=0.05)
+    assert ph["rate_damping"]["d_p"][0] == pytest.approx(RATE_DAMPING[0], rel=0.05)
+    assert ph["rate_damping"]["d_q"][0] == pytest.approx(RATE_DAMPING[1], rel=0.05)
+    assert ph["euler_kinematics"]["e"][0] == pytest.approx(1.0, abs=0.05)
+    for e in noisy.effects:
+        assert e.explainable_gain >= 0.5 and e.size >= 0.03, e
+        if e.name != "rate_damping":  # rate damping still gains 3.5% of the error
+            assert e.cv_gain < 0.01, e
+    assert noisy.unexplained == []
+
+
+def test_rotor_drag_and_linear_drag_separability(real, noisy):
+    """Item 2: at 3% noise on a near-hover flight (rotor speeds vary by 3%) rotor drag adds
+    nothing once linear drag is in: the report says "not separable", naming both; at 0.1%
+    noise the same flight separates them."""
+    pairs = [set(i["effects"]) for i in noisy.identifiability if "effects" in i]
+    assert {"rotor_drag", "linear_drag"} in pairs, noisy.summary()
+    assert "rotor_drag (named) and linear_drag are not separable" in noisy.summary()
+    assert not [i for i in real.identifiability if "effects" in i], real.summary()
+
+
+def test_out_of_catalogue_moment_flags_the_biased_reading():
+    """Item 3: rate damping 1.7 1/s next to a 1 rad/s^2 gusting roll torque. The gust pulls
+    d_p off (1.34 measured); the held-out residual of eq 10 keeps structure, so the reading
+    is flagged as possibly biased and eq 10 stays unexplained; d_q (eq 11) is unaffected."""
+    rep = sj.discover(_log(*fly(0, gust=1.0), 1e-2, 1))
+    assert set(rep.named) == TRUE, rep.summary()
+    rd = next(e for e in rep.effects if e.name == "rate_damping")
+    assert "possibly biased" in rd.caveat and "[10]" in rd.caveat, rep.summary()
+    assert abs(rd.physical["d_p"][0] - RATE_DAMPING[0]) > 0.2
+    assert rd.physical["d_q"][0] == pytest.approx(RATE_DAMPING[1], rel=0.02)
+    assert rep.unexplained == [10], rep.summary()
+    assert all(not e.caveat for e in rep.effects if e.name != "rate_damping")
+    assert "Caveat: reading possibly biased" in rep.summary()
+
+
 @pytest.mark.parametrize("noise", [1e-3, 1e-2, 3e-2])
 def test_out_of_catalogue_effect_stays_unexplained(noise):
     """Item 3: rotor drag (catalogued) next to a gusting roll torque (not catalogued).
@@ -69,7 +116,6 @@ def test_out_of_catalogue_effect_stays_unexplained(noise):
             assert e.physical["e"][0] == pytest.approx(1.0, abs=0.1)
     assert 10 in rep.unexplained, rep.summary()
     assert not set(rep.unexplained) - {10, 11}, rep.summary()
-    if noise <= 1e-2:
-        assert set(rep.named) == {"rotor_drag", "euler_kinematics"}, rep.summary()
+    assert set(rep.named) == {"rotor_drag", "euler_kinematics"}, rep.summary()
     assert "Unexplained discrepancy" in rep.summary()
     assert np.isfinite(rep.gap_after)

@@ -185,6 +185,11 @@ def _notes(sel, prob) -> tuple[str, ...]:
     return tuple(notes)
 
 
+def _unexplained(sel, n: int) -> list[int]:
+    """Equations still flagged after naming, or whose held-out residual holds structure."""
+    return sorted({j + 1 for j in range(n) if sel.find_after[j]["flagged"]} | set(sel.structured))
+
+
 def _check_options(horizon, rotor_radius, burn_in):
     if not burn_in >= 0:
         raise ValueError(f"burn_in must be non-negative; got {burn_in}.")
@@ -209,8 +214,10 @@ def discover(
     alpha: float = 1e-4,
     alpha_find: float = 1e-3,
     min_explained: float = 0.25,
-    min_gain: float = 0.02,
+    min_gain: float = 0.03,
     min_share: float = 0.1,
+    min_explainable: float = 0.5,
+    min_size: float = 0.01,
     resolution: float | None = None,
     horizon: float = 0.25,
     rotor_radius: float = 0.033,
@@ -236,8 +243,13 @@ def discover(
         alpha_find: family-wise level of the per-equation whiteness test (Bonferroni over 12).
         min_explained: share of the excess residual energy an effect must explain in the
             disagreeing equations it enters.
-        min_gain: least relative drop of the held-out (blocked CV) error of its equations.
+        min_gain: materiality on the noise's scale: least relative drop of the held-out
+            (blocked CV) error of its equations (or ``min_size``).
         min_share: least share of its equations' held-out improvement a named effect carries.
+        min_explainable: least share of the explainable held-out discrepancy (the nominal
+            model's CV error minus the saturated model's) an effect removes.
+        min_size: materiality on the signal's scale: least held-out RMS an effect removes,
+            relative to its equations' signal RMS (or ``min_gain``).
         resolution: residuals below this fraction of the target's RMS are not a discrepancy
             and effects explaining less are not named. Default: 1e-4 for derivative rows
             (round-off and simulation error), 1e-3 for integral rows (their quadrature error
@@ -270,14 +282,16 @@ def discover(
         # the differentiator's coloured error) must flag an equation too (see _select.find).
         prob.confirm = FlightRows(flight, testable, rotor_radius, False, burn_in)
     rules = Rules(
-        alpha,
-        alpha_find,
-        min_explained,
-        min_gain,
-        min_share,
-        resolution,
-        max_effects,
-        confirm_resolution,
+        alpha=alpha,
+        alpha_find=alpha_find,
+        min_explained=min_explained,
+        min_gain=min_gain,
+        min_share=min_share,
+        resolution=resolution,
+        max_effects=max_effects,
+        confirm_resolution=confirm_resolution,
+        min_explainable=min_explainable,
+        min_size=min_size,
     )
     sel = forward_select(
         prob,
@@ -295,7 +309,7 @@ def _report(prob, sel, testable, not_testable, validate, rules, options):
     xi_nom, se_nom, _ = final_fit(prob, {}, testable)
     xi_fin, se_fin, corr = final_fit(prob, spec, testable)
     named = _named_with_coefficients(sel.named, testable, xi_fin, se_fin, spec)
-    idents = identifiability(corr, xi_fin, se_fin, testable, spec)
+    idents = identifiability(corr, xi_fin, se_fin, testable, spec) + sel.inseparable
     final_constants = vehicle_constants(xi_fin, se_fin)
     physical = physical_summary(final_constants, idents, {e.name: e.physical for e in named})
     equations = sorted(
@@ -331,7 +345,7 @@ def _report(prob, sel, testable, not_testable, validate, rules, options):
         tested=tested,
         rejected=tuple(r for r in sel.rejected if r.name not in named_names),
         not_testable=not_testable,
-        unexplained=[j + 1 for j in range(12) if sel.find_after[j]["flagged"]],
+        unexplained=_unexplained(sel, 12),
         notes=_notes(sel, prob),
         identifiability=idents,
         physical=physical,
@@ -410,6 +424,23 @@ def _rows_coefficients(prob, ev, spec):
     return dataclasses.replace(ev, coefficients=coefs)
 
 
+def _confirm_rows(confirm, mask, blocks, cv_block):
+    """The integral rows that confirm a given-rows discrepancy (see :func:`find_and_name`)."""
+    if not (isinstance(confirm, tuple) and len(confirm) == 3):
+        raise ValueError("confirm must be a tuple (theta_c, target_c, candidates_c).")
+    theta_c, target_c = np.asarray(confirm[0], float), np.asarray(confirm[1], float)
+    _check_rows(theta_c, target_c, mask)
+    blocks_c, _ = _candidate_blocks(confirm[2], theta_c.shape[0], target_c.shape[1])
+    if set(blocks_c) != set(blocks):
+        raise ValueError(
+            f"confirm's candidates must have the same names as candidates: {sorted(blocks)}; "
+            f"got {sorted(blocks_c)}."
+        )
+    rows = GivenRows(theta_c, target_c, mask, blocks_c, cv_block)
+    rows.mode = "integral"
+    return rows
+
+
 def find_and_name(
     theta: np.ndarray,
     target: np.ndarray,
@@ -419,11 +450,15 @@ def find_and_name(
     alpha: float = 1e-4,
     alpha_find: float = 1e-3,
     min_explained: float = 0.25,
-    min_gain: float = 0.02,
+    min_gain: float = 0.03,
     min_share: float = 0.1,
+    min_explainable: float = 0.5,
+    min_size: float = 0.01,
     resolution: float = 1e-4,
     cv_block: int = 20,
     max_effects: int = 4,
+    confirm: tuple | None = None,
+    confirm_resolution: float = 1e-3,
 ) -> RowsDiscovery:
     """The Find and Name steps of :func:`discover` on arbitrary regression rows.
 
@@ -433,19 +468,24 @@ def find_and_name(
     (HAC Wald, Schwarz evidence, held-out gain, share of the excess explained, share of the
     held-out improvement) and forward-selected. Candidates have no physical reading here, so
     no plausibility check: interpret the named coefficients yourself. Rows should be in time
-    order (the whiteness test and the CV blocks rely on it). Nor is there the integral-row
-    confirmation of :func:`discover` (given rows carry no states to build it from): if the
-    targets are differentiated signals, their differentiator's coloured error can be flagged
-    as a discrepancy here.
+    order (the whiteness test and the CV blocks rely on it). When the targets are
+    differentiated signals, pass ``confirm``: the same equations' held-input integral rows
+    built from the logged states (``sj.data.integral_regression``); as in :func:`discover`,
+    an equation then counts as disagreeing only if those rows flag it too (MA(1)-robust
+    structure test), so a differentiator's coloured error is not a discrepancy. Without it,
+    such an error can be flagged here.
 
     Args:
         theta: nominal candidate columns ``(r, q)``.
         target: regression targets ``(r, n)``.
         mask: ``(q, n)`` nominal structure.
         candidates: ``{name: (columns (r, k), [1-based equations of each column])}``.
-        alpha, alpha_find, min_explained, min_gain, min_share, resolution, max_effects: as
-            in :func:`discover`.
+        alpha, alpha_find, min_explained, min_gain, min_share, min_explainable, min_size,
+            resolution, max_effects: as in :func:`discover`.
         cv_block: rows per cross-validation block.
+        confirm: optional ``(theta_c, target_c, candidates_c)``: integral rows of the same
+            equations (same ``mask`` and candidate names, any row count >= 100).
+        confirm_resolution: ``resolution`` of the confirmation rows (their quadrature error).
 
     Returns:
         A :class:`RowsDiscovery`.
@@ -456,9 +496,22 @@ def find_and_name(
     theta, target = np.asarray(theta, float), np.asarray(target, float)
     mask = np.asarray(mask, bool)
     _check_rows(theta, target, mask)
-    rules = Rules(alpha, alpha_find, min_explained, min_gain, min_share, resolution, max_effects)
+    rules = Rules(
+        alpha=alpha,
+        alpha_find=alpha_find,
+        min_explained=min_explained,
+        min_gain=min_gain,
+        min_share=min_share,
+        resolution=resolution,
+        max_effects=max_effects,
+        min_explainable=min_explainable,
+        min_size=min_size,
+        confirm_resolution=confirm_resolution,
+    )
     blocks, groups = _candidate_blocks(candidates, theta.shape[0], target.shape[1])
     prob = GivenRows(theta, target, mask, blocks, cv_block)
+    if confirm is not None:
+        prob.confirm = _confirm_rows(confirm, mask, blocks, cv_block)
     sel = forward_select(prob, groups, rules)
     named = tuple(_rows_coefficients(prob, ev, sel.spec) for ev in sel.named)
     sd = np.std(target, axis=0)
@@ -468,7 +521,7 @@ def find_and_name(
         equations=[j + 1 for j in range(n) if sel.find_before[j]["flagged"]],
         named=named,
         tested=tuple(next((x for x in named if x.name == t.name), t) for t in sel.tested),
-        unexplained=[j + 1 for j in range(n) if sel.find_after[j]["flagged"]],
+        unexplained=_unexplained(sel, n),
         find_before=sel.find_before,
         find_after=sel.find_after,
         residual_before=np.sqrt(np.mean(sel.resid_before**2, axis=0)) / sd,

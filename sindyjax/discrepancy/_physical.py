@@ -23,8 +23,9 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from ..identification import Library
-from ..model import SINDyModel
+from ..data import RegressionRows
+from ..identification import STLSQ, Library
+from ..model import SINDyModel, fit
 from ..quadcopter import STATE_NAMES, paper_mask
 from ..quadcopter._library import PAPER_NAMES
 from ._effect import Nominal
@@ -61,13 +62,13 @@ def final_fit(prob, spec: dict, effects: tuple):
     (``{j: (rows, corr)}``).
     """
     theta, mask = _design(prob, spec, effects)
-    xi = np.zeros((theta.shape[1], 12))
+    xi = fit_rows(theta, prob.b, mask, effects, spec)
     se = np.full_like(xi, np.nan)
     corr = {}
     for j in range(12):
         rows = np.flatnonzero(mask[:, j])
         a = theta[:, rows]
-        xi[rows, j], r, _ = lstsq_fit(a, prob.b[:, j])
+        r = prob.b[:, j] - a @ xi[rows, j]
         cov = hac_covariance(a, r)
         sd = np.sqrt(np.clip(np.diag(cov), 0, None))
         se[rows, j] = sd
@@ -76,6 +77,19 @@ def final_fit(prob, spec: dict, effects: tuple):
         d = np.sqrt(np.clip(np.diag(g), 1e-300, None))
         corr[j] = (rows, g / np.outer(d, d))
     return xi, se, corr
+
+
+def fit_rows(theta, b, mask, effects, spec) -> np.ndarray:
+    """Masked least squares through :func:`sindyjax.fit` (the package's one way to fit).
+
+    Masked STLSQ at threshold 0 on the rows ``b ~= theta Xi`` (least squares of every
+    equation on its allowed columns), with normalised columns: the effect columns (rotor
+    speed products ~ 1e5) and the paper's (~ 1) differ by orders of magnitude.
+    """
+    lib = Library(full_features(tuple(effects)), tuple(_column_names(effects, spec)))
+    rows = RegressionRows(jnp.asarray(theta), jnp.asarray(b))
+    model = fit(rows, lib, STLSQ(0.0, normalize_columns=True), mask=mask)
+    return np.asarray(model.xi, float)
 
 
 def _col_scale(a):

@@ -20,6 +20,8 @@ def plot_residuals(report, equations=None, ax=None):
     Returns:
         The matplotlib figure.
     """
+    # Deferred on purpose: matplotlib is needed only for figures, and importing it (about
+    # 0.5 s, and a backend choice) must not be a cost of ``import sindyjax``.
     import matplotlib.pyplot as plt
 
     eqs = list(equations) if equations is not None else (report.equations or list(range(7, 13)))
@@ -64,6 +66,8 @@ def plot_trajectories(report, states=(7, 9, 10, 12), validation=True, ax=None):
     Returns:
         The matplotlib figure.
     """
+    # Deferred on purpose: matplotlib is needed only for figures, and importing it (about
+    # 0.5 s, and a backend choice) must not be a cost of ``import sindyjax``.
     import matplotlib.pyplot as plt
 
     tr = report.traces

@@ -41,7 +41,13 @@ class EffectEvidence:
         p_value: chi-square tail of ``wald``.
         evidence: Schwarz-penalised evidence ``wald - dof ln(rows)`` (> 0 pays for itself).
         cv_gain: relative drop of the held-out (blocked CV) error of its equations,
-            ``1 - CV_with / CV_without`` (the practical-significance rule needs >= 2%).
+            ``1 - CV_with / CV_without`` (materiality on the noise's scale: >= 3%, or
+            ``size``).
+        explainable_gain: share of the explainable held-out discrepancy it removes,
+            ``(CV_without - CV_with) / (CV_without - CV_floor)`` with the saturated model's
+            ``CV_floor`` (the rule needs >= 50%).
+        size: held-out RMS it removes relative to its equations' signal RMS (materiality on
+            the signal's scale: >= 1%, or ``cv_gain``).
         explained: share of the residual energy above the noise floor, in the disagreeing
             equations it enters, that it removes (``nan`` when none of them disagrees).
         share: share of its equations' held-out improvement over the nominal model that it
@@ -51,6 +57,7 @@ class EffectEvidence:
         coefficients: ``{"term (eq j)": (value, std)}`` of the final refit (named effects).
         physical: ``{quantity: (value, std, unit)}`` (named and rejected effects).
         reason: why it was not named (empty when named).
+        caveat: for a named effect, why its reading may be biased (empty when none).
     """
 
     name: str
@@ -61,6 +68,8 @@ class EffectEvidence:
     p_value: float = 1.0
     evidence: float = -math.inf
     cv_gain: float = 0.0
+    explainable_gain: float = 0.0
+    size: float = 0.0
     explained: float = math.nan
     share: float = math.nan
     setting: float | None = None
@@ -68,6 +77,7 @@ class EffectEvidence:
     coefficients: dict = dataclasses.field(default_factory=dict)
     physical: dict = dataclasses.field(default_factory=dict)
     reason: str = ""
+    caveat: str = ""
 
     def to_dict(self) -> dict:
         """JSON-ready dictionary."""
@@ -82,6 +92,8 @@ class EffectEvidence:
             "dof": int(self.dof),
             "p_value": _num(self.p_value),
             "cv_gain": _num(self.cv_gain),
+            "explainable_gain": _num(self.explainable_gain),
+            "size": _num(self.size),
             "explained": _num(self.explained),
             "share": _num(self.share),
             "setting": _num(self.setting) if self.setting is not None else None,
@@ -90,6 +102,7 @@ class EffectEvidence:
             else [_num(v) for v in self.setting_interval],
             "named": bool(self.named),
             "reason": self.reason,
+            "caveat": self.caveat,
         }
 
     def reading_lines(self) -> list[str]:
@@ -307,6 +320,8 @@ class DiscoveryReport:
                 f"p = {e.p_value:.2g}, CV gain {100 * e.cv_gain:.1f}%)"
             )
             lines += e.reading_lines()
+            if e.caveat:
+                lines.append(f"  Caveat: {e.caveat}.")
         for e in self.rejected:
             lines.append(f"Rejected: {e.name} in eqs {list(e.equations)}: {e.reason}.")
         if self.unexplained:

@@ -14,12 +14,28 @@ and must pass, to be named:
 
 1. statistical evidence: the HAC Wald test of its group, ``p < alpha``, and the
    Schwarz-penalised evidence ``W - k ln(r) > 0``;
-2. practical significance, held out: blocked 5-fold cross-validation must lower the
-   prediction error of its equations by at least ``min_gain`` (default 2%: a real effect at
-   its documented magnitude gains 6-100%, spurious ones <= 1%, see
-   ``benchmarks/results/discrepancy_detection.json``), and in-sample it must explain at least
-   ``min_explained`` of the excess residual (above the noise floor) of the disagreeing
-   equations it enters, and what it explains must exceed ``resolution`` times the signal;
+2. practical significance, held out (blocked 5-fold cross-validation over its equations,
+   ``G = CV_without - CV_with``):
+
+   a. it removes at least ``min_explainable`` (50%) of the *explainable* held-out
+      discrepancy ``CV_without - CV_floor``, where the noise floor ``CV_floor`` is the
+      held-out error of the saturated model (every testable candidate added at once;
+      capped at ``CV_with``): a candidate that soaks up a sliver of a larger residual,
+      e.g. an uncatalogued moment, does not pass;
+   b. and it is material, on either scale: ``G`` is at least ``min_gain`` (3%) of the
+      held-out error ``CV_without``, or the held-out RMS it removes is at least
+      ``min_size`` (1%) of its equations' signal RMS. The first scale decides where the
+      noise is small against the effect (a real effect at its documented magnitude gains
+      5-27%, at a quarter of it <= 2.3%, nulls <= 0.4%:
+      ``benchmarks/results/discrepancy_detection.json``); the second where noise dominates
+      the held-out error (3% state noise on integral rows: rotor drag and Euler kinematics
+      remove only 0.3-0.9% of the held-out error but 5-8% of the signal RMS; the largest
+      null candidate passing the other rules removes 0.5%:
+      ``benchmarks/results/discrepancy_mixture.json``, ``discrepancy_nulls.json``);
+
+   and in-sample it must explain at least ``min_explained`` of the excess residual (above
+   the noise floor) of the disagreeing equations it enters, and what it explains must exceed
+   ``resolution`` times the signal;
 3. a setting (if any) that is identified: its optimum and 95% interval inside the search
    range, not at its edge;
 4. physics (the ``judge`` callback of :func:`discover`): plausible readings, a causal filter.
@@ -41,7 +57,14 @@ from scipy import stats
 
 from ._profile import equation_rss, polish_setting, profile_interval
 from ._report import EffectEvidence
-from ._stats import blocked_cv_rss, lstsq_fit, ma1_structure_test, wald_test, whiteness_test
+from ._stats import (
+    blocked_cv_residual,
+    blocked_cv_rss,
+    lstsq_fit,
+    ma1_structure_test,
+    wald_test,
+    whiteness_test,
+)
 
 __all__ = ["Group", "Rules", "Selection", "find", "forward_select"]
 
@@ -53,18 +76,20 @@ class Rules:
     alpha: float = 1e-4
     alpha_find: float = 1e-3
     min_explained: float = 0.25
-    min_gain: float = 0.02
+    min_gain: float = 0.03
     min_share: float = 0.1
     resolution: float = 1e-4
     max_effects: int = 4
     confirm_resolution: float = 1e-3
+    min_explainable: float = 0.5
+    min_size: float = 0.01
 
     def __post_init__(self):
         for name in ("alpha", "alpha_find"):
             v = getattr(self, name)
             if not 0 < v < 1:
                 raise ValueError(f"{name} must lie in (0, 1); got {v}.")
-        for name in ("min_explained", "min_gain", "min_share"):
+        for name in ("min_explained", "min_gain", "min_share", "min_explainable", "min_size"):
             v = getattr(self, name)
             if not 0 <= v <= 1:
                 raise ValueError(f"{name} must lie in [0, 1]; got {v}.")
@@ -95,6 +120,8 @@ class Selection:
 
     spec: dict
     named: tuple[EffectEvidence, ...]
+    structured: tuple[int, ...]
+    inseparable: tuple[dict, ...]
     rejected: tuple[EffectEvidence, ...]
     tested: tuple[EffectEvidence, ...]
     find_before: tuple[dict, ...]
@@ -202,10 +229,16 @@ def _reasons(ev: EffectEvidence, rules: Rules) -> list[str]:
         reasons.append(f"not significant (p = {ev.p_value:.2g} >= {rules.alpha:g})")
     if not ev.evidence > 0:
         reasons.append(f"does not pay for itself (evidence {ev.evidence:.1f} <= 0)")
-    if not ev.cv_gain >= rules.min_gain:
+    if not ev.explainable_gain >= rules.min_explainable:
         reasons.append(
-            f"held-out gain {100 * ev.cv_gain:.2f}% below the {100 * rules.min_gain:g}% "
-            "practical-significance rule"
+            f"removes only {100 * ev.explainable_gain:.0f}% of the explainable held-out "
+            f"discrepancy of its equations (rule: >= {100 * rules.min_explainable:g}%)"
+        )
+    if not (ev.cv_gain >= rules.min_gain or ev.size >= rules.min_size):
+        reasons.append(
+            f"not material: held-out gain {100 * ev.cv_gain:.2f}% of the error (rule: >= "
+            f"{100 * rules.min_gain:g}%) and {100 * ev.size:.2f}% of the signal RMS (rule: "
+            f">= {100 * rules.min_size:g}%)"
         )
     if np.isfinite(ev.explained) and ev.explained < rules.min_explained:
         reasons.append(
@@ -215,12 +248,20 @@ def _reasons(ev: EffectEvidence, rules: Rules) -> list[str]:
     return reasons
 
 
-def evaluate(prob, group: Group, spec: dict, current, rules: Rules, cv) -> EffectEvidence:
+def evaluate(
+    prob, group: Group, spec: dict, current, rules: Rules, cv, saturated
+) -> EffectEvidence:
     """Test adding ``group`` to ``spec``: setting, Wald, evidence, CV gain, explained share."""
     eqs = _equations(prob, group)
     setting, interval, edge = _setting(prob, group, spec, eqs)
     trial = dict(spec, **{group.name: setting})
     w, k, cv0, cv1, rss0, rss1 = _statistics(prob, group, spec, trial, eqs, cv)
+    floor = sum(cv(dict(saturated, **trial), j) for j in eqs)
+    explainable = cv0 - min(floor, cv1)
+    gain_rel = (cv0 - cv1) / explainable if explainable > 0 else 0.0
+    size = math.sqrt(max(cv0 - cv1, 0.0) / (prob.rows * len(eqs))) / max(
+        float(np.sqrt(np.mean(prob.scale[eqs] ** 2))), 1e-300
+    )
     dof = k + (1 if group.has_setting else 0)
     # The naming rules judge the rows they fit: the share explained is of the equations these
     # rows flag (before the integral-row confirmation, which only decides what is reported
@@ -237,6 +278,8 @@ def evaluate(prob, group: Group, spec: dict, current, rules: Rules, cv) -> Effec
         p_value=float(stats.chi2.sf(w, max(dof, 1))) if k else 1.0,
         evidence=w - dof * math.log(prob.rows) if k else -math.inf,
         cv_gain=1.0 - cv1 / cv0 if cv0 > 0 else 0.0,
+        explainable_gain=float(gain_rel),
+        size=float(size),
         explained=explained if (flagged and excess > 0) else math.nan,
         setting=None if not group.has_setting else float(setting),
         setting_interval=interval,
@@ -255,7 +298,10 @@ def evaluate(prob, group: Group, spec: dict, current, rules: Rules, cv) -> Effec
 
 def _step(prob, groups, spec, current, rules, cv, judge, last, rejected):
     """One forward step: the best candidate that passes every rule, or ``None``."""
-    results = [evaluate(prob, g, spec, current, rules, cv) for g in groups if g.name not in spec]
+    saturated = dict({g.name: g.settings[0] for g in groups}, **spec)
+    results = [
+        evaluate(prob, g, spec, current, rules, cv, saturated) for g in groups if g.name not in spec
+    ]
     for ev in results:
         last[ev.name] = ev
     for ev in sorted((e for e in results if not e.reason), key=lambda e: -e.evidence):
@@ -315,10 +361,14 @@ def forward_select(prob, groups, rules: Rules, judge: Callable | None = None) ->
     for ev in named:
         last[ev.name] = ev
     find1, resid1 = find(prob, spec, rules)
+    named, structured = _biased(prob, spec, named, rules)
+    inseparable = separability(prob, spec, named, groups, rules)
     order = [g.name for g in groups]
     return Selection(
         spec=dict(spec),
         named=tuple(named),
+        structured=structured,
+        inseparable=inseparable,
         rejected=tuple(rejected[n] for n in order if n in rejected),
         tested=tuple(last[n] for n in order if n in last),
         find_before=find0,
@@ -326,6 +376,131 @@ def forward_select(prob, groups, rules: Rules, judge: Callable | None = None) ->
         resid_before=resid0,
         resid_after=resid1,
     )
+
+
+def heldout_structure(prob, spec: dict, rules: Rules, eqs) -> dict[int, dict]:
+    """Structure test of the held-out (blocked-CV) residual of ``spec`` in ``eqs`` (0-based).
+
+    On the confirmation rows when the rows have them (integral rows: a differentiator's
+    coloured error is not structure), with the test :func:`find` uses for those rows.
+    Returns ``{j: test}`` for the equations whose held-out residual still holds structure.
+    """
+    rows = getattr(prob, "confirm", None) or prob
+    ma1 = getattr(rows, "mode", "") == "integral"
+    level = rules.confirm_resolution if rows is not prob else rules.resolution
+    out = {}
+    for j in eqs:
+        r = blocked_cv_residual(rows.design(j, spec)[0], rows.b[:, j], rows.folds)
+        w = ma1_structure_test(r) if ma1 else whiteness_test(r)
+        relative = float(np.sqrt(np.mean(r**2)) / max(rows.scale[j], 1e-300))
+        if relative > level and w["p"] < rules.alpha_find / prob.n_eq:
+            out[j] = w
+    return out
+
+
+def _biased(prob, spec, named, rules):
+    """Named effects whose equations' held-out residual still holds structure: a caveat.
+
+    An effect outside the catalogue that shares an equation with a named one leaves
+    structure in that equation's held-out residual, and part of it is absorbed by the named
+    effect (measured: a gusting roll torque reads as rate damping d_p = 2.15 for 1.7 1/s).
+    Such readings are flagged as possibly biased and those equations stay ``unexplained``.
+    """
+    eqs = sorted({e - 1 for ev in named for e in ev.equations if e - 1 < prob.n_eq})
+    left = heldout_structure(prob, spec, rules, eqs)
+    out = []
+    for ev in named:
+        hit = [j + 1 for j in left if j + 1 in ev.equations]
+        if hit:
+            ps = ", ".join(f"eq {j} p = {left[j - 1]['p']:.1g}" for j in hit)
+            ev = dataclasses.replace(
+                ev,
+                caveat=(
+                    f"reading possibly biased: the held-out residual of eqs {hit} still holds "
+                    f"structure after naming it ({ps}); an effect outside the catalogue there "
+                    "may be partly absorbed by this one"
+                ),
+            )
+        out.append(ev)
+    return out, tuple(j + 1 for j in sorted(left))
+
+
+#: Why two catalogued effects can make the same column (pairs the selection meets).
+_CONFOUNDED_WHY = {
+    frozenset({"rotor_drag", "linear_drag"}): (
+        "rotor drag (k_rd sum(w_i) v) and linear drag (k v) make the same column when the "
+        "rotor speeds barely vary (near hover k_rd sum(w_i) is about constant); a flight "
+        "with large thrust changes separates them"
+    ),
+}
+
+
+def _partial_correlation(base, a, b) -> float:
+    """Largest canonical correlation of ``a`` and ``b`` after projecting out ``base``."""
+
+    def resid(x):
+        if base.shape[1] == 0:
+            return x
+        q, _ = np.linalg.qr(base / np.sqrt(np.mean(base**2, axis=0) + 1e-300))
+        return x - q @ (q.T @ x)
+
+    def orth(x):
+        u, sv, _ = np.linalg.svd(resid(x), full_matrices=False)
+        return u[:, sv > sv.max(initial=0.0) * 1e-8]
+
+    qa, qb = orth(a), orth(b)
+    if qa.shape[1] == 0 or qb.shape[1] == 0:
+        return 0.0
+    return float(np.linalg.svd(qa.T @ qb, compute_uv=False).max(initial=0.0))
+
+
+def separability(prob, spec: dict, named, groups, rules: Rules) -> tuple[dict, ...]:
+    """Named effects that this flight cannot tell apart from another catalogued one.
+
+    For a named effect ``e`` and every untested alternative ``a`` sharing an equation, both
+    enter one fit: when ``e`` adds nothing significant once ``a`` is in (HAC Wald over the
+    shared equations, ``p >= alpha``), the flight measures only their common part, so which
+    of the two is "the" effect is not decided by the data. Returned as identifiability
+    entries (``{"equation", "effects", "terms", "columns", "correlation", "p", "why"}``).
+    """
+    out = []
+    for ev in named:
+        for g in groups:
+            shared = sorted(set(ev.equations) & set(g.effect_equations))
+            shared = [j - 1 for j in shared if j - 1 < prob.n_eq]
+            if g.name in spec or not shared:
+                continue
+            both = dict(spec, **{g.name: g.settings[0]})
+            w_e, k_e, corr = 0.0, 0, 0.0
+            for j in shared:
+                a, labels = prob.design(j, both)
+                in_e = np.array([lab[0] == ev.name for lab in labels])
+                in_g = np.array([lab[0] == g.name for lab in labels])
+                w, k, *_ = wald_test(a, prob.b[:, j], in_e)
+                w_e, k_e = w_e + w, k_e + k
+                corr = max(corr, _partial_correlation(a[:, ~in_e & ~in_g], a[:, in_e], a[:, in_g]))
+            p = float(stats.chi2.sf(w_e, k_e)) if k_e else 1.0
+            if p < rules.alpha:
+                continue
+            why = _CONFOUNDED_WHY.get(frozenset({ev.name, g.name}), "their columns nearly coincide")
+            out.append(
+                {
+                    "equation": shared[0] + 1,
+                    "equations": [j + 1 for j in shared],
+                    "effects": [ev.name, g.name],
+                    "terms": [ev.name, g.name],
+                    "columns": [],
+                    "correlation": corr,
+                    "p": p,
+                    "why": (
+                        f"{ev.name} (named) and {g.name} are not separable on this flight: "
+                        f"{why}; their columns correlate {corr:.4f} given the rest of the "
+                        f"model and {ev.name} adds nothing significant once {g.name} is in "
+                        f"(p = {p:.2g}), so the reading is of their common part"
+                    ),
+                }
+            )
+    return tuple(out)
 
 
 def _seed(groups, name):

@@ -20,6 +20,7 @@ __all__ = [
     "wald_test",
     "whiteness_test",
     "blocked_cv_rss",
+    "blocked_cv_residual",
     "newey_west_lags",
 ]
 
@@ -188,11 +189,17 @@ def cv_folds(m: int, n_folds: int = 5, block: int = 20) -> np.ndarray:
     return (np.arange(m) // block) % n_folds
 
 
-def blocked_cv_rss(a: np.ndarray, b: np.ndarray, folds: np.ndarray) -> float:
-    """Held-out residual sum of squares: fit on all folds but one, predict that one, sum."""
-    total = 0.0
+def blocked_cv_residual(a: np.ndarray, b: np.ndarray, folds: np.ndarray) -> np.ndarray:
+    """Held-out residual of every row: fit on all folds but its own, predict it."""
+    r = np.empty_like(b, dtype=float)
     for f in np.unique(folds):
         test = folds == f
         c, _, _ = lstsq_fit(a[~test], b[~test])
-        total += float(np.sum((b[test] - a[test] @ c) ** 2))
-    return total
+        r[test] = b[test] - a[test] @ c
+    return r
+
+
+def blocked_cv_rss(a: np.ndarray, b: np.ndarray, folds: np.ndarray) -> float:
+    """Held-out residual sum of squares: fit on all folds but one, predict that one, sum."""
+    r = blocked_cv_residual(a, b, folds)
+    return float(r @ r)

@@ -1,0 +1,95 @@
+"""find_and_name (given rows) runs discover's engine, integral-row confirmation included, and
+discover's fits go through sj.fit.
+
+The rows are built from simulated flights (FlightRows gives the paper's columns and one
+catalogued effect's columns); the confirmation rows are the held-input integral rows of the
+same states. A differentiator's coloured error is in the Savitzky-Golay dx but not in the
+states: without confirmation the dx rows are flagged, with it they are not, while a real
+linear drag is flagged and named either way.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _nulls import pipeline
+
+import sindyjax as sj
+from sindyjax.discrepancy import get_effect
+from sindyjax.discrepancy._physical import fit_rows
+from sindyjax.discrepancy._rows import FlightRows
+
+Q = sj.quadcopter
+DRAG = get_effect("linear_drag")
+
+
+@pytest.fixture(scope="module")
+def logs():
+    params = [Q.QuadParams(), Q.QuadParams(effects=Q.Effects(linear_drag=[0.3, 0.3, 0.3]))]
+    keys = jnp.stack([jax.random.key(31), jax.random.key(32)])
+    batch = Q.simulate_batch(
+        keys,
+        jax.tree.map(lambda *a: jnp.stack(a), *params),
+        Q.FlightConfig(n_samples=1001),
+        params_axis=0,
+    )
+    return {
+        "null": pipeline("savitzky_golay", batch[0], 5),
+        "drag": pipeline("savitzky_golay", batch[1], 6),
+    }
+
+
+def _rows(flight, use_derivatives):
+    prob = FlightRows(flight, (DRAG,), 0.033, use_derivatives, 0.1)
+    cands = {"linear_drag": (prob.block(DRAG, None), list(DRAG.equations))}
+    return prob.paper, prob.b, cands
+
+
+def _given(flight, confirm):
+    theta, b, cands = _rows(flight, True)
+    c = _rows(flight, False) if confirm else None
+    return sj.discrepancy.find_and_name(theta, b, Q.paper_mask(), cands, confirm=c)
+
+
+def test_confirmation_removes_differentiator_flags(logs):
+    bare = _given(logs["null"], confirm=False)
+    assert bare.equations, "the SG dx rows alone should disagree (coloured error)"
+    confirmed = _given(logs["null"], confirm=True)
+    assert confirmed.equations == [] and confirmed.named == () and confirmed.unexplained == []
+    # The same decision as discover on the whole flight (one engine).
+    assert sj.discover(logs["null"], effects=["linear_drag"]).equations == []
+
+
+def test_confirmation_keeps_a_real_effect(logs):
+    rep = _given(logs["drag"], confirm=True)
+    assert [e.name for e in rep.named] == ["linear_drag"]
+    assert {7, 8} <= set(rep.equations)
+    (k7, _), (k8, _), (k9, s9) = rep.named[0].coefficients.values()
+    assert -k7 == pytest.approx(0.3, rel=0.02) and -k8 == pytest.approx(0.3, rel=0.02)
+    assert abs(-k9 - 0.3) < 3 * s9  # eq 9: vertical drag trades off with thrust/mass
+
+
+def test_confirm_rows_must_match(logs):
+    theta, b, cands = _rows(logs["null"], True)
+    with pytest.raises(ValueError, match="confirm"):
+        sj.discrepancy.find_and_name(theta, b, Q.paper_mask(), cands, confirm=(theta, b))
+
+
+def test_fits_go_through_sj_fit_and_match_lstsq():
+    """fit_rows (sj.fit, masked STLSQ at threshold 0) against NumPy least squares per
+    equation, on columns scaled 1e-3 .. 1e5 as the effect columns are."""
+    rng = np.random.default_rng(0)
+    theta = rng.normal(size=(400, 16 + len(DRAG.term_names)))
+    theta *= np.logspace(-3, 5, theta.shape[1])
+    mask = rng.random((theta.shape[1], 12)) < 0.5
+    mask[0] = True
+    b = theta @ (rng.normal(size=mask.shape) * mask) + 1e-3 * rng.normal(size=(400, 12))
+    xi = fit_rows(theta, b, mask, (DRAG,), {"linear_drag": None})
+    for j in range(12):
+        cols = np.flatnonzero(mask[:, j])
+        a = theta[:, cols]
+        sc = np.linalg.norm(a, axis=0)  # NumPy's SVD least squares on unit columns
+        ref = np.linalg.lstsq(a / sc, b[:, j], rcond=None)[0] / sc
+        # Measured: 1.6e-6 relative at worst here (columns 1e8 apart), 6e-13 on a flight.
+        np.testing.assert_allclose(xi[cols, j], ref, rtol=1e-5, atol=1e-12)
+        assert np.all(xi[~mask[:, j], j] == 0)
