@@ -126,8 +126,13 @@ def fly(
     rotor_drag: float = ROTOR_DRAG,
     damping=None,
     gust: float = 0.0,
+    thrust_excitation: float = 0.05,
 ):
-    """One flight: ``(t, x (n, 12), beta (n, 4), u (n, 4))`` in the paper's convention."""
+    """One flight: ``(t, x (n, 12), beta (n, 4), u (n, 4))`` in the paper's convention.
+
+    ``thrust_excitation``: RMS of the multisine on the collective thrust, relative to the
+    commanded thrust (0.05: the rotor speeds vary by about 3%, a near-hover flight).
+    """
     rng = np.random.default_rng(seed)
     aero = {
         "rotor_drag": rotor_drag,
@@ -137,7 +142,7 @@ def fly(
     t = np.arange(n) * DT
     freqs = np.geomspace(0.3, 6.0, 7)
     phases = rng.uniform(0, 2 * np.pi, (4, 7))
-    amp = np.array([0.05, 25.0, 25.0, 3.0])[:, None] * np.sqrt(2 / 7)
+    amp = np.array([thrust_excitation, 25.0, 25.0, 3.0])[:, None] * np.sqrt(2 / 7)
     excite = np.sum(amp[None] * np.sin(2 * np.pi * freqs * t[:, None, None] + phases), axis=-1)
     pos0, vel0, psi0 = _reference(0.0)
     state = (pos0, vel0, _rot_zyx(psi0, 0.0, 0.0), np.zeros(3))

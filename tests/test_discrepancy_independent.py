@@ -75,13 +75,18 @@ def test_real_effects_named_at_3_percent_noise(noisy):
 
 
 def test_rotor_drag_and_linear_drag_separability(real, noisy):
-    """Item 2: at 3% noise on a near-hover flight (rotor speeds vary by 3%) rotor drag adds
-    nothing once linear drag is in: the report says "not separable", naming both; at 0.1%
-    noise the same flight separates them."""
+    """Item 2: on a 5 s near-hover flight (rotor speeds vary by 3%) at 3% noise, rotor drag
+    adds nothing once linear drag is in (their columns correlate 0.999): the report says
+    "not separable", naming both. The same vehicle separates them at 0.1% noise, and at 3%
+    noise on a 15 s flight (measured p = 2e-2 at 5 s, 8e-10 at 15 s; a larger thrust
+    excitation alone does not help at this noise: p = 0.04 with 30% rotor-speed variation)."""
     pairs = [set(i["effects"]) for i in noisy.identifiability if "effects" in i]
     assert {"rotor_drag", "linear_drag"} in pairs, noisy.summary()
     assert "rotor_drag (named) and linear_drag are not separable" in noisy.summary()
     assert not [i for i in real.identifiability if "effects" in i], real.summary()
+    long = sj.discover(_log(*fly(0, n=3001), 3e-2, 1))
+    assert "rotor_drag" in long.named
+    assert not [i for i in long.identifiability if "linear_drag" in i.get("effects", ())]
 
 
 def test_out_of_catalogue_moment_flags_the_biased_reading():
