@@ -7,8 +7,11 @@ Example::
 Reads flight logs in the project's CSV/NPZ schema (derivative and rotor-speed columns
 optional), runs :func:`sindyjax.discover`, prints the report's summary (what it named, what it
 rejected and what it left unexplained) and writes the report as JSON: ``discrepancy``,
-``equations`` (1-based), ``effects`` (name, equations, coefficients, evidence, physical
-reading), ``unexplained``, ``gap_before``, ``gap_after`` and ``validation``. The gap is the
+``equations`` (1-based), ``effects`` (name, equations, coefficients, evidence, held-out gain,
+share of the explainable discrepancy, size, physical reading, ``caveat`` when the reading may
+be biased), ``rejected`` (with the reason), ``unexplained``, ``identifiability`` (coefficient
+pairs and catalogued effects the flight cannot separate), ``physical`` (mass, inertias, effect
+readings), ``gap_before``, ``gap_after`` and ``validation``. The gap is the
 short-horizon simulation error of the dynamic states normalised by their standard deviation
 (1.0 = as large as the signal); see :mod:`sindyjax.discrepancy._discover`.
 """
