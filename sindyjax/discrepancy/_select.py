@@ -44,6 +44,12 @@ Candidates failing 3-4 are ``rejected`` with the reason; the residual they would
 ``unexplained``. The passing candidate with the largest evidence is added; repeat. Finally
 every named group must carry at least ``min_share`` (10%) of the held-out improvement its
 equations gained over the nominal model (drop-one cross-validation), else it is rejected too.
+
+After naming: where a named effect's equations still hold structure in their held-out
+residual, its reading gets a ``caveat`` (possibly biased by something outside the catalogue)
+and those equations stay ``unexplained`` (:func:`heldout_structure`); a named effect that adds
+nothing significant once another catalogued candidate is in is reported as not separable from
+it (:func:`separability`), instead of silently picking one.
 """
 
 from __future__ import annotations
@@ -429,8 +435,8 @@ def _biased(prob, spec, named, rules):
 _CONFOUNDED_WHY = {
     frozenset({"rotor_drag", "linear_drag"}): (
         "rotor drag (k_rd sum(w_i) v) and linear drag (k v) make the same column when the "
-        "rotor speeds barely vary (near hover k_rd sum(w_i) is about constant); a flight "
-        "with large thrust changes separates them"
+        "rotor speeds barely vary (near hover k_rd sum(w_i) is about constant); more flight "
+        "time or less noise separates them (large thrust changes alone did not, at 3% noise)"
     ),
 }
 
@@ -482,7 +488,7 @@ def separability(prob, spec: dict, named, groups, rules: Rules) -> tuple[dict, .
             p = float(stats.chi2.sf(w_e, k_e)) if k_e else 1.0
             if p < rules.alpha:
                 continue
-            why = _CONFOUNDED_WHY.get(frozenset({ev.name, g.name}), "their columns nearly coincide")
+            why = _CONFOUNDED_WHY.get(frozenset({ev.name, g.name}), "their columns overlap")
             out.append(
                 {
                     "equation": shared[0] + 1,
