@@ -93,3 +93,12 @@ def test_fits_go_through_sj_fit_and_match_lstsq():
         # Measured: 1.6e-6 relative at worst here (columns 1e8 apart), 6e-13 on a flight.
         np.testing.assert_allclose(xi[cols, j], ref, rtol=1e-5, atol=1e-12)
         assert np.all(xi[~mask[:, j], j] == 0)
+
+
+@pytest.mark.parametrize(
+    "option", [{"min_explainable": 1.5}, {"min_size": -0.1}, {"min_gain": 2.0}]
+)
+def test_significance_options_are_checked(logs, option):
+    theta, b, cands = _rows(logs["null"], True)
+    with pytest.raises(ValueError, match=next(iter(option)) + " must lie in"):
+        sj.discrepancy.find_and_name(theta, b, Q.paper_mask(), cands, **option)
