@@ -5,6 +5,7 @@ Scenario (benchmarks/bench_discrepancy.py runs the same over many seeds): 5 s ta
 of the suite comes from one vmapped simulate_batch call (batched parameters).
 """
 
+import dataclasses
 import json
 import math
 
@@ -154,6 +155,10 @@ def test_wrong_mass_and_inertia_are_not_a_missing_effect(suite):
     flights, _ = suite
     rep = sj.discover(flights[("heavy", 0)])
     assert rep.named == [] and not rep.discrepancy, rep.summary()
+    # Nothing named is a finding, not a failure; a non-finite gap (a diverged simulation) is.
+    assert rep.status == sj.Status.successful and rep.to_dict()["status"] == "successful"
+    broken = dataclasses.replace(rep, gap_after=math.nan)
+    assert broken.status == sj.Status.diverged and broken.to_dict()["status"] == "diverged"
     assert rep.nominal.mass == pytest.approx(0.085, rel=0.01)
     assert rep.nominal.inertia[0] == pytest.approx(8e-5, rel=0.01)
 
@@ -278,6 +283,7 @@ def test_report_json_and_cli(suite, tmp_path):
     )
     assert code == 0
     rep = json.loads(out.read_text())
+    assert rep["status"] == "successful"
     assert rep["discrepancy"] is True
     assert rep["equations"] == [7, 8]
     assert [e["name"] for e in rep["effects"]] == ["constant_force"]

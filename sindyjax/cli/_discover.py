@@ -21,7 +21,7 @@ from __future__ import annotations
 import argparse
 
 from ..discrepancy import catalogue, discover
-from ._common import Progress, load_logs, write_json
+from ._common import Progress, load_logs, report_status, write_json
 from ._io import CliError
 
 __all__ = ["run"]
@@ -57,8 +57,10 @@ def run(args: argparse.Namespace) -> int:
             horizon=args.horizon,
             rotor_radius=args.rotor_radius,
         )
+    out = report.to_dict()
     if args.json:
-        write_json(args.json, report.to_dict())
+        write_json(args.json, out)
+    report_status(out["status"])
     if not args.quiet:
         print(report.summary())
         if args.json:

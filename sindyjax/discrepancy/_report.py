@@ -9,6 +9,7 @@ import os
 import jax.numpy as jnp
 import numpy as np
 
+from .._status import Status, status_name
 from ..data import Flight
 from ..model import SINDyModel, refine
 from ._effect import Nominal, Signals
@@ -188,6 +189,17 @@ class DiscoveryReport:
     _rotor_radius: float = dataclasses.field(repr=False, default=0.033)
 
     @property
+    def status(self) -> Status:
+        """``Status.diverged`` if a simulation behind a gap left the float range, else successful.
+
+        Naming an effect or leaving equations unexplained is a finding, not a failure; the
+        status only says whether the gaps the report prints could be computed.
+        """
+        gaps = [self.gap_before, self.gap_after, *(self.validation or {}).values()]
+        ok = all(g is not None and math.isfinite(g) for g in gaps)
+        return Status.successful if ok else Status.diverged
+
+    @property
     def named(self) -> list[str]:
         """Names of the named effects."""
         return [e.name for e in self.effects]
@@ -237,6 +249,7 @@ class DiscoveryReport:
     def to_dict(self) -> dict:
         """JSON-ready dictionary (the ``sindyjax discover --json`` schema)."""
         return {
+            "status": status_name(self.status),
             "discrepancy": bool(self.discrepancy),
             "equations": [int(e) for e in self.equations],
             "effects": [e.to_dict() for e in self.effects],
