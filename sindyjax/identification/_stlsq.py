@@ -312,6 +312,7 @@ def _solve_pinv(r, c, active, ridge):
 
 
 def _solve(route, r, c, active, ridge):
+    # "gram" and "ne" solve alike; they differ in how R was prepared (see _prepare_gram).
     if route == "qr":
         return _solve_qr(r, c, active, ridge)
     if route == "pinv":
@@ -382,6 +383,52 @@ def _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0
     return z, support
 
 
+# A loop over at least this many columns runs its first round on all of them and the later
+# rounds only on the columns still changing, gathered (see :func:`_compacting_loop`).
+_COMPACT_MIN = 64
+
+
+def _compacting_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
+    """:func:`_loop`, with the rounds after the first on the still-changing columns only.
+
+    STLSQ's rounds run in lockstep (one ``while_loop`` over the batch), but most fits settle
+    after one refit (a threshold path of a degree-3 library: 139 of 153 columns settle after
+    one round, the rest after two or three). After round 1 the columns whose support still
+    changes are gathered into a batch of half the size (when they fit) and the remaining rounds
+    run there, recursively; otherwise the loop goes on over all columns. The result is the
+    same as :func:`_loop`'s: a column's rounds depend on that column alone. Only for plain
+    loops (first guess given, no unbiased refit phase, ``R`` shared by every column).
+    """
+    n_cols = thr.shape[1]
+    if in_loop or unbias or max_iter < 2 or n_cols < _COMPACT_MIN or r.ndim != 2:
+        return _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0)
+    z1, s1 = _loop(route, 1, False, False, r, c, thr, ridge, allowed, first, z0)
+    pending = jnp.any(((jnp.abs(z1) >= thr) & allowed) != s1, axis=0)
+    k = -(-n_cols // 2)
+    ridge = jnp.broadcast_to(ridge, thr.shape)
+
+    def rest(c, thr, ridge, allowed, first, z0):
+        args = (r, c, thr, ridge, allowed, first, z0)
+        return _compacting_loop(route, max_iter - 1, False, False, *args)
+
+    def gathered(_):
+        (cols,) = jnp.nonzero(pending, size=k, fill_value=0)
+        take = functools.partial(jnp.take, indices=cols, axis=1)
+        zk, sk = rest(*(take(a) for a in (c, thr, ridge, allowed, s1, z1)))
+        # Padding slots repeat column 0; only the genuinely pending columns are written.
+        keep = jnp.arange(k) < jnp.sum(pending)
+        dst = jnp.where(keep, cols, n_cols)  # out of bounds: dropped
+        return (
+            z1.at[:, dst].set(zk, mode="drop"),
+            s1.at[:, dst].set(sk, mode="drop"),
+        )
+
+    def everything(_):
+        return _loop(route, max_iter - 1, False, False, r, c, thr, ridge, allowed, s1, z1)
+
+    return jax.lax.cond(jnp.sum(pending) <= k, gathered, everything, None)
+
+
 def _block_size(q):
     # Columns per block: the masked Gram matrices of a block (q x q x B) stay in L2 cache,
     # and every block stops on its own (neighbouring fits, e.g. consecutive thresholds,
@@ -396,9 +443,13 @@ def _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, f
     """:func:`_loop` over blocks of columns of the batch (``lax.map``), see :func:`_block_size`."""
     q, big_n = thr.shape  # q: the coordinates of z (fewer than c's rows when compressed)
     bs = _block_size(q)
-    if big_n <= bs:
-        return _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0)
+    # Up to two blocks' worth runs as one: a second sequential loop costs more than the cache
+    # misses it saves (measured: 153 columns of q = 20, 2.1 ms as one block, 3.2 ms as two).
+    if big_n <= 2 * bs:
+        args = (r, c, thr, ridge, allowed, first, z0)
+        return _compacting_loop(route, max_iter, unbias, in_loop, *args)
     nb = -(-big_n // bs)
+    bs = -(-big_n // nb)  # equal blocks, at most nb - 1 padded columns
     pad = nb * bs - big_n
     ridge = jnp.broadcast_to(ridge, thr.shape)
 
@@ -410,7 +461,7 @@ def _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, f
 
     def one(args):
         rb = args[6] if r.ndim == 3 else r
-        return _loop(route, max_iter, unbias, in_loop, rb, *args[:6])
+        return _compacting_loop(route, max_iter, unbias, in_loop, rb, *args[:6])
 
     z, sup = jax.lax.map(one, tuple(blocks(a) for a in per_col))
 
@@ -504,25 +555,71 @@ def _fit_jvp(route, max_iter, unbias, in_loop, primals, tangents):
 
 
 def _route_of(r):
-    """0: normal equations, 1: with one refinement step, 2: QR, 3: minimum-norm (pinv).
+    """0: normal equations that may use the Cholesky-QR factor ("gram"), 1: normal equations,
+    2: with one refinement step, 3: QR, 4: minimum-norm (pinv).
 
     With ``kappa = cond(R)`` (``R`` of the unit-column ``Theta``, a bound for every support):
-    the plain normal equations when their error bound ``eps kappa^2`` is below 1e-12; one
+    the plain normal equations when their error bound ``eps kappa^2`` is below 1e-12 (below
+    1e-14: "gram", also on a Cholesky-QR factor); one
     refinement step when ``kappa <= eps^(-1/3) / 2`` (the refined error is then below a QR
     solve's ``eps kappa``); QR while ``Theta`` has full numerical rank; the minimum-norm
     solve of a rank-deficient library (``s_min <= 1000 eps s_max``: a zero or duplicated
     candidate) otherwise.
     """
-    s = jnp.linalg.svd(r, compute_uv=False)
-    eps = float(jnp.finfo(r.dtype).eps)
-    kappa = s[0] / s[-1]
-    kappa = jnp.where(jnp.isfinite(kappa), kappa, jnp.inf)
-    full = s[-1] > _rank_rtol(r.dtype) * s[0]
-    well = jnp.where(eps * kappa**2 <= 1e-12, 0, jnp.where(kappa <= 0.5 * eps ** (-1 / 3), 1, 2))
-    return jnp.where(full, well, 3)
+    return _route_code(jnp, jnp.linalg.svd(r, compute_uv=False), r.dtype)
 
 
-_ROUTES = ("ne", "ne+refine", "qr", "pinv")
+def _route_code(xp, s, dtype):
+    """:func:`_route_of` from the singular values ``s`` (descending), in NumPy or jax.numpy."""
+    eps = float(jnp.finfo(dtype).eps)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kappa = s[0] / s[-1]
+    kappa = xp.where(xp.isfinite(kappa), kappa, xp.inf)
+    full = s[-1] > _rank_rtol(dtype) * s[0]
+    well = xp.where(kappa <= 0.5 * eps ** (-1 / 3), 2, 3)
+    well = xp.where(eps * kappa**2 <= 1e-12, 1, well)
+    well = xp.where(eps * kappa**2 <= _GRAM_BOUND, 0, well)
+    return xp.where(full, well, 4)
+
+
+# The Cholesky-QR preparation ("gram" route: the plain normal equations with R = chol(G)^T, see
+# :func:`_prepare_gram`) only where the normal equations' error bound eps cond^2 is below this
+# (cond <= 6.7 in float64). Measured: with the Householder R the paper's library (cond 29)
+# agrees with NumPy's lstsq port to 1e-10 on noisy data, with the Cholesky-QR R to 1.8e-10
+# only; the degree-3 libraries of the benchmark have cond 4.2-4.6.
+_GRAM_BOUND = 1e-14
+
+
+def route_host(theta: np.ndarray, normalize_columns: bool) -> str:
+    """The route of :func:`_route_of` for a host (NumPy) ``theta``, computed with NumPy.
+
+    From the Cholesky-QR factor (a ``q x q`` Gram matrix, cheap) when that says "gram"
+    (``cond <= 6.7``, where its singular values are accurate to far better than the decision
+    needs), else from the Householder ``R``. No device round trip (measured: 0.24 ms for the
+    jitted version on a 2000 x 20 ``theta``, most of it dispatch and synchronisation).
+    """
+    dtype = theta.dtype
+    t = np.asarray(theta, dtype=np.float64)
+
+    def unit(a):
+        nrm = np.linalg.norm(a, axis=0)
+        return np.where(nrm > 0, nrm, 1.0)
+
+    if normalize_columns:
+        t = t / unit(t)
+    ts = t / unit(t)
+    try:
+        r = np.linalg.cholesky(ts.T @ ts).T
+        which = int(_route_code(np, np.linalg.svd(r, compute_uv=False), dtype))
+    except np.linalg.LinAlgError:
+        which = 4
+    if which != 0:
+        r = np.linalg.qr(ts.astype(dtype), mode="r")
+        which = int(_route_code(np, np.linalg.svd(r, compute_uv=False), dtype))
+    return _ROUTES[which]
+
+
+_ROUTES = ("gram", "ne", "ne+refine", "qr", "pinv")
 
 
 def support_index(masks: np.ndarray):
@@ -592,8 +689,8 @@ def reduced_stlsq(
         ridge: per-entry ridge weights on ``z`` (``alpha / s^2``), broadcastable to (q, N).
         allowed: the mask, bool (q, N).
         max_iter, unbias: as in :func:`stlsq` (``unbias`` here means "do the unbiased refit").
-        route: "ne", "ne+refine", "qr", "pinv" or "auto" (by the conditioning of ``r``, which
-            must then be (q, q)).
+        route: "gram", "ne", "ne+refine", "qr", "pinv" or "auto" (by the conditioning of
+            ``r``, which must then be (q, q)).
         first: bool (q, N), the support of the first guess (default: all candidates, as in
             Listing A3; library bagging passes the kept candidates).
         z0: the first guess (the solve on ``first``) when the caller computed it once for
@@ -622,8 +719,9 @@ def reduced_stlsq(
 
     # A traced route: every branch runs under vmap; the first guess stays inside each loop
     # and the supports are not compressed (see :func:`_loop` on batched LAPACK calls).
-    branches = [functools.partial(_fit_in_loop, rt, max_iter, unbias) for rt in _ROUTES]
-    return jax.lax.switch(which, branches, *args)
+    # ("gram" is "ne" on a Householder R: one branch for both.)
+    branches = [functools.partial(_fit_in_loop, rt, max_iter, unbias) for rt in _ROUTES[1:]]
+    return jax.lax.switch(jnp.maximum(which, 1) - 1, branches, *args)
 
 
 def _unit_columns(theta):
@@ -737,6 +835,32 @@ def _prepare(theta, normalize_columns):
     return scale, s, qmat, r
 
 
+def _prepare_gram(theta, normalize_columns):
+    """Like :func:`_prepare`, with the Cholesky-QR factor ``R = chol(Theta_s^T Theta_s)^T``.
+
+    Returns ``(scale, s, theta_s, R)``; the reduced right-hand side is
+    :func:`_gram_rhs` ``(theta_s, R, y) = R^-T Theta_s^T y`` (``= Q^T y`` for ``Q = Theta_s
+    R^-1``). Only for the "gram" route (plain normal equations, ``cond(Theta_s) <= 6.7``, see
+    ``_GRAM_BOUND``): that route solves with ``R^T R`` and ``R^T c`` alone, which are then the
+    Gram matrix and ``Theta_s^T y`` themselves, so the result has the normal equations'
+    ``eps cond^2`` error bound, at less than half the cost (no ``m x q`` ``Q``; measured
+    0.36 ms vs 0.15 ms for 2000 x 20). The routes that refine with ``R`` need the Householder
+    factor. A singular Gram matrix gives a NaN factor, which :func:`_route_of` sends to "pinv".
+    """
+    q = theta.shape[1]
+    scale = _unit_columns(theta) if normalize_columns else jnp.ones((q,), theta.dtype)
+    theta = theta / scale
+    s = _unit_columns(theta)
+    ts = theta / s
+    r = jnp.linalg.cholesky(ts.T @ ts).T
+    return scale, s, ts, r
+
+
+def _gram_rhs(ts, r, y):
+    """``R^-T Theta_s^T y`` for the Cholesky-QR factor of :func:`_prepare_gram`."""
+    return jsl.solve_triangular(r, ts.T @ y, trans="T", lower=False)
+
+
 @functools.partial(jax.jit, static_argnums=(1,))
 def _route_jit(theta, normalize_columns):
     return _route_of(_prepare(theta, normalize_columns)[3])
@@ -762,8 +886,12 @@ def _stlsq_jit(
     dxdt = jnp.where(jnp.isfinite(dxdt), dxdt, 0.0)
     threshold = jnp.where(jnp.isfinite(threshold), threshold, 0.0)
     alpha = jnp.where(alpha >= 0, alpha, 0.0)
-    scale, s, qmat, r = _prepare(theta, normalize_columns)
-    c = qmat.T @ dxdt  # (q, n)
+    if route == "gram":
+        scale, s, ts, r = _prepare_gram(theta, normalize_columns)
+        c = _gram_rhs(ts, r, dxdt)  # (q, n)
+    else:
+        scale, s, qmat, r = _prepare(theta, normalize_columns)
+        c = qmat.T @ dxdt  # (q, n)
     z = reduced_stlsq(
         r,
         c,

@@ -30,10 +30,14 @@ from ._solver import STLSQ, solver_options
 from ._stlsq import (
     _ROUTES,
     _first_guess,
+    _gram_rhs,
     _prepare,
+    _prepare_gram,
+    _route_jit,
     _route_of,
     as_regression_data,
     reduced_stlsq,
+    route_host,
     support_index,
 )
 
@@ -249,6 +253,30 @@ def _prep_chunk(n_items, m, q, n, memory_limit):
     return max(1, min(n_items, int(memory_limit // (8 * m * (3 * q + 2 * n)))))
 
 
+def _plan(n_fits, q, n, shared_r, dtype, chunk_size, memory_limit, n_dev, masks, max_iter):
+    """``(chunk_size, n_chunks, support)``: fits per jitted chunk (a multiple of the device
+    count, bounded by ``memory_limit``) and the compressed supports of concrete masks."""
+    if chunk_size is None:
+        per = _bytes_per_fit(q, n, shared_r, np.dtype(dtype).itemsize)
+        chunk_size = max(1, int(memory_limit // per))
+    chunk_size = int(chunk_size)
+    if chunk_size < 1:
+        raise ValueError(f"chunk_size must be a positive integer; got {chunk_size}.")
+    chunk_size = min(chunk_size, n_fits)
+    chunk_size = n_dev * math.ceil(chunk_size / n_dev)
+    n_chunks = math.ceil(n_fits / chunk_size)
+    # Concrete masks that allow few candidates per equation: refits on compressed supports.
+    support = support_index(masks) if int(max_iter) > 0 else None
+    return chunk_size, n_chunks, support
+
+
+def _fit_grid(n_total, sizes):
+    """(n_total, 3) int32 fit indices (data pair, threshold, mask), cycling over the grid."""
+    n_noise, n_thr, n_mask, n_seeds = sizes
+    i_n, i_t, i_m, i_s = np.unravel_index(np.arange(n_total) % math.prod(sizes), sizes)
+    return np.stack([i_n * n_seeds + i_s, i_t, i_m], axis=1).astype(np.int32)
+
+
 def _run_fits(
     shared_r,
     r_all,
@@ -269,31 +297,18 @@ def _run_fits(
     progress,
     devices,
 ):
-    from tqdm import tqdm
-
     n_thr, n_mask = thresholds.shape[0], masks.shape[0]
     q, n = c_all.shape[1], c_all.shape[2]
     total = n_noise * n_thr * n_mask * n_seeds
     n_dev = 1 if devices is None else len(devices)
-    if chunk_size is None:
-        per = _bytes_per_fit(q, n, shared_r, c_all.dtype.itemsize)
-        chunk_size = max(1, int(memory_limit // per))
-    chunk_size = int(chunk_size)
-    if chunk_size < 1:
-        raise ValueError(f"chunk_size must be a positive integer; got {chunk_size}.")
-    chunk_size = min(chunk_size, total)
-    chunk_size = n_dev * math.ceil(chunk_size / n_dev)
-    n_chunks = math.ceil(total / chunk_size)
-    i_n, i_t, i_m, i_s = np.unravel_index(
-        np.arange(n_chunks * chunk_size) % total, (n_noise, n_thr, n_mask, n_seeds)
+    chunk_size, n_chunks, support = _plan(
+        total, q, n, shared_r, c_all.dtype, chunk_size, memory_limit, n_dev, masks, max_iter
     )
-    grid = np.stack([i_n * n_seeds + i_s, i_t, i_m], axis=1).astype(np.int32)
+    grid = _fit_grid(n_chunks * chunk_size, (n_noise, n_thr, n_mask, n_seeds))
 
     cfg = (int(max_iter), bool(unbias), route, float(alpha))
     fn = _sweep_callable(bool(shared_r), cfg, None if devices is None else tuple(devices))
     dt = c_all.dtype
-    # Concrete masks that allow few candidates per equation: refits on compressed supports.
-    support = support_index(masks) if int(max_iter) > 0 else None
     args = (
         jnp.asarray(r_all),
         jnp.asarray(s_all),
@@ -304,18 +319,30 @@ def _run_fits(
         None if support is None else tuple(jnp.asarray(a) for a in support),
     )
     outs = []
-    for k in tqdm(range(n_chunks), desc="sweep", unit="chunk", disable=not progress):
+    for k in _progress(range(n_chunks), progress):
         idx = jnp.asarray(grid[k * chunk_size : (k + 1) * chunk_size])
         outs.append(fn(*args, idx))
     xi = jnp.concatenate(outs)[:total] if len(outs) > 1 else outs[0][:total]
-    xi = eqx.error_if(
-        xi,
-        ~jnp.all(jnp.isfinite(xi)),
-        "a least-squares system of the sweep is singular: some active candidate columns of "
-        "theta are linearly dependent (e.g. a duplicated or constant-zero candidate). Remove "
-        "them, or pass alpha > 0.",
-    )
+    xi = eqx.error_if(xi, ~jnp.all(jnp.isfinite(xi)), _SINGULAR)
     return xi.reshape(n_noise, n_thr, n_mask, n_seeds, q, n)
+
+
+def _progress(it, show):
+    """``it`` with a tqdm bar when ``show``. tqdm is imported only then: it adds 66 ms
+    (measured, ``python -X importtime``) to every ``import sindyjax`` and CLI start, and
+    most sweeps run without a bar."""
+    if not show:
+        return it
+    from tqdm import tqdm
+
+    return tqdm(it, desc="sweep", unit="chunk")
+
+
+_SINGULAR = (
+    "a least-squares system of the sweep is singular: some active candidate columns of "
+    "theta are linearly dependent (e.g. a duplicated or constant-zero candidate). Remove "
+    "them, or pass alpha > 0."
+)
 
 
 @functools.lru_cache(maxsize=64)
@@ -369,29 +396,90 @@ def _keys(key, n_seeds, needed):
     return jax.random.split(key, int(n_seeds))
 
 
-@functools.partial(jax.jit, static_argnums=1)
-def _prep_fixed(theta, normalize_columns):
-    scale, s, qmat, r = _prepare(theta, normalize_columns)
-    return scale, s, qmat, r, _route_of(r)
+def _noisy_rhs(reduce, dxdt, levels, keys):
+    """``Q^T (dX + level std(dX) E_s)`` for every (level, seed), by linearity in the level.
 
-
-@jax.jit
-def _noisy_rhs(qmat, dxdt, levels, keys):
-    """``Q^T (dX + level std(dX) E_s)`` for every (level, seed), by linearity in the level."""
-    c0 = qmat.T @ dxdt
+    ``reduce(y) = Q^T y``; ``keys=None``: no noise (every level is 0), one pair per level.
+    """
+    c0 = reduce(dxdt)
+    q, n = c0.shape
+    if keys is None:
+        return jnp.broadcast_to(c0, (levels.shape[0], q, n))
     std = jnp.std(dxdt, axis=0)
 
     def noise_rhs(k):
         kd = jax.random.split(k, 3)[1]  # the derivative key of sindyjax.add_noise
-        return qmat.T @ (std * jax.random.normal(kd, dxdt.shape, dxdt.dtype))
+        return reduce(std * jax.random.normal(kd, dxdt.shape, dxdt.dtype))
 
     ce = jax.lax.map(noise_rhs, keys)  # (seeds, q, n)
-    q, n = c0.shape
     return (c0[None, None] + levels[:, None, None, None] * ce[None]).reshape(-1, q, n)
 
 
+def _reduced(theta, dxdt, levels, keys, normalize_columns, route):
+    """``(R, s, scale, Q^T dX_pair)`` of a fixed ``Theta``: the Cholesky-QR factor for the
+    plain normal-equations route (see :func:`_prepare_gram`), Householder otherwise."""
+    if route == "gram":
+        scale, s, ts, r = _prepare_gram(theta, normalize_columns)
+        reduce = functools.partial(_gram_rhs, ts, r)
+    else:
+        scale, s, qmat, r = _prepare(theta, normalize_columns)
+        reduce = functools.partial(jnp.matmul, qmat.T)
+    return r, s, scale, _noisy_rhs(reduce, dxdt, levels, keys)
+
+
+@functools.lru_cache(maxsize=64)
+def _fused_callable(cfg, normalize_columns, noisy, shape):
+    """A whole one-chunk sweep on a fixed ``Theta`` as ONE jitted program (factorisation,
+    noisy right-hand sides, fits, singularity check, final shape): a small sweep (a threshold
+    path: 51 fits) otherwise spends most of its time dispatching the stages one by one."""
+
+    def run(theta, dxdt, levels, keys, thr_all, masks_all, support_all, idx):
+        r, s, scale, c_all = _reduced(
+            theta, dxdt, levels, keys if noisy else None, normalize_columns, cfg[2]
+        )
+        xi = _fit_chunk(
+            True, r[None], s[None], scale[None], c_all, thr_all, masks_all, idx, None,
+            support_all, cfg=cfg,
+        )  # fmt: skip
+        xi = xi[: math.prod(shape[:4])].reshape(shape)
+        xi = eqx.error_if(xi, ~jnp.all(jnp.isfinite(xi)), _SINGULAR)
+        # The result's coordinates leave the program too (no separate transfers).
+        return xi, levels, thr_all, masks_all, jnp.arange(shape[3])
+
+    return jax.jit(run)
+
+
+@functools.partial(jax.jit, static_argnums=(2, 3))
+def _prep_fixed(theta, dxdt, normalize_columns, route):
+    return _reduced(theta, dxdt, jnp.zeros((1,), theta.dtype), None, normalize_columns, route)
+
+
+@functools.partial(jax.jit, static_argnums=(4, 5))
+def _noisy_fixed(theta, dxdt, levels, keys, normalize_columns, route):
+    return _reduced(theta, dxdt, levels, keys, normalize_columns, route)
+
+
+def _route_fixed(theta, normalize_columns) -> str:
+    """The solver route of a fixed ``Theta`` (:func:`_route_of`), on the host."""
+    if isinstance(theta, jax.Array):
+        return _ROUTES[int(_route_jit(theta, normalize_columns))]
+    return route_host(theta, normalize_columns)
+
+
+def _regression_arrays(theta, dxdt):
+    """:func:`as_regression_data` that keeps host (NumPy) inputs on the host."""
+    if isinstance(theta, jax.Array) or isinstance(dxdt, jax.Array):
+        return as_regression_data(theta, dxdt)
+    theta, dxdt = np.asarray(theta), np.asarray(dxdt)
+    dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
+    if theta.ndim != 2 or dxdt.ndim != 2 or theta.shape[0] != dxdt.shape[0]:
+        as_regression_data(theta, dxdt)  # raises the shape error
+    return theta.astype(dtype, copy=False), dxdt.astype(dtype, copy=False)
+
+
 def _finite(a, name):
-    if not bool(jnp.all(jnp.isfinite(a))):
+    # On the host (NumPy): no device dispatch and round trip per check.
+    if not bool(np.all(np.isfinite(np.asarray(a)))):
         raise ValueError(f"{name} contains NaN or inf: clean or drop those samples first.")
 
 
@@ -451,7 +539,7 @@ def sweep_theta(
         solver, "sweep_theta", max_iter=max_iter, alpha=alpha, normalize_columns=normalize_columns,
         unbias=unbias,
     )  # fmt: skip
-    theta, dxdt = as_regression_data(theta, dxdt)
+    theta, dxdt = _regression_arrays(theta, dxdt)
     dtype = theta.dtype
     m, q = theta.shape
     n = dxdt.shape[1]
@@ -462,33 +550,42 @@ def sweep_theta(
     thr = _grid(thresholds, "thresholds")
     lev = _grid(noise, "noise")
     mask_stack, names = _masks(masks, q, n)
-    keys = _keys(key, n_seeds, bool(np.any(lev > 0)))
-    scale, s, qmat, r, which = _prep_fixed(theta, bool(normalize_columns))
-    route = _ROUTES[int(which)]
-    c_all = _noisy_rhs(qmat, dxdt, jnp.asarray(lev, dtype), keys)
-
-    xi = _run_fits(
-        True,
-        r[None],
-        s[None],
-        scale[None],
-        c_all,
-        thr,
-        mask_stack,
-        lev.size,
-        int(n_seeds),
-        route=route,
-        max_iter=max_iter,
-        unbias=bool(unbias) and float(alpha) != 0.0,
-        alpha=alpha,
-        chunk_size=chunk_size,
-        memory_limit=memory_limit,
-        progress=progress,
-        devices=_resolve_devices(devices),
+    noisy = bool(np.any(lev > 0))
+    if int(n_seeds) != n_seeds or n_seeds < 1:
+        raise ValueError(f"n_seeds must be a positive integer; got {n_seeds!r}.")
+    keys = _keys(key, n_seeds, True) if noisy else None
+    norm = bool(normalize_columns)
+    route = _route_fixed(theta, norm)
+    unbias = bool(unbias) and float(alpha) != 0.0
+    devices = _resolve_devices(devices)
+    sizes = (lev.size, thr.size, mask_stack.shape[0], int(n_seeds))
+    total = math.prod(sizes)
+    chunk, n_chunks, support = _plan(
+        total, q, n, True, dtype, chunk_size, memory_limit, 1, mask_stack, max_iter
     )
+    if n_chunks == 1 and devices is None:
+        # One chunk on one device: the whole sweep is one jitted program, its host inputs
+        # passed as they are (jit transfers them; jnp.asarray would dispatch one by one).
+        cfg = (int(max_iter), unbias, route, float(alpha))
+        fn = _fused_callable(cfg, norm, noisy, sizes + (q, n))
+        args = (theta, dxdt, lev.astype(dtype), keys, thr.astype(dtype), mask_stack, support)
+        xi, levels, thr_out, mask_out, seeds = fn(*args, _fit_grid(chunk, sizes))
+        return SweepResult(xi, levels, thr_out, mask_out, seeds, AXES, names, ("derivative",))
+    theta, dxdt = jnp.asarray(theta), jnp.asarray(dxdt)
+    levels = jnp.asarray(lev, dtype)
+    if noisy:
+        r, s, scale, c_all = _noisy_fixed(theta, dxdt, levels, keys, norm, route)
+    else:
+        r, s, scale, c_all = _prep_fixed(theta, dxdt, norm, route)
+        c_all = jnp.broadcast_to(c_all, (lev.size * int(n_seeds),) + c_all.shape[1:])
+    xi = _run_fits(
+        True, r[None], s[None], scale[None], c_all, thr, mask_stack, lev.size, int(n_seeds),
+        route=route, max_iter=max_iter, unbias=unbias, alpha=alpha, chunk_size=chunk_size,
+        memory_limit=memory_limit, progress=progress, devices=devices,
+    )  # fmt: skip
     return SweepResult(
         xi,
-        jnp.asarray(lev, dtype),
+        levels,
         jnp.asarray(thr, dtype),
         jnp.asarray(mask_stack),
         jnp.arange(int(n_seeds)),
