@@ -63,7 +63,7 @@ print(json.dumps({
 """
 
 
-def run(devices, flights):
+def run(devices, flights, timeout=900):
     env = dict(os.environ)
     env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={devices}"
     env.setdefault("JAX_PLATFORMS", "cpu")
@@ -72,7 +72,7 @@ def run(devices, flights):
         env=env,
         capture_output=True,
         text=True,
-        timeout=900,
+        timeout=timeout,
     )
     if r.returncode != 0:
         raise RuntimeError(r.stderr[-3000:])
@@ -82,14 +82,22 @@ def run(devices, flights):
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--timeout", type=float, default=240.0, help="seconds per configuration")
     args = ap.parse_args()
     flights = [10, 100, 1000] if args.quick else [10, 100, 1000, 10000]
+    cut = []
     load = os.getloadavg()
     t0 = time.time()
     rows = []
     for d in (1, 2, 4):
         for f in flights:
-            rows.append(run(d, f))
+            try:
+                rows.append(run(d, f, args.timeout))
+            except subprocess.TimeoutExpired:
+                # Larger sizes would take longer still: cut them, and say so in the JSON.
+                cut.append({"devices": d, "flights": f, "timeout_s": args.timeout})
+                print("cut", cut[-1], flush=True)
+                break
             print(json.dumps(rows[-1]), flush=True)
     result = {
         "note": (
@@ -99,6 +107,7 @@ def main():
         ),
         "problem": "sweep_flights: m=200, q=10, n=3, 5 thresholds x 2 masks per flight",
         "rows": rows,
+        "cut_after_timeout": cut,
         "wall_s": time.time() - t0,
     }
     path = write_result("scaling_quick" if args.quick else "scaling", result)

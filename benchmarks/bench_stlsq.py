@@ -36,6 +36,8 @@ sys.path.insert(0, str(HERE.parent / "tests"))
 from _machine import RESULTS, write_result  # noqa: E402
 
 _CPU = {}
+# The machine's achievable rates, measured once at the start of main() (machine_probe).
+PROBE: dict = {}
 
 
 def _best(f, repeat, tag=None):
@@ -235,6 +237,12 @@ def part_a(repeat, n_pysindy, masked=True, ps_repeats=3):
         repeat,
     )
     out["limit"] = {
+        "flops_per_fit": fit_flops / 500,
+        "bytes_per_fit": fit_bytes / 500,
+        "ideal_s_at_probed_rates": _ideal(fit_flops + fixed_flops, fit_bytes + fixed_bytes, PROBE),
+        "measured_s": t_sweep,
+        "measured_over_ideal": t_sweep
+        / _ideal(fit_flops + fixed_flops, fit_bytes + fixed_bytes, PROBE),
         "solves_per_fit_worst": trips,
         "solve_size_k": k,
         "flops_fits": fit_flops,
@@ -250,6 +258,66 @@ def part_a(repeat, n_pysindy, masked=True, ps_repeats=3):
         ),
     }
     return out, xi_sweep
+
+
+def machine_probe():
+    """This machine's achievable float64 rates, measured with jax (and NumPy) in this process.
+
+    ``matmul_gflops``: a jitted 1024 x 1024 x 1024 matmul (XLA's dot, both cores);
+    ``numpy_matmul_gflops`` the same with NumPy's OpenBLAS; ``copy_gb_s_dram``: read + write of
+    a 256 MB array (``x + 1``); ``stream_gb_s_cache``: a 256 KB array updated 1000 times in a
+    jitted ``fori_loop`` (in-cache elementwise traffic, XLA's per-kernel overhead included).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    a = jnp.ones((1024, 1024))
+    mm = jax.jit(lambda a: a @ a)
+    mm(a).block_until_ready()
+    t_mm, _ = _best(lambda: mm(a).block_until_ready(), 5)
+    an = np.ones((1024, 1024))
+    t_np, _ = _best(lambda: an @ an, 5)
+    big = jnp.ones(2**25)
+    cp = jax.jit(lambda x: x + 1.0)
+    cp(big).block_until_ready()
+    t_cp, _ = _best(lambda: cp(big).block_until_ready(), 5)
+    small = jnp.ones(2**15)
+    loop = jax.jit(lambda x: jax.lax.fori_loop(0, 1000, lambda i, y: y * 0.999 + 1e-3, x))
+    loop(small).block_until_ready()
+    t_lp, _ = _best(lambda: loop(small).block_until_ready(), 5)
+    return {
+        "matmul_gflops": 2 * 1024**3 / t_mm / 1e9,
+        "numpy_matmul_gflops": 2 * 1024**3 / t_np / 1e9,
+        "copy_gb_s_dram": 2 * big.nbytes / t_cp / 1e9,
+        "stream_gb_s_cache": 2 * small.nbytes * 1000 / t_lp / 1e9,
+    }
+
+
+def _ideal(flops, nbytes, probe):
+    """Time at the probed rates: the larger of flops / matmul rate and bytes / cache rate."""
+    return max(flops / (probe["matmul_gflops"] * 1e9), nbytes / (probe["stream_gb_s_cache"] * 1e9))
+
+
+def _path_rounds(theta, dx, lams):
+    """Mean and largest number of solves per equation of a threshold path (first guess + rounds
+    until the support is fixed), from a NumPy run of the listing."""
+    s = np.linalg.norm(theta, axis=0)
+    ts = theta / s
+    z0 = np.linalg.lstsq(ts, dx, rcond=None)[0]
+    counts = []
+    for lam in lams:
+        for e in range(dx.shape[1]):
+            z, sup, r = z0[:, e], np.ones(theta.shape[1], bool), 0
+            while r < 10:
+                new = np.abs(z) >= lam * s
+                if np.array_equal(new, sup):
+                    break
+                sup, r = new, r + 1
+                z = np.zeros(theta.shape[1])
+                if sup.any():
+                    z[sup] = np.linalg.lstsq(ts[:, sup], dx[:, e], rcond=None)[0]
+            counts.append(1 + r)
+    return float(np.mean(counts)), int(np.max(counts))
 
 
 def _loop_trips(theta, noisy, lams, mask, port):
@@ -440,7 +508,26 @@ def part_e(repeat, ps_repeats, n_thr=51, m=2000):
 
         t_ps, c_ps, _ = _pysindy_median(fit_all, ps_repeats)
         xs, xu = np.asarray(xi_sw)[0, :, 0, 0], np.asarray(xi_us)
+        mean_solves, max_solves = _path_rounds(theta, dx, lams)
+        q, n = theta.shape[1], dx.shape[1]
+        # Fixed: the Gram matrix (or QR) of [Theta, dX]; per fit and solve and equation: the
+        # masked q x q Gram (q^2), its Cholesky (q^3 / 3), two triangular solves (2 q^2).
+        flops_fixed = 2 * m * q * (q + n)
+        flops_fit = n * mean_solves * (q**3 / 3 + 3 * q**2)
+        bytes_fixed = 8 * m * (q + n)
+        bytes_fit = n * mean_solves * 8 * 2 * (q * q + 4 * q)
         rows[name] = {
+            "limit": {
+                "solves_per_equation_mean": mean_solves,
+                "solves_per_equation_max": max_solves,
+                "flops_fixed": flops_fixed,
+                "flops_per_fit": flops_fit,
+                "bytes_fixed": bytes_fixed,
+                "bytes_per_fit": bytes_fit,
+                "ideal_s_51_fits": _ideal(
+                    flops_fixed + n_thr * flops_fit, bytes_fixed + n_thr * bytes_fit, PROBE
+                ),
+            },
             "pysindy_s": t_ps,
             "pysindy_cpu_s": c_ps,
             "sweep_s": t_sw,
@@ -558,6 +645,8 @@ def main():
     jax.config.update("jax_enable_x64", True)
     load = os.getloadavg()
     t0 = time.time()
+    PROBE.update(machine_probe())
+    print("probe", PROBE, flush=True)
     rep = 3 if args.quick else 7
     n_ps = 50 if args.quick else 500
     ps_rep = 3
@@ -578,7 +667,18 @@ def main():
         sizes = [2000, 20000, 200000] if args.quick else [2000, 20000, 200000, 2000000]
         nv = [2, 3, 4] if args.quick else [2, 3, 4, 5, 6]
         c = part_c(sizes, nv)
+    prof = RESULTS / "stlsq_profile.json"
+    limit = {
+        "machine_probe": PROBE,
+        "profile": json.loads(prof.read_text()) if prof.exists() else None,
+        "how": (
+            "ideal = max(flops / matmul rate, bytes / in-cache stream rate) with the work each "
+            "program really does (its solves per fit counted with a NumPy run of the listing); "
+            "profile: benchmarks/profile_stlsq.py (perf, shares of CPU samples by library)"
+        ),
+    }
     result = {
+        "limit": limit,
         "note": (
             f"LOADED machine: load average at start {load[0]:.1f}, at end "
             f"{os.getloadavg()[0]:.1f}: the 2-core machine is shared with 5 other engineers' "

@@ -13,75 +13,21 @@ their share, and every process receives the whole result (gathered with
 from __future__ import annotations
 
 import functools
-from collections.abc import Sequence
 
 import jax
 import numpy as np
-from jax.experimental import multihost_utils
-from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .._typing import Array, ArrayLike, Float
+from ._mesh import fit_mesh, shard_chunk
+from ._stlsq import _ROUTES, _prepare, _route_of
+from ._sweep import _finite, _fit_options, _grid, _masks, _prep_chunk, _run_fits
 
 __all__ = ["fit_mesh", "shard_chunk", "sweep_flights"]
-
-
-def fit_mesh(devices: Sequence | None = None) -> Mesh:
-    """A 1-D mesh named ``"fits"`` over ``devices`` (default: all devices of all processes).
-
-    Raises:
-        ValueError: for an empty device list.
-    """
-    devices = list(jax.devices() if devices is None else devices)
-    if not devices:
-        raise ValueError("no devices given: pass None (all devices) or a non-empty list.")
-    return Mesh(np.asarray(devices), ("fits",))
-
-
-def _global(a, sharding):
-    """A host array as a global ``jax.Array`` (each process supplies its addressable shards)."""
-    a = np.asarray(a)
-    return jax.make_array_from_callback(a.shape, sharding, lambda index: a[index])
-
-
-def shard_chunk(body, devices: Sequence):
-    """Jit ``body(*replicated, idx)`` with ``idx`` (and the output) split over ``devices``.
-
-    ``idx`` must have a leading length divisible by ``len(devices)`` (the sweep pads chunks).
-    When the devices span several processes, the inputs are made global arrays and the output
-    is gathered, so every process gets the full (host-side) result.
-    """
-    mesh = fit_mesh(devices)
-    rep = PartitionSpec()
-    split = PartitionSpec("fits")
-    multi = len({d.process_index for d in mesh.devices.flat}) > 1
-
-    @jax.jit
-    def run(*args):
-        n_rep = len(args) - 1
-        f = jax.shard_map(
-            body,
-            mesh=mesh,
-            in_specs=(rep,) * n_rep + (split,),
-            out_specs=split,
-            check_vma=False,
-        )
-        return f(*args)
-
-    def call(*args):
-        if not multi:
-            return run(*args)
-        rs, ss = NamedSharding(mesh, rep), NamedSharding(mesh, split)
-        reps = jax.tree.map(lambda a: _global(a, rs), args[:-1])
-        out = run(*reps, _global(args[-1], ss))
-        return jax.numpy.asarray(multihost_utils.process_allgather(out, tiled=True))
-
-    return call
 
 
 @functools.cache
 def _prep_flights(normalize_columns):
     """Jitted once per option: (R, s, scale, Q^T dX, route) of every flight."""
-    from ._stlsq import _prepare, _route_of
 
     def prep(th, d):
         scale, s, qmat, r = _prepare(th, normalize_columns)
@@ -131,9 +77,6 @@ def sweep_flights(
             samples than candidates, NaN or inf, or a bad grid or mask.
         EquinoxRuntimeError: for a singular least-squares system.
     """
-    from ._stlsq import _ROUTES
-    from ._sweep import _finite, _grid, _masks, _prep_chunk, _resolve_devices, _run_fits
-
     theta = np.asarray(theta, dtype=float if np.asarray(theta).dtype.kind != "f" else None)
     dxdt = np.asarray(dxdt, dtype=theta.dtype)
     if theta.ndim != 3 or dxdt.ndim != 3 or theta.shape[:2] != dxdt.shape[:2]:
@@ -160,23 +103,9 @@ def sweep_flights(
     r_all, s_all, scale_all, c_all, routes = (
         np.concatenate([np.asarray(p[i]) for p in parts]) for i in range(5)
     )
-    xi = _run_fits(
-        False,
-        r_all,
-        s_all,
-        scale_all,
-        c_all,
-        thr,
-        mask_stack,
-        n_f,
-        1,
-        route=_ROUTES[int(routes.max())],
-        max_iter=max_iter,
-        unbias=bool(unbias) and float(alpha) != 0.0,
-        alpha=alpha,
-        chunk_size=chunk_size,
-        memory_limit=memory_limit,
-        progress=False,
-        devices=_resolve_devices(devices),
-    )
+    opts = _fit_options(
+        _ROUTES[int(routes.max())], max_iter, alpha, unbias, chunk_size, memory_limit, False,
+        devices,
+    )  # fmt: skip
+    xi = _run_fits(False, (r_all, s_all, scale_all, c_all), thr, mask_stack, (n_f, 1), opts)
     return xi[:, :, :, 0]

@@ -400,7 +400,13 @@ def _compacting_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed
     loops (first guess given, no unbiased refit phase, ``R`` shared by every column).
     """
     n_cols = thr.shape[1]
-    if in_loop or unbias or max_iter < 2 or n_cols < _COMPACT_MIN or r.ndim != 2:
+    # Not where the batch is big enough for the unrolled factorisation: each level of the
+    # recursion compiles the solver twice, which for the unrolled code costs seconds (measured:
+    # first call of the classical paper sweep 23 s instead of 2.4 s), and the blocked loop
+    # stops block by block there anyway.
+    unrolled = thr.shape[0] <= _UNROLL_MAX and n_cols >= _UNROLL_MIN_BATCH
+    small = n_cols < _COMPACT_MIN or unrolled
+    if in_loop or unbias or max_iter < 2 or small or r.ndim != 2:
         return _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0)
     z1, s1 = _loop(route, 1, False, False, r, c, thr, ridge, allowed, first, z0)
     pending = jnp.any(((jnp.abs(z1) >= thr) & allowed) != s1, axis=0)
@@ -461,7 +467,7 @@ def _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, f
 
     def one(args):
         rb = args[6] if r.ndim == 3 else r
-        return _compacting_loop(route, max_iter, unbias, in_loop, rb, *args[:6])
+        return _loop(route, max_iter, unbias, in_loop, rb, *args[:6])
 
     z, sup = jax.lax.map(one, tuple(blocks(a) for a in per_col))
 

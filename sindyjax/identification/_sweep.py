@@ -19,6 +19,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Callable, Mapping, Sequence
+from typing import NamedTuple
 
 import equinox as eqx
 import jax
@@ -26,6 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
+from ..data._flight import add_noise
+from ._mesh import shard_chunk
 from ._solver import STLSQ, solver_options
 from ._stlsq import (
     _ROUTES,
@@ -277,26 +280,35 @@ def _fit_grid(n_total, sizes):
     return np.stack([i_n * n_seeds + i_s, i_t, i_m], axis=1).astype(np.int32)
 
 
-def _run_fits(
-    shared_r,
-    r_all,
-    s_all,
-    scale_all,
-    c_all,
-    thresholds,
-    masks,
-    n_noise,
-    n_seeds,
-    *,
-    route,
-    max_iter,
-    unbias,
-    alpha,
-    chunk_size,
-    memory_limit,
-    progress,
-    devices,
-):
+class _FitOptions(NamedTuple):
+    """How :func:`_run_fits` runs: solver route and options, chunking, progress, devices."""
+
+    route: str
+    max_iter: int
+    unbias: bool
+    alpha: float
+    chunk_size: int | None
+    memory_limit: float
+    progress: bool
+    devices: list | None
+
+
+def _fit_options(route, max_iter, alpha, unbias, chunk_size, memory_limit, progress, devices):
+    """:class:`_FitOptions` from a sweep's keywords (the unbiased refit only with a ridge)."""
+    unbias = bool(unbias) and float(alpha) != 0.0
+    return _FitOptions(
+        route, int(max_iter), unbias, float(alpha), chunk_size, memory_limit, bool(progress),
+        _resolve_devices(devices),
+    )  # fmt: skip
+
+
+def _run_fits(shared_r, prepared, thresholds, masks, pairs, opts: _FitOptions):
+    """Every fit of a sweep, in jitted chunks: ``xi`` of shape ``(noise, thr, mask, seed, q,
+    n)``. ``prepared = (R, s, scale, Q^T dX)``, stacked over the data pairs (``R``, ``s``,
+    ``scale`` only once when ``shared_r``); ``pairs = (n_noise, n_seeds)``."""
+    r_all, s_all, scale_all, c_all = prepared
+    n_noise, n_seeds = pairs
+    route, max_iter, unbias, alpha, chunk_size, memory_limit, progress, devices = opts
     n_thr, n_mask = thresholds.shape[0], masks.shape[0]
     q, n = c_all.shape[1], c_all.shape[2]
     total = n_noise * n_thr * n_mask * n_seeds
@@ -366,8 +378,6 @@ def _sweep_callable(shared_r, cfg, devices):
 
     if devices is None:
         return jax.jit(body)
-    from ._sharding import shard_chunk
-
     return shard_chunk(body, list(devices))
 
 
@@ -377,8 +387,6 @@ def _chunk_callable(shared_r, cfg, devices):
     body = functools.partial(_fit_chunk, shared_r, cfg=cfg)
     if devices is None:
         return jax.jit(body)
-    from ._sharding import shard_chunk
-
     return shard_chunk(body, list(devices))
 
 
@@ -556,17 +564,16 @@ def sweep_theta(
     keys = _keys(key, n_seeds, True) if noisy else None
     norm = bool(normalize_columns)
     route = _route_fixed(theta, norm)
-    unbias = bool(unbias) and float(alpha) != 0.0
-    devices = _resolve_devices(devices)
+    opts = _fit_options(route, max_iter, alpha, unbias, chunk_size, memory_limit, progress, devices)
     sizes = (lev.size, thr.size, mask_stack.shape[0], int(n_seeds))
     total = math.prod(sizes)
     chunk, n_chunks, support = _plan(
         total, q, n, True, dtype, chunk_size, memory_limit, 1, mask_stack, max_iter
     )
-    if n_chunks == 1 and devices is None:
+    if n_chunks == 1 and opts.devices is None:
         # One chunk on one device: the whole sweep is one jitted program, its host inputs
         # passed as they are (jit transfers them; jnp.asarray would dispatch one by one).
-        cfg = (int(max_iter), unbias, route, float(alpha))
+        cfg = (opts.max_iter, opts.unbias, route, opts.alpha)
         fn = _fused_callable(cfg, norm, noisy, sizes + (q, n))
         args = (theta, dxdt, lev.astype(dtype), keys, thr.astype(dtype), mask_stack, support)
         xi, levels, thr_out, mask_out, seeds = fn(*args, _fit_grid(chunk, sizes))
@@ -578,11 +585,8 @@ def sweep_theta(
     else:
         r, s, scale, c_all = _prep_fixed(theta, dxdt, norm, route)
         c_all = jnp.broadcast_to(c_all, (lev.size * int(n_seeds),) + c_all.shape[1:])
-    xi = _run_fits(
-        True, r[None], s[None], scale[None], c_all, thr, mask_stack, lev.size, int(n_seeds),
-        route=route, max_iter=max_iter, unbias=unbias, alpha=alpha, chunk_size=chunk_size,
-        memory_limit=memory_limit, progress=progress, devices=devices,
-    )  # fmt: skip
+    prepared = (r[None], s[None], scale[None], c_all)
+    xi = _run_fits(True, prepared, thr, mask_stack, (lev.size, int(n_seeds)), opts)
     return SweepResult(
         xi,
         levels,
@@ -643,8 +647,6 @@ def sweep(
             key for a noisy sweep.
         EquinoxRuntimeError: for a singular least-squares system.
     """
-    from ..data import add_noise
-
     max_iter, alpha, normalize_columns, unbias = solver_options(
         solver, "sweep", max_iter=max_iter, alpha=alpha, normalize_columns=normalize_columns,
         unbias=unbias,
@@ -710,25 +712,9 @@ def sweep(
         parts.append([x[:keep] for x in prep(levels[sl], pair_keys[sl])])
     r_all, s_all, scale_all, c_all, routes = (jnp.concatenate(p) for p in zip(*parts, strict=True))
     route = _ROUTES[int(jnp.max(routes))]
-    xi = _run_fits(
-        False,
-        r_all,
-        s_all,
-        scale_all,
-        c_all,
-        thr,
-        mask_stack,
-        lev.size,
-        int(n_seeds),
-        route=route,
-        max_iter=max_iter,
-        unbias=bool(unbias) and float(alpha) != 0.0,
-        alpha=alpha,
-        chunk_size=chunk_size,
-        memory_limit=memory_limit,
-        progress=progress,
-        devices=_resolve_devices(devices),
-    )
+    pairs = (lev.size, int(n_seeds))
+    opts = _fit_options(route, max_iter, alpha, unbias, chunk_size, memory_limit, progress, devices)
+    xi = _run_fits(False, (r_all, s_all, scale_all, c_all), thr, mask_stack, pairs, opts)
     return SweepResult(
         xi,
         jnp.asarray(lev, dtype),
