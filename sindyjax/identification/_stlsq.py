@@ -794,27 +794,34 @@ def stlsq(
             threshold or ``alpha``. The message names the problem.
     """
     theta_in, dxdt_in = theta, dxdt
-    theta = jnp.asarray(theta)
-    dxdt = jnp.asarray(dxdt)
+    # Concrete inputs stay NumPy arrays on the host until the one jitted call: every eager
+    # jnp operation is a program of its own (traced, lowered, looked up in the compilation
+    # cache), which is most of a CLI command's warm start.
+    xp_t = np if _is_concrete(theta) and not isinstance(theta, jax.Array) else jnp
+    xp_d = np if _is_concrete(dxdt) and not isinstance(dxdt, jax.Array) else jnp
+    theta, dxdt = xp_t.asarray(theta), xp_d.asarray(dxdt)
     dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
     theta = theta.astype(dtype)
     dxdt = dxdt.astype(dtype)
-    mask_arr = None if mask is None else jnp.asarray(mask)
+    concrete_mask = mask is not None and _is_concrete(mask) and not isinstance(mask, jax.Array)
+    mask_arr = None if mask is None else (np if concrete_mask else jnp).asarray(mask)
     _check_inputs(theta, dxdt, threshold, mask_arr, max_iter, alpha)
     _check_finite_host(theta_in, dxdt_in)
-    threshold = jnp.asarray(threshold, dtype)
     q, n = theta.shape[1], dxdt.shape[1]
-    allowed = jnp.ones((q, n), bool) if mask_arr is None else mask_arr.astype(bool)
-    alpha = jnp.asarray(alpha, dtype)
+    if mask_arr is None:
+        allowed = np.ones((q, n), bool)
+    else:
+        allowed = mask_arr.astype(bool)
+    threshold = np.asarray(threshold, dtype) if _is_concrete(threshold) else threshold
+    alpha = np.asarray(alpha, dtype) if _is_concrete(alpha) else alpha
     # The unbiased refit only differs from the last one when there is a ridge penalty.
     unbias = bool(unbias) and not (_is_concrete(alpha) and float(alpha) == 0.0)
     route = "auto"
     if _is_concrete(theta_in):
         # A concrete theta (also one closed over inside a user's jit) decides the route here,
-        # so only one route is compiled.
-        with jax.ensure_compile_time_eval():
-            th = jnp.asarray(theta_in).astype(dtype)
-            route = _ROUTES[int(_route_jit(th, bool(normalize_columns)))]
+        # on the host, so only one route is compiled (and no route program is lowered:
+        # measured 0.45 s of a warm `sindyjax fit`).
+        route = route_host(np.asarray(theta_in).astype(dtype), bool(normalize_columns))
     # A concrete mask (also one closed over inside a user's jit) compresses the refits onto
     # each equation's allowed candidates.
     support = None if mask is None or not _is_concrete(mask) else support_index(np.asarray(mask))

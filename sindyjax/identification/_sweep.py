@@ -36,7 +36,6 @@ from ._stlsq import (
     _gram_rhs,
     _prepare,
     _prepare_gram,
-    _route_jit,
     _route_of,
     as_regression_data,
     reduced_stlsq,
@@ -469,9 +468,7 @@ def _noisy_fixed(theta, dxdt, levels, keys, normalize_columns, route):
 
 def _route_fixed(theta, normalize_columns) -> str:
     """The solver route of a fixed ``Theta`` (:func:`_route_of`), on the host."""
-    if isinstance(theta, jax.Array):
-        return _ROUTES[int(_route_jit(theta, normalize_columns))]
-    return route_host(theta, normalize_columns)
+    return route_host(np.asarray(theta), normalize_columns)
 
 
 def _regression_arrays(theta, dxdt):
