@@ -442,7 +442,9 @@ def _block_size(q):
     return max(64, min(1024, 2 ** int(np.log2(max(1, _BLOCK_BYTES // (8 * q * q))))))
 
 
-_BLOCK_BYTES = 2**19
+# Measured on the classical 500-fit paper sweep (6000 columns of q = 16, loaded 2-core
+# machine): 2^18 -> 25 ms, 2^20 -> 19 ms, 2^22 -> 24 ms (512 columns per block at 2^20).
+_BLOCK_BYTES = 2**20
 
 
 def _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
@@ -596,33 +598,42 @@ def _route_code(xp, s, dtype):
 _GRAM_BOUND = 1e-14
 
 
-def route_host(theta: np.ndarray, normalize_columns: bool) -> str:
-    """The route of :func:`_route_of` for a host (NumPy) ``theta``, computed with NumPy.
+def route_host(theta, normalize_columns: bool) -> str:
+    """The route of :func:`_route_of` for a concrete ``theta``, decided on the host.
 
-    From the Cholesky-QR factor (a ``q x q`` Gram matrix, cheap) when that says "gram"
-    (``cond <= 6.7``, where its singular values are accurate to far better than the decision
-    needs), else from the Householder ``R``. No device round trip (measured: 0.24 ms for the
-    jitted version on a 2000 x 20 ``theta``, most of it dispatch and synchronisation).
+    The ``q x q`` Gram matrix of the scaled ``theta`` comes from one small jitted matmul; its
+    Cholesky factor's singular values (NumPy, ``q x q``) carry ``cond`` to a relative error of
+    about ``eps cond^2 / 2``. Where that is below 1e-3 and ``cond`` is not within 1% of a
+    route boundary, that decides; otherwise (ill-conditioned or borderline) the Householder
+    ``R`` does (:func:`_route_jit`). Measured on a warm ``sindyjax fit``: lowering the QR/SVD
+    route program took 0.45 s. (A NumPy QR of the ``m x q`` theta is no alternative: with
+    OpenBLAS threads competing with XLA's on two cores it took up to 90 ms.)
     """
+    theta = jnp.asarray(theta) if isinstance(theta, jax.Array) else np.asarray(theta)
     dtype = theta.dtype
-    t = np.asarray(theta, dtype=np.float64)
-
-    def unit(a):
-        nrm = np.linalg.norm(a, axis=0)
-        return np.where(nrm > 0, nrm, 1.0)
-
-    if normalize_columns:
-        t = t / unit(t)
-    ts = t / unit(t)
+    eps = float(jnp.finfo(dtype).eps)
+    # Eagerly, also when called while a user's jit is tracing (theta closed over).
+    with jax.ensure_compile_time_eval():
+        g = np.asarray(_scaled_gram(theta, bool(normalize_columns)), np.float64)
     try:
-        r = np.linalg.cholesky(ts.T @ ts).T
-        which = int(_route_code(np, np.linalg.svd(r, compute_uv=False), dtype))
+        sv = np.linalg.svd(np.linalg.cholesky(g).T, compute_uv=False)
+        kappa = float(sv[0] / sv[-1])
     except np.linalg.LinAlgError:
-        which = 4
-    if which != 0:
-        r = np.linalg.qr(ts.astype(dtype), mode="r")
-        which = int(_route_code(np, np.linalg.svd(r, compute_uv=False), dtype))
-    return _ROUTES[which]
+        kappa = np.inf
+    bounds = (np.sqrt(_GRAM_BOUND / eps), np.sqrt(1e-12 / eps), 0.5 * eps ** (-1 / 3))
+    clear = all(abs(kappa / b - 1.0) > 0.01 for b in bounds)
+    if np.isfinite(kappa) and eps * kappa**2 <= 1e-3 and clear:
+        return _ROUTES[int(_route_code(np, sv, dtype))]
+    with jax.ensure_compile_time_eval():
+        return _ROUTES[int(_route_jit(jnp.asarray(theta), bool(normalize_columns)))]
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _scaled_gram(theta, normalize_columns):
+    if normalize_columns:
+        theta = theta / _unit_columns(theta)
+    ts = theta / _unit_columns(theta)
+    return ts.T @ ts
 
 
 _ROUTES = ("gram", "ne", "ne+refine", "qr", "pinv")
