@@ -680,9 +680,9 @@ def main():
     result = {
         "limit": limit,
         "note": (
-            f"LOADED machine: load average at start {load[0]:.1f}, at end "
-            f"{os.getloadavg()[0]:.1f}: the 2-core machine is shared with 5 other engineers' "
-            "jobs running at the same time; sindyjax times are best-of-N wall clock, "
+            f"shared machine: load average at start {load[0]:.1f}, at end "
+            f"{os.getloadavg()[0]:.1f} on 2 cores (other engineers' jobs run at the same "
+            "time); sindyjax times are best-of-N wall clock, "
             "PySINDy times the median of "
             f"{ps_rep} runs; CPU-time ratios (process time, all threads) are given too"
             + ("; scaling not run (--skip-scaling)" if args.skip_scaling else "")
