@@ -312,6 +312,7 @@ def _solve_pinv(r, c, active, ridge):
 
 
 def _solve(route, r, c, active, ridge):
+    # "gram" and "ne" solve alike; they differ in how R was prepared (see _prepare_gram).
     if route == "qr":
         return _solve_qr(r, c, active, ridge)
     if route == "pinv":
@@ -382,6 +383,58 @@ def _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0
     return z, support
 
 
+# A loop over at least this many columns runs its first round on all of them and the later
+# rounds only on the columns still changing, gathered (see :func:`_compacting_loop`).
+_COMPACT_MIN = 64
+
+
+def _compacting_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
+    """:func:`_loop`, with the rounds after the first on the still-changing columns only.
+
+    STLSQ's rounds run in lockstep (one ``while_loop`` over the batch), but most fits settle
+    after one refit (a threshold path of a degree-3 library: 139 of 153 columns settle after
+    one round, the rest after two or three). After round 1 the columns whose support still
+    changes are gathered into a batch of half the size (when they fit) and the remaining rounds
+    run there, recursively; otherwise the loop goes on over all columns. The result is the
+    same as :func:`_loop`'s: a column's rounds depend on that column alone. Only for plain
+    loops (first guess given, no unbiased refit phase, ``R`` shared by every column).
+    """
+    n_cols = thr.shape[1]
+    # Not where the batch is big enough for the unrolled factorisation: each level of the
+    # recursion compiles the solver twice, which for the unrolled code costs seconds (measured:
+    # first call of the classical paper sweep 23 s instead of 2.4 s), and the blocked loop
+    # stops block by block there anyway.
+    unrolled = thr.shape[0] <= _UNROLL_MAX and n_cols >= _UNROLL_MIN_BATCH
+    small = n_cols < _COMPACT_MIN or unrolled
+    if in_loop or unbias or max_iter < 2 or small or r.ndim != 2:
+        return _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0)
+    z1, s1 = _loop(route, 1, False, False, r, c, thr, ridge, allowed, first, z0)
+    pending = jnp.any(((jnp.abs(z1) >= thr) & allowed) != s1, axis=0)
+    k = -(-n_cols // 2)
+    ridge = jnp.broadcast_to(ridge, thr.shape)
+
+    def rest(c, thr, ridge, allowed, first, z0):
+        args = (r, c, thr, ridge, allowed, first, z0)
+        return _compacting_loop(route, max_iter - 1, False, False, *args)
+
+    def gathered(_):
+        (cols,) = jnp.nonzero(pending, size=k, fill_value=0)
+        take = functools.partial(jnp.take, indices=cols, axis=1)
+        zk, sk = rest(*(take(a) for a in (c, thr, ridge, allowed, s1, z1)))
+        # Padding slots repeat column 0; only the genuinely pending columns are written.
+        keep = jnp.arange(k) < jnp.sum(pending)
+        dst = jnp.where(keep, cols, n_cols)  # out of bounds: dropped
+        return (
+            z1.at[:, dst].set(zk, mode="drop"),
+            s1.at[:, dst].set(sk, mode="drop"),
+        )
+
+    def everything(_):
+        return _loop(route, max_iter - 1, False, False, r, c, thr, ridge, allowed, s1, z1)
+
+    return jax.lax.cond(jnp.sum(pending) <= k, gathered, everything, None)
+
+
 def _block_size(q):
     # Columns per block: the masked Gram matrices of a block (q x q x B) stay in L2 cache,
     # and every block stops on its own (neighbouring fits, e.g. consecutive thresholds,
@@ -389,16 +442,22 @@ def _block_size(q):
     return max(64, min(1024, 2 ** int(np.log2(max(1, _BLOCK_BYTES // (8 * q * q))))))
 
 
-_BLOCK_BYTES = 2**19
+# Measured on the classical 500-fit paper sweep (6000 columns of q = 16, loaded 2-core
+# machine): 2^18 -> 25 ms, 2^20 -> 19 ms, 2^22 -> 24 ms (512 columns per block at 2^20).
+_BLOCK_BYTES = 2**20
 
 
 def _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
     """:func:`_loop` over blocks of columns of the batch (``lax.map``), see :func:`_block_size`."""
     q, big_n = thr.shape  # q: the coordinates of z (fewer than c's rows when compressed)
     bs = _block_size(q)
-    if big_n <= bs:
-        return _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0)
+    # Up to two blocks' worth runs as one: a second sequential loop costs more than the cache
+    # misses it saves (measured: 153 columns of q = 20, 2.1 ms as one block, 3.2 ms as two).
+    if big_n <= 2 * bs:
+        args = (r, c, thr, ridge, allowed, first, z0)
+        return _compacting_loop(route, max_iter, unbias, in_loop, *args)
     nb = -(-big_n // bs)
+    bs = -(-big_n // nb)  # equal blocks, at most nb - 1 padded columns
     pad = nb * bs - big_n
     ridge = jnp.broadcast_to(ridge, thr.shape)
 
@@ -504,25 +563,80 @@ def _fit_jvp(route, max_iter, unbias, in_loop, primals, tangents):
 
 
 def _route_of(r):
-    """0: normal equations, 1: with one refinement step, 2: QR, 3: minimum-norm (pinv).
+    """0: normal equations that may use the Cholesky-QR factor ("gram"), 1: normal equations,
+    2: with one refinement step, 3: QR, 4: minimum-norm (pinv).
 
     With ``kappa = cond(R)`` (``R`` of the unit-column ``Theta``, a bound for every support):
-    the plain normal equations when their error bound ``eps kappa^2`` is below 1e-12; one
+    the plain normal equations when their error bound ``eps kappa^2`` is below 1e-12 (below
+    1e-14: "gram", also on a Cholesky-QR factor); one
     refinement step when ``kappa <= eps^(-1/3) / 2`` (the refined error is then below a QR
     solve's ``eps kappa``); QR while ``Theta`` has full numerical rank; the minimum-norm
     solve of a rank-deficient library (``s_min <= 1000 eps s_max``: a zero or duplicated
     candidate) otherwise.
     """
-    s = jnp.linalg.svd(r, compute_uv=False)
-    eps = float(jnp.finfo(r.dtype).eps)
-    kappa = s[0] / s[-1]
-    kappa = jnp.where(jnp.isfinite(kappa), kappa, jnp.inf)
-    full = s[-1] > _rank_rtol(r.dtype) * s[0]
-    well = jnp.where(eps * kappa**2 <= 1e-12, 0, jnp.where(kappa <= 0.5 * eps ** (-1 / 3), 1, 2))
-    return jnp.where(full, well, 3)
+    return _route_code(jnp, jnp.linalg.svd(r, compute_uv=False), r.dtype)
 
 
-_ROUTES = ("ne", "ne+refine", "qr", "pinv")
+def _route_code(xp, s, dtype):
+    """:func:`_route_of` from the singular values ``s`` (descending), in NumPy or jax.numpy."""
+    eps = float(jnp.finfo(dtype).eps)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        kappa = s[0] / s[-1]
+    kappa = xp.where(xp.isfinite(kappa), kappa, xp.inf)
+    full = s[-1] > _rank_rtol(dtype) * s[0]
+    well = xp.where(kappa <= 0.5 * eps ** (-1 / 3), 2, 3)
+    well = xp.where(eps * kappa**2 <= 1e-12, 1, well)
+    well = xp.where(eps * kappa**2 <= _GRAM_BOUND, 0, well)
+    return xp.where(full, well, 4)
+
+
+# The Cholesky-QR preparation ("gram" route: the plain normal equations with R = chol(G)^T, see
+# :func:`_prepare_gram`) only where the normal equations' error bound eps cond^2 is below this
+# (cond <= 6.7 in float64). Measured: with the Householder R the paper's library (cond 29)
+# agrees with NumPy's lstsq port to 1e-10 on noisy data, with the Cholesky-QR R to 1.8e-10
+# only; the degree-3 libraries of the benchmark have cond 4.2-4.6.
+_GRAM_BOUND = 1e-14
+
+
+def route_host(theta, normalize_columns: bool) -> str:
+    """The route of :func:`_route_of` for a concrete ``theta``, decided on the host.
+
+    The ``q x q`` Gram matrix of the scaled ``theta`` comes from one small jitted matmul; its
+    Cholesky factor's singular values (NumPy, ``q x q``) carry ``cond`` to a relative error of
+    about ``eps cond^2 / 2``. Where that is below 1e-3 and ``cond`` is not within 1% of a
+    route boundary, that decides; otherwise (ill-conditioned or borderline) the Householder
+    ``R`` does (:func:`_route_jit`). Measured on a warm ``sindyjax fit``: lowering the QR/SVD
+    route program took 0.45 s. (A NumPy QR of the ``m x q`` theta is no alternative: with
+    OpenBLAS threads competing with XLA's on two cores it took up to 90 ms.)
+    """
+    theta = jnp.asarray(theta) if isinstance(theta, jax.Array) else np.asarray(theta)
+    dtype = theta.dtype
+    eps = float(jnp.finfo(dtype).eps)
+    # Eagerly, also when called while a user's jit is tracing (theta closed over).
+    with jax.ensure_compile_time_eval():
+        g = np.asarray(_scaled_gram(theta, bool(normalize_columns)), np.float64)
+    try:
+        sv = np.linalg.svd(np.linalg.cholesky(g).T, compute_uv=False)
+        kappa = float(sv[0] / sv[-1])
+    except np.linalg.LinAlgError:
+        kappa = np.inf
+    bounds = (np.sqrt(_GRAM_BOUND / eps), np.sqrt(1e-12 / eps), 0.5 * eps ** (-1 / 3))
+    clear = all(abs(kappa / b - 1.0) > 0.01 for b in bounds)
+    if np.isfinite(kappa) and eps * kappa**2 <= 1e-3 and clear:
+        return _ROUTES[int(_route_code(np, sv, dtype))]
+    with jax.ensure_compile_time_eval():
+        return _ROUTES[int(_route_jit(jnp.asarray(theta), bool(normalize_columns)))]
+
+
+@functools.partial(jax.jit, static_argnums=1)
+def _scaled_gram(theta, normalize_columns):
+    if normalize_columns:
+        theta = theta / _unit_columns(theta)
+    ts = theta / _unit_columns(theta)
+    return ts.T @ ts
+
+
+_ROUTES = ("gram", "ne", "ne+refine", "qr", "pinv")
 
 
 def support_index(masks: np.ndarray):
@@ -592,8 +706,8 @@ def reduced_stlsq(
         ridge: per-entry ridge weights on ``z`` (``alpha / s^2``), broadcastable to (q, N).
         allowed: the mask, bool (q, N).
         max_iter, unbias: as in :func:`stlsq` (``unbias`` here means "do the unbiased refit").
-        route: "ne", "ne+refine", "qr", "pinv" or "auto" (by the conditioning of ``r``, which
-            must then be (q, q)).
+        route: "gram", "ne", "ne+refine", "qr", "pinv" or "auto" (by the conditioning of
+            ``r``, which must then be (q, q)).
         first: bool (q, N), the support of the first guess (default: all candidates, as in
             Listing A3; library bagging passes the kept candidates).
         z0: the first guess (the solve on ``first``) when the caller computed it once for
@@ -622,8 +736,9 @@ def reduced_stlsq(
 
     # A traced route: every branch runs under vmap; the first guess stays inside each loop
     # and the supports are not compressed (see :func:`_loop` on batched LAPACK calls).
-    branches = [functools.partial(_fit_in_loop, rt, max_iter, unbias) for rt in _ROUTES]
-    return jax.lax.switch(which, branches, *args)
+    # ("gram" is "ne" on a Householder R: one branch for both.)
+    branches = [functools.partial(_fit_in_loop, rt, max_iter, unbias) for rt in _ROUTES[1:]]
+    return jax.lax.switch(jnp.maximum(which, 1) - 1, branches, *args)
 
 
 def _unit_columns(theta):
@@ -690,27 +805,34 @@ def stlsq(
             threshold or ``alpha``. The message names the problem.
     """
     theta_in, dxdt_in = theta, dxdt
-    theta = jnp.asarray(theta)
-    dxdt = jnp.asarray(dxdt)
+    # Concrete inputs stay NumPy arrays on the host until the one jitted call: every eager
+    # jnp operation is a program of its own (traced, lowered, looked up in the compilation
+    # cache), which is most of a CLI command's warm start.
+    xp_t = np if _is_concrete(theta) and not isinstance(theta, jax.Array) else jnp
+    xp_d = np if _is_concrete(dxdt) and not isinstance(dxdt, jax.Array) else jnp
+    theta, dxdt = xp_t.asarray(theta), xp_d.asarray(dxdt)
     dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
     theta = theta.astype(dtype)
     dxdt = dxdt.astype(dtype)
-    mask_arr = None if mask is None else jnp.asarray(mask)
+    concrete_mask = mask is not None and _is_concrete(mask) and not isinstance(mask, jax.Array)
+    mask_arr = None if mask is None else (np if concrete_mask else jnp).asarray(mask)
     _check_inputs(theta, dxdt, threshold, mask_arr, max_iter, alpha)
     _check_finite_host(theta_in, dxdt_in)
-    threshold = jnp.asarray(threshold, dtype)
     q, n = theta.shape[1], dxdt.shape[1]
-    allowed = jnp.ones((q, n), bool) if mask_arr is None else mask_arr.astype(bool)
-    alpha = jnp.asarray(alpha, dtype)
+    if mask_arr is None:
+        allowed = np.ones((q, n), bool)
+    else:
+        allowed = mask_arr.astype(bool)
+    threshold = np.asarray(threshold, dtype) if _is_concrete(threshold) else threshold
+    alpha = np.asarray(alpha, dtype) if _is_concrete(alpha) else alpha
     # The unbiased refit only differs from the last one when there is a ridge penalty.
     unbias = bool(unbias) and not (_is_concrete(alpha) and float(alpha) == 0.0)
     route = "auto"
     if _is_concrete(theta_in):
         # A concrete theta (also one closed over inside a user's jit) decides the route here,
-        # so only one route is compiled.
-        with jax.ensure_compile_time_eval():
-            th = jnp.asarray(theta_in).astype(dtype)
-            route = _ROUTES[int(_route_jit(th, bool(normalize_columns)))]
+        # on the host, so only one route is compiled (and no route program is lowered:
+        # measured 0.45 s of a warm `sindyjax fit`).
+        route = route_host(np.asarray(theta_in).astype(dtype), bool(normalize_columns))
     # A concrete mask (also one closed over inside a user's jit) compresses the refits onto
     # each equation's allowed candidates.
     support = None if mask is None or not _is_concrete(mask) else support_index(np.asarray(mask))
@@ -735,6 +857,32 @@ def _prepare(theta, normalize_columns):
     s = _unit_columns(theta)
     qmat, r = jnp.linalg.qr(theta / s)
     return scale, s, qmat, r
+
+
+def _prepare_gram(theta, normalize_columns):
+    """Like :func:`_prepare`, with the Cholesky-QR factor ``R = chol(Theta_s^T Theta_s)^T``.
+
+    Returns ``(scale, s, theta_s, R)``; the reduced right-hand side is
+    :func:`_gram_rhs` ``(theta_s, R, y) = R^-T Theta_s^T y`` (``= Q^T y`` for ``Q = Theta_s
+    R^-1``). Only for the "gram" route (plain normal equations, ``cond(Theta_s) <= 6.7``, see
+    ``_GRAM_BOUND``): that route solves with ``R^T R`` and ``R^T c`` alone, which are then the
+    Gram matrix and ``Theta_s^T y`` themselves, so the result has the normal equations'
+    ``eps cond^2`` error bound, at less than half the cost (no ``m x q`` ``Q``; measured
+    0.36 ms vs 0.15 ms for 2000 x 20). The routes that refine with ``R`` need the Householder
+    factor. A singular Gram matrix gives a NaN factor, which :func:`_route_of` sends to "pinv".
+    """
+    q = theta.shape[1]
+    scale = _unit_columns(theta) if normalize_columns else jnp.ones((q,), theta.dtype)
+    theta = theta / scale
+    s = _unit_columns(theta)
+    ts = theta / s
+    r = jnp.linalg.cholesky(ts.T @ ts).T
+    return scale, s, ts, r
+
+
+def _gram_rhs(ts, r, y):
+    """``R^-T Theta_s^T y`` for the Cholesky-QR factor of :func:`_prepare_gram`."""
+    return jsl.solve_triangular(r, ts.T @ y, trans="T", lower=False)
 
 
 @functools.partial(jax.jit, static_argnums=(1,))
@@ -762,8 +910,12 @@ def _stlsq_jit(
     dxdt = jnp.where(jnp.isfinite(dxdt), dxdt, 0.0)
     threshold = jnp.where(jnp.isfinite(threshold), threshold, 0.0)
     alpha = jnp.where(alpha >= 0, alpha, 0.0)
-    scale, s, qmat, r = _prepare(theta, normalize_columns)
-    c = qmat.T @ dxdt  # (q, n)
+    if route == "gram":
+        scale, s, ts, r = _prepare_gram(theta, normalize_columns)
+        c = _gram_rhs(ts, r, dxdt)  # (q, n)
+    else:
+        scale, s, qmat, r = _prepare(theta, normalize_columns)
+        c = qmat.T @ dxdt  # (q, n)
     z = reduced_stlsq(
         r,
         c,
