@@ -30,7 +30,7 @@ from ..data._regression import (
 )
 from ..identification._library import Library, polynomial_library
 from ..identification._solver import STLSQ
-from ..identification._stlsq import _ROUTES, _route_jit
+from ..identification._stlsq import route_host
 from ._model import FitInfo, SINDyModel, r2_score
 from ._select import refine_select
 
@@ -252,9 +252,9 @@ def _fit_status(a, solver: STLSQ) -> str:
     """``"singular"`` when STLSQ took its minimum-norm route (a rank-deficient ``a``).
 
     The route is the one :func:`sindyjax.stlsq` itself picks for these rows (same function,
-    same compiled program), so the status says exactly which solve produced the fit.
+    same host-side rule), so the status says exactly which solve produced the fit.
     """
-    route = _ROUTES[int(_route_jit(jnp.asarray(a), bool(solver.normalize_columns)))]
+    route = route_host(a, bool(solver.normalize_columns))
     return "singular" if route == "pinv" else "successful"
 
 
