@@ -106,7 +106,8 @@ def test_stderr_is_calibrated_over_independent_flights(clean_flights):
     starts = np.stack([np.asarray(default_start(f)) for f in flights])
     res = sj.model.refine_batch(batch, starts, MASK, library=LIB)
     assert np.all(res.status == sj.Status.successful) and np.all(res.success)
-    z = ((np.asarray(res.xi) - XT) / np.asarray(res.stderr))[:, MASK]
+    # Off the mask a coefficient is fixed at 0 with stderr 0: only the free ones have z-scores.
+    z = (np.asarray(res.xi) - XT)[:, MASK] / np.asarray(res.stderr)[:, MASK]
     rms = float(np.sqrt(np.mean(z**2)))
     cover = float(np.mean(np.abs(z) < 1.959964))
     assert 0.7 <= rms <= 1.3, rms
