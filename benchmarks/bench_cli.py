@@ -4,9 +4,11 @@ Each command runs as a user runs it, a fresh ``sindyjax`` process, in a temporar
 ``SINDYJAX_CACHE_DIR`` pointing at a private cache: first with the cache emptied (cold: import,
 tracing, XLA compilation, run), then again with the cache filled by that run (warm: import,
 tracing, cache load, run), and once with ``--no-cache`` (the pre-cache behaviour). The ratio
-cold / warm is the cache's gain. Also measured: ``sindyjax --help`` and the import times of
-JAX and of a command's implementation, which no cache removes, and a warm ``fit`` on a log of
-another length in the same row bucket (zero-row padding lets the STLSQ program be reused).
+cold / warm is the cache's gain. Also measured: ``sindyjax --help``; per command, the import
+times of JAX and of the command's implementation (``sindyjax.cli._<command>``, JAX included),
+which no cache removes, and the number of programs a warm run still traces and lowers (JAX's
+persistent cache saves XLA's compilation only); and a warm ``fit`` on a log of another length
+in the same row bucket (zero-row padding lets the STLSQ program be reused).
 
 Results: ``benchmarks/results/cli.json`` (with the machine and its load average).
 
@@ -55,6 +57,14 @@ def _python(code: str, env: dict) -> float:
     return time.perf_counter() - t0
 
 
+def _programs(argv: list[str], env: dict, cwd: Path) -> int:
+    """How many programs a (warm) run traces and lowers: JAX's compile log, one line each
+    (the persistent cache saves only XLA's compilation, never the tracing and lowering)."""
+    logged = dict(env, JAX_LOG_COMPILES="1")
+    res = subprocess.run(EXE + argv, env=logged, cwd=cwd, capture_output=True, text=True)
+    return res.stderr.count("Finished jaxpr to MLIR module conversion")
+
+
 def main() -> None:
     work = Path(tempfile.mkdtemp(prefix="bench_cli_"))
     cache = work / "cache"
@@ -100,6 +110,11 @@ def main() -> None:
         row["cold_over_warm"] = row["cold_s"] / row["warm_s"]
         if rc != 0:
             row["error"] = err
+        # What no cache removes: importing JAX and the command's implementation (both in
+        # fresh processes; the implementation's time includes JAX's).
+        row["import_jax_s"] = _python("import jax", env)
+        row["import_implementation_s"] = _python(f"import sindyjax.cli._{name}", env)
+        row["programs_lowered_warm"] = _programs(argv + ["--quiet"], env, work)
         if name == "fit":
             other = ["fit", "--data", "short.csv", "--json", "short.json", "--quiet"]
             row["warm_other_length_s"] = _run(other, env, work)[0]

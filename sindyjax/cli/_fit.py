@@ -18,13 +18,13 @@ from __future__ import annotations
 
 import argparse
 
-import jax.numpy as jnp
+import jax
 import numpy as np
 
 from .. import quadcopter
 from ..data import RegressionRows, regression_rows
 from ..identification import STLSQ
-from ..model import fit, refine_report
+from ..model import fit
 from ..quadcopter import paper_model
 from ._args import parse_options
 from ._common import Progress, first_failed, load_logs, report_status, require_finite, write_json
@@ -48,10 +48,14 @@ def _r2(a, b, xi):
 
 def pad_rows(rows: RegressionRows) -> RegressionRows:
     """``rows`` with zero rows appended up to :func:`bucket` rows (the fit is unchanged)."""
-    r = rows.a.shape[0]
-    pad = bucket(r) - r
-    a = jnp.concatenate([rows.a, jnp.zeros((pad, rows.a.shape[1]), rows.a.dtype)])
-    b = jnp.concatenate([rows.b, jnp.zeros((pad, rows.b.shape[1]), rows.b.dtype)])
+    # On the host in NumPy, then jax.device_put (jnp.asarray of a NumPy array runs a small
+    # "stage" program): as jnp calls these were five tiny programs (zeros, concatenate, dtype
+    # conversion) traced, lowered and looked up in the compilation cache on every run.
+    a, b = np.asarray(rows.a), np.asarray(rows.b)
+    pad = bucket(a.shape[0]) - a.shape[0]
+    a = np.concatenate([a, np.zeros((pad, a.shape[1]), a.dtype)])
+    b = np.concatenate([b, np.zeros((pad, b.shape[1]), b.dtype)])
+    a, b = jax.device_put(a), jax.device_put(b)
     return RegressionRows(a, b, rows.method, rows.n_flights, rows.n_samples)
 
 
@@ -135,6 +139,15 @@ def _print_refinement(report: dict) -> None:
         lines = report["equations"]
     for line in lines:
         print(line)
+
+
+def refine_report(*args, **kwargs) -> dict:
+    """:func:`sindyjax.refine_report`, imported at the first call (only with ``--refine``):
+    refinement pulls in diffrax, optimistix, optax and lineax, about 0.5 s of a 2-3 s warm
+    ``sindyjax fit`` (``python -X importtime``)."""
+    from ..model import refine_report as report
+
+    return report(*args, **kwargs)
 
 
 def _with_refinement(report: dict, flight, validate, classical: bool) -> dict:

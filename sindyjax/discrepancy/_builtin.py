@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 import numpy as np
-from scipy.signal import lfilter
 
 from ..quadcopter._params import EFFECT_NAMES
 from ._effect import Effect, Signals
@@ -164,6 +163,10 @@ def _lag_filter(cmd: np.ndarray, t: np.ndarray, tau: float, start=None) -> np.nd
         return out
     c0 = cmd[0]
     if np.allclose(h, h[0], rtol=1e-9, atol=0):
+        # Imported at first use: scipy.signal (which loads scipy.stats) costs about 0.7 s
+        # after JAX (python -X importtime), for one filter that only the lag effect runs.
+        from scipy.signal import lfilter
+
         a = float(np.exp(-h[0] / tau))
         return c0 + lfilter([0.0, 1.0 - a], [1.0, -a], cmd - c0, axis=0)
     out = np.empty_like(cmd)

@@ -16,14 +16,11 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import stats
 from scipy.optimize import minimize_scalar
 
 from ._stats import lstsq_fit
 
 __all__ = ["equation_rss", "polish_setting", "profile_interval"]
-
-_CHI2_95 = float(stats.chi2.ppf(0.95, 1))
 
 
 def equation_rss(prob, spec: dict, eqs, override=None) -> np.ndarray:
@@ -82,11 +79,15 @@ def profile_interval(prob, effect, spec: dict, eqs, setting: float) -> tuple[flo
     rss_star = equation_rss(prob, trial, eqs)
     floor = (1e-12 * np.maximum(prob.scale[list(eqs)], 1e-300)) ** 2
     sig2 = np.maximum(rss_star / max(prob.rows - 1, 1), floor)
+    # Imported at first use: importing scipy.stats costs about 0.5 s after JAX (importtime).
+    from scipy import stats
+
+    chi2_95 = float(stats.chi2.ppf(0.95, 1))
 
     def deviance(v):
         rss = equation_rss(prob, dict(spec, **{effect.name: float(math.exp(v))}), eqs)
         d = float(np.sum((rss - rss_star) / sig2))
-        return d - _CHI2_95 if np.isfinite(d) else math.inf
+        return d - chi2_95 if np.isfinite(d) else math.inf
 
     v0 = math.log(setting)
     ends = []

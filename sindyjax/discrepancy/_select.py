@@ -59,7 +59,6 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from scipy import stats
 
 from ._profile import equation_rss, polish_setting, profile_interval
 from ._report import EffectEvidence
@@ -73,6 +72,14 @@ from ._stats import (
 )
 
 __all__ = ["Group", "Rules", "Selection", "find", "forward_select"]
+
+
+def _chi2_sf(w: float, dof: int) -> float:
+    """``scipy.stats.chi2.sf``; imported at first use, not at the top: importing scipy.stats
+    costs about 0.5 s after JAX (python -X importtime)."""
+    from scipy import stats
+
+    return stats.chi2.sf(w, dof)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -281,7 +288,7 @@ def evaluate(
         equations=tuple(e + 1 for e in eqs),
         wald=w,
         dof=dof,
-        p_value=float(stats.chi2.sf(w, max(dof, 1))) if k else 1.0,
+        p_value=float(_chi2_sf(w, max(dof, 1))) if k else 1.0,
         evidence=w - dof * math.log(prob.rows) if k else -math.inf,
         cv_gain=1.0 - cv1 / cv0 if cv0 > 0 else 0.0,
         explainable_gain=float(gain_rel),
@@ -485,7 +492,7 @@ def separability(prob, spec: dict, named, groups, rules: Rules) -> tuple[dict, .
                 w, k, *_ = wald_test(a, prob.b[:, j], in_e)
                 w_e, k_e = w_e + w, k_e + k
                 corr = max(corr, _partial_correlation(a[:, ~in_e & ~in_g], a[:, in_e], a[:, in_g]))
-            p = float(stats.chi2.sf(w_e, k_e)) if k_e else 1.0
+            p = float(_chi2_sf(w_e, k_e)) if k_e else 1.0
             if p < rules.alpha:
                 continue
             why = _CONFOUNDED_WHY.get(frozenset({ev.name, g.name}), "their columns overlap")

@@ -5,6 +5,12 @@ here (``fit_paper_model``, ``paper_model``, ``physical_parameters``, ``design_lq
 ``fly_closed_loop``, ...) are in :mod:`sindyjax.quadcopter`; importing them from
 ``sindyjax.model`` still works but warns (``DeprecationWarning``); the quadcopter is imported
 only then, so the model layer itself never imports it (``tests/test_layers.py``).
+
+Import cost: refinement, rollouts, grey-box fits and trim (``_refine``, ``_select``,
+``_rollout``, ``_shooting``, ``_greybox``, ``_linearise``) are imported on first access to one
+of their names (PEP 562): they pull in diffrax, optimistix, optax and lineax (about 0.5 s
+after JAX on the 2-core machine, ``python -X importtime``), which :func:`fit` without
+``refine=`` does not need.
 """
 
 import importlib
@@ -15,30 +21,34 @@ from ._controllability import controllability_measure as controllability_measure
 from ._controllability import is_controllable as is_controllable
 from ._controllability import stabilisability_measure as stabilisability_measure
 from ._fit import fit as fit
-from ._greybox import ParameterFit as ParameterFit
-from ._greybox import fit_parameters as fit_parameters
-from ._linearise import TrimResult as TrimResult
-from ._linearise import linearize as linearize
-from ._linearise import trim as trim
 from ._model import FitInfo as FitInfo
 from ._model import SINDyModel as SINDyModel
 from ._model import coefficient_errors as coefficient_errors
 from ._model import support_metrics as support_metrics
-from ._refine import RefineResult as RefineResult
-from ._refine import refine as refine
-from ._refine import refine_batch as refine_batch
-from ._refine import trajectory_error as trajectory_error
 from ._riccati import LQRSolution as LQRSolution
 from ._riccati import lqr as lqr
 from ._riccati import solve_continuous_are as solve_continuous_are
 from ._riccati import solve_lqr as solve_lqr
 from ._riccati import solve_lyapunov as solve_lyapunov
-from ._rollout import RolloutConfig as RolloutConfig
-from ._rollout import window_rollouts as window_rollouts
-from ._select import RefineSelection as RefineSelection
-from ._select import refine_report as refine_report
-from ._select import refine_select as refine_select
-from ._shooting import shooting_loss as shooting_loss
+
+#: name -> submodule, imported on first access (see ``__getattr__``).
+_LAZY = {
+    "ParameterFit": "_greybox",
+    "fit_parameters": "_greybox",
+    "TrimResult": "_linearise",
+    "linearize": "_linearise",
+    "trim": "_linearise",
+    "RefineResult": "_refine",
+    "refine": "_refine",
+    "refine_batch": "_refine",
+    "trajectory_error": "_refine",
+    "RolloutConfig": "_rollout",
+    "window_rollouts": "_rollout",
+    "RefineSelection": "_select",
+    "refine_report": "_select",
+    "refine_select": "_select",
+    "shooting_loss": "_shooting",
+}
 
 #: Names that moved to :mod:`sindyjax.quadcopter` (the systems layer).
 _MOVED_TO_QUADCOPTER = frozenset(
@@ -59,7 +69,11 @@ _MOVED_TO_QUADCOPTER = frozenset(
 
 
 def __getattr__(name: str):
-    # PEP 562: called only for names not defined above, i.e. the moved quadcopter names.
+    # PEP 562: called only for names not defined above: the lazy names and the moved ones.
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
     if name in _MOVED_TO_QUADCOPTER:
         warnings.warn(
             f"sindyjax.model.{name} moved to sindyjax.quadcopter.{name} (quadcopter code left "
@@ -72,4 +86,4 @@ def __getattr__(name: str):
 
 
 def __dir__():
-    return sorted(set(globals()) | _MOVED_TO_QUADCOPTER)
+    return sorted(set(globals()) | set(_LAZY) | _MOVED_TO_QUADCOPTER)

@@ -32,7 +32,6 @@ from ..identification._library import Library, polynomial_library
 from ..identification._solver import STLSQ
 from ..identification._stlsq import route_host
 from ._model import FitInfo, SINDyModel, r2_score
-from ._select import refine_select
 
 __all__ = ["fit"]
 
@@ -267,6 +266,10 @@ def _refined(model: SINDyModel, data, mask, refine, validate) -> SINDyModel:
         )
     if refine is not True and not isinstance(refine, Mapping):
         raise ValueError(f"refine must be True or a dict of refine options; got {refine!r}.")
+    # Imported here, not at the top: refinement pulls in diffrax, optimistix, optax and lineax
+    # (about 0.5 s after JAX, python -X importtime), which a fit without refine= never uses.
+    from ._select import refine_select
+
     options = {} if refine is True else dict(refine)
     mask = None if mask is None else np.asarray(mask, dtype=bool)
     sel = refine_select(data, model, mask, validate=validate, **options)

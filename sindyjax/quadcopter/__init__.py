@@ -5,13 +5,16 @@ Plant and presets (``_dynamics``, ``_params``, ``_simulate``), the paper's libra
 (``_physical``), hover LQR design (``_lqr``), closed-loop flight (``_closed_loop``) and the
 paper's experiment (``_experiment``). Built on the generic layers below it
 (:mod:`sindyjax.data`, :mod:`sindyjax.identification`, :mod:`sindyjax.model`).
+
+Import cost: the closed loop, the experiment, the simulator and the LQR design
+(``_closed_loop``, ``_experiment``, ``_simulate``, ``_lqr``) are imported on first access to
+one of their names (PEP 562): they pull in diffrax (about 0.35 s after JAX) and optimistix
+(about 0.15 s), which ``sindyjax fit`` and every user of the library alone do not need
+(``python -X importtime -c "import sindyjax.cli._fit"``, 2-core machine).
 """
 
-from ._closed_loop import ClosedLoopResult as ClosedLoopResult
-from ._closed_loop import altitude_reference as altitude_reference
-from ._closed_loop import closed_loop_summary as closed_loop_summary
-from ._closed_loop import fly_closed_loop as fly_closed_loop
-from ._closed_loop import lqr_controller as lqr_controller
+import importlib
+
 from ._dynamics import beta_to_rotor_speeds as beta_to_rotor_speeds
 from ._dynamics import euler_rates as euler_rates
 from ._dynamics import ground_effect_factor as ground_effect_factor
@@ -21,8 +24,6 @@ from ._dynamics import plant_rhs as plant_rhs
 from ._dynamics import rotor_omega as rotor_omega
 from ._dynamics import rotor_speeds_to_beta as rotor_speeds_to_beta
 from ._dynamics import thrust_axis as thrust_axis
-from ._experiment import PaperExperiment as PaperExperiment
-from ._experiment import run_paper_experiment as run_paper_experiment
 from ._identify import fit_paper_model as fit_paper_model
 from ._identify import paper_fit as paper_fit
 from ._identify import paper_model as paper_model
@@ -34,8 +35,6 @@ from ._library import paper_library as paper_library
 from ._library import paper_mask as paper_mask
 from ._library import paper_theta as paper_theta
 from ._library import true_xi as true_xi
-from ._lqr import LQRDesign as LQRDesign
-from ._lqr import design_lqr as design_lqr
 from ._params import EFFECT_ALIASES as EFFECT_ALIASES
 from ._params import EFFECT_NAMES as EFFECT_NAMES
 from ._params import Effects as Effects
@@ -45,11 +44,39 @@ from ._params import rolling_spider as rolling_spider
 from ._physical import PhysicalParameters as PhysicalParameters
 from ._physical import identified_params as identified_params
 from ._physical import physical_parameters as physical_parameters
-from ._simulate import EXCITATION_KINDS as EXCITATION_KINDS
-from ._simulate import Excitation as Excitation
-from ._simulate import FlightConfig as FlightConfig
-from ._simulate import excitation_signal as excitation_signal
-from ._simulate import hover_input as hover_input
-from ._simulate import reference_altitude as reference_altitude
-from ._simulate import simulate as simulate
-from ._simulate import simulate_batch as simulate_batch
+
+#: name -> submodule, imported on first access (module ``__getattr__`` below).
+_LAZY = {
+    "ClosedLoopResult": "_closed_loop",
+    "altitude_reference": "_closed_loop",
+    "closed_loop_summary": "_closed_loop",
+    "fly_closed_loop": "_closed_loop",
+    "lqr_controller": "_closed_loop",
+    "PaperExperiment": "_experiment",
+    "run_paper_experiment": "_experiment",
+    "LQRDesign": "_lqr",
+    "design_lqr": "_lqr",
+    "EXCITATION_KINDS": "_simulate",
+    "Excitation": "_simulate",
+    "FlightConfig": "_simulate",
+    "excitation_signal": "_simulate",
+    "hover_input": "_simulate",
+    "reference_altitude": "_simulate",
+    "simulate": "_simulate",
+    "simulate_batch": "_simulate",
+}
+
+__all__ = sorted({n for n in globals() if not n.startswith("_") and n != "importlib"} | set(_LAZY))
+
+
+def __getattr__(name: str):
+    """Import a lazily exported name's submodule on first access (then cache the name)."""
+    if name in _LAZY:
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
