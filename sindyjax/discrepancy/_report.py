@@ -11,7 +11,7 @@ import numpy as np
 
 from .._status import Status, status_name
 from ..data import Flight
-from ..model import SINDyModel, refine
+from ..model import SINDyModel
 from ._effect import Nominal, Signals
 from ._rows import as_flight
 
@@ -241,6 +241,10 @@ class DiscoveryReport:
             The :class:`~sindyjax.model.RefineResult` (``xi``, ``stderr``, ``loss``,
             ``status``); ``SINDyModel(result.xi, report.model.library)`` is the refined model.
         """
+        # Imported at first use: refinement pulls in diffrax, optimistix, optax and lineax
+        # (about 0.5 s after JAX, python -X importtime), which discovery itself never runs.
+        from ..model import refine
+
         flight = as_flight(flight, "flight")
         inputs = jnp.asarray(self.model_inputs(flight))
         target = Flight(jnp.asarray(flight.t), jnp.asarray(flight.x), inputs)
