@@ -18,6 +18,7 @@ import math
 import sys
 import threading
 
+import jax
 import numpy as np
 from tqdm.auto import tqdm
 
@@ -104,8 +105,19 @@ def load_logs(paths: list[str], args, method: str = "auto") -> list[Flight]:
             flight = _uniform(flight)
         else:
             _check_sampling(path, flight, method)
-        flights.append(flight)
+        flights.append(_on_device(flight))
     return flights
+
+
+def _on_device(flight: Flight) -> Flight:
+    """The log's arrays moved to the device once with ``jax.device_put``: ``jnp.asarray`` of a
+    NumPy array runs a small "stage" program, traced, lowered and looked up in the cache on
+    every run (three per log in ``sindyjax fit``). Only in float64 mode (the default): under
+    ``--float32`` the arrays stay NumPy, so code that widens them to float64 still can."""
+    if not jax.config.jax_enable_x64:
+        return flight
+    arrays = (flight.t, flight.x, flight.beta, flight.u, flight.dx)
+    return Flight(*(None if a is None else jax.device_put(a) for a in arrays))
 
 
 def require_finite(what: str, *arrays) -> None:
