@@ -115,6 +115,11 @@ def main() -> None:
         row["import_jax_s"] = _python("import jax", env)
         row["import_implementation_s"] = _python(f"import sindyjax.cli._{name}", env)
         row["programs_lowered_warm"] = _programs(argv + ["--quiet"], env, work)
+        # cold = warm + XLA compilation, so cold / warm >= 3 needs warm <= compilation / 2;
+        # a warm run can never beat its imports: the best ratio any cache could give.
+        row["compile_s"] = row["cold_s"] - row["warm_s"]
+        row["warm_after_imports_s"] = row["warm_s"] - row["import_implementation_s"]
+        row["best_possible_ratio"] = row["cold_s"] / row["import_implementation_s"]
         if name == "fit":
             other = ["fit", "--data", "short.csv", "--json", "short.json", "--quiet"]
             row["warm_other_length_s"] = _run(other, env, work)[0]
