@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import argparse
 
+import equinox as eqx
+import jax
 import numpy as np
 
 from .. import quadcopter
@@ -32,13 +34,26 @@ from ._fit import fit_logs
 __all__ = ["identified_vehicle", "run", "verdict"]
 
 
+@eqx.filter_jit
+def _vehicle(xi):
+    """:func:`~sindyjax.quadcopter.physical_parameters` and
+    :func:`~sindyjax.quadcopter.identified_params` as one program: run eagerly they were 22
+    tiny programs, each traced, lowered and looked up in the compilation cache on every run."""
+    phys = quadcopter.physical_parameters(xi)
+    return phys, quadcopter.identified_params(phys)
+
+
 def identified_vehicle(xi) -> tuple[quadcopter.QuadParams, dict]:
     """The plant flown by ``sindyjax control``: :func:`sindyjax.quadcopter.identified_params`
     (mass of eq 9, which makes the plant hover exactly at the model's trim, and the identified
     inertias; rotor constants and limits of the Rolling Spider); returns it and a JSON-ready
     description."""
-    phys = quadcopter.physical_parameters(xi)
-    params = quadcopter.identified_params(phys)
+    phys, params = _vehicle(jax.device_put(np.asarray(xi)))
+    if not np.all(np.isfinite([params.mass, params.ixx, params.iyy, params.izz])):
+        # A vehicle that is not physical is NaN in the one program: the eager functions give
+        # their own error messages (a ValueError naming the bad mass or inertia).
+        phys = quadcopter.physical_parameters(xi)
+        params = quadcopter.identified_params(phys)
     info = {
         "mass_kg": [float(phys.mass_x), float(phys.mass_y), float(phys.mass_z)],
         "plant_mass_kg": float(params.mass),
