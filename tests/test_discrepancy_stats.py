@@ -132,3 +132,25 @@ def test_ma1_structure_test_is_calibrated_for_any_ma1(white_share):
     r = noise() + np.sqrt(0.25) * np.sin(2 * np.pi * 0.5 * t)
     assert ma1_structure_test(r)["p"] < 1e-6
     assert ma1_structure_test(np.full(m, 3.0))["p"] == 1.0
+
+
+def test_uniform_lag_scan_equals_lfilter_and_the_step_response():
+    """The log-depth lag recursion is SciPy's first-order ``lfilter`` and, for a unit step,
+    the textbook ``1 - exp(-(t - t_1) / tau)`` (any length, including 1, 2 and non-powers of 2)."""
+    from scipy.signal import lfilter
+
+    from sindyjax.discrepancy._builtin import _lag_filter, _uniform_lag
+
+    rng = np.random.default_rng(3)
+    for m in (1, 2, 3, 7, 1000, 2001):
+        d = rng.normal(size=(m, 4))
+        for a in (0.0, 0.3, 0.95, 0.9995):
+            ref = lfilter([0.0, 1.0 - a], [1.0, -a], d, axis=0)
+            np.testing.assert_allclose(_uniform_lag(d, a), ref, rtol=1e-12, atol=1e-13)
+    h, tau = 0.005, 0.04
+    t = h * np.arange(400)
+    step = np.ones((400, 1))
+    step[0] = 0.0  # w_0 = 0, command 0 held on [t_0, t_1), 1 from t_1 on
+    w = _lag_filter(step, t, tau)[:, 0]
+    expected = np.where(t >= t[1], 1.0 - np.exp(-(t - t[1]) / tau), 0.0)
+    np.testing.assert_allclose(w, expected, rtol=0, atol=1e-12)

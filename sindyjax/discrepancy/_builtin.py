@@ -146,6 +146,25 @@ def _ground_read(coefs, nominal, setting):
 # --- motor lag -------------------------------------------------------------------------------
 
 
+def _uniform_lag(d: np.ndarray, a: float) -> np.ndarray:
+    """``y_0 = 0, y_k = a y_{k-1} + (1 - a) d_{k-1}`` along axis 0, for ``0 <= a < 1``.
+
+    The same numbers as ``scipy.signal.lfilter([0, 1 - a], [1, -a], d, axis=0)`` (tested), by
+    a log-depth scan: after the pass with shift ``s`` each row holds the last ``2 s`` terms of
+    the sum ``sum_j a^j b_{k-j}``. Every weight is a power of ``a`` in ``[0, 1)``, so nothing
+    grows. (Not ``lfilter``: ``scipy.signal`` costs about 0.7 s to import, on every
+    ``sindyjax discover`` run, for this one recursion.)
+    """
+    y = np.zeros_like(d, dtype=float)
+    y[1:] = (1.0 - a) * d[:-1]
+    shift, power = 1, a
+    while shift < y.shape[0]:
+        nxt = y.copy()
+        nxt[shift:] += power * y[:-shift]
+        y, shift, power = nxt, 2 * shift, power * power
+    return y
+
+
 def _lag_filter(cmd: np.ndarray, t: np.ndarray, tau: float, start=None) -> np.ndarray:
     """Produced signal at each sample for a first-order lag of the held command.
 
@@ -155,20 +174,13 @@ def _lag_filter(cmd: np.ndarray, t: np.ndarray, tau: float, start=None) -> np.nd
     """
     h = np.diff(t)
     if start is not None:
-        cmd0 = cmd[0].copy()
         cmd = cmd.copy()
         cmd[0] = start
-        out = _lag_filter(cmd, t, tau)
-        del cmd0
-        return out
+        return _lag_filter(cmd, t, tau)
     c0 = cmd[0]
     if np.allclose(h, h[0], rtol=1e-9, atol=0):
-        # Imported at first use: scipy.signal (which loads scipy.stats) costs about 0.7 s
-        # after JAX (python -X importtime), for one filter that only the lag effect runs.
-        from scipy.signal import lfilter
-
         a = float(np.exp(-h[0] / tau))
-        return c0 + lfilter([0.0, 1.0 - a], [1.0, -a], cmd - c0, axis=0)
+        return c0 + _uniform_lag(cmd - c0, a)
     out = np.empty_like(cmd)
     out[0] = c0
     a = np.exp(-h / tau)

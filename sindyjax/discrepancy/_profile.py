@@ -16,6 +16,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy import special
 from scipy.optimize import minimize_scalar
 
 from ._stats import lstsq_fit
@@ -79,10 +80,7 @@ def profile_interval(prob, effect, spec: dict, eqs, setting: float) -> tuple[flo
     rss_star = equation_rss(prob, trial, eqs)
     floor = (1e-12 * np.maximum(prob.scale[list(eqs)], 1e-300)) ** 2
     sig2 = np.maximum(rss_star / max(prob.rows - 1, 1), floor)
-    # Imported at first use: importing scipy.stats costs about 0.5 s after JAX (importtime).
-    from scipy import stats
-
-    chi2_95 = float(stats.chi2.ppf(0.95, 1))
+    chi2_95 = float(special.chdtri(1, 0.05))  # scipy.stats.chi2.ppf(0.95, 1), without scipy.stats
 
     def deviance(v):
         rss = equation_rss(prob, dict(spec, **{effect.name: float(math.exp(v))}), eqs)

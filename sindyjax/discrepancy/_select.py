@@ -59,6 +59,7 @@ import math
 from collections.abc import Callable
 
 import numpy as np
+from scipy import special
 
 from ._profile import equation_rss, polish_setting, profile_interval
 from ._report import EffectEvidence
@@ -75,11 +76,10 @@ __all__ = ["Group", "Rules", "Selection", "find", "forward_select"]
 
 
 def _chi2_sf(w: float, dof: int) -> float:
-    """``scipy.stats.chi2.sf``; imported at first use, not at the top: importing scipy.stats
-    costs about 0.5 s after JAX (python -X importtime)."""
-    from scipy import stats
-
-    return stats.chi2.sf(w, dof)
+    """The chi-square upper tail ``P(X > w)``, ``scipy.stats.chi2.sf`` (same function,
+    ``scipy.special.chdtrc``; ``scipy.special`` is loaded with ``scipy.optimize`` anyway, while
+    importing ``scipy.stats`` costs about 0.3-0.5 s on every ``sindyjax discover`` run)."""
+    return special.chdtrc(dof, w)
 
 
 @dataclasses.dataclass(frozen=True)

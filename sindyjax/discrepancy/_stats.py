@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import numpy as np
+from scipy import special
 
 __all__ = [
     "lstsq_fit",
@@ -136,13 +137,10 @@ def whiteness_test(r: np.ndarray, null: str = "white") -> dict[str, float]:
         }
     dw = d2 / float(np.sum(rc**2))
     z = (mean_dw - dw) / (sd_dw / np.sqrt(m))
-    # Imported at first use: importing scipy.stats costs about 0.5 s after JAX (importtime).
-    from scipy import stats
-
     return {
         "dw": dw,
         "z": float(z),
-        "p": float(stats.norm.sf(z)),
+        "p": float(special.ndtr(-z)),  # normal upper tail (scipy.stats.norm.sf)
         "noise_var": noise,
         "total_var": total,
         "excess": total / noise - 1.0,
@@ -176,14 +174,10 @@ def ma1_structure_test(r: np.ndarray, lags: int = 10) -> dict[str, float]:
     rho, n_lag = float(np.clip(acf[0], -0.5, 0.0)), lags - 1
     var = (n_lag * (1 + 2 * rho**2) + 4 * (n_lag - 1) * rho + 2 * (n_lag - 2) * rho**2) / m
     z = float(acf[1:].sum() / np.sqrt(max(var, 1.0 / m)))
-    from scipy import (
-        stats,
-    )  # at first use: importing scipy.stats costs about 0.5 s after JAX (python -X importtime)
-
     return {
         "dw": d2 / ss,
         "z": z,
-        "p": float(stats.norm.sf(z)),
+        "p": float(special.ndtr(-z)),  # normal upper tail (scipy.stats.norm.sf)
         "noise_var": noise,
         "total_var": total,
         "excess": total / noise - 1.0,
