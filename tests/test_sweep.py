@@ -9,6 +9,7 @@ from _ports import sparsify_dynamics_np
 
 import sindyjax as sj
 from sindyjax import quadcopter as qc
+from sindyjax.identification._sweep import _PREDICTED_ROUTE
 
 THRESHOLDS = [1e-3, 0.05, 0.5]
 NOISE = [0.0, 0.01]
@@ -194,3 +195,43 @@ def test_user_jit_of_vmap_of_stlsq_over_theta_masks_thresholds_and_its_grad():
     g = np.asarray(jax.vmap(jax.grad(loss))(inputs))
     for b in range(2):
         np.testing.assert_allclose(g[b], jax.grad(loss)(inputs[b]), rtol=1e-10, atol=1e-13)
+
+
+def test_route_predicted_from_the_last_sweep_is_checked_in_the_program():
+    """A one-chunk sweep runs the route the previous sweep of the same shape took and checks it
+    inside its program: a Theta of that shape that needs another route (ill-conditioned,
+    rank-deficient) must still get the answer of a NumPy lstsq port of the listing, and a
+    right route that meets a genuinely singular system must still raise."""
+    rng = np.random.default_rng(7)
+    m, q, n = 400, 6, 2
+    well = rng.normal(size=(m, q))  # cond about 1.3: the "gram" route
+    near = well.copy()
+    near[:, 5] = near[:, 4] + 1e-5 * rng.normal(size=m)  # cond about 1e5: Householder routes
+    dup = well.copy()
+    dup[:, 5] = dup[:, 4]  # rank-deficient: minimum-norm solves (PySINDy's answer)
+    xi_true = np.zeros((q, n))
+    xi_true[[0, 2], 0] = [1.5, -2.0]
+    xi_true[[1, 3], 1] = [0.7, 3.0]
+    lams = [0.05, 0.3]
+    routes = []
+    for theta in (well, near, well, dup, well):
+        dx = theta @ xi_true + 1e-3 * rng.normal(size=(m, n))
+        got = np.asarray(sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0])
+        routes.append(_PREDICTED_ROUTE[((m, q), "<f8", False)])
+        for j, lam in enumerate(lams):
+            ref = np.asarray(sj.stlsq(theta, dx, lam))
+            _assert_close(got[j], ref, rtol=1e-8)
+            if theta is not dup:  # lstsq port: a unique least-squares solution
+                _assert_close(got[j], sparsify_dynamics_np(theta, dx, lam, n, None), 1e-8)
+    # Each sweep ran on the previous one's prediction, and three of them had to change it.
+    assert routes[0] == routes[2] == routes[4] == "gram"
+    assert routes[1] in ("ne+refine", "qr") and routes[3] == "pinv"
+    # A zero candidate after a well-conditioned sweep of that shape: still no silent answer
+    # from the predicted route; with alpha > 0 (ridge) the system is regular again.
+    zero = well.copy()
+    zero[:, 3] = 0.0
+    dx = zero @ xi_true
+    sj.sweep_theta(well, dx, lams, alpha=1e-3)
+    got = np.asarray(sj.sweep_theta(zero, dx, lams, alpha=1e-3).xi[0, :, 0, 0])
+    for j, lam in enumerate(lams):
+        _assert_close(got[j], sj.stlsq(zero, dx, lam, alpha=1e-3), rtol=1e-8)

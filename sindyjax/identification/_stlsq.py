@@ -628,6 +628,29 @@ def route_host(theta, normalize_columns: bool) -> str:
         return _ROUTES[int(_route_jit(jnp.asarray(theta), bool(normalize_columns)))]
 
 
+def route_check(r, route: str):
+    """Inside a program: the index in ``_ROUTES`` of ``r``'s route if it is certain, else -1.
+
+    ``r`` is the factor the program prepared for ``route``: the Cholesky-QR factor for
+    "gram" (decided as :func:`route_host` decides from the Gram matrix: only clear of the
+    route boundaries and with ``eps cond^2 <= 1e-3``), the Householder ``R`` otherwise (then
+    exactly :func:`_route_of`). A sweep runs the route it predicts and checks it with this in
+    the same program, instead of deciding on the host first (a second small program and a
+    round trip: measured 0.26 ms of a 2.6 ms threshold path, and more in the thread pool's
+    wake-ups); it reruns with :func:`route_host`'s route when the check disagrees.
+    """
+    sv = jnp.linalg.svd(r, compute_uv=False)
+    code = _route_code(jnp, sv, r.dtype)
+    if route != "gram":
+        return code
+    eps = float(jnp.finfo(r.dtype).eps)
+    kappa = sv[0] / sv[-1]
+    bounds = (np.sqrt(_GRAM_BOUND / eps), np.sqrt(1e-12 / eps), 0.5 * eps ** (-1 / 3))
+    clear = jnp.all(jnp.stack([jnp.abs(kappa / b - 1.0) > 0.01 for b in bounds]))
+    sure = jnp.isfinite(kappa) & (eps * kappa**2 <= 1e-3) & clear
+    return jnp.where(sure, code, -1)
+
+
 @functools.partial(jax.jit, static_argnums=1)
 def _scaled_gram(theta, normalize_columns):
     if normalize_columns:

@@ -39,6 +39,7 @@ from ._stlsq import (
     _route_of,
     as_regression_data,
     reduced_stlsq,
+    route_check,
     route_host,
     support_index,
 )
@@ -440,18 +441,27 @@ def _fused_callable(cfg, normalize_columns, noisy, shape):
     noisy right-hand sides, fits, singularity check, final shape): a small sweep (a threshold
     path: 51 fits) otherwise spends most of its time dispatching the stages one by one."""
 
-    def run(theta, dxdt, levels, keys, thr_all, masks_all, support_all, idx):
+    route = cfg[2]
+
+    def run(theta, dxdt, levels, keys, thr_all, masks_all, support_all, idx, trusted):
         r, s, scale, c_all = _reduced(
-            theta, dxdt, levels, keys if noisy else None, normalize_columns, cfg[2]
+            theta, dxdt, levels, keys if noisy else None, normalize_columns, route
         )
+        # The route check first (a q x q SVD), then the fits: no LAPACK call of the check
+        # runs beside the fits' batched ones (see the README's runtime notes).
+        code = route_check(r, route)
+        r, c_all, code = jax.lax.optimization_barrier((r, c_all, code))
         xi = _fit_chunk(
             True, r[None], s[None], scale[None], c_all, thr_all, masks_all, idx, None,
             support_all, cfg=cfg,
         )  # fmt: skip
         xi = xi[: math.prod(shape[:4])].reshape(shape)
-        xi = eqx.error_if(xi, ~jnp.all(jnp.isfinite(xi)), _SINGULAR)
+        # A predicted route that the check rejects is rerun on the host's route: only a
+        # result of the right route may raise.
+        right = trusted | (code == _ROUTES.index(route))
+        xi = eqx.error_if(xi, right & ~jnp.all(jnp.isfinite(xi)), _SINGULAR)
         # The result's coordinates leave the program too (no separate transfers).
-        return xi, levels, thr_all, masks_all, jnp.arange(shape[3])
+        return xi, levels, thr_all, masks_all, jnp.arange(shape[3]), code
 
     return jax.jit(run)
 
@@ -464,6 +474,36 @@ def _prep_fixed(theta, dxdt, normalize_columns, route):
 @functools.partial(jax.jit, static_argnums=(4, 5))
 def _noisy_fixed(theta, dxdt, levels, keys, normalize_columns, route):
     return _reduced(theta, dxdt, levels, keys, normalize_columns, route)
+
+
+# The route the last one-chunk sweep of a (theta shape, dtype, normalize_columns) took: the
+# next such sweep runs it as a prediction, checked inside its program (route_check).
+_PREDICTED_ROUTE: dict = {}
+
+
+def _fused_sweep(theta, args, opts):
+    """A one-chunk sweep: the predicted route's program, rerun on the host's route when the
+    program's own check (:func:`route_check`) rejects the prediction. Returns the program's
+    ``(xi, levels, thresholds, masks, seeds)``."""
+    max_iter, alpha, unbias, norm, noisy, shape = opts
+    where = (theta.shape, theta.dtype.str, norm)
+    route = _PREDICTED_ROUTE.get(where)
+    trusted = route is None
+    if trusted:
+        route = _route_fixed(theta, norm)
+    unbias = bool(unbias) and float(alpha) != 0.0
+    while True:
+        cfg = (int(max_iter), unbias, route, float(alpha))
+        *out, code = _fused_callable(cfg, norm, noisy, shape)(*args, trusted)
+        if trusted or int(code) == _ROUTES.index(route):
+            break
+        host = _route_fixed(theta, norm)
+        trusted = True
+        if host == route:  # the check was unsure (near a boundary), the prediction right
+            break
+        route = host
+    _PREDICTED_ROUTE[where] = route
+    return out
 
 
 def _route_fixed(theta, normalize_columns) -> str:
@@ -560,21 +600,21 @@ def sweep_theta(
         raise ValueError(f"n_seeds must be a positive integer; got {n_seeds!r}.")
     keys = _keys(key, n_seeds, True) if noisy else None
     norm = bool(normalize_columns)
-    route = _route_fixed(theta, norm)
-    opts = _fit_options(route, max_iter, alpha, unbias, chunk_size, memory_limit, progress, devices)
     sizes = (lev.size, thr.size, mask_stack.shape[0], int(n_seeds))
     total = math.prod(sizes)
     chunk, n_chunks, support = _plan(
         total, q, n, True, dtype, chunk_size, memory_limit, 1, mask_stack, max_iter
     )
-    if n_chunks == 1 and opts.devices is None:
+    if n_chunks == 1 and _resolve_devices(devices) is None:
         # One chunk on one device: the whole sweep is one jitted program, its host inputs
         # passed as they are (jit transfers them; jnp.asarray would dispatch one by one).
-        cfg = (opts.max_iter, opts.unbias, route, opts.alpha)
-        fn = _fused_callable(cfg, norm, noisy, sizes + (q, n))
         args = (theta, dxdt, lev.astype(dtype), keys, thr.astype(dtype), mask_stack, support)
-        xi, levels, thr_out, mask_out, seeds = fn(*args, _fit_grid(chunk, sizes))
+        args = args + (_fit_grid(chunk, sizes),)
+        opts = (max_iter, alpha, unbias, norm, noisy, sizes + (q, n))
+        xi, levels, thr_out, mask_out, seeds = _fused_sweep(theta, args, opts)
         return SweepResult(xi, levels, thr_out, mask_out, seeds, AXES, names, ("derivative",))
+    route = _route_fixed(theta, norm)
+    opts = _fit_options(route, max_iter, alpha, unbias, chunk_size, memory_limit, progress, devices)
     theta, dxdt = jnp.asarray(theta), jnp.asarray(dxdt)
     levels = jnp.asarray(lev, dtype)
     if noisy:
