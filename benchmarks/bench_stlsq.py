@@ -12,7 +12,13 @@
     N-variable Lorenz-96 system, N = 2..6), exact derivatives.
 
 Run: ``python benchmarks/bench_stlsq.py`` (``--quick`` for a smoke run). Writes
-``benchmarks/results/stlsq.json`` and ``benchmarks/results/stlsq.png``.
+``benchmarks/results/stlsq.json`` and ``benchmarks/results/stlsq.png``. ``--cores 1`` runs
+the whole benchmark, PySINDy and sindyjax alike, pinned to one core (``os.sched_setaffinity``
+before anything starts a thread; XLA:CPU then runs one worker thread) and writes
+``stlsq_cores1.json``/``.png``: on this shared 2-core machine the two XLA:CPU threads of the
+default hand hundreds of small kernels per sweep to each other, and with a third process on
+the cores every hand-off waits for the scheduler (measured at load 2.6: the classical 500-fit
+sweep 29-210 ms with two threads, 13.4 ms pinned to one core).
 """
 
 from __future__ import annotations
@@ -27,7 +33,19 @@ import time
 import warnings
 from pathlib import Path
 
-import numpy as np
+
+def _pin_cores(argv):
+    """``--cores N``: pin the process before NumPy's OpenBLAS or jax start a thread (their
+    pools size themselves from the affinity mask, and every later thread inherits it)."""
+    if "--cores" in argv and int(argv[argv.index("--cores") + 1]) > 0:
+        allowed = sorted(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, allowed[: int(argv[argv.index("--cores") + 1])])
+
+
+if __name__ == "__main__":
+    _pin_cores(sys.argv)
+
+import numpy as np  # noqa: E402
 
 HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
@@ -639,6 +657,9 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--skip-scaling", action="store_true")
+    ap.add_argument(
+        "--cores", type=int, default=0, help="pin the process to this many cores (0: all)"
+    )
     args = ap.parse_args()
     import jax
 
@@ -678,6 +699,7 @@ def main():
         ),
     }
     result = {
+        "cpu_affinity": sorted(os.sched_getaffinity(0)),
         "limit": limit,
         "note": (
             f"shared machine: load average at start {load[0]:.1f}, at end "
@@ -695,7 +717,9 @@ def main():
         "float32": d,
         "wall_s": time.time() - t0,
     }
-    name = "stlsq_quick" if args.quick else "stlsq"
+    name = ("stlsq_quick" if args.quick else "stlsq") + (
+        f"_cores{args.cores}" if args.cores else ""
+    )
     path = write_result(name, result)
     plot(result, RESULTS / f"{name}.png")
     print("wrote", path)

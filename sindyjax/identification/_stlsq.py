@@ -885,27 +885,33 @@ def _prepare(theta, normalize_columns):
 def _prepare_gram(theta, normalize_columns):
     """Like :func:`_prepare`, with the Cholesky-QR factor ``R = chol(Theta_s^T Theta_s)^T``.
 
-    Returns ``(scale, s, theta_s, R)``; the reduced right-hand side is
-    :func:`_gram_rhs` ``(theta_s, R, y) = R^-T Theta_s^T y`` (``= Q^T y`` for ``Q = Theta_s
+    Returns ``(scale, s, (theta, s * scale), R)``; the reduced right-hand side is
+    :func:`_gram_rhs` ``(..., R, y) = R^-T Theta_s^T y`` (``= Q^T y`` for ``Q = Theta_s
     R^-1``). Only for the "gram" route (plain normal equations, ``cond(Theta_s) <= 6.7``, see
     ``_GRAM_BOUND``): that route solves with ``R^T R`` and ``R^T c`` alone, which are then the
     Gram matrix and ``Theta_s^T y`` themselves, so the result has the normal equations'
     ``eps cond^2`` error bound, at less than half the cost (no ``m x q`` ``Q``; measured
-    0.36 ms vs 0.15 ms for 2000 x 20). The routes that refine with ``R`` need the Householder
-    factor. A singular Gram matrix gives a NaN factor, which :func:`_route_of` sends to "pinv".
+    0.36 ms vs 0.15 ms for 2000 x 20). The column scaling is applied to the ``q x q`` Gram
+    matrix of the raw ``theta`` (its diagonal holds the squared column norms), so ``theta``
+    is read once, by one matmul, and never copied scaled. The routes that refine with ``R``
+    need the Householder factor. A singular Gram matrix gives a NaN factor, which
+    :func:`_route_of` sends to "pinv".
     """
     q = theta.shape[1]
-    scale = _unit_columns(theta) if normalize_columns else jnp.ones((q,), theta.dtype)
-    theta = theta / scale
-    s = _unit_columns(theta)
-    ts = theta / s
-    r = jnp.linalg.cholesky(ts.T @ ts).T
-    return scale, s, ts, r
+    g = theta.T @ theta
+    norms = jnp.sqrt(jnp.maximum(jnp.diagonal(g), 0.0))
+    scale = jnp.where(norms > 0, norms, 1.0) if normalize_columns else jnp.ones((q,), g.dtype)
+    s = norms / scale
+    s = jnp.where(s > 0, s, 1.0)
+    total = s * scale
+    r = jnp.linalg.cholesky(g / (total[:, None] * total[None, :])).T
+    return scale, s, (theta, total), r
 
 
 def _gram_rhs(ts, r, y):
     """``R^-T Theta_s^T y`` for the Cholesky-QR factor of :func:`_prepare_gram`."""
-    return jsl.solve_triangular(r, ts.T @ y, trans="T", lower=False)
+    theta, total = ts
+    return jsl.solve_triangular(r, (theta.T @ y) / total[:, None], trans="T", lower=False)
 
 
 @functools.partial(jax.jit, static_argnums=(1,))
