@@ -688,7 +688,7 @@ def main():
         sizes = [2000, 20000, 200000] if args.quick else [2000, 20000, 200000, 2000000]
         nv = [2, 3, 4] if args.quick else [2, 3, 4, 5, 6]
         c = part_c(sizes, nv)
-    prof = RESULTS / "stlsq_profile.json"
+    prof = RESULTS / ("stlsq_profile" + (f"_cores{args.cores}" if args.cores else "") + ".json")
     limit = {
         "machine_probe": PROBE,
         "profile": json.loads(prof.read_text()) if prof.exists() else None,

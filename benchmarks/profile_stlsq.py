@@ -15,7 +15,8 @@ Each workload runs in a child process (compiled first, then called in a loop) un
 Workloads: the paper's 500 masked fits and 500 classical fits through ``sj.sweep_theta``, and
 the degree-3 threshold path (51 thresholds, q = 20, m = 2000, the Lorenz system) through a
 user's ``jit(vmap(stlsq))``. Needs ``perf`` (Linux). Run:
-``python benchmarks/profile_stlsq.py``; writes ``benchmarks/results/stlsq_profile.json``.
+``python benchmarks/profile_stlsq.py [--cores 1]``; writes
+``benchmarks/results/stlsq_profile[_cores1].json``.
 """
 
 from __future__ import annotations
@@ -116,6 +117,11 @@ def profile(work: str, calls: int) -> dict:
 
 
 def main():
+    # --cores N: profile with the process (and its perf child) pinned to N cores, as
+    # `bench_stlsq.py --cores N` measures; writes stlsq_profile_coresN.json.
+    cores = int(sys.argv[sys.argv.index("--cores") + 1]) if "--cores" in sys.argv else 0
+    if cores:
+        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:cores])
     load = os.getloadavg()
     out = {}
     for work, calls in (("masked", 3000), ("classical", 1000), ("path", 5000)):
@@ -126,7 +132,7 @@ def main():
         f"timed loop is most of it, see loop_s); load average {load[0]:.1f} at start, "
         f"{os.getloadavg()[0]:.1f} at end (shared 2-core machine)"
     )
-    print(write_result("stlsq_profile", out))
+    print(write_result("stlsq_profile" + (f"_cores{cores}" if cores else ""), out))
 
 
 if __name__ == "__main__":
