@@ -636,6 +636,38 @@ def sweep_theta(
     )
 
 
+def _noisy_factors(flight, library, kinds, lev, keys, n_seeds, dtype, norm, n, memory_limit, m, q):
+    """The factorised Theta and projected right-hand side of every (noise level, seed) pair.
+
+    State or input noise changes Theta itself, so each pair's noisy flight is rebuilt and
+    factorised (:func:`_prepare`), in chunks that bound the memory of the ``(m, q)`` copies.
+    Returns ``((R, S, scale, Q^T dx), route)``, stacked over pairs, and the slowest route any
+    pair needs.
+    """
+
+    def prep_pair(level, k):
+        f = add_noise(k, flight, **{kind: level for kind in kinds})
+        theta = jnp.asarray(library(f.x, f.beta), dtype)
+        scale, s, qmat, r = _prepare(theta, norm)
+        return r, s, scale, qmat.T @ f.dx.astype(dtype), _route_of(r)
+
+    levels = jnp.repeat(jnp.asarray(lev, dtype), n_seeds)
+    pair_keys = jnp.tile(keys, (lev.size,)) if keys.ndim == 1 else jnp.tile(keys, (lev.size, 1))
+    # Pairs are prepared in chunks too: each holds an (m, q) Theta while it is factorised.
+    n_pairs = levels.shape[0]
+    pc = _prep_chunk(n_pairs, m, q, n, memory_limit)
+    # lax.map, not vmap: a vmap would batch jaxlib 0.10.2's CPU LAPACK QR/SVD, which can
+    # deadlock XLA's thread pool on a 2-core machine (see the README's runtime notes).
+    prep = jax.jit(lambda lv, ks: jax.lax.map(lambda a: prep_pair(*a), (lv, ks)))
+    parts = []
+    for a in range(0, n_pairs, pc):
+        sl = np.arange(a, a + pc) % n_pairs
+        keep = min(pc, n_pairs - a)
+        parts.append([x[:keep] for x in prep(levels[sl], pair_keys[sl])])
+    r_all, s_all, scale_all, c_all, routes = (jnp.concatenate(p) for p in zip(*parts, strict=True))
+    return (r_all, s_all, scale_all, c_all), _ROUTES[int(jnp.max(routes))]
+
+
 def sweep(
     flight,
     library: Callable,
@@ -726,32 +758,13 @@ def sweep(
     if m < q:
         raise ValueError(f"fewer samples ({m}) than candidates ({q}).")
     mask_stack, names = _masks(masks, q, n)
-    norm = bool(normalize_columns)
-
-    def prep_pair(level, k):
-        f = add_noise(k, flight, **{kind: level for kind in kinds})
-        theta = jnp.asarray(library(f.x, f.beta), dtype)
-        scale, s, qmat, r = _prepare(theta, norm)
-        return r, s, scale, qmat.T @ f.dx.astype(dtype), _route_of(r)
-
-    levels = jnp.repeat(jnp.asarray(lev, dtype), int(n_seeds))
-    pair_keys = jnp.tile(keys, (lev.size,)) if keys.ndim == 1 else jnp.tile(keys, (lev.size, 1))
-    # Pairs are prepared in chunks too: each holds an (m, q) Theta while it is factorised.
-    n_pairs = levels.shape[0]
-    pc = _prep_chunk(n_pairs, m, q, n, memory_limit)
-    # lax.map, not vmap: a vmap would batch jaxlib 0.10.2's CPU LAPACK QR/SVD, which can
-    # deadlock XLA's thread pool on a 2-core machine (see the README's runtime notes).
-    prep = jax.jit(lambda lv, ks: jax.lax.map(lambda a: prep_pair(*a), (lv, ks)))
-    parts = []
-    for a in range(0, n_pairs, pc):
-        sl = np.arange(a, a + pc) % n_pairs
-        keep = min(pc, n_pairs - a)
-        parts.append([x[:keep] for x in prep(levels[sl], pair_keys[sl])])
-    r_all, s_all, scale_all, c_all, routes = (jnp.concatenate(p) for p in zip(*parts, strict=True))
-    route = _ROUTES[int(jnp.max(routes))]
+    factors, route = _noisy_factors(
+        flight, library, kinds, lev, keys, int(n_seeds), dtype, bool(normalize_columns), n,
+        memory_limit, m, q,
+    )  # fmt: skip
     pairs = (lev.size, int(n_seeds))
     opts = _fit_options(route, max_iter, alpha, unbias, chunk_size, memory_limit, progress, devices)
-    xi = _run_fits(False, (r_all, s_all, scale_all, c_all), thr, mask_stack, pairs, opts)
+    xi = _run_fits(False, factors, thr, mask_stack, pairs, opts)
     return SweepResult(
         xi,
         jnp.asarray(lev, dtype),
