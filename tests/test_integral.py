@@ -122,7 +122,7 @@ def test_bad_input_gives_clear_errors(prbs_flight):
         eqx.filter_jit(lambda t: integral_regression(sj.Flight(t, f.x, f.beta), paper_theta))(t)
     x = np.asarray(f.x).copy()
     x[7, 3] = np.nan
-    with pytest.raises(ValueError, match=r"NaN or inf in x: x\[7, 3\] = nan"):
+    with pytest.raises(ValueError, match=r"NaN or inf: sample 7, column 3 of x is nan"):
         weak_regression(sj.Flight(f.t, x, f.beta), paper_theta)
     short = sj.Flight(f.t[:20], f.x[:20], f.beta[:20])
     with pytest.raises(ValueError, match="width=41 needs at least 41 samples"):

@@ -264,22 +264,24 @@ def _times(t, m: int, dtype):
     return t
 
 
-def _value_checks(x, t, method: str) -> None:
-    """The value checks as ``ValueError`` with the place of the fault, on concrete inputs.
+def sample_value_checks(t, arrays: dict) -> np.ndarray | None:
+    """Sample times and values as ``ValueError`` naming the faulty sample, on concrete inputs.
 
-    Under ``jax.jit`` the inputs are traced and the same checks run inside the program
-    (``equinox.error_if``, an ``EquinoxRuntimeError``).
+    ``t`` must be finite and strictly increasing, each array of ``arrays`` (name -> samples
+    along axis 0) finite. Shared by :func:`differentiate` and the integral/weak rows. Under
+    ``jax.jit`` the inputs are traced: nothing is checked here (returns ``None``) and the
+    callers' ``equinox.error_if`` runs the same checks inside the program. Returns ``t`` as
+    NumPy otherwise.
     """
     try:
-        xn, tn = np.asarray(x), np.asarray(t)
+        tn = np.asarray(t)
+        values = {name: np.asarray(a) for name, a in arrays.items()}
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
-        return
-    if xn.shape[0] != tn.shape[0] or tn.shape[0] < 2:
-        return  # reported by the shape checks
-    dt = np.diff(tn)
+        return None
     if not np.all(np.isfinite(tn)):
         k = int(np.argmin(np.isfinite(tn)))
         raise ValueError(f"x or t contains NaN or inf: t[{k}] = {tn[k]}. Repair or drop it.")
+    dt = np.diff(tn)
     if not np.all(dt > 0):
         k = int(np.argmin(dt > 0))
         raise ValueError(
@@ -287,13 +289,26 @@ def _value_checks(x, t, method: str) -> None:
             f"t[{k + 1}] = {tn[k + 1]} follows t[{k}] = {tn[k]}. Sort the samples and drop "
             "duplicates."
         )
-    finite = np.isfinite(xn)
-    if not np.all(finite):
-        row, col = np.argwhere(~finite)[0]
-        raise ValueError(
-            f"x or t contains NaN or inf: sample {row}, column {col} of x is {xn[row, col]}. "
-            "Remove or repair those samples before differentiating."
-        )
+    for name, a in values.items():
+        bad = ~np.isfinite(a)
+        if np.any(bad):
+            at = tuple(int(i) for i in np.argwhere(bad)[0])
+            col = f", column {at[1]}" if a.ndim == 2 else ""
+            raise ValueError(
+                f"{name} or t contains NaN or inf: sample {at[0]}{col} of {name} is {a[at]}. "
+                "Remove or repair those samples."
+            )
+    return tn
+
+
+def _value_checks(x, t, method: str) -> None:
+    """:func:`sample_value_checks` of ``x`` and ``t``, and evenly spaced ``t`` for spectral."""
+    if np.shape(x)[0] != np.shape(t)[0] or np.shape(t)[0] < 2:
+        return  # reported by the shape checks
+    tn = sample_value_checks(t, {"x": x})
+    if tn is None:
+        return
+    dt = np.diff(tn)
     mean_dt = (tn[-1] - tn[0]) / (tn.shape[0] - 1)
     if method == "spectral" and np.max(np.abs(dt - mean_dt)) > _UNIFORM_RTOL * mean_dt:
         raise ValueError(_UNEVEN)

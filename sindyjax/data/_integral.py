@@ -38,11 +38,11 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, Float
+from ._derivatives import sample_value_checks
 from ._multi import flight_segments
 
 __all__ = ["interval_integrals", "integral_regression", "stack_flight_rows"]
@@ -58,42 +58,14 @@ def _features(features: Callable, x, beta):
     return theta
 
 
-def _concrete_checks(t, x, beta) -> None:
-    """The value checks as ``ValueError`` naming the faulty sample, when the inputs are concrete.
-
-    Under ``jax.jit`` they are traced; :func:`_check_samples` then runs the same checks inside
-    the program (``equinox.error_if``, an ``EquinoxRuntimeError``), as ``sj.differentiate`` does.
-    """
-    try:
-        tn, xn, bn = np.asarray(t), np.asarray(x), np.asarray(beta)
-    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
-        return
-    dt = np.diff(tn)
-    if not np.all(dt > 0):
-        k = int(np.argmin(dt > 0))
-        raise ValueError(
-            "sample times t must be strictly increasing within each flight (no repeated or "
-            f"out-of-order times): t[{k + 1}] = {tn[k + 1]} follows t[{k}] = {tn[k]}. Sort the "
-            "samples and drop duplicates."
-        )
-    for name, a in (("t", tn), ("x", xn), ("beta", bn)):
-        bad = ~np.isfinite(a)
-        if np.any(bad):
-            where = tuple(int(i) for i in np.argwhere(bad)[0])
-            raise ValueError(
-                f"the flight contains NaN or inf in {name}: {name}{list(where)} = "
-                f"{a[where]}. Remove or repair those samples."
-            )
-
-
 def _check_samples(t, x, beta, need: int, what: str):
     if t.shape[0] < need:
         raise ValueError(
             f"{what} needs at least {need} samples per flight; a flight has {t.shape[0]}. Drop "
             "very short flights or use a shorter span/window."
         )
-    # Inside the jitted row builders: :func:`_concrete_checks` has already given a ValueError
-    # for concrete inputs; traced ones (a user's jit) are checked here, one error_if per call.
+    # Inside the jitted row builders: sample_value_checks has already given a ValueError for
+    # concrete inputs; traced ones (a user's jit) are checked here, one error_if per call.
     bad = jnp.stack(
         [
             ~jnp.all(jnp.diff(t) > 0),
@@ -266,7 +238,7 @@ def stack_flight_rows(
                 f"{what} needs at least {need} samples per flight; a flight has "
                 f"{f.t.shape[0]}. Drop very short flights or {fix}."
             )
-        _concrete_checks(f.t, f.x, f.beta)
+        sample_value_checks(f.t, {"x": f.x, "beta": f.beta})
         a, b = rows(jnp.asarray(f.t), jnp.asarray(f.x), jnp.asarray(f.beta))
         rows_a += a if isinstance(a, list) else [a]
         rows_b += b if isinstance(b, list) else [b]
