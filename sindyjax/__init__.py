@@ -28,6 +28,8 @@ To export a new name add one line to ``_EXPORTS`` (name -> submodule).
 import importlib
 import importlib.metadata
 
+from ._lazy import load_lazy as _load_lazy
+
 # No environment variable is set here: a library must not change its host process. The
 # ``sindyjax`` command sets OPENBLAS_NUM_THREADS=1 at its entry point (cli/_main.py); see the
 # README's runtime notes for the measured trade-off and how a library user opts in.
@@ -117,13 +119,11 @@ __version__ = importlib.metadata.version("sindyjax")
 
 def __getattr__(name: str):
     """Import a submodule or an exported name on first access (then cache it)."""
-    if name in _SUBMODULES:
-        value = importlib.import_module(f".{name}", __name__)
-    elif name in _EXPORTS:
-        value = getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-    else:
+    if name in _EXPORTS:
+        return _load_lazy(__name__, globals(), _EXPORTS, name)
+    if name not in _SUBMODULES:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    globals()[name] = value
+    globals()[name] = value = importlib.import_module(f".{name}", __name__)
     return value
 
 

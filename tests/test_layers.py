@@ -24,6 +24,7 @@ RANK = {
     "_typing": 0,
     "_status": 0,
     "_precision": 0,
+    "_lazy": 0,
     "data": 1,
     "identification": 2,
     "model": 3,

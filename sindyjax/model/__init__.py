@@ -16,6 +16,7 @@ after JAX on the 2-core machine, ``python -X importtime``), which :func:`fit` wi
 import importlib
 import warnings
 
+from .._lazy import load_lazy as _load_lazy
 from ._controllability import controllability_matrix as controllability_matrix
 from ._controllability import controllability_measure as controllability_measure
 from ._controllability import is_controllable as is_controllable
@@ -71,9 +72,7 @@ _MOVED_TO_QUADCOPTER = frozenset(
 def __getattr__(name: str):
     # PEP 562: called only for names not defined above: the lazy names and the moved ones.
     if name in _LAZY:
-        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
+        return _load_lazy(__name__, globals(), _LAZY, name)
     if name in _MOVED_TO_QUADCOPTER:
         warnings.warn(
             f"sindyjax.model.{name} moved to sindyjax.quadcopter.{name} (quadcopter code left "

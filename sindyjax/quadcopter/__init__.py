@@ -13,8 +13,7 @@ one of their names (PEP 562): they pull in diffrax (about 0.35 s after JAX) and 
 (``python -X importtime -c "import sindyjax.cli._fit"``, 2-core machine).
 """
 
-import importlib
-
+from .._lazy import load_lazy as _load_lazy
 from ._dynamics import beta_to_rotor_speeds as beta_to_rotor_speeds
 from ._dynamics import euler_rates as euler_rates
 from ._dynamics import ground_effect_factor as ground_effect_factor
@@ -66,15 +65,13 @@ _LAZY = {
     "simulate_batch": "_simulate",
 }
 
-__all__ = sorted({n for n in globals() if not n.startswith("_") and n != "importlib"} | set(_LAZY))
+__all__ = sorted({n for n in globals() if not n.startswith("_")} | set(_LAZY))
 
 
 def __getattr__(name: str):
     """Import a lazily exported name's submodule on first access (then cache the name)."""
     if name in _LAZY:
-        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
-        globals()[name] = value
-        return value
+        return _load_lazy(__name__, globals(), _LAZY, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
