@@ -333,7 +333,7 @@ class DiscoveryReport:
         lines = self._verdict_lines()
         for e in self.effects:
             lines.append(
-                f"Named: {e.name} in eqs {list(e.equations)}  (evidence {e.evidence:.1f}, "
+                f"Named: {e.name} in eqs {list(e.equations)}  (evidence {e.evidence:.4g}, "
                 f"p = {e.p_value:.2g}, CV gain {100 * e.cv_gain:.1f}%, "
                 f"{100 * e.explainable_gain:.0f}% of the explainable, "
                 f"{100 * e.size:.2g}% of the signal)"
