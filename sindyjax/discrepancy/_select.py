@@ -451,14 +451,13 @@ _CONFOUNDED_WHY = {
 def _partial_correlation(base, a, b) -> float:
     """Largest canonical correlation of ``a`` and ``b`` after projecting out ``base``."""
 
-    def resid(x):
-        if base.shape[1] == 0:
-            return x
+    q = None
+    if base.shape[1]:
         q, _ = np.linalg.qr(base / np.sqrt(np.mean(base**2, axis=0) + 1e-300))
-        return x - q @ (q.T @ x)
 
     def orth(x):
-        u, sv, _ = np.linalg.svd(resid(x), full_matrices=False)
+        r = x if q is None else x - q @ (q.T @ x)
+        u, sv, _ = np.linalg.svd(r, full_matrices=False)
         return u[:, sv > sv.max(initial=0.0) * 1e-8]
 
     qa, qb = orth(a), orth(b)
