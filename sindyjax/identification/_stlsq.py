@@ -598,6 +598,15 @@ def _route_code(xp, s, dtype):
 _GRAM_BOUND = 1e-14
 
 
+def _gram_decides(xp, kappa, eps):
+    """Whether ``cond`` read from the Gram matrix (``kappa``) settles the route: its relative
+    error ``eps kappa^2 / 2`` is small (``<= 1e-3``) and it is not within 1% of a route
+    boundary (:func:`_route_code`). NumPy on the host, ``jnp`` inside a program."""
+    bounds = (np.sqrt(_GRAM_BOUND / eps), np.sqrt(1e-12 / eps), 0.5 * eps ** (-1 / 3))
+    clear = xp.all(xp.stack([xp.abs(kappa / b - 1.0) > 0.01 for b in bounds]))
+    return xp.isfinite(kappa) & (eps * kappa**2 <= 1e-3) & clear
+
+
 def route_host(theta, normalize_columns: bool) -> str:
     """The route of :func:`_route_of` for a concrete ``theta``, decided on the host.
 
@@ -620,9 +629,7 @@ def route_host(theta, normalize_columns: bool) -> str:
         kappa = float(sv[0] / sv[-1])
     except np.linalg.LinAlgError:
         kappa = np.inf
-    bounds = (np.sqrt(_GRAM_BOUND / eps), np.sqrt(1e-12 / eps), 0.5 * eps ** (-1 / 3))
-    clear = all(abs(kappa / b - 1.0) > 0.01 for b in bounds)
-    if np.isfinite(kappa) and eps * kappa**2 <= 1e-3 and clear:
+    if _gram_decides(np, kappa, eps):
         return _ROUTES[int(_route_code(np, sv, dtype))]
     with jax.ensure_compile_time_eval():
         return _ROUTES[int(_route_jit(jnp.asarray(theta), bool(normalize_columns)))]
@@ -643,20 +650,15 @@ def route_check(r, route: str):
     code = _route_code(jnp, sv, r.dtype)
     if route != "gram":
         return code
-    eps = float(jnp.finfo(r.dtype).eps)
-    kappa = sv[0] / sv[-1]
-    bounds = (np.sqrt(_GRAM_BOUND / eps), np.sqrt(1e-12 / eps), 0.5 * eps ** (-1 / 3))
-    clear = jnp.all(jnp.stack([jnp.abs(kappa / b - 1.0) > 0.01 for b in bounds]))
-    sure = jnp.isfinite(kappa) & (eps * kappa**2 <= 1e-3) & clear
+    sure = _gram_decides(jnp, sv[0] / sv[-1], float(jnp.finfo(r.dtype).eps))
     return jnp.where(sure, code, -1)
 
 
 @functools.partial(jax.jit, static_argnums=1)
 def _scaled_gram(theta, normalize_columns):
-    if normalize_columns:
-        theta = theta / _unit_columns(theta)
-    ts = theta / _unit_columns(theta)
-    return ts.T @ ts
+    """The Gram matrix of ``theta`` with unit columns (zero columns left at zero)."""
+    g, _, _, total = _gram_scales(theta, normalize_columns)
+    return g / (total[:, None] * total[None, :])
 
 
 _ROUTES = ("gram", "ne", "ne+refine", "qr", "pinv")
@@ -897,15 +899,20 @@ def _prepare_gram(theta, normalize_columns):
     need the Householder factor. A singular Gram matrix gives a NaN factor, which
     :func:`_route_of` sends to "pinv".
     """
-    q = theta.shape[1]
-    g = theta.T @ theta
-    norms = jnp.sqrt(jnp.maximum(jnp.diagonal(g), 0.0))
-    scale = jnp.where(norms > 0, norms, 1.0) if normalize_columns else jnp.ones((q,), g.dtype)
-    s = norms / scale
-    s = jnp.where(s > 0, s, 1.0)
-    total = s * scale
+    g, scale, s, total = _gram_scales(theta, normalize_columns)
     r = jnp.linalg.cholesky(g / (total[:, None] * total[None, :])).T
     return scale, s, (theta, total), r
+
+
+def _gram_scales(theta, normalize_columns):
+    """``(Theta^T Theta, scale, s, scale * s)``: the column scales of :func:`_prepare` read
+    from the Gram matrix's diagonal (the squared column norms), without a scaled copy."""
+    g = theta.T @ theta
+    norms = jnp.sqrt(jnp.maximum(jnp.diagonal(g), 0.0))
+    ones = jnp.ones((theta.shape[1],), g.dtype)
+    scale = jnp.where(norms > 0, norms, 1.0) if normalize_columns else ones
+    s = jnp.where(norms / scale > 0, norms / scale, 1.0)
+    return g, scale, s, s * scale
 
 
 def _gram_rhs(ts, r, y):
