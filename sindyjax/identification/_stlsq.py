@@ -36,6 +36,7 @@ the derivative of the final least-squares solve on the final (piecewise-constant
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import math
 
@@ -44,6 +45,7 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
+from jax._src import core as jax_core  # trace_state_clean: no public equivalent in jax 0.10
 
 from .._typing import Array, ArrayLike, Float
 
@@ -607,6 +609,15 @@ def _gram_decides(xp, kappa, eps):
     return xp.isfinite(kappa) & (eps * kappa**2 <= 1e-3) & clear
 
 
+def _eager():
+    """A context in which a jitted helper on concrete arrays runs now, also while a user's jit
+    is tracing (``theta`` closed over). Outside any trace it is a no-op: under
+    ``jax.ensure_compile_time_eval`` a jitted function runs op by op, each op a program of its
+    own (17 for :func:`_scaled_gram`, measured 0.3-0.5 s of a warm ``sindyjax fit``), where a
+    plain call runs one compiled program."""
+    return contextlib.nullcontext() if jax_core.trace_state_clean() else jax.ensure_compile_time_eval()
+
+
 def route_host(theta, normalize_columns: bool) -> str:
     """The route of :func:`_route_of` for a concrete ``theta``, decided on the host.
 
@@ -621,8 +632,7 @@ def route_host(theta, normalize_columns: bool) -> str:
     theta = jnp.asarray(theta) if isinstance(theta, jax.Array) else np.asarray(theta)
     dtype = theta.dtype
     eps = float(jnp.finfo(dtype).eps)
-    # Eagerly, also when called while a user's jit is tracing (theta closed over).
-    with jax.ensure_compile_time_eval():
+    with _eager():
         g = np.asarray(_scaled_gram(theta, bool(normalize_columns)), np.float64)
     try:
         sv = np.linalg.svd(np.linalg.cholesky(g).T, compute_uv=False)
@@ -631,7 +641,7 @@ def route_host(theta, normalize_columns: bool) -> str:
         kappa = np.inf
     if _gram_decides(np, kappa, eps):
         return _ROUTES[int(_route_code(np, sv, dtype))]
-    with jax.ensure_compile_time_eval():
+    with _eager():
         return _ROUTES[int(_route_jit(jnp.asarray(theta), bool(normalize_columns)))]
 
 
