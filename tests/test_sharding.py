@@ -21,7 +21,9 @@ SCRIPT = textwrap.dedent(
     dx = theta @ xi
     masks = {"classical": None, "masked": np.abs(xi) > 0}
     kw = dict(noise=[0.0, 0.05], masks=masks, n_seeds=3, key=jax.random.key(0))
-    lams = [0.01, 0.3, 1.0]
+    # Not 1.0: the coefficient 1.0 of the noise-free data would be an exact tie (|xi| = lambda
+    # to rounding), decided by the last bit of each batching's own rounding.
+    lams = [0.01, 0.3, 1.1]
     one = sj.sweep_theta(theta, dx, lams, **kw)
     # 36 fits in chunks of 10 (padded to 12 = 3 per device) over 4 devices.
     sharded = sj.sweep_theta(theta, dx, lams, devices="all", chunk_size=10, **kw)

@@ -84,8 +84,8 @@ def _weights(key, *, m, q, n_bags, n_drop, replace, sample_size):
 
 def _prep_bag(theta, dxdt, w, normalize_columns):
     sw = jnp.sqrt(w).astype(theta.dtype)[:, None]
-    scale, s, qmat, r = _prepare(theta * sw, normalize_columns)
-    return r, s, scale, qmat.T @ (dxdt * sw), _route_of(r)
+    scale, s, r, c = _prepare(theta * sw, dxdt * sw, normalize_columns)
+    return r, s, scale, c, _route_of(r)
 
 
 @functools.partial(jax.jit, static_argnames=("normalize_columns",))

@@ -30,8 +30,8 @@ def _prep_flights(normalize_columns):
     """Jitted once per option: (R, s, scale, Q^T dX, route) of every flight."""
 
     def prep(th, d):
-        scale, s, qmat, r = _prepare(th, normalize_columns)
-        return r, s, scale, qmat.T @ d, _route_of(r)
+        scale, s, r, c = _prepare(th, d, normalize_columns)
+        return r, s, scale, c, _route_of(r)
 
     # lax.map, not vmap: a vmap would batch jaxlib 0.10.2's CPU LAPACK QR/SVD, which can
     # deadlock XLA's thread pool on a 2-core machine (see the README's runtime notes).

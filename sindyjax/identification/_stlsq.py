@@ -313,6 +313,67 @@ def _solve_pinv(r, c, active, ridge):
     return jnp.where(ridge > 0, rq, mn)
 
 
+def _nests(route, max_iter, r, c, resumed=False) -> bool:
+    """Whether :func:`_nested_round` applies: a normal-equations route, a shared uncompressed
+    ``R`` (q, q) small enough to unroll, at least two rounds, not already resumed."""
+    q = r.shape[0]
+    plain = r.ndim == 2 and c.shape[0] == q and q <= _UNROLL_MAX
+    return route in ("gram", "ne", "ne+refine") and max_iter >= 2 and plain and not resumed
+
+
+def _nested_round(route, r, c, z0, thr, ridge, allowed):
+    """Round 1 of STLSQ for ``T`` thresholds of each of ``G`` right-hand sides at once.
+
+    ``r`` (q, q) is shared; ``c``, ``z0`` (the first guesses), ``ridge`` and ``allowed`` are
+    (q, G); ``thr`` is (q, G, T). Returns ``(z1, s1)``, (q, G, T): every column's solve on
+    its round-1 support ``s1 = allowed & (|z0| >= thr)``, as :func:`_solve_ne` computes it.
+
+    The supports of one right-hand side form a chain (``lambda s_i`` is monotone in
+    ``lambda``), so ordered by depth (how many thresholds keep a candidate) each is a prefix.
+    The Cholesky factor ``L`` of a prefix's Gram matrix is the leading block of the permuted
+    Gram matrix's factor, and so is its inverse of ``L^-1``'s (triangular): every solve is
+    ``z = m (L^-T (m (L^-1 b)))`` with the prefix mask ``m``. One factorisation and one
+    triangular inverse per right-hand side, and two ``q x q`` products per threshold, replace
+    a factorisation (``q^3 / 3``) and two substitutions per fit, in a few batched kernels
+    (measured: the degree-3 threshold path, 153 columns of q = 20, 0.43 ms for round 1 before).
+    A principal submatrix of a well-conditioned Gram matrix (the routes this serves) is
+    well-conditioned, so no prefix is singular; a pivot that is not clearly positive
+    (:func:`_pivot_tol`) still turns every column whose prefix reaches it into NaN.
+    """
+    q = r.shape[0]
+    act = allowed[:, :, None] & (jnp.abs(z0)[:, :, None] >= thr)  # (q, G, T)
+    depth = jnp.sum(act, axis=2)
+    order = jnp.argsort(-depth, axis=0, stable=True)  # (q, G)
+    live = jnp.take_along_axis(depth, order, 0) > 0  # never-active candidates: identity
+    gram = r.T @ r
+    gp = jnp.moveaxis(gram[order[:, None, :], order[None, :, :]], -1, 0)  # (G, q, q)
+    gp = gp + jax.vmap(jnp.diag)(jnp.take_along_axis(ridge, order, 0).T)
+    both = live.T[:, :, None] & live.T[:, None, :]
+    gp = jnp.where(both, gp, jnp.eye(q, dtype=gp.dtype))
+    low = jax.lax.linalg.cholesky(gp, symmetrize_input=False)
+    diag = jnp.diagonal(low, axis1=-2, axis2=-1)  # (G, q)
+    bad = ~(diag**2 > _pivot_tol(gp.dtype, q) * jnp.diagonal(gp, axis1=-2, axis2=-1))
+    eye = jnp.broadcast_to(jnp.eye(q, dtype=gp.dtype), gp.shape)
+    inv = jax.lax.linalg.triangular_solve(low, eye, left_side=True, lower=True)  # L^-1
+    m = jnp.take_along_axis(act, order[:, :, None], 0)  # every column's support: a prefix
+    broken = jnp.any(m & (jnp.cumsum(bad.T, axis=0) > 0)[:, :, None], axis=0)  # (G, T)
+    back = jnp.argsort(order, axis=0)[:, :, None]
+
+    def solve(b):  # b (q, G, T) -> (q, G, T), in z's order
+        bp = jnp.where(m, jnp.take_along_axis(b, order[:, :, None], 0), 0.0)
+        y = jnp.where(m, jnp.einsum("gij,jgt->igt", inv, bp), 0.0)
+        w = jnp.where(m, jnp.einsum("gji,jgt->igt", inv, y), 0.0)
+        return jnp.take_along_axis(jnp.where(broken, jnp.nan, w), back, 0)
+
+    z = solve(jnp.broadcast_to(_rmatvec(r, c)[:, :, None], act.shape))
+    if route == "ne+refine":
+        # One refinement step, the residual taken from R (as in _solve_ne).
+        fit = jnp.einsum("ij,jgt->igt", r, z)
+        res = jnp.einsum("ji,jgt->igt", r, c[:, :, None] - fit) - ridge[:, :, None] * z
+        z = z + solve(res)
+    return jnp.where(act, z, 0.0), act
+
+
 def _solve(route, r, c, active, ridge):
     # "gram" and "ne" solve alike; they differ in how R was prepared (see _prepare_gram).
     if route == "qr":
@@ -390,7 +451,9 @@ def _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0
 _COMPACT_MIN = 64
 
 
-def _compacting_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
+def _compacting_loop(
+    route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0, resumed=False
+):
     """:func:`_loop`, with the rounds after the first on the still-changing columns only.
 
     STLSQ's rounds run in lockstep (one ``while_loop`` over the batch), but most fits settle
@@ -400,6 +463,9 @@ def _compacting_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed
     run there, recursively; otherwise the loop goes on over all columns. The result is the
     same as :func:`_loop`'s: a column's rounds depend on that column alone. Only for plain
     loops (first guess given, no unbiased refit phase, ``R`` shared by every column).
+
+    ``resumed``: ``(z0, first)`` already are round 1's result (:func:`_nested_round`); the
+    columns still changing are gathered at once, and ``max_iter`` rounds are left.
     """
     n_cols = thr.shape[1]
     # Not where the batch is big enough for the unrolled factorisation: each level of the
@@ -408,33 +474,43 @@ def _compacting_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed
     # stops block by block there anyway.
     unrolled = thr.shape[0] <= _UNROLL_MAX and n_cols >= _UNROLL_MIN_BATCH
     small = n_cols < _COMPACT_MIN or unrolled
-    if in_loop or unbias or max_iter < 2 or small or r.ndim != 2:
+    left = max_iter if resumed else max_iter - 1  # rounds after z1
+    if in_loop or unbias or left < 1 or small or r.ndim != 2:
         return _loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0)
-    z1, s1 = _loop(route, 1, False, False, r, c, thr, ridge, allowed, first, z0)
+    if resumed:
+        z1, s1 = z0, first
+    else:
+        z1, s1 = _loop(route, 1, False, False, r, c, thr, ridge, allowed, first, z0)
     pending = jnp.any(((jnp.abs(z1) >= thr) & allowed) != s1, axis=0)
-    k = -(-n_cols // 2)
     ridge = jnp.broadcast_to(ridge, thr.shape)
 
     def rest(c, thr, ridge, allowed, first, z0):
         args = (r, c, thr, ridge, allowed, first, z0)
-        return _compacting_loop(route, max_iter - 1, False, False, *args)
+        return _compacting_loop(route, left, False, False, *args)
 
-    def gathered(_):
-        (cols,) = jnp.nonzero(pending, size=k, fill_value=0)
-        take = functools.partial(jnp.take, indices=cols, axis=1)
-        zk, sk = rest(*(take(a) for a in (c, thr, ridge, allowed, s1, z1)))
-        # Padding slots repeat column 0; only the genuinely pending columns are written.
-        keep = jnp.arange(k) < jnp.sum(pending)
-        dst = jnp.where(keep, cols, n_cols)  # out of bounds: dropped
-        return (
-            z1.at[:, dst].set(zk, mode="drop"),
-            s1.at[:, dst].set(sk, mode="drop"),
-        )
+    def gathered(k):
+        def run(_):
+            (cols,) = jnp.nonzero(pending, size=k, fill_value=0)
+            take = functools.partial(jnp.take, indices=cols, axis=1)
+            zk, sk = rest(*(take(a) for a in (c, thr, ridge, allowed, s1, z1)))
+            # Padding slots repeat column 0; only the genuinely pending columns are written.
+            keep = jnp.arange(k) < jnp.sum(pending)
+            dst = jnp.where(keep, cols, n_cols)  # out of bounds: dropped
+            return (
+                z1.at[:, dst].set(zk, mode="drop"),
+                s1.at[:, dst].set(sk, mode="drop"),
+            )
+
+        return run
 
     def everything(_):
-        return _loop(route, max_iter - 1, False, False, r, c, thr, ridge, allowed, s1, z1)
+        return _loop(route, left, False, False, r, c, thr, ridge, allowed, s1, z1)
 
-    return jax.lax.cond(jnp.sum(pending) <= k, gathered, everything, None)
+    # The smallest bucket that holds the pending columns: an eighth (typical: 14 of 153 columns
+    # of a threshold path still change after round 1), a half, or all of them.
+    sizes = sorted({-(-n_cols // 8), -(-n_cols // 2)})
+    index = jnp.sum(jnp.sum(pending) > jnp.asarray(sizes))
+    return jax.lax.switch(index, [gathered(k) for k in sizes] + [everything], None)
 
 
 def _block_size(q):
@@ -449,7 +525,9 @@ def _block_size(q):
 _BLOCK_BYTES = 2**20
 
 
-def _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
+def _blocked_loop(
+    route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0, resumed=False
+):
     """:func:`_loop` over blocks of columns of the batch (``lax.map``), see :func:`_block_size`."""
     q, big_n = thr.shape  # q: the coordinates of z (fewer than c's rows when compressed)
     bs = _block_size(q)
@@ -457,7 +535,7 @@ def _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, f
     # misses it saves (measured: 153 columns of q = 20, 2.1 ms as one block, 3.2 ms as two).
     if big_n <= 2 * bs:
         args = (r, c, thr, ridge, allowed, first, z0)
-        return _compacting_loop(route, max_iter, unbias, in_loop, *args)
+        return _compacting_loop(route, max_iter, unbias, in_loop, *args, resumed)
     nb = -(-big_n // bs)
     bs = -(-big_n // nb)  # equal blocks, at most nb - 1 padded columns
     pad = nb * bs - big_n
@@ -489,24 +567,41 @@ def _flat_batch(a, batched, size):
 
 
 @functools.cache
-def _batched_loop(route, max_iter, unbias, in_loop):
+def _batched_loop(route, max_iter, unbias, in_loop, resumed=False):
     """:func:`_blocked_loop` with a vmap rule that folds vmapped axes into the column axis.
 
     Under a user's ``vmap`` the default batching puts the batch axes in front, so every
     elementwise step of the unrolled factorisation loops over short ``q``-length rows; folding
     the batch into the last axis keeps the long axis contiguous (several times faster). The
     first guess ``z0`` arrives unbatched when only thresholds or masks are vmapped: it was
-    computed once, outside the rule.
+    computed once, outside the rule. Where only the thresholds are vmapped (a threshold path),
+    round 1 of every threshold comes from one factorisation per equation
+    (:func:`_nested_round`) and the loop resumes from there.
     """
 
     @jax.custom_batching.custom_vmap
     def loop(r, c, thr, ridge, allowed, first, z0):
-        return _blocked_loop(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0)
+        args = (r, c, thr, ridge, allowed, first, z0)
+        return _blocked_loop(route, max_iter, unbias, in_loop, *args, resumed)
 
     @loop.def_vmap
     def _rule(size, in_batched, r, c, thr, ridge, allowed, first, z0):
         rb, cb, tb, gb, ab, fb, zb = in_batched
         n = c.shape[-1]
+
+        def unflat(a):
+            return jnp.moveaxis(a.reshape(a.shape[0], size, n), 1, 0)
+
+        only_thr = tb and not (rb or cb or gb or ab or fb or zb)
+        if only_thr and not in_loop and _nests(route, max_iter, r, c, resumed):
+            # A threshold path: each equation's right-hand side is one group of `size` fits.
+            ridge = jnp.broadcast_to(ridge, c.shape)
+            z1, s1 = _nested_round(route, r, c, z0, jnp.moveaxis(thr, 0, -1), ridge, allowed)
+            pairs = ((c, False), (thr, True), (ridge, False), (allowed, False))
+            pairs += ((jnp.moveaxis(s1, -1, 0), True), (jnp.moveaxis(z1, -1, 0), True))
+            flat = [_flat_batch(a, b, size) for a, b in pairs]
+            z, sup = _batched_loop(route, max_iter - 1, unbias, in_loop, True)(r, *flat)
+            return (unflat(z), unflat(sup)), (True, True)
         shape = thr.shape[1:] if tb else thr.shape  # (K, n): z's coordinates
         ridge = jnp.broadcast_to(ridge, ((size,) if gb else ()) + shape)
         flat = [
@@ -521,10 +616,6 @@ def _batched_loop(route, max_iter, unbias, in_loop):
         elif r.ndim == 3:  # (q, q, N) shared by the batch
             r = jnp.tile(r, (1, 1, size))
         z, sup = loop(r, *flat)
-
-        def unflat(a):
-            return jnp.moveaxis(a.reshape(a.shape[0], size, n), 1, 0)
-
         return (unflat(z), unflat(sup)), (True, True)
 
     return loop
@@ -535,18 +626,18 @@ def _first_guess(route, r, c, ridge, first):
     return _solve(route, r, c, first, ridge)
 
 
-@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3))
-def _fit(route, max_iter, unbias, in_loop, r, c, thr, ridge, allowed, first, z0):
-    loop = _batched_loop(route, max_iter, unbias, in_loop)
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0, 1, 2, 3, 4))
+def _fit(route, max_iter, unbias, in_loop, resumed, r, c, thr, ridge, allowed, first, z0):
+    loop = _batched_loop(route, max_iter, unbias, in_loop, resumed)
     return loop(r, c, thr, ridge, allowed, first, z0)[0]
 
 
 @_fit.defjvp
-def _fit_jvp(route, max_iter, unbias, in_loop, primals, tangents):
+def _fit_jvp(route, max_iter, unbias, in_loop, resumed, primals, tangents):
     # The derivative of the final solve on the final support; z0 only picks that support.
     r, c, thr, ridge, allowed, first, z0 = primals
     dr, dc, _, dridge, _, _, _ = tangents
-    loop = _batched_loop(route, max_iter, unbias, in_loop)
+    loop = _batched_loop(route, max_iter, unbias, in_loop, resumed)
     z, last = loop(r, c, thr, ridge, allowed, first, z0)
     ridge_final = jnp.zeros_like(ridge) if unbias else ridge
     if max_iter == 0 and not unbias:
@@ -615,7 +706,9 @@ def _eager():
     ``jax.ensure_compile_time_eval`` a jitted function runs op by op, each op a program of its
     own (17 for :func:`_scaled_gram`, measured 0.3-0.5 s of a warm ``sindyjax fit``), where a
     plain call runs one compiled program."""
-    return contextlib.nullcontext() if jax_core.trace_state_clean() else jax.ensure_compile_time_eval()
+    return (
+        contextlib.nullcontext() if jax_core.trace_state_clean() else jax.ensure_compile_time_eval()
+    )
 
 
 def route_host(theta, normalize_columns: bool) -> str:
@@ -695,14 +788,16 @@ def support_index(masks: np.ndarray):
 def _fit_in_loop(route, max_iter, unbias, r, c, thr, ridge, allowed, first):
     """The fit with the first guess as phase 0 of its loop (see :func:`_loop`)."""
     dummy = jnp.zeros(c.shape, c.dtype)
-    return _fit(route, max_iter, unbias, True, r, c, thr, ridge, allowed, first, dummy)
+    return _fit(route, max_iter, unbias, True, False, r, c, thr, ridge, allowed, first, dummy)
 
 
-def _fit_from_scratch(route, max_iter, unbias, r, c, thr, ridge, allowed, first, z0, support):
+def _fit_from_scratch(
+    route, max_iter, unbias, r, c, thr, ridge, allowed, first, z0, support, resumed=False
+):
     if z0 is None:
         z0 = _first_guess(route, r, c, ridge, first)
-    if support is None or max_iter == 0:
-        return _fit(route, max_iter, unbias, False, r, c, thr, ridge, allowed, first, z0)
+    if support is None or max_iter == 0 or resumed:
+        return _fit(route, max_iter, unbias, False, resumed, r, c, thr, ridge, allowed, first, z0)
     # Compressed: z0 (the guess on every candidate) is gathered onto each column's allowed
     # candidates; the rounds and refits run on (K, N). `first` = no candidate marks that z0
     # was not solved on the compressed support, so the first round always runs (the listing).
@@ -713,7 +808,9 @@ def _fit_from_scratch(route, max_iter, unbias, r, c, thr, ridge, allowed, first,
 
     rc = r[:, idx] if r.ndim == 2 else jnp.take_along_axis(r, idx[None], axis=1)
     none = jnp.zeros(idx.shape, bool)
-    zc = _fit(route, max_iter, unbias, False, rc, c, take(thr), take(ridge), valid, none, take(z0))
+    zc = _fit(
+        route, max_iter, unbias, False, False, rc, c, take(thr), take(ridge), valid, none, take(z0)
+    )
     cols = jnp.broadcast_to(jnp.arange(c.shape[1]), idx.shape)
     return jnp.zeros(c.shape, c.dtype).at[idx, cols].add(jnp.where(valid, zc, 0.0))
 
@@ -731,6 +828,7 @@ def reduced_stlsq(
     first=None,
     z0=None,
     support=None,
+    resumed=False,
 ):
     """STLSQ on a QR-reduced, column-scaled problem (shared by :func:`stlsq` and the sweeps).
 
@@ -749,6 +847,8 @@ def reduced_stlsq(
             many fits (a sweep: once per right-hand side); default: computed here.
         support: ``(idx, valid)`` from :func:`support_index` of the (concrete) mask ``allowed``,
             to run the refits on compressed supports; ignored when ``first`` is given.
+        resumed: ``(z0, first)`` are round 1's result (:func:`_nested_round`), not the first
+            guess: ``max_iter`` rounds are left after them (a fixed route only).
 
     Returns:
         ``z`` of shape (q, N) (divide by ``s`` to get coefficients).
@@ -761,7 +861,7 @@ def reduced_stlsq(
     first = jnp.ones(c.shape, bool) if first is None else jnp.broadcast_to(first, c.shape)
     args = (r, c, thr, ridge, allowed, first)
     if route != "auto":
-        return _fit_from_scratch(route, max_iter, unbias, *args, z0, support)
+        return _fit_from_scratch(route, max_iter, unbias, *args, z0, support, resumed)
     if r.ndim != 2:
         raise ValueError("route='auto' needs a single R of shape (q, q).")
     which = _route_of(r)
@@ -885,13 +985,31 @@ def stlsq(
     )
 
 
-def _prepare(theta, normalize_columns):
+def _prepare_q(theta, normalize_columns):
+    """``(scale, s, Q, R)``: the Householder QR ``Theta_s = Q R`` of the unit-column ``Theta``."""
     q = theta.shape[1]
     scale = _unit_columns(theta) if normalize_columns else jnp.ones((q,), theta.dtype)
     theta = theta / scale
     s = _unit_columns(theta)
     qmat, r = jnp.linalg.qr(theta / s)
     return scale, s, qmat, r
+
+
+def _prepare(theta, y, normalize_columns):
+    """``(scale, s, R, Q^T y)`` for the Householder QR ``Theta_s = Q R`` of the unit-column
+    ``Theta`` (``y`` (m, k), or ``None``: no right-hand side).
+
+    ``Q^T y`` is the top-right block of the ``R`` factor of ``[Theta_s, y]`` (the first ``q``
+    reflectors depend on ``Theta_s`` alone), so the ``m x q`` ``Q`` is never formed: measured
+    0.21 ms instead of 0.36 ms for 2000 x 20 with three right-hand sides.
+    """
+    q = theta.shape[1]
+    scale = _unit_columns(theta) if normalize_columns else jnp.ones((q,), theta.dtype)
+    theta = theta / scale
+    s = _unit_columns(theta)
+    a = theta / s if y is None else jnp.concatenate([theta / s, y.astype(theta.dtype)], axis=1)
+    raug = jnp.linalg.qr(a, mode="r")
+    return scale, s, raug[:q, :q], (None if y is None else raug[:q, q:])
 
 
 def _prepare_gram(theta, normalize_columns):
@@ -933,7 +1051,7 @@ def _gram_rhs(ts, r, y):
 
 @functools.partial(jax.jit, static_argnums=(1,))
 def _route_jit(theta, normalize_columns):
-    return _route_of(_prepare(theta, normalize_columns)[3])
+    return _route_of(_prepare(theta, None, normalize_columns)[2])
 
 
 @functools.partial(jax.jit, static_argnames=("max_iter", "unbias", "normalize_columns", "route"))
@@ -960,7 +1078,9 @@ def _stlsq_jit(
         scale, s, ts, r = _prepare_gram(theta, normalize_columns)
         c = _gram_rhs(ts, r, dxdt)  # (q, n)
     else:
-        scale, s, qmat, r = _prepare(theta, normalize_columns)
+        # The m x q Q, not the QR of [Theta, dxdt] (:func:`_prepare`): under a user's vmap over
+        # dxdt (noise levels) that would factorise Theta once per batch element.
+        scale, s, qmat, r = _prepare_q(theta, normalize_columns)
         c = qmat.T @ dxdt  # (q, n)
     z = reduced_stlsq(
         r,

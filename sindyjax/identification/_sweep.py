@@ -34,6 +34,8 @@ from ._stlsq import (
     _ROUTES,
     _first_guess,
     _gram_rhs,
+    _nested_round,
+    _nests,
     _prepare,
     _prepare_gram,
     _route_of,
@@ -167,6 +169,7 @@ def _fit_chunk(
     support_all=None,
     *,
     cfg,
+    grid=None,
 ):
     """Fits ``idx`` (C, 3) = (data pair, threshold, mask) indices; returns (C, q, n).
 
@@ -175,8 +178,14 @@ def _fit_chunk(
     on the threshold or the mask, so it is computed once per pair, not once per fit.
     ``first_all`` (optional, like ``masks_all``): the support of each mask's first guess.
     ``support_all`` (optional): :func:`support_index` of ``masks_all``, (M, K, n) twice.
+    ``grid`` (optional): the sizes ``(noise, threshold, mask, seed)`` when ``idx`` is the whole
+    grid in :func:`_fit_grid`'s order; round 1 of every threshold then comes from one
+    factorisation per (data pair, mask, equation) (:func:`_nested_round`).
     """
     max_iter, unbias, route, alpha = cfg
+    plain = shared_r and first_all is None and support_all is None
+    if grid is not None and plain and _nests(route, max_iter, r_all[0], c_all[0]):
+        return _nested_chunk(r_all[0], s_all[0], scale_all[0], c_all, thr_all, masks_all, cfg, grid)
     pair = idx[:, 0]
     pr = pair if r_all.shape[0] > 1 else jnp.zeros_like(pair)
     c = c_all[pair]  # (C, q, n)
@@ -220,6 +229,40 @@ def _fit_chunk(
     z = jnp.transpose(z.reshape(q, big_c, n), (1, 0, 2))
     xi = z / (s * scale)[:, :, None]
     return xi
+
+
+def _nested_chunk(r, s, scale, c_all, thr_all, masks_all, cfg, grid):
+    """:func:`_fit_chunk` of a whole grid on a shared ``R``, round 1 by :func:`_nested_round`."""
+    max_iter, unbias, route, alpha = cfg
+    n_lev, n_thr, n_mask, n_seed = grid
+    p, q, n = c_all.shape
+    z0 = _first_guesses(True, route, r[None], s[None], c_all, alpha)  # (P, q, n)
+
+    def groups(a):  # broadcastable to (P, M, q, n) -> (q, G): a group per pair, mask, equation
+        return jnp.moveaxis(jnp.broadcast_to(a, (p, n_mask, q, n)), 2, 0).reshape(q, -1)
+
+    c_g, z0_g, allowed_g = groups(c_all[:, None]), groups(z0[:, None]), groups(masks_all[None])
+    big_g = p * n_mask * n
+    ridge_g = jnp.broadcast_to((alpha / s**2)[:, None], (q, big_g))
+    thr_g = jnp.broadcast_to((thr_all[:, None] * s)[:, :, None], (n_thr, q, big_g))
+    thr_g = jnp.moveaxis(thr_g, 0, -1)  # (q, G, T)
+    z1, s1 = _nested_round(route, r, c_g, z0_g, thr_g, ridge_g, allowed_g)
+
+    def cols(a):  # (q, G, T) with G = (noise, seed, mask, n) -> (q, C n) in _fit_grid's order
+        a = a.reshape(q, n_lev, n_seed, n_mask, n, n_thr)
+        return jnp.transpose(a, (0, 1, 5, 3, 2, 4)).reshape(q, -1)
+
+    def per_fit(a):  # (q, G) -> (q, C n): the same for every threshold
+        return cols(jnp.broadcast_to(a[:, :, None], a.shape + (n_thr,)))
+
+    z = reduced_stlsq(
+        r, per_fit(c_g), cols(thr_g), per_fit(ridge_g), per_fit(allowed_g),
+        max_iter=max_iter - 1, unbias=unbias, route=route, first=cols(s1), z0=cols(z1),
+        resumed=True,
+    )  # fmt: skip
+    c_fits = n_lev * n_thr * n_mask * n_seed
+    z = jnp.transpose(z.reshape(q, c_fits, n), (1, 0, 2))
+    return z / (s * scale)[None, :, None]
 
 
 def _first_guesses(shared_r, route, r_all, s_all, c_all, alpha):
@@ -404,35 +447,43 @@ def _keys(key, n_seeds, needed):
     return jax.random.split(key, int(n_seeds))
 
 
-def _noisy_rhs(reduce, dxdt, levels, keys):
-    """``Q^T (dX + level std(dX) E_s)`` for every (level, seed), by linearity in the level.
-
-    ``reduce(y) = Q^T y``; ``keys=None``: no noise (every level is 0), one pair per level.
-    """
-    c0 = reduce(dxdt)
-    q, n = c0.shape
+def _rhs_columns(dxdt, keys):
+    """``[dX, std(dX) E_1, ..., std(dX) E_S]`` (m, n (1 + S)): the clean derivatives and the
+    unit derivative noise of every seed (``keys=None``: ``dX`` alone)."""
     if keys is None:
-        return jnp.broadcast_to(c0, (levels.shape[0], q, n))
+        return dxdt
     std = jnp.std(dxdt, axis=0)
 
-    def noise_rhs(k):
+    def draw(k):
         kd = jax.random.split(k, 3)[1]  # the derivative key of sindyjax.add_noise
-        return reduce(std * jax.random.normal(kd, dxdt.shape, dxdt.dtype))
+        return std * jax.random.normal(kd, dxdt.shape, dxdt.dtype)
 
-    ce = jax.lax.map(noise_rhs, keys)  # (seeds, q, n)
+    e = jax.lax.map(draw, keys)  # (S, m, n)
+    return jnp.concatenate([dxdt, jnp.moveaxis(e, 0, 1).reshape(dxdt.shape[0], -1)], axis=1)
+
+
+def _noisy_rhs(c, n, levels, keys):
+    """``Q^T (dX + level std(dX) E_s)`` for every (level, seed), by linearity in the level,
+    from ``c = Q^T`` :func:`_rhs_columns`; ``keys=None``: one noise-free pair per level."""
+    q = c.shape[0]
+    c0 = c[:, :n]
+    if keys is None:
+        return jnp.broadcast_to(c0, (levels.shape[0], q, n))
+    ce = jnp.moveaxis(c[:, n:].reshape(q, -1, n), 1, 0)  # (S, q, n)
     return (c0[None, None] + levels[:, None, None, None] * ce[None]).reshape(-1, q, n)
 
 
 def _reduced(theta, dxdt, levels, keys, normalize_columns, route):
     """``(R, s, scale, Q^T dX_pair)`` of a fixed ``Theta``: the Cholesky-QR factor for the
-    plain normal-equations route (see :func:`_prepare_gram`), Householder otherwise."""
+    plain normal-equations route (see :func:`_prepare_gram`), Householder otherwise; every
+    right-hand side (clean and each seed's noise) reduced at once."""
+    ys = _rhs_columns(dxdt, keys)
     if route == "gram":
         scale, s, ts, r = _prepare_gram(theta, normalize_columns)
-        reduce = functools.partial(_gram_rhs, ts, r)
+        c = _gram_rhs(ts, r, ys)
     else:
-        scale, s, qmat, r = _prepare(theta, normalize_columns)
-        reduce = functools.partial(jnp.matmul, qmat.T)
-    return r, s, scale, _noisy_rhs(reduce, dxdt, levels, keys)
+        scale, s, r, c = _prepare(theta, ys, normalize_columns)
+    return r, s, scale, _noisy_rhs(c, dxdt.shape[1], levels, keys)
 
 
 @functools.lru_cache(maxsize=64)
@@ -453,7 +504,7 @@ def _fused_callable(cfg, normalize_columns, noisy, shape):
         r, c_all, code = jax.lax.optimization_barrier((r, c_all, code))
         xi = _fit_chunk(
             True, r[None], s[None], scale[None], c_all, thr_all, masks_all, idx, None,
-            support_all, cfg=cfg,
+            support_all, cfg=cfg, grid=shape[:4],
         )  # fmt: skip
         xi = xi[: math.prod(shape[:4])].reshape(shape)
         # A predicted route that the check rejects is rerun on the host's route: only a
@@ -648,8 +699,8 @@ def _noisy_factors(flight, library, kinds, lev, keys, n_seeds, dtype, norm, n, m
     def prep_pair(level, k):
         f = add_noise(k, flight, **{kind: level for kind in kinds})
         theta = jnp.asarray(library(f.x, f.beta), dtype)
-        scale, s, qmat, r = _prepare(theta, norm)
-        return r, s, scale, qmat.T @ f.dx.astype(dtype), _route_of(r)
+        scale, s, r, c = _prepare(theta, f.dx.astype(dtype), norm)
+        return r, s, scale, c, _route_of(r)
 
     levels = jnp.repeat(jnp.asarray(lev, dtype), n_seeds)
     pair_keys = jnp.tile(keys, (lev.size,)) if keys.ndim == 1 else jnp.tile(keys, (lev.size, 1))

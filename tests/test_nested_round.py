@@ -1,0 +1,144 @@
+"""Round 1 of a threshold path from one factorisation per equation (``_nested_round``).
+
+The nested round is checked against the per-fit solver it replaces (``_solve`` on each
+column's own support), and the threshold paths it serves (a user's ``jit(vmap(stlsq))`` over
+thresholds and ``sweep_theta``) against PySINDy's STLSQ run fit by fit on the same inputs, on
+libraries conditioned for each normal-equations route, with masks, ridge, noise and a
+gradient.
+"""
+
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pysindy as ps
+import pytest
+
+import sindyjax as sj
+from sindyjax.identification._stlsq import _nested_round, _solve, route_host
+
+
+def _library(cond, m=400, q=12, seed=0):
+    """A (m, q) candidate matrix with unit columns and condition number about ``cond``."""
+    rng = np.random.default_rng(seed)
+    u, _ = np.linalg.qr(rng.normal(size=(m, q)))
+    v, _ = np.linalg.qr(rng.normal(size=(q, q)))
+    theta = u @ np.diag(np.geomspace(1.0, 1.0 / cond, q)) @ v.T
+    return theta / np.linalg.norm(theta, axis=0)
+
+
+def _sparse_problem(theta, n=3, seed=0, noise=1e-3):
+    rng = np.random.default_rng(seed + 100)
+    q = theta.shape[1]
+    xi = np.where(
+        rng.random((q, n)) < 0.4, rng.choice([-1, 1], (q, n)) * rng.uniform(0.2, 3, (q, n)), 0
+    )
+    dx = theta @ xi
+    return dx + noise * dx.std(0) * rng.normal(size=dx.shape)
+
+
+@pytest.mark.parametrize(("cond", "route"), [(2.0, "gram"), (30.0, "ne"), (3e4, "ne+refine")])
+def test_nested_round_equals_the_per_fit_solve(cond, route):
+    theta = _library(cond)
+    assert route_host(theta, False) == route
+    q, big_g, t = theta.shape[1], 6, 9
+    r = jnp.asarray(np.linalg.qr(theta, mode="r"))
+    rng = np.random.default_rng(1)
+    c = jnp.asarray(rng.normal(size=(q, big_g)))
+    z0 = jnp.asarray(rng.normal(size=(q, big_g)) * np.geomspace(1e-3, 10, q)[:, None])
+    # lambda = 0 (every allowed candidate), a path, and one above every coefficient (empty).
+    lams = np.concatenate([[0.0], np.geomspace(1e-3, 3.0, t - 2), [1e3]])
+    thr = jnp.broadcast_to(jnp.asarray(lams)[None, None, :], (q, big_g, t))
+    allowed = jnp.asarray(rng.random((q, big_g)) < 0.8)
+    ridge = jnp.asarray(np.where(rng.random((q, big_g)) < 0.5, 1e-3, 0.0))
+    z1, s1 = _nested_round(route, r, c, z0, thr, ridge, allowed)
+    for g in range(big_g):
+        for j in range(t):
+            act = allowed[:, g] & (jnp.abs(z0[:, g]) >= lams[j])
+            assert np.array_equal(s1[:, g, j], act)
+            ref = _solve(route, r, c[:, g : g + 1], act[:, None], ridge[:, g : g + 1])[:, 0]
+            scale = max(float(jnp.linalg.norm(ref)), 1e-300)
+            assert float(jnp.max(jnp.abs(z1[:, g, j] - ref))) <= 1e-12 * scale
+    assert not np.any(np.asarray(z1)[:, :, -1])  # the empty support
+
+
+def _pysindy_path(theta, dx, lams, alpha=0.0):
+    out = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for lam in lams:
+            opt = ps.STLSQ(threshold=float(lam), alpha=alpha, max_iter=10)
+            opt.fit(theta, dx)
+            out.append(opt.coef_.T)
+    return np.stack(out)
+
+
+def _assert_path(got, ref, rtol):
+    got, ref = np.asarray(got), np.asarray(ref)
+    assert np.array_equal(got != 0, ref != 0)
+    scale = np.linalg.norm(ref, axis=-2, keepdims=True) + 1e-300
+    assert np.max(np.abs(got - ref) / scale) <= rtol
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize(("cond", "rtol"), [(2.0, 1e-10), (30.0, 1e-9), (3e4, 1e-8)])
+def test_threshold_paths_match_pysindy(cond, rtol, seed):
+    theta = _library(cond, seed=seed)
+    dx = _sparse_problem(theta, seed=seed)
+    lams = np.geomspace(1e-3, 2.0, 25)
+    ref = _pysindy_path(theta, dx, lams)
+    th = jnp.asarray(theta)
+    user = jax.jit(jax.vmap(lambda lam: sj.stlsq(th, dx, lam)))(jnp.asarray(lams))
+    _assert_path(user, ref, rtol)
+    sweep = sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0]
+    _assert_path(sweep, ref, rtol)
+
+
+def test_masked_ridge_noisy_paths_equal_single_fits():
+    theta = _library(30.0, seed=3)
+    dx = _sparse_problem(theta, seed=3, noise=0.0)
+    rng = np.random.default_rng(4)
+    mask = rng.random((theta.shape[1], dx.shape[1])) < 0.7
+    lams = np.geomspace(1e-3, 2.0, 12)
+    key = jax.random.key(5)
+    res = sj.sweep_theta(
+        theta, dx, lams, noise=[0.0, 0.02], masks={"m": mask, "c": None}, n_seeds=2, key=key,
+        alpha=1e-3,
+    )  # fmt: skip
+    keys = jax.random.split(key, 2)
+    for i, level in enumerate([0.0, 0.02]):
+        for s in range(2):
+            kd = jax.random.split(keys[s], 3)[1]
+            noisy = dx + level * dx.std(0) * np.asarray(jax.random.normal(kd, dx.shape))
+            for k, mk in enumerate([mask, None]):
+                user = jax.jit(
+                    jax.vmap(
+                        lambda lam, d=noisy, mk=mk: sj.stlsq(theta, d, lam, mask=mk, alpha=1e-3)
+                    )
+                )(jnp.asarray(lams))
+                ref = np.stack(
+                    [
+                        np.asarray(sj.stlsq(theta, noisy, float(lam), mask=mk, alpha=1e-3))
+                        for lam in lams
+                    ]
+                )
+                _assert_path(res.xi[i, :, k, s], ref, 1e-10)
+                _assert_path(user, ref, 1e-10)
+
+
+def test_gradient_through_a_vmapped_path_equals_single_fits():
+    theta = _library(2.0, seed=6)
+    dx = jnp.asarray(_sparse_problem(theta, seed=6))
+    lams = jnp.geomspace(1e-3, 1.0, 8)
+    w = jnp.asarray(np.random.default_rng(7).normal(size=(theta.shape[1], dx.shape[1])))
+
+    def path_loss(d):
+        return jnp.sum(jax.vmap(lambda lam: sj.stlsq(theta, d, lam))(lams) * w)
+
+    def single_loss(d):
+        return sum(jnp.sum(sj.stlsq(theta, d, lam) * w) for lam in lams)
+
+    np.testing.assert_allclose(
+        jax.jit(jax.grad(path_loss))(dx), jax.grad(single_loss)(dx), rtol=1e-10, atol=1e-12
+    )
