@@ -46,3 +46,42 @@ def test_sharded_sweep_equals_unsharded():
     )
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().startswith("OK")
+
+
+MANY_FLIGHTS = textwrap.dedent(
+    """
+    import jax
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+    import sindyjax as sj
+    assert len(jax.devices()) == 2, jax.devices()
+    rng = np.random.default_rng(0)
+    n_flights, m, q, n = 10000, 200, 10, 3
+    xi = np.zeros((q, n)); xi[[0, 3, 5], 0] = [1.5, -2.0, 0.7]; xi[[1, 6], 1] = [3.0, -0.9]
+    xi[[2, 7, 9], 2] = [1.0, 2.5, -1.2]
+    theta = rng.normal(size=(n_flights, m, q))
+    dx = theta @ xi + 0.01 * rng.normal(size=(n_flights, m, n))
+    masks = {"classical": None, "masked": np.abs(xi) > 0}
+    lams = [0.05, 0.5]
+    two = np.asarray(sj.sweep_flights(theta, dx, lams, masks=masks))
+    one = np.asarray(sj.sweep_flights(theta, dx, lams, masks=masks, devices=jax.devices()[:1]))
+    assert np.array_equal(one != 0, two != 0)
+    np.testing.assert_allclose(one, two, rtol=1e-10, atol=1e-13)
+    assert np.array_equal(two[:, 0, 1] != 0, np.broadcast_to(xi != 0, two[:, 0, 1].shape))
+    print("OK")
+    """
+)
+
+
+def test_two_cpu_devices_of_one_process_do_not_deadlock():
+    """10^4 flights on 2 virtual CPU devices hung (both devices' batched LAPACK dtrsm kernels
+    waiting on the one shared thread pool) before the sharded solves were traced pure-XLA;
+    the result equals the single-device sweep."""
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
+    env["JAX_PLATFORMS"] = "cpu"
+    out = subprocess.run(
+        [sys.executable, "-c", MANY_FLIGHTS], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().startswith("OK")

@@ -13,6 +13,8 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from ._stlsq import pure_xla
+
 __all__ = ["fit_mesh", "shard_chunk"]
 
 
@@ -45,12 +47,20 @@ def shard_chunk(body, devices: Sequence):
     rep = PartitionSpec()
     split = PartitionSpec("fits")
     multi = len({d.process_index for d in mesh.devices.flat}) > 1
+    # Several CPU devices in this process run their shards on one thread pool: no batched
+    # LAPACK kernels there (they deadlock each other, see pure_xla).
+    local_cpus = [d for d in mesh.devices.flat if d.process_index == jax.process_index()]
+    shared_pool = len(local_cpus) > 1 and all(d.platform == "cpu" for d in local_cpus)
+
+    def local(*args):
+        with pure_xla(shared_pool):
+            return body(*args)
 
     @jax.jit
     def run(*args):
         n_rep = len(args) - 1
         f = jax.shard_map(
-            body,
+            local,
             mesh=mesh,
             in_specs=(rep,) * n_rep + (split,),
             out_specs=split,

@@ -37,6 +37,7 @@ the derivative of the final least-squares solve on the final (piecewise-constant
 from __future__ import annotations
 
 import contextlib
+import contextvars
 import functools
 import math
 
@@ -215,8 +216,31 @@ def _chol_solve_cols(cols, b):
     return jnp.stack(x)
 
 
+# True while a program for several CPU devices of one process is traced (see pure_xla).
+_PURE_XLA = contextvars.ContextVar("sindyjax_pure_xla", default=False)
+
+
+@contextlib.contextmanager
+def pure_xla(on: bool = True):
+    """Trace the STLSQ solves without batched LAPACK calls (unrolled factorisations instead).
+
+    On several CPU devices of one process (``--xla_force_host_platform_device_count``) the
+    devices' executions share one thread pool, and jaxlib 0.10's batched LAPACK kernels
+    (``ParallelBatchMap``) each wait there for work that the other holds the threads for: a
+    sharded sweep over 10^4 flights hung in two ``dtrsm`` kernels on 2 and 4 devices (gdb).
+    The unrolled Cholesky (``q <= 40``) is plain XLA code. Libraries that need the QR or
+    minimum-norm route, or ``q > 40``, still call LAPACK. Nested uses only turn it on.
+    """
+    token = _PURE_XLA.set(_PURE_XLA.get() or bool(on))
+    try:
+        yield
+    finally:
+        _PURE_XLA.reset(token)
+
+
 def _factor(m):
-    if m.shape[0] <= _UNROLL_MAX and math.prod(m.shape[2:]) >= _UNROLL_MIN_BATCH:
+    big = math.prod(m.shape[2:]) >= _UNROLL_MIN_BATCH or _PURE_XLA.get()
+    if m.shape[0] <= _UNROLL_MAX and big:
         return ("cols", _chol_unrolled(m))
     return ("lapack", _chol_lapack(m))
 
@@ -317,7 +341,7 @@ def _nests(route, max_iter, r, c, resumed=False) -> bool:
     """Whether :func:`_nested_round` applies: a normal-equations route, a shared uncompressed
     ``R`` (q, q) small enough to unroll, at least two rounds, not already resumed."""
     q = r.shape[0]
-    plain = r.ndim == 2 and c.shape[0] == q and q <= _UNROLL_MAX
+    plain = r.ndim == 2 and c.shape[0] == q and q <= _UNROLL_MAX and not _PURE_XLA.get()
     return route in ("gram", "ne", "ne+refine") and max_iter >= 2 and plain and not resumed
 
 

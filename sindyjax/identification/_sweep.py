@@ -40,6 +40,7 @@ from ._stlsq import (
     _prepare_gram,
     _route_of,
     as_regression_data,
+    pure_xla,
     reduced_stlsq,
     route_check,
     route_host,
@@ -402,22 +403,20 @@ _SINGULAR = (
 
 @functools.lru_cache(maxsize=64)
 def _sweep_callable(shared_r, cfg, devices):
-    """``fn(r, s, scale, c, thresholds, masks, support, idx)``, jitted (and sharded over idx)."""
+    """``fn(r, s, scale, c, thresholds, masks, support, idx)``, jitted (and sharded over idx).
+
+    A ``Theta`` per data pair (flights, noisy libraries) means a different matrix in every
+    batched solve: those are traced without batched LAPACK (:func:`pure_xla`) on any number of
+    devices, so one device, several and several processes run the same code and agree element
+    for element, and CPU devices sharing a thread pool cannot deadlock.
+    """
 
     def body(r_all, s_all, scale_all, c_all, thr_all, masks_all, support_all, idx):
-        return _fit_chunk(
-            shared_r,
-            r_all,
-            s_all,
-            scale_all,
-            c_all,
-            thr_all,
-            masks_all,
-            idx,
-            None,
-            support_all,
-            cfg=cfg,
-        )
+        with pure_xla(not shared_r):
+            return _fit_chunk(
+                shared_r, r_all, s_all, scale_all, c_all, thr_all, masks_all, idx, None,
+                support_all, cfg=cfg,
+            )  # fmt: skip
 
     if devices is None:
         return jax.jit(body)
