@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+import equinox as eqx
 import jax
 import numpy as np
 
@@ -16,6 +17,17 @@ from ._io import write_with
 __all__ = ["run"]
 
 
+@eqx.filter_jit
+def _noisy_flight(seed, params, config, levels) -> Flight:
+    """The flight and its measurement noise as one program: the key, its split and the noise
+    draws run eagerly were 14 small programs (traced, lowered and looked up in the compilation
+    cache on every run, 0.1-0.2 s of a warm ``sindyjax simulate``). The seed and the noise
+    levels are traced, so one compiled program serves every seed and level."""
+    key_sim, key_noise = jax.random.split(jax.random.key(seed))
+    flight = qc.simulate(key_sim, params, config)
+    return add_noise(key_noise, flight, state=levels[0], derivative=levels[1])
+
+
 def run(args: argparse.Namespace) -> int:
     """Simulate, add noise, write the log."""
     effects = qc.Effects(**parse_effects(args.effect))
@@ -25,9 +37,8 @@ def run(args: argparse.Namespace) -> int:
         n_samples=args.samples,
         excitation=qc.Excitation(kind=args.excitation, prbs_hold=args.prbs_hold),
     )
-    key_sim, key_noise = jax.random.split(jax.random.key(args.seed))
-    flight = jax.jit(qc.simulate)(key_sim, params, config)
-    flight = add_noise(key_noise, flight, state=args.state_noise, derivative=args.derivative_noise)
+    levels = np.asarray([args.state_noise, args.derivative_noise], dtype=float)
+    flight = _noisy_flight(np.int64(args.seed), params, config, levels)
     require_finite("the simulated flight", flight.x, flight.beta)
     u = None if args.no_rotor_speeds else flight.u
     dx = None if args.no_derivatives else flight.dx

@@ -5,6 +5,7 @@ from __future__ import annotations
 import warnings
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -14,6 +15,11 @@ __all__ = ["EFFECT_ALIASES", "EFFECT_NAMES", "Effects", "QuadParams", "mambo", "
 
 
 def _f(value) -> Array:
+    if isinstance(value, (int, float, np.number, np.ndarray, list, tuple)):
+        # Host values through NumPy and a device transfer. jnp.asarray(0.5, dtype=float) (or
+        # of a NumPy scalar) runs a convert_element_type program, traced, lowered and looked
+        # up in the compilation cache once per process: every command paid it for a preset.
+        return jax.device_put(np.asarray(value, dtype=jax.dtypes.canonicalize_dtype(float)))
     return jnp.asarray(value, dtype=float)
 
 
@@ -105,7 +111,8 @@ EFFECT_ALIASES: dict[str, str] = {"rotor_inertia": "rotor_gyroscopic"}
 
 
 def _zeros3():
-    return jnp.zeros(3)
+    # NumPy, converted by _f without a program (jnp.zeros dispatches two small ones).
+    return np.zeros(3)
 
 
 class Effects(eqx.Module):

@@ -25,15 +25,16 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-import diffrax as dfx
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from .._typing import Array, Float, Int, PRNGKeyArray
 from ..data._flight import Flight
 from ._dynamics import beta_to_rotor_speeds, mixer_matrix, plant_rhs
 from ._params import QuadParams
+from ._params import _f as _params_f
 
 __all__ = [
     "EXCITATION_KINDS",
@@ -51,7 +52,7 @@ EXCITATION_KINDS = ("multisine", "prbs", "chirp", "none")
 
 
 def _f(v):
-    return jnp.asarray(v, dtype=float)
+    return _params_f(v)
 
 
 def _kind(v):
@@ -59,6 +60,9 @@ def _kind(v):
         if v not in EXCITATION_KINDS:
             raise ValueError(f"unknown excitation kind {v!r}; choose one of {EXCITATION_KINDS}.")
         v = EXCITATION_KINDS.index(v)
+    if isinstance(v, int):
+        # A device transfer, not a convert_element_type program (see _params._f).
+        return jax.device_put(np.asarray(v, dtype=np.int32))
     return jnp.asarray(v, dtype=jnp.int32)
 
 
@@ -127,7 +131,7 @@ class FlightConfig(eqx.Module):
     max_tilt: Float[Array, ""] = eqx.field(default=0.35, converter=_f)
     yaw_amplitude: Float[Array, ""] = eqx.field(default=2.5, converter=_f)
     yaw_frequency: Float[Array, ""] = eqx.field(default=0.15, converter=_f)
-    x0: Float[Array, "12"] = eqx.field(default_factory=lambda: jnp.zeros(12), converter=_f)
+    x0: Float[Array, "12"] = eqx.field(default_factory=lambda: np.zeros(12), converter=_f)
     integrator: str = eqx.field(default="rk4", static=True)
     substeps: int = eqx.field(default=2, static=True)
     rtol: float = eqx.field(default=1e-8, static=True)
@@ -223,6 +227,15 @@ def _produced_speeds(u_cmd, w0, tau, s):
     return u_cmd + (w0 - u_cmd) * decay
 
 
+# The right-hand sides as nested programs: a scan step evaluates the plant five times (the
+# sample's derivative and four RK4 stages); inlined, each copy is traced and lowered again
+# (about 200 equations each). As jitted calls they are traced and lowered once per process
+# and XLA inlines them at compilation, so the compiled program and its results are unchanged
+# and a warm `sindyjax simulate` lowers the simulator in about half the time.
+_plant_rhs = jax.jit(plant_rhs)
+
+
+@jax.jit
 def _interval_rhs(s, x, u_cmd, w0, params):
     w = _produced_speeds(u_cmd, w0, params.effects.motor_lag, s)
     beta = mixer_matrix(params) @ (w**2)
@@ -244,6 +257,10 @@ def _step_rk4(x, u_cmd, w0, params, dt, substeps):
 
 
 def _step_diffrax(x, u_cmd, w0, params, dt, config):
+    # Imported here: diffrax takes about 0.2 s to import and only the tsit5/dopri8
+    # integrators use it (the default RK4, `sindyjax simulate`, `control` and `reproduce` not).
+    import diffrax as dfx
+
     solver = dfx.Tsit5() if config.integrator == "tsit5" else dfx.Dopri8()
     term = dfx.ODETerm(lambda s, y, args: _interval_rhs(s, y, u_cmd, w0, params))
     sol = dfx.diffeqsolve(
@@ -301,7 +318,7 @@ def simulate(
         u_cmd = beta_to_rotor_speeds(beta_des, params)
         beta_cmd = mix @ (u_cmd**2)
         w_now = jnp.where(params.effects.motor_lag > 0, w, u_cmd)
-        dx = plant_rhs(x, mix @ (w_now**2), params, w_now)
+        dx = _plant_rhs(x, mix @ (w_now**2), params, w_now)
         if config.integrator == "rk4":
             x_next = _step_rk4(x, u_cmd, w_now, params, config.dt, config.substeps)
         else:
