@@ -31,6 +31,21 @@ from ._controllability import (
 __all__ = ["LQRSolution", "lqr", "solve_continuous_are", "solve_lqr", "solve_lyapunov"]
 
 
+@jax.jit
+def _sign_step(Z, scale):
+    """One Newton step of :func:`_matrix_sign`, determinant-scaled where ``scale``.
+
+    A nested program: the LQR design runs the sign iteration twice (CARE and Newton-Kleinman)
+    with two steps each, and the inverse and determinant of a step take some 20 ms to trace;
+    jitted, the step is traced and lowered once per shape (XLA inlines it again).
+    """
+    n = Z.shape[0]
+    Zi = jnp.linalg.inv(Z)
+    _, logdet = jnp.linalg.slogdet(Z)
+    c = jnp.where(scale, jnp.exp(-logdet / n), 1.0)
+    return 0.5 * (c * Z + Zi / c)
+
+
 def _matrix_sign(Z, max_iter: int = 100):
     """Newton iteration ``Z <- (c Z + (c Z)^-1) / 2`` with determinant scaling ``c``.
 
@@ -42,10 +57,7 @@ def _matrix_sign(Z, max_iter: int = 100):
     tol = 10 * n * eps
 
     def step(Z, scale):
-        Zi = jnp.linalg.inv(Z)
-        _, logdet = jnp.linalg.slogdet(Z)
-        c = jnp.where(scale, jnp.exp(-logdet / n), 1.0)
-        return 0.5 * (c * Z + Zi / c)
+        return _sign_step(Z, jnp.asarray(scale))
 
     def cond(carry):
         k, _, err = carry

@@ -6,11 +6,13 @@ Plant and presets (``_dynamics``, ``_params``, ``_simulate``), the paper's libra
 paper's experiment (``_experiment``). Built on the generic layers below it
 (:mod:`sindyjax.data`, :mod:`sindyjax.identification`, :mod:`sindyjax.model`).
 
-Import cost: the closed loop, the experiment, the simulator and the LQR design
-(``_closed_loop``, ``_experiment``, ``_simulate``, ``_lqr``) are imported on first access to
-one of their names (PEP 562): they pull in diffrax (about 0.35 s after JAX) and optimistix
-(about 0.15 s), which ``sindyjax fit`` and every user of the library alone do not need
-(``python -X importtime -c "import sindyjax.cli._fit"``, 2-core machine).
+Import cost: the paper's library and its fit, the closed loop, the experiment, the simulator
+and the LQR design (``_library``, ``_identify``, ``_closed_loop``, ``_experiment``,
+``_simulate``, ``_lqr``) are imported on first access to one of their names (PEP 562): the
+LQR design pulls in optimistix (about 0.15 s after JAX), the library and the fit
+:mod:`sindyjax.identification` and :mod:`sindyjax.model` (about 0.1 s), which
+``sindyjax simulate`` does not need (``python -X importtime``, 2-core machine); diffrax
+(about 0.2 s) is imported only by the simulator's diffrax integrators.
 """
 
 from .._lazy import load_lazy as _load_lazy
@@ -23,17 +25,6 @@ from ._dynamics import plant_rhs as plant_rhs
 from ._dynamics import rotor_omega as rotor_omega
 from ._dynamics import rotor_speeds_to_beta as rotor_speeds_to_beta
 from ._dynamics import thrust_axis as thrust_axis
-from ._identify import fit_paper_model as fit_paper_model
-from ._identify import paper_fit as paper_fit
-from ._identify import paper_model as paper_model
-from ._library import INPUT_NAMES as INPUT_NAMES
-from ._library import PAPER_THETA_L as PAPER_THETA_L
-from ._library import STATE_NAMES as STATE_NAMES
-from ._library import channel_metadata as channel_metadata
-from ._library import paper_library as paper_library
-from ._library import paper_mask as paper_mask
-from ._library import paper_theta as paper_theta
-from ._library import true_xi as true_xi
 from ._params import EFFECT_ALIASES as EFFECT_ALIASES
 from ._params import EFFECT_NAMES as EFFECT_NAMES
 from ._params import Effects as Effects
@@ -46,6 +37,17 @@ from ._physical import physical_parameters as physical_parameters
 
 #: name -> submodule, imported on first access (module ``__getattr__`` below).
 _LAZY = {
+    "fit_paper_model": "_identify",
+    "paper_fit": "_identify",
+    "paper_model": "_identify",
+    "INPUT_NAMES": "_library",
+    "PAPER_THETA_L": "_library",
+    "STATE_NAMES": "_library",
+    "channel_metadata": "_library",
+    "paper_library": "_library",
+    "paper_mask": "_library",
+    "paper_theta": "_library",
+    "true_xi": "_library",
     "ClosedLoopResult": "_closed_loop",
     "altitude_reference": "_closed_loop",
     "closed_loop_summary": "_closed_loop",

@@ -181,7 +181,7 @@ def fly_closed_loop(
         dt=dt,
         excitation=Excitation(kind="none"),
         yaw_amplitude=0.0,
-        x0=jnp.zeros(12) if x0 is None else jnp.asarray(x0, dtype=float),
+        x0=np.zeros(12) if x0 is None else x0,
         substeps=substeps,
     )
     K = jnp.asarray(K, dtype=float)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -105,7 +106,7 @@ class PaperExperiment:
                 "state_noise": self.state_noise,
                 "seed": self.seed,
                 "n_samples": int(self.flight.n_samples),
-                "dt": float(self.flight.t[1] - self.flight.t[0]),
+                "dt": float(np.diff(np.asarray(self.flight.t)[:2])[0]),
             },
             "true_xi": self.true_xi.tolist(),
         }
@@ -149,12 +150,14 @@ def run_paper_experiment(
     if threshold < 0:
         raise ValueError(f"threshold must be non-negative; got {threshold}.")
     params = QuadParams() if params is None else params
-    clean, noisy = _flights(seed, n_flights, params, config, state_noise, derivative_noise)
+    clean, noisy, clean0, noisy0, xi_true = _flights(
+        np.asarray(seed), n_flights, params, config, float(state_noise), float(derivative_noise)
+    )
     solver = STLSQ(float(threshold))
     # The headline fits are sindyjax's one fit (sj.fit via paper_fit) on flight 0, with the
     # flight's (noisy) derivatives as the left-hand side, as in the paper.
     models = {
-        name: paper_fit(noisy[0], solver, classical=name == "classical", derivative="given")
+        name: paper_fit(noisy0, solver, classical=name == "classical", derivative="given")
         for name in ("classical", "masked")
     }
     # The statistics over flights: the same solver on every flight in one compiled call. The
@@ -169,9 +172,9 @@ def run_paper_experiment(
         )
         batches[name] = np.asarray(fit_all(theta, noisy.dx))
     return PaperExperiment(
-        flight=noisy[0],
-        clean_flight=clean[0],
-        true_xi=np.asarray(qlib.true_xi(params)),
+        flight=noisy0,
+        clean_flight=clean0,
+        true_xi=np.asarray(xi_true),
         classical_xi=np.asarray(models["classical"].xi),
         masked_xi=np.asarray(models["masked"].xi),
         classical_batch=batches["classical"],
@@ -185,8 +188,16 @@ def run_paper_experiment(
     )
 
 
+@eqx.filter_jit
 def _flights(seed, n_flights, params, config, state_noise, derivative_noise):
-    """``(clean, noisy)`` batches of ``n_flights``; flight 0 uses the seed's own keys."""
+    """``(clean, noisy)`` batches of ``n_flights`` (flight 0 uses the seed's own keys), their
+    flights 0 and :func:`true_xi` of ``params``.
+
+    One program (the seed traced, the counts and noise levels static): the keys, the noise
+    draws under ``vmap``, the indexing and ``true_xi`` run eagerly were some 30 small
+    programs, traced, lowered and looked up in the compilation cache on every warm
+    ``sindyjax reproduce`` (about 0.4 s).
+    """
     k_sim, k_noise = jax.random.split(jax.random.key(seed))
     sim_keys = jnp.concatenate(
         [k_sim[None], jax.random.split(jax.random.fold_in(k_sim, 1), n_flights - 1)]
@@ -198,4 +209,4 @@ def _flights(seed, n_flights, params, config, state_noise, derivative_noise):
     noisy = jax.vmap(lambda k, f: add_noise(k, f, state=state_noise, derivative=derivative_noise))(
         noise_keys, clean
     )
-    return clean, noisy
+    return clean, noisy, clean[0], noisy[0], qlib.true_xi(params)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 
 from .._status import Status, first_failure
 from .._typing import Array, ArrayLike, Bool, Float
@@ -18,6 +19,7 @@ from ..model._controllability import controllability_measure
 from ..model._linearise import TrimResult, linearize, trim
 from ..model._riccati import _check_weights, solve_lqr
 from ._identify import paper_model
+from ._params import _f
 
 __all__ = ["LQRDesign", "design_lqr"]
 
@@ -120,15 +122,16 @@ def design_lqr(
         ValueError: for a badly shaped ``xi``, ``Q`` or ``R`` or weights that are not symmetric
             positive (semi)definite.
     """
-    xi = jnp.asarray(xi, dtype=float)
+    # Host arrays go to the device by _f (a transfer, not a convert_element_type program).
+    xi = _f(xi)
     if xi.shape[-2:] != (16, 12) or xi.ndim not in (2, 3):
         raise ValueError(
             f"xi must be (16, 12) or a batch (b, 16, 12) (paper's library); got {xi.shape}."
         )
-    Q = jnp.eye(12) if Q is None else jnp.asarray(Q, dtype=float)
-    R = 1e6 * jnp.eye(4) if R is None else jnp.asarray(R, dtype=float)
+    Q = _f(np.eye(12) if Q is None else Q)
+    R = _f(1e6 * np.eye(4) if R is None else R)
     Q, R = _check_weights(Q, R, 12, 4)
-    guess = jnp.array([-0.67, 0.0, 0.0, 0.0]) if beta_guess is None else jnp.asarray(beta_guess)
+    guess = _f([-0.67, 0.0, 0.0, 0.0]) if beta_guess is None else jnp.asarray(beta_guess)
     if guess.shape != (4,):
         raise ValueError(f"beta_guess must be (4,); got {guess.shape}.")
     if xi.ndim == 3:
