@@ -17,6 +17,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..quadcopter import paper_theta
+from ._rows import to_device
 
 __all__ = ["full_features", "simulation_gap"]
 
@@ -45,26 +46,29 @@ def full_features(effects: tuple):
 def _window_simulator(effects: tuple, horizon: int, substeps: int):
     fn = full_features(effects)
 
-    def sim_one(xi, x0, zs, hs):
-        def rhs(x, z):
-            return fn(x, z) @ xi
+    def rhs_one(x, z, xi):
+        return fn(x, z) @ xi
 
-        def step(x, inp):
-            z, h_total = inp
-            h = h_total / substeps
+    # The right-hand side of every (coefficient set, window) pair: x (k, w, 12), z (w, p),
+    # xis (k, q, 12). vmap is applied to the right-hand side only and the RK4 arithmetic and
+    # the scans run on the batched arrays: a vmap of the whole scan made JAX batch the scan
+    # body again at each vmap level and fixpoint pass (about 1 s of every warm `discover`;
+    # now about 0.2 s); the compiled arithmetic is the same.
+    rhs = jax.vmap(jax.vmap(rhs_one, in_axes=(0, 0, None)), in_axes=(0, None, 0))
 
-            def sub(_, x):
-                k1 = rhs(x, z)
-                k2 = rhs(x + h / 2 * k1, z)
-                k3 = rhs(x + h / 2 * k2, z)
-                k4 = rhs(x + h * k3, z)
-                return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    def step(xis, xk, inp):
+        z, h_total = inp  # z (w, p), h_total (w,)
+        h = (h_total / substeps)[None, :, None]
 
-            x_next = jax.lax.fori_loop(0, substeps, sub, x)
-            return x_next, x_next
+        def sub(_, x):
+            k1 = rhs(x, z, xis)
+            k2 = rhs(x + h / 2 * k1, z, xis)
+            k3 = rhs(x + h / 2 * k2, z, xis)
+            k4 = rhs(x + h * k3, z, xis)
+            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
 
-        _, xs = jax.lax.scan(step, x0, (zs, hs))
-        return jnp.concatenate([x0[None], xs], axis=0)
+        x_next = jax.lax.fori_loop(0, substeps, sub, xk)
+        return x_next, x_next
 
     @jax.jit
     def run(xis, x, z, t, starts):
@@ -72,7 +76,12 @@ def _window_simulator(effects: tuple, horizon: int, substeps: int):
         x0s = x[starts]
         zs = z[idx[:, :-1]]
         hs = t[idx[:, 1:]] - t[idx[:, :-1]]
-        sims = jax.vmap(lambda xi: jax.vmap(lambda a, b, c: sim_one(xi, a, b, c))(x0s, zs, hs))(xis)
+        k, w = xis.shape[0], x0s.shape[0]
+        x0 = jnp.broadcast_to(x0s[None], (k, w, x0s.shape[-1]))
+        _, xs = jax.lax.scan(
+            functools.partial(step, xis), x0, (jnp.swapaxes(zs, 0, 1), jnp.swapaxes(hs, 0, 1))
+        )
+        sims = jnp.concatenate([x0[:, :, None], jnp.moveaxis(xs, 0, 2)], axis=2)
         return sims, x[idx]
 
     return run
@@ -108,9 +117,7 @@ def simulation_gap(
     m = x.shape[0]
     starts = np.arange(first, m - h + 1, h - 1)
     run = _window_simulator(tuple(effects), h, substeps)
-    sims, logged = run(
-        jnp.asarray(np.stack(xis)), jnp.asarray(x), jnp.asarray(z), jnp.asarray(t), starts
-    )
+    sims, logged = run(*(to_device(a) for a in (np.stack(xis), x, z, t)), starts)
     sims, logged = np.asarray(sims), np.asarray(logged)
     scale = np.std(x, axis=0)
     scale = np.where(scale > 0, scale, 1.0)

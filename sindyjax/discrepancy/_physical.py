@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 
-import jax.numpy as jnp
 import numpy as np
 
 from ..data import RegressionRows
@@ -30,7 +29,7 @@ from ..quadcopter import STATE_NAMES, paper_mask
 from ..quadcopter._library import PAPER_NAMES
 from ._effect import Nominal
 from ._gap import full_features
-from ._rows import reversed_signals
+from ._rows import reversed_signals, to_device
 from ._stats import hac_covariance, lstsq_fit
 
 __all__ = ["final_fit", "identifiability", "judge_candidate", "model_of", "vehicle_constants"]
@@ -87,7 +86,7 @@ def fit_rows(theta, b, mask, effects, spec) -> np.ndarray:
     speed products ~ 1e5) and the paper's (~ 1) differ by orders of magnitude.
     """
     lib = Library(full_features(tuple(effects)), tuple(_column_names(effects, spec)))
-    rows = RegressionRows(jnp.asarray(theta), jnp.asarray(b))
+    rows = RegressionRows(to_device(theta), to_device(b))
     model = fit(rows, lib, STLSQ(0.0, normalize_columns=True), mask=mask)
     return np.asarray(model.xi, float)
 
@@ -305,4 +304,4 @@ def model_of(xi_full, effects, spec) -> SINDyModel:
         off += k
     fn = full_features(tuple(chosen))
     lib = Library(lambda x, z: fn(x, z), tuple(names))
-    return SINDyModel(jnp.asarray(xi_full[keep]), lib, STATE_NAMES)
+    return SINDyModel(to_device(xi_full[keep]), lib, STATE_NAMES)

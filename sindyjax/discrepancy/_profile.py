@@ -17,7 +17,6 @@ import math
 
 import numpy as np
 from scipy import special
-from scipy.optimize import minimize_scalar
 
 from ._stats import lstsq_fit
 
@@ -47,6 +46,10 @@ def polish_setting(prob, effect, spec: dict, eqs) -> float:
     rss = [_total(prob, effect.name, spec, eqs, v) for v in logs]
     i = int(np.argmin(rss))
     a, b = logs[max(i - 1, 0)], logs[min(i + 1, len(logs) - 1)]
+    # Imported here: scipy.optimize takes about 0.1 s to import and only an effect with a
+    # setting to polish needs it (a `sindyjax discover` that finds none does not).
+    from scipy.optimize import minimize_scalar
+
     res = minimize_scalar(
         lambda v: _total(prob, effect.name, spec, eqs, v),
         bounds=(a, b),

@@ -15,7 +15,6 @@ import dataclasses
 import os
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from ..data import Flight, integral_regression, load_flight
@@ -95,6 +94,13 @@ def _block_features(effect: Effect):
     return fn
 
 
+def to_device(a) -> jax.Array:
+    """A host array on the device by ``jax.device_put``: ``jnp.asarray`` of a NumPy array runs
+    a small "stage" program (traced, lowered and looked up in the compilation cache once per
+    shape and process, 5-15 ms each on a warm run)."""
+    return a if isinstance(a, jax.Array) else jax.device_put(np.asarray(a))
+
+
 def _effect_columns(effect: Effect, x, beta, aux):
     fn = _COLUMN_FNS.get(effect)
     if fn is None:
@@ -148,7 +154,7 @@ class FlightRows:
     def _regress(self, features):
         fl = self.flight
         if self.mode == "derivatives":
-            a = features(jnp.asarray(fl.x), jnp.asarray(fl.beta))
+            a = features(to_device(fl.x), to_device(fl.beta))
             return np.asarray(a), np.asarray(fl.dx)
         a, b = integral_regression(Flight(fl.t, fl.x, fl.beta), features, form="difference")
         return np.asarray(a), np.asarray(b)
@@ -170,11 +176,11 @@ class FlightRows:
         """The effect's regression columns ``(r, k)`` for given auxiliary signals."""
         fl = self.flight
         if self.mode == "derivatives":
-            a = np.asarray(_effect_columns(effect, jnp.asarray(fl.x), jnp.asarray(fl.beta), aux))
+            a = np.asarray(_effect_columns(effect, to_device(fl.x), to_device(fl.beta), aux))
         else:
             z = np.concatenate([np.asarray(fl.beta), aux], axis=1)
             rows = integral_regression(
-                Flight(fl.t, fl.x, jnp.asarray(z)), _block_features(effect), form="difference"
+                Flight(fl.t, fl.x, to_device(z)), _block_features(effect), form="difference"
             )
             a = np.asarray(rows[0])
         a = a[self.keep]
