@@ -239,7 +239,7 @@ _plant_rhs = jax.jit(plant_rhs)
 def _interval_rhs(s, x, u_cmd, w0, params):
     w = _produced_speeds(u_cmd, w0, params.effects.motor_lag, s)
     beta = mixer_matrix(params) @ (w**2)
-    return plant_rhs(x, beta, params, w)
+    return _plant_rhs(x, beta, params, w)
 
 
 def _step_rk4(x, u_cmd, w0, params, dt, substeps):
