@@ -1,0 +1,43 @@
+"""What a command imports: only what its path uses (every import is paid again by a warm run).
+
+``sindyjax simulate`` needs the plant, the simulator and the log writer: not diffrax (only the
+simulator's tsit5/dopri8 integrators use it), not scipy.optimize, and not the identification
+and model layers that ``sindyjax.quadcopter`` loads lazily with the paper's library and fit.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+
+HEAVY = ("diffrax", "scipy.optimize", "sindyjax.identification", "sindyjax.model")
+
+
+def test_simulate_imports_only_its_path(tmp_path):
+    out = tmp_path / "s.csv"
+    code = f"""
+import sys
+from sindyjax.cli._main import main
+assert main(["simulate", "--out", {str(out)!r}, "--samples", "11", "--no-cache", "--quiet"]) == 0
+print(sorted(m for m in {HEAVY!r} if m in sys.modules))
+"""
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=dict(os.environ)
+    )
+    assert res.returncode == 0, res.stderr
+    assert res.stdout.strip().splitlines()[-1] == "[]"
+    # The log it wrote is the simulator's flight (11 samples of the schema's columns).
+    data = np.genfromtxt(out, delimiter=",", names=True)
+    assert data.shape == (11,) and {"t", "x12", "beta4", "u4", "dx12"} <= set(data.dtype.names)
+    np.testing.assert_allclose(np.diff(data["t"]), 0.005, rtol=1e-12)
+
+
+def test_lazy_quadcopter_names_resolve_to_their_modules():
+    import sindyjax.quadcopter as qc
+    from sindyjax.quadcopter import _identify, _library
+
+    assert qc.paper_theta is _library.paper_theta and qc.STATE_NAMES is _library.STATE_NAMES
+    assert qc.paper_fit is _identify.paper_fit and "paper_mask" in dir(qc)
