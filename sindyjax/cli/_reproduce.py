@@ -6,17 +6,12 @@ import argparse
 import time
 from pathlib import Path
 
-import matplotlib
+import numpy as np
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
-
-from ..plotting import plot_inputs, plot_states, plot_xi  # noqa: E402
-from ..quadcopter import paper_model, run_paper_experiment  # noqa: E402
-from ..quadcopter._library import PAPER_NAMES  # noqa: E402
-from ._common import Progress, report_status, write_json  # noqa: E402
-from ._io import write_with  # noqa: E402
+from ..quadcopter import paper_model, run_paper_experiment
+from ..quadcopter._library import PAPER_NAMES
+from ._common import Progress, report_status, write_json
+from ._io import write_with
 
 __all__ = ["run"]
 
@@ -70,6 +65,15 @@ def _short_names() -> list[str]:
 
 
 def _figures(args, exp) -> list[Path]:
+    # Imported here: matplotlib and pyplot take about 0.3 s to import, which
+    # `reproduce --no-figures` does not need. Agg before pyplot: no display is used.
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..plotting import plot_inputs, plot_states, plot_xi
+
     out = Path(args.out)
     figs = {
         "inputs.png": plot_inputs(exp.flight, "Inputs beta1..beta4 of the headline flight"),
