@@ -795,15 +795,19 @@ def support_index(masks: np.ndarray):
     """Compressed supports of concrete masks, or None when that would not pay.
 
     ``masks`` (..., q, N) bool -> ``(idx, valid)`` of shape (..., K, N): column ``j``'s allowed
-    candidates (``K`` = the most any column allows), padded with candidate 0 marked invalid.
-    The refits of a masked fit then work on ``K x K`` systems instead of ``q x q`` (the paper's
-    template allows 1-2 candidates per equation of 16).
+    candidates (``K`` = the most any column allows, rounded up to a power of two where that
+    still pays), padded with candidate 0 marked invalid. The refits of a masked fit then work
+    on ``K x K`` systems instead of ``q x q`` (the paper's template allows 1-2 candidates per
+    equation of 16). The rounding lets masks of similar sizes share one compiled program
+    (``sindyjax discover`` traced and lowered the fit twice, for K = 3 and 2: 0.36 s).
     """
     masks = np.asarray(masks) != 0
     q = masks.shape[-2]
     k = max(1, int(masks.sum(-2).max()))
     if 2 * k > q:
         return None
+    k_pow2 = 1 << (k - 1).bit_length()
+    k = k_pow2 if 2 * k_pow2 <= q else k
     order = np.argsort(~masks, axis=-2, kind="stable")[..., :k, :]
     valid = np.take_along_axis(masks, order, axis=-2)
     return np.where(valid, order, 0).astype(np.int32), valid

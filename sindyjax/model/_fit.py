@@ -215,7 +215,8 @@ def fit(
     with context:
         wide = precision == "float64"
         rows, n, p = _rows(data, library, derivative, options, t, u, x_dot, wide)
-        xi = solver.fit(rows.a, rows.b, None if mask is None else jnp.asarray(mask))
+        # device_put, not jnp.asarray: the latter runs a small program of its own per call.
+        xi = solver.fit(rows.a, rows.b, None if mask is None else jax.device_put(mask))
         r2 = r2_score(rows.b, rows.a @ xi, "raw_values")
         xi = np.asarray(xi)
         status = _fit_status(rows.a, solver)
@@ -223,7 +224,7 @@ def fit(
     info = _fit_info(rows, options, solver, mask is not None, r2, inputs, status)
     names = _state_names(data, library, n, state_names)
     # Created outside the precision context: the coefficients come back in the caller's dtype.
-    model = SINDyModel(jnp.asarray(xi), library, names, info)
+    model = SINDyModel(jax.device_put(xi), library, names, info)
     if refine is None or refine is False:
         if validate is not None:
             raise ValueError("validate= is the refinement's held-out flight: pass refine=True.")
