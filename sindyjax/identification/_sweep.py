@@ -38,6 +38,7 @@ from ._stlsq import (
     _nests,
     _prepare,
     _prepare_gram,
+    _prepare_q,
     _route_of,
     as_regression_data,
     pure_xla,
@@ -480,8 +481,14 @@ def _reduced(theta, dxdt, levels, keys, normalize_columns, route):
     if route == "gram":
         scale, s, ts, r = _prepare_gram(theta, normalize_columns)
         c = _gram_rhs(ts, r, ys)
-    else:
+    elif ys.shape[1] <= theta.shape[1]:
+        # Few right-hand sides: the R of [Theta_s, y] (no m x q Q; a path: 0.21 vs 0.36 ms).
         scale, s, r, c = _prepare(theta, ys, normalize_columns)
+    else:
+        # Many (noise draws): LAPACK's QR of them all was slower with two XLA threads than
+        # XLA's own product with Q (the paper's noisy masked sweep: 6.3 vs 4.8 ms).
+        scale, s, qmat, r = _prepare_q(theta, normalize_columns)
+        c = qmat.T @ ys
     return r, s, scale, _noisy_rhs(c, dxdt.shape[1], levels, keys)
 
 
