@@ -101,9 +101,9 @@ def main():
             print(json.dumps(rows[-1]), flush=True)
     result = {
         "note": (
-            f"load average at start {load[0]:.1f}: the 2-core machine is shared with 5 other "
-            "engineers' jobs; virtual CPU devices share the same 2 cores, so this measures the "
-            "cost of splitting, not a multi-device speed-up"
+            f"load average at start {load[0]:.1f} on the 2-core machine (a shared machine: "
+            "other jobs may run); virtual CPU devices share the same 2 cores, so this measures "
+            "the cost of splitting, not a multi-device speed-up"
         ),
         "problem": "sweep_flights: m=200, q=10, n=3, 5 thresholds x 2 masks per flight",
         "rows": rows,

@@ -703,8 +703,8 @@ def main():
         "limit": limit,
         "note": (
             f"shared machine: load average at start {load[0]:.1f}, at end "
-            f"{os.getloadavg()[0]:.1f} on 2 cores (other engineers' jobs run at the same "
-            "time); sindyjax times are best-of-N wall clock, "
+            f"{os.getloadavg()[0]:.1f} on 2 cores (a shared machine: other jobs may run); "
+            "sindyjax times are best-of-N wall clock, "
             "PySINDy times the median of "
             f"{ps_rep} runs; CPU-time ratios (process time, all threads) are given too"
             + ("; scaling not run (--skip-scaling)" if args.skip_scaling else "")
