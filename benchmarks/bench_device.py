@@ -126,7 +126,8 @@ def refinement():
     probs = [B.make_problem(seed) for seed in range(n)]
 
     def run():
-        return [B.R.refine(f, s, B.paper_mask(), window=B.WINDOW).xi for f, s in probs]
+        mask = B.paper_mask()
+        return [B.R.refine(f, s, mask, library=B.LIB, window=B.WINDOW).xi for f, s in probs]
 
     first, best, _ = timed(run, repeat=1)
     return {
