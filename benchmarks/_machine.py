@@ -10,7 +10,8 @@ import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
-RESULTS = Path(__file__).parent / "results"
+# SINDYJAX_RESULTS_DIR: write elsewhere (the test suite runs device.sh into a temporary folder).
+RESULTS = Path(os.environ.get("SINDYJAX_RESULTS_DIR") or Path(__file__).parent / "results")
 
 
 def machine_info() -> dict:
