@@ -37,15 +37,20 @@ SCRIPT = textwrap.dedent(
 )
 
 
-def test_sharded_sweep_equals_unsharded():
+def _run_on_cpu_devices(script, n_devices, timeout):
+    """Run ``script`` in a fresh process with ``n_devices`` virtual CPU devices; it prints OK."""
     env = dict(os.environ)
-    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=4"
+    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={n_devices}"
     env["JAX_PLATFORMS"] = "cpu"
     out = subprocess.run(
-        [sys.executable, "-c", SCRIPT], env=env, capture_output=True, text=True, timeout=600
+        [sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=timeout
     )
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().startswith("OK")
+
+
+def test_sharded_sweep_equals_unsharded():
+    _run_on_cpu_devices(SCRIPT, 4, timeout=600)
 
 
 MANY_FLIGHTS = textwrap.dedent(
@@ -77,11 +82,4 @@ def test_two_cpu_devices_of_one_process_do_not_deadlock():
     """10^4 flights on 2 virtual CPU devices hung (both devices' batched LAPACK dtrsm kernels
     waiting on the one shared thread pool) before the sharded solves were traced pure-XLA;
     the result equals the single-device sweep."""
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = "--xla_force_host_platform_device_count=2"
-    env["JAX_PLATFORMS"] = "cpu"
-    out = subprocess.run(
-        [sys.executable, "-c", MANY_FLIGHTS], env=env, capture_output=True, text=True, timeout=300
-    )
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.strip().startswith("OK")
+    _run_on_cpu_devices(MANY_FLIGHTS, 2, timeout=300)
