@@ -120,6 +120,9 @@ def test_regression_rows_fit_equals_the_functional_core():
     ref = sj.stlsq(lib(x), dx, 0.1, mask=mask, alpha=1e-6)
     np.testing.assert_array_equal(np.asarray(model.xi), np.asarray(ref))
     assert model.info.masked and model.derivative == "given"
+    # A nested-list mask (0/1) is the same template.
+    as_list = sj.fit(rows, lib, sj.STLSQ(0.1, alpha=1e-6), mask=mask.astype(int).tolist())
+    np.testing.assert_array_equal(np.asarray(as_list.xi), np.asarray(ref))
     with pytest.raises(ValueError, match="library that built"):
         sj.fit(rows)
 

@@ -25,6 +25,7 @@ RANK = {
     "_status": 0,
     "_precision": 0,
     "_lazy": 0,
+    "_host": 0,
     "data": 1,
     "identification": 2,
     "model": 3,

@@ -11,10 +11,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._host import to_device
 from .._typing import Array, Float, Int
 from ._flight import Flight
 
@@ -105,10 +105,7 @@ class FlightSet(eqx.Module):
 def _check_flight(f: Flight, i: int) -> Flight:
     if not isinstance(f, Flight):
         raise ValueError(f"flight {i} is a {type(f).__name__}, not a sindyjax.data.Flight.")
-    # device_put, not jnp.asarray: the latter runs a small program per NumPy array.
-    t, x, beta = (
-        a if isinstance(a, jax.Array) else jax.device_put(np.asarray(a)) for a in (f.t, f.x, f.beta)
-    )
+    t, x, beta = (to_device(a) for a in (f.t, f.x, f.beta))
     if t.ndim != 1 or x.ndim != 2 or beta.ndim != 2:
         raise ValueError(
             f"flight {i}: expected t (m,), x (m, n), beta (m, p); got {t.shape}, {x.shape}, "

@@ -16,8 +16,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._host import to_device
 from ..quadcopter import paper_theta
-from ._rows import to_device
 
 __all__ = ["full_features", "simulation_gap"]
 

@@ -22,6 +22,7 @@ import math
 
 import numpy as np
 
+from .._host import to_device
 from ..data import RegressionRows
 from ..identification import STLSQ, Library
 from ..model import SINDyModel, fit
@@ -29,7 +30,7 @@ from ..quadcopter import STATE_NAMES, paper_mask
 from ..quadcopter._library import PAPER_NAMES
 from ._effect import Nominal
 from ._gap import full_features
-from ._rows import reversed_signals, to_device
+from ._rows import reversed_signals
 from ._stats import hac_covariance, lstsq_fit
 
 __all__ = ["final_fit", "identifiability", "judge_candidate", "model_of", "vehicle_constants"]

@@ -17,6 +17,7 @@ import os
 import jax
 import numpy as np
 
+from .._host import to_device
 from ..data import Flight, integral_regression, load_flight
 from ..quadcopter import paper_mask, paper_theta
 from ._effect import Effect, Signals
@@ -92,13 +93,6 @@ def _block_features(effect: Effect):
 
         _BLOCK_FNS[effect] = fn
     return fn
-
-
-def to_device(a) -> jax.Array:
-    """A host array on the device by ``jax.device_put``: ``jnp.asarray`` of a NumPy array runs
-    a small "stage" program (traced, lowered and looked up in the compilation cache once per
-    shape and process, 5-15 ms each on a warm run)."""
-    return a if isinstance(a, jax.Array) else jax.device_put(np.asarray(a))
 
 
 def _effect_columns(effect: Effect, x, beta, aux):

@@ -354,9 +354,9 @@ def _nested_round(route, r, c, z0, thr, ridge, allowed):
 
     The supports of one right-hand side form a chain (``lambda s_i`` is monotone in
     ``lambda``), so ordered by depth (how many thresholds keep a candidate) each is a prefix.
-    The Cholesky factor ``L`` of a prefix's Gram matrix is the leading block of the permuted
-    Gram matrix's factor, and so is its inverse of ``L^-1``'s (triangular): every solve is
-    ``z = m (L^-T (m (L^-1 b)))`` with the prefix mask ``m``. One factorisation and one
+    The Cholesky factor of a prefix's Gram matrix is the leading block of the permuted Gram
+    matrix's factor ``L``, and its inverse the leading block of ``L^-1`` (triangular): every
+    solve is ``z = m (L^-T (m (L^-1 b)))`` with the prefix mask ``m``. One factorisation and one
     triangular inverse per right-hand side, and two ``q x q`` products per threshold, replace
     a factorisation (``q^3 / 3``) and two substitutions per fit, in a few batched kernels
     (measured: the degree-3 threshold path, 153 columns of q = 20, 0.43 ms for round 1 before).
@@ -1013,13 +1013,20 @@ def stlsq(
     )
 
 
-def _prepare_q(theta, normalize_columns):
-    """``(scale, s, Q, R)``: the Householder QR ``Theta_s = Q R`` of the unit-column ``Theta``."""
+def _unit_scaled(theta, normalize_columns):
+    """``(Theta_s, scale, s)``: ``Theta`` with unit columns, ``Theta_s = Theta / (scale s)``
+    (``scale``: the user-visible normalisation, ``s``: the solver's own)."""
     q = theta.shape[1]
     scale = _unit_columns(theta) if normalize_columns else jnp.ones((q,), theta.dtype)
     theta = theta / scale
     s = _unit_columns(theta)
-    qmat, r = jnp.linalg.qr(theta / s)
+    return theta / s, scale, s
+
+
+def _prepare_q(theta, normalize_columns):
+    """``(scale, s, Q, R)``: the Householder QR ``Theta_s = Q R`` of the unit-column ``Theta``."""
+    theta_s, scale, s = _unit_scaled(theta, normalize_columns)
+    qmat, r = jnp.linalg.qr(theta_s)
     return scale, s, qmat, r
 
 
@@ -1032,10 +1039,8 @@ def _prepare(theta, y, normalize_columns):
     0.21 ms instead of 0.36 ms for 2000 x 20 with three right-hand sides.
     """
     q = theta.shape[1]
-    scale = _unit_columns(theta) if normalize_columns else jnp.ones((q,), theta.dtype)
-    theta = theta / scale
-    s = _unit_columns(theta)
-    a = theta / s if y is None else jnp.concatenate([theta / s, y.astype(theta.dtype)], axis=1)
+    theta_s, scale, s = _unit_scaled(theta, normalize_columns)
+    a = theta_s if y is None else jnp.concatenate([theta_s, y.astype(theta.dtype)], axis=1)
     raug = jnp.linalg.qr(a, mode="r")
     return scale, s, raug[:q, :q], (None if y is None else raug[:q, q:])
 

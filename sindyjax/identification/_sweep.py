@@ -447,49 +447,43 @@ def _keys(key, n_seeds, needed):
     return jax.random.split(key, int(n_seeds))
 
 
-def _rhs_columns(dxdt, keys):
-    """``[dX, std(dX) E_1, ..., std(dX) E_S]`` (m, n (1 + S)): the clean derivatives and the
-    unit derivative noise of every seed (``keys=None``: ``dX`` alone)."""
-    if keys is None:
-        return dxdt
-    std = jnp.std(dxdt, axis=0)
+def _noisy_rhs(c0, reduce, dxdt, levels, keys):
+    """``Q^T (dX + level std(dX) E_s)`` for every (level, seed), by linearity in the level.
 
-    def draw(k):
-        kd = jax.random.split(k, 3)[1]  # the derivative key of sindyjax.add_noise
-        return std * jax.random.normal(kd, dxdt.shape, dxdt.dtype)
-
-    e = jax.lax.map(draw, keys)  # (S, m, n)
-    return jnp.concatenate([dxdt, jnp.moveaxis(e, 0, 1).reshape(dxdt.shape[0], -1)], axis=1)
-
-
-def _noisy_rhs(c, n, levels, keys):
-    """``Q^T (dX + level std(dX) E_s)`` for every (level, seed), by linearity in the level,
-    from ``c = Q^T`` :func:`_rhs_columns`; ``keys=None``: one noise-free pair per level."""
-    q = c.shape[0]
-    c0 = c[:, :n]
+    ``c0 = Q^T dX``, ``reduce(y) = Q^T y``, one seed's draw at a time (an ``(m, n)`` draw in
+    memory, not all seeds'); ``keys=None``: no noise (every level is 0), one pair per level.
+    """
+    q, n = c0.shape
     if keys is None:
         return jnp.broadcast_to(c0, (levels.shape[0], q, n))
-    ce = jnp.moveaxis(c[:, n:].reshape(q, -1, n), 1, 0)  # (S, q, n)
+    std = jnp.std(dxdt, axis=0)
+
+    def noise_rhs(k):
+        kd = jax.random.split(k, 3)[1]  # the derivative key of sindyjax.add_noise
+        return reduce(std * jax.random.normal(kd, dxdt.shape, dxdt.dtype))
+
+    ce = jax.lax.map(noise_rhs, keys)  # (seeds, q, n)
     return (c0[None, None] + levels[:, None, None, None] * ce[None]).reshape(-1, q, n)
 
 
 def _reduced(theta, dxdt, levels, keys, normalize_columns, route):
     """``(R, s, scale, Q^T dX_pair)`` of a fixed ``Theta``: the Cholesky-QR factor for the
-    plain normal-equations route (see :func:`_prepare_gram`), Householder otherwise; every
-    right-hand side (clean and each seed's noise) reduced at once."""
-    ys = _rhs_columns(dxdt, keys)
+    plain normal-equations route (see :func:`_prepare_gram`), Householder otherwise."""
     if route == "gram":
         scale, s, ts, r = _prepare_gram(theta, normalize_columns)
-        c = _gram_rhs(ts, r, ys)
-    elif ys.shape[1] <= theta.shape[1]:
-        # Few right-hand sides: the R of [Theta_s, y] (no m x q Q; a path: 0.21 vs 0.36 ms).
-        scale, s, r, c = _prepare(theta, ys, normalize_columns)
+        reduce = functools.partial(_gram_rhs, ts, r)
+        c0 = reduce(dxdt)
+    elif keys is None:
+        # Noise-free: Q^T dX from the R of [Theta_s, dX], no m x q Q (a path: 0.21 vs 0.36 ms).
+        scale, s, r, c0 = _prepare(theta, dxdt, normalize_columns)
+        reduce = None
     else:
-        # Many (noise draws): LAPACK's QR of them all was slower with two XLA threads than
-        # XLA's own product with Q (the paper's noisy masked sweep: 6.3 vs 4.8 ms).
+        # Noise draws: XLA's products with Q (one QR of Theta and every draw was slower with
+        # two XLA threads: the paper's noisy masked sweep 6.3 vs 4.8 ms).
         scale, s, qmat, r = _prepare_q(theta, normalize_columns)
-        c = qmat.T @ ys
-    return r, s, scale, _noisy_rhs(c, dxdt.shape[1], levels, keys)
+        reduce = functools.partial(jnp.matmul, qmat.T)
+        c0 = reduce(dxdt)
+    return r, s, scale, _noisy_rhs(c0, reduce, dxdt, levels, keys)
 
 
 @functools.lru_cache(maxsize=64)

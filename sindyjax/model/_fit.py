@@ -17,6 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._host import to_device
 from .._precision import IDENTIFICATION_PRECISION
 from .._precision import precision as _precision
 from .._typing import ArrayLike
@@ -215,8 +216,7 @@ def fit(
     with context:
         wide = precision == "float64"
         rows, n, p = _rows(data, library, derivative, options, t, u, x_dot, wide)
-        # device_put, not jnp.asarray: the latter runs a small program of its own per call.
-        xi = solver.fit(rows.a, rows.b, None if mask is None else jax.device_put(mask))
+        xi = solver.fit(rows.a, rows.b, None if mask is None else to_device(mask))
         r2 = r2_score(rows.b, rows.a @ xi, "raw_values")
         xi = np.asarray(xi)
         status = _fit_status(rows.a, solver)
@@ -224,7 +224,7 @@ def fit(
     info = _fit_info(rows, options, solver, mask is not None, r2, inputs, status)
     names = _state_names(data, library, n, state_names)
     # Created outside the precision context: the coefficients come back in the caller's dtype.
-    model = SINDyModel(jax.device_put(xi), library, names, info)
+    model = SINDyModel(to_device(xi), library, names, info)
     if refine is None or refine is False:
         if validate is not None:
             raise ValueError("validate= is the refinement's held-out flight: pass refine=True.")
