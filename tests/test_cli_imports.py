@@ -41,3 +41,42 @@ def test_lazy_quadcopter_names_resolve_to_their_modules():
 
     assert qc.paper_theta is _library.paper_theta and qc.STATE_NAMES is _library.STATE_NAMES
     assert qc.paper_fit is _identify.paper_fit and "paper_mask" in dir(qc)
+
+
+def _console(argv, tmp_path):
+    """The console script as a user runs it: a fresh process through ``console()``."""
+    return subprocess.run(
+        [sys.executable, "-m", "sindyjax.cli._main", *argv],
+        capture_output=True, text=True, cwd=tmp_path, env=dict(os.environ),
+    )  # fmt: skip
+
+
+def test_console_fast_exit_keeps_exit_codes_outputs_and_atexit(tmp_path):
+    """``console()`` ends the process with ``os._exit`` after the command: the exit code
+    must still be the command's, everything printed must arrive (also into a pipe, which
+    Python buffers), the files must be complete, and ``atexit`` handlers must have run."""
+    res = _console(["simulate", "--out", "s.csv", "--samples", "11", "--no-cache"], tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert "s.csv" in res.stdout  # the summary line, printed into a pipe
+    data = np.genfromtxt(tmp_path / "s.csv", delimiter=",", names=True)
+    assert data.shape == (11,)
+    # A value error after JAX ran: exit code 2 with its message.
+    res = _console(["simulate", "--out", "b.csv", "--effect", "linear_drag=-1"], tmp_path)
+    assert res.returncode == 2 and "linear_drag" in res.stderr
+    # An output-path error: exit code 2 before JAX.
+    res = _console(["fit", "--data", "s.csv", "--json", "s.csv/x.json"], tmp_path)
+    assert res.returncode == 2 and "error" in res.stderr
+    # --help exits 0 through argparse's SystemExit (the normal exit).
+    res = _console(["--help"], tmp_path)
+    assert res.returncode == 0 and "simulate" in res.stdout
+    # atexit handlers still run before the fast exit (here one registered before the command).
+    code = (
+        "import atexit, sys; from sindyjax.cli import _main; "
+        f"atexit.register(lambda: open({str(tmp_path / 'hook')!r}, 'w').write('ran')); "
+        "sys.argv = ['sindyjax', 'simulate', '--out', 'h.csv', '--samples', '5', '--no-cache', "
+        "'--quiet']; _main.console()"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "hook").read_text() == "ran"
+    assert np.genfromtxt(tmp_path / "h.csv", delimiter=",", names=True).shape == (5,)

@@ -19,6 +19,7 @@ import os
 # benchmarks/results/openblas_threads.json and the README's runtime notes.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
+import atexit  # noqa: E402
 import importlib  # noqa: E402
 import importlib.metadata  # noqa: E402
 import sys  # noqa: E402
@@ -27,7 +28,7 @@ from pathlib import Path  # noqa: E402
 from ._args import build_parser, check_arguments
 from ._io import prepare_paths
 
-__all__ = ["cache_dir", "main"]
+__all__ = ["cache_dir", "console", "main"]
 
 
 def cache_dir() -> Path | None:
@@ -111,5 +112,26 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+def console() -> None:
+    """The ``sindyjax`` console script: :func:`main`, then a fast exit of the process.
+
+    After the command has returned its exit code (every output file written and closed), the
+    standard streams are flushed and the ``atexit`` handlers run (JAX's: waiting for pending
+    effects, releasing the backend; logging's; temporary folders'), then the process ends with
+    :func:`os._exit`, skipping the interpreter's teardown of every module and object, which
+    after JAX has been used takes longer than a warm command's own work (measured 0.5-0.6 s of
+    a 2 s warm ``sindyjax fit``, see ``benchmarks/results/cli.json``). An exception that
+    escapes :func:`main` (a bug) takes the normal exit, with its traceback.
+    """
+    code = main()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed or broken pipe: nothing left to flush
+            pass
+    atexit._run_exitfuncs()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()
