@@ -74,6 +74,21 @@ def _best(f, repeat, tag=None):
     return min(ts), out
 
 
+def _best_short(f, repeat):
+    """``(best, last output, median)`` wall time of a sub-millisecond call: 3 warm-up calls
+    (compilation, first-touch of buffers, the thread pool's wake-up), then ``25 * repeat``
+    timed calls (seven calls of 1 ms on a shared machine say more about the machine than
+    about the call; the median is recorded beside the best)."""
+    for _ in range(3):
+        out = f()
+    ts = []
+    for _ in range(25 * repeat):
+        t0 = time.perf_counter()
+        out = f()
+        ts.append(time.perf_counter() - t0)
+    return min(ts), out, float(np.median(ts))
+
+
 def paper_data():
     import jax
 
@@ -512,10 +527,14 @@ def part_e(repeat, ps_repeats, n_thr=51, m=2000):
         dx = np.stack(f(*x.T), axis=1)
         dx = dx + 0.01 * dx.std(0) * rng.normal(size=dx.shape)
         theta = np.asarray(feats(jnp.asarray(x), jnp.zeros((0,))))
-        t_sw, xi_sw = _best(lambda th=theta, d=dx: sj.sweep_theta(th, d, lams).xi, repeat)
+        t_sw, xi_sw, med_sw = _best_short(
+            lambda th=theta, d=dx: sj.sweep_theta(th, d, lams).xi.block_until_ready(), repeat
+        )
         th = jnp.asarray(theta)
         user = jax.jit(jax.vmap(lambda lam, th=th, d=dx: sj.stlsq(th, d, lam)))
-        t_us, xi_us = _best(lambda u=user: u(jnp.asarray(lams)).block_until_ready(), repeat)
+        t_us, xi_us, med_us = _best_short(
+            lambda u=user: u(jnp.asarray(lams)).block_until_ready(), repeat
+        )
         refs = {}
 
         def fit_all(th=theta, d=dx, refs=refs):
@@ -549,7 +568,9 @@ def part_e(repeat, ps_repeats, n_thr=51, m=2000):
             "pysindy_s": t_ps,
             "pysindy_cpu_s": c_ps,
             "sweep_s": t_sw,
+            "sweep_median_s": med_sw,
             "user_vmap_s": t_us,
+            "user_vmap_median_s": med_us,
             "speedup_sweep": t_ps / t_sw,
             "speedup_user_vmap": t_ps / t_us,
             "supports_equal_sweep": int(

@@ -235,3 +235,21 @@ def test_route_predicted_from_the_last_sweep_is_checked_in_the_program():
     got = np.asarray(sj.sweep_theta(zero, dx, lams, alpha=1e-3).xi[0, :, 0, 0])
     for j, lam in enumerate(lams):
         _assert_close(got[j], sj.stlsq(zero, dx, lam, alpha=1e-3), rtol=1e-8)
+
+
+@pytest.mark.parametrize("bad", ["theta", "dxdt"])
+@pytest.mark.parametrize("value", [np.nan, np.inf])
+def test_non_finite_data_raises_once_the_route_is_predicted(bad, value):
+    """The first sweep of a shape checks the data on the host; later ones (the route then
+    predicted) inside their program. Both must refuse NaN / inf with the same ValueError,
+    never a NaN result or the singular-system error."""
+    rng = np.random.default_rng(3)
+    theta, dx = rng.normal(size=(120, 7)), rng.normal(size=(120, 2))
+    clean = sj.sweep_theta(theta, dx, [0.0, 0.1, 0.5]).xi  # predicts this shape's route
+    ref = np.linalg.lstsq(theta, dx, rcond=None)[0]
+    np.testing.assert_allclose(np.asarray(clean)[0, 0, 0, 0], ref, rtol=1e-10, atol=1e-12)
+    dirty = {"theta": theta.copy(), "dxdt": dx.copy()}
+    dirty[bad][17, 1] = value
+    for _ in range(2):  # the predicted route and, after a rejection, the host's
+        with pytest.raises(ValueError, match=f"{bad} contains NaN or inf"):
+            sj.sweep_theta(dirty["theta"], dirty["dxdt"], [0.0, 0.1, 0.5])

@@ -123,9 +123,20 @@ def _grid(values, name, *, allow_zero=True) -> np.ndarray:
     return a
 
 
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """``a`` made read-only: the cached host arrays below are shared between calls."""
+    a.setflags(write=False)
+    return a
+
+
+@functools.lru_cache(maxsize=64)
+def _classical_mask(q: int, n: int) -> np.ndarray:
+    return _frozen(np.ones((1, q, n), bool))
+
+
 def _masks(masks, q, n) -> tuple[np.ndarray, tuple[str, ...]]:
     if masks is None:
-        return np.ones((1, q, n), bool), ("classical",)
+        return _classical_mask(q, n), ("classical",)
     if isinstance(masks, Mapping):
         names = tuple(str(k) for k in masks)
         arrs = [np.ones((q, n), bool) if v is None else np.asarray(v) != 0 for v in masks.values()]
@@ -314,15 +325,27 @@ def _plan(n_fits, q, n, shared_r, dtype, chunk_size, memory_limit, n_dev, masks,
     chunk_size = n_dev * math.ceil(chunk_size / n_dev)
     n_chunks = math.ceil(n_fits / chunk_size)
     # Concrete masks that allow few candidates per equation: refits on compressed supports.
-    support = support_index(masks) if int(max_iter) > 0 else None
+    masks = np.asarray(masks)
+    masks = masks if masks.dtype == bool else masks != 0
+    support = _support(masks.shape, masks.tobytes()) if int(max_iter) > 0 else None
     return chunk_size, n_chunks, support
 
 
+@functools.lru_cache(maxsize=64)
+def _support(shape, mask_bytes):
+    """:func:`support_index` of a mask stack given by its shape and bytes (cached: a path or a
+    sweep repeated on the same masks does not recompute it)."""
+    support = support_index(np.frombuffer(mask_bytes, bool).reshape(shape))
+    return None if support is None else tuple(_frozen(a) for a in support)
+
+
+@functools.lru_cache(maxsize=64)
 def _fit_grid(n_total, sizes):
-    """(n_total, 3) int32 fit indices (data pair, threshold, mask), cycling over the grid."""
+    """(n_total, 3) int32 fit indices (data pair, threshold, mask), cycling over the grid
+    (cached, read-only)."""
     n_noise, n_thr, n_mask, n_seeds = sizes
     i_n, i_t, i_m, i_s = np.unravel_index(np.arange(n_total) % math.prod(sizes), sizes)
-    return np.stack([i_n * n_seeds + i_s, i_t, i_m], axis=1).astype(np.int32)
+    return _frozen(np.stack([i_n * n_seeds + i_s, i_t, i_m], axis=1).astype(np.int32))
 
 
 class _FitOptions(NamedTuple):
@@ -501,6 +524,10 @@ def _fused_callable(cfg, normalize_columns, noisy, shape):
         # The route check first (a q x q SVD), then the fits: no LAPACK call of the check
         # runs beside the fits' batched ones (see the README's runtime notes).
         code = route_check(r, route)
+        # Non-finite data (checked here, not on the host, once the route is predicted: a
+        # host check reads both arrays again, 30 us of a 0.5 ms path) is reported in the code.
+        data_ok = jnp.all(jnp.isfinite(theta)) & jnp.all(jnp.isfinite(dxdt))
+        code = jnp.where(data_ok, code, jnp.where(jnp.all(jnp.isfinite(theta)), -2, -3))
         r, c_all, code = jax.lax.optimization_barrier((r, c_all, code))
         xi = _fit_chunk(
             True, r[None], s[None], scale[None], c_all, thr_all, masks_all, idx, None,
@@ -509,7 +536,7 @@ def _fused_callable(cfg, normalize_columns, noisy, shape):
         xi = xi[: math.prod(shape[:4])].reshape(shape)
         # A predicted route that the check rejects is rerun on the host's route: only a
         # result of the right route may raise.
-        right = trusted | (code == _ROUTES.index(route))
+        right = data_ok & (trusted | (code == _ROUTES.index(route)))
         xi = eqx.error_if(xi, right & ~jnp.all(jnp.isfinite(xi)), _SINGULAR)
         # The result's coordinates leave the program too (no separate transfers).
         return xi, levels, thr_all, masks_all, jnp.arange(shape[3]), code
@@ -541,12 +568,18 @@ def _fused_sweep(theta, args, opts):
     route = _PREDICTED_ROUTE.get(where)
     trusted = route is None
     if trusted:
+        _finite(theta, "theta")
+        _finite(args[1], "dxdt")
         route = _route_fixed(theta, norm)
     unbias = bool(unbias) and float(alpha) != 0.0
     while True:
         cfg = (int(max_iter), unbias, route, float(alpha))
         *out, code = _fused_callable(cfg, norm, noisy, shape)(*args, trusted)
-        if trusted or int(code) == _ROUTES.index(route):
+        code = int(code)
+        if code in (-2, -3):
+            _finite(theta, "theta")  # raises the host check's error
+            _finite(args[1], "dxdt")
+        if trusted or code == _ROUTES.index(route):
             break
         host = _route_fixed(theta, norm)
         trusted = True
@@ -567,10 +600,18 @@ def _regression_arrays(theta, dxdt):
     if isinstance(theta, jax.Array) or isinstance(dxdt, jax.Array):
         return as_regression_data(theta, dxdt)
     theta, dxdt = np.asarray(theta), np.asarray(dxdt)
-    dtype = jnp.result_type(theta.dtype, dxdt.dtype, float)
+    dtype = _float_dtype(theta.dtype, dxdt.dtype, bool(jax.config.jax_enable_x64))
     if theta.ndim != 2 or dxdt.ndim != 2 or theta.shape[0] != dxdt.shape[0]:
         as_regression_data(theta, dxdt)  # raises the shape error
     return theta.astype(dtype, copy=False), dxdt.astype(dtype, copy=False)
+
+
+@functools.lru_cache(maxsize=64)
+def _float_dtype(a, b, x64):
+    """``jnp.result_type(a, b, float)`` (cached on the dtypes and the x64 flag it depends on:
+    uncached it is 15 us of a 0.5 ms threshold path)."""
+    del x64
+    return np.dtype(jnp.result_type(a, b, float))
 
 
 def _finite(a, name):
@@ -641,8 +682,6 @@ def sweep_theta(
     n = dxdt.shape[1]
     if m < q:
         raise ValueError(f"fewer samples ({m}) than candidates ({q}).")
-    _finite(theta, "theta")
-    _finite(dxdt, "dxdt")
     thr = _grid(thresholds, "thresholds")
     lev = _grid(noise, "noise")
     mask_stack, names = _masks(masks, q, n)
@@ -664,6 +703,8 @@ def sweep_theta(
         opts = (max_iter, alpha, unbias, norm, noisy, sizes + (q, n))
         xi, levels, thr_out, mask_out, seeds = _fused_sweep(theta, args, opts)
         return SweepResult(xi, levels, thr_out, mask_out, seeds, AXES, names, ("derivative",))
+    _finite(theta, "theta")
+    _finite(dxdt, "dxdt")
     route = _route_fixed(theta, norm)
     opts = _fit_options(route, max_iter, alpha, unbias, chunk_size, memory_limit, progress, devices)
     theta, dxdt = jnp.asarray(theta), jnp.asarray(dxdt)
