@@ -535,6 +535,12 @@ def part_e(repeat, ps_repeats, n_thr=51, m=2000):
         t_us, xi_us, med_us = _best_short(
             lambda u=user: u(jnp.asarray(lams)).block_until_ready(), repeat
         )
+        # The same with Theta an argument of the jit (traced: its route chosen in the program).
+        user_arg = jax.jit(jax.vmap(sj.stlsq, (None, None, 0)))
+        dxj = jnp.asarray(dx)
+        t_ua, xi_ua, med_ua = _best_short(
+            lambda u=user_arg, t=th, d=dxj: u(t, d, jnp.asarray(lams)).block_until_ready(), repeat
+        )
         refs = {}
 
         def fit_all(th=theta, d=dx, refs=refs):
@@ -571,6 +577,9 @@ def part_e(repeat, ps_repeats, n_thr=51, m=2000):
             "sweep_median_s": med_sw,
             "user_vmap_s": t_us,
             "user_vmap_median_s": med_us,
+            "user_vmap_theta_argument_s": t_ua,
+            "user_vmap_theta_argument_median_s": med_ua,
+            "speedup_user_vmap_theta_argument": t_ps / t_ua,
             "speedup_sweep": t_ps / t_sw,
             "speedup_user_vmap": t_ps / t_us,
             "supports_equal_sweep": int(
@@ -579,11 +588,15 @@ def part_e(repeat, ps_repeats, n_thr=51, m=2000):
             "supports_equal_user_vmap": int(
                 sum(np.array_equal(xu[j] != 0, refs[j] != 0) for j in range(n_thr))
             ),
+            "supports_equal_user_vmap_theta_argument": int(
+                sum(np.array_equal(np.asarray(xi_ua)[j] != 0, refs[j] != 0) for j in range(n_thr))
+            ),
             "of": n_thr,
         }
         print("path", name, rows[name], flush=True)
     ratios = [r["speedup_sweep"] for r in rows.values()]
     ratios_u = [r["speedup_user_vmap"] for r in rows.values()]
+    ratios_a = [r["speedup_user_vmap_theta_argument"] for r in rows.values()]
     return {
         "problem": f"{len(rows)} systems, degree-3 library q=20, m={m}, {n_thr} thresholds",
         "systems": rows,
@@ -591,6 +604,8 @@ def part_e(repeat, ps_repeats, n_thr=51, m=2000):
         "median_speedup_sweep": float(np.median(ratios)),
         "min_speedup_user_vmap": min(ratios_u),
         "median_speedup_user_vmap": float(np.median(ratios_u)),
+        "min_speedup_user_vmap_theta_argument": min(ratios_a),
+        "median_speedup_user_vmap_theta_argument": float(np.median(ratios_a)),
     }
 
 

@@ -93,6 +93,9 @@ def test_threshold_paths_match_pysindy(cond, rtol, seed):
     _assert_path(user, ref, rtol)
     sweep = sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0]
     _assert_path(sweep, ref, rtol)
+    # Theta as an argument of the user's jit (traced: the route is decided in the program).
+    traced = jax.jit(jax.vmap(sj.stlsq, (None, None, 0)))(th, jnp.asarray(dx), jnp.asarray(lams))
+    _assert_path(traced, ref, rtol)
 
 
 def test_masked_ridge_noisy_paths_equal_single_fits():
@@ -142,3 +145,75 @@ def test_gradient_through_a_vmapped_path_equals_single_fits():
     np.testing.assert_allclose(
         jax.jit(jax.grad(path_loss))(dx), jax.grad(single_loss)(dx), rtol=1e-10, atol=1e-12
     )
+
+
+@pytest.mark.parametrize(("cond", "route"), [(2.0, "gram"), (3e4, "ne+refine"), (1e9, "qr")])
+def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
+    """A ``theta`` traced by the user's jit: its route is chosen in the program. Vmapped over
+    thresholds and noise (one route for the batch: a conditional, one branch runs) and over
+    libraries (a route per fit: every branch, selected), with a mask, equal to the concrete
+    fits; its gradient equals the concrete path's."""
+    theta = _library(cond, seed=8)
+    assert route_host(theta, False) == route
+    dx = _sparse_problem(theta, seed=8)
+    rng = np.random.default_rng(9)
+    mask = rng.random((theta.shape[1], dx.shape[1])) < 0.7
+    lams = np.geomspace(1e-3, 2.0, 10)
+    noisy = np.stack([dx, dx + 0.01 * dx.std(0) * rng.normal(size=dx.shape)])
+    rtol = 1e-10 if route == "gram" else 1e-8
+
+    def grid(th, d, mk):  # (noise, threshold) for one library
+        one = lambda d1, lam: sj.stlsq(th, d1, lam, mask=mk)  # noqa: E731
+        return jax.vmap(jax.vmap(one, (None, 0)), (0, None))(d, jnp.asarray(lams))
+
+    for mk in (None, mask):
+        got = jax.jit(grid)(jnp.asarray(theta), jnp.asarray(noisy), mk)
+        for i in range(2):
+            ref = np.stack([np.asarray(sj.stlsq(theta, noisy[i], lam, mask=mk)) for lam in lams])
+            _assert_path(got[i], ref, rtol)
+    # A batch of libraries (the second one better conditioned): a route per fit.
+    other = _library(2.0, seed=10)
+    thetas = jnp.asarray(np.stack([theta, other]))
+    per_lib = jax.jit(jax.vmap(lambda th: sj.stlsq(th, jnp.asarray(dx), 0.05)))(thetas)
+    for b, th in enumerate((theta, other)):
+        _assert_path(per_lib[b], sj.stlsq(th, dx, 0.05), rtol)
+    w = jnp.asarray(rng.normal(size=(theta.shape[1], dx.shape[1])))
+
+    def loss(th, d):
+        return jnp.sum(jax.vmap(lambda lam: sj.stlsq(th, d, lam))(jnp.asarray(lams)) * w)
+
+    th, d = jnp.asarray(theta), jnp.asarray(dx)
+    traced = jax.jit(jax.grad(loss, argnums=1))(th, d)
+    concrete = jax.grad(lambda d: loss(theta, d))(d)
+    np.testing.assert_allclose(traced, concrete, rtol=1e-9, atol=1e-11)
+
+    # d/dtheta (only possible with theta traced) against the least-squares formula (NumPy).
+    def one(th, d):  # not vmapped: a plain conditional
+        return jnp.sum(sj.stlsq(th, d, 0.05) * w)
+
+    ref_one = _lstsq_theta_gradient(theta, dx, np.asarray(sj.stlsq(theta, dx, 0.05)), w)
+    paths = [np.asarray(sj.stlsq(theta, dx, lam)) for lam in lams]
+    ref_path = sum(_lstsq_theta_gradient(theta, dx, xi, w) for xi in paths)
+    for f, ref in ((one, ref_one), (loss, ref_path)):
+        g_theta = np.asarray(jax.jit(jax.grad(f))(th, d))
+        assert np.all(np.isfinite(g_theta))
+        err = np.max(np.abs(g_theta - ref)) / np.max(np.abs(ref))
+        assert err <= (1e-9 if cond < 10 else 1e-5 if cond < 1e6 else 1e-3), err
+
+
+def _lstsq_theta_gradient(theta, dx, xi, w):
+    """d/dTheta of sum(w * xi) for least squares on each equation's (fixed) support, in NumPy:
+    ``x = lstsq(A, y)``, ``A = Theta[:, S]``, gives ``dL/dA = e (B g)^T - A (B g) x^T`` with
+    ``e = y - A x``, ``B = (A^T A)^-1`` (applied through the QR of ``A``), ``g = w[S]``."""
+    grad = np.zeros_like(theta)
+    for j in range(dx.shape[1]):
+        s = np.flatnonzero(xi[:, j])
+        if s.size == 0:
+            continue
+        a = theta[:, s]
+        _, r = np.linalg.qr(a)
+        x = np.linalg.solve(r, np.linalg.solve(r.T, a.T @ dx[:, j]))
+        bg = np.linalg.solve(r, np.linalg.solve(r.T, w[s, j]))
+        e = dx[:, j] - a @ x
+        grad[:, s] += np.outer(e, bg) - np.outer(a @ bg, x)
+    return grad

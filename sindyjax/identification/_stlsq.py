@@ -673,10 +673,39 @@ def _fit_jvp(route, max_iter, unbias, in_loop, resumed, primals, tangents):
         def final(r, c, ridge):
             return _solve(route, r, c, last, ridge)
 
-    _, dz = jax.jvp(
-        final, (r, c, ridge_final), (dr, dc, jnp.zeros_like(dridge) if unbias else dridge)
-    )
+    d_ridge = jnp.zeros_like(dridge) if unbias else dridge
+    if route == "qr":
+        # Differentiating the stacked QR solve would take sqrt(ridge)'s derivative at a zero
+        # ridge (inf * 0 = NaN: every gradient with respect to theta of a "qr"-route fit was
+        # NaN); its linearisation is solved with the stacked factor instead.
+        support = first if max_iter == 0 and not unbias else last
+        dz = _qr_tangent(r, c, support, ridge_final, final(r, c, ridge_final), dr, dc, d_ridge)
+        return z, (jnp.where(allowed, dz, 0.0) if max_iter == 0 and not unbias else dz)
+    _, dz = jax.jvp(final, (r, c, ridge_final), (dr, dc, d_ridge))
     return z, dz
+
+
+def _qr_tangent_one(r, c, active, ridge, z, dr, dc, dridge):
+    """The derivative of :func:`_solve_one_qr`'s ``z`` (one equation, support ``active``):
+    ``(A^T A + D) dz = dA^T (c - A z) - A^T dA z + A^T dc - dD z`` with ``A = R[:, S]``,
+    ``D = diag(ridge_S)``, solved with the ``R`` factor of the stacked ``[A; sqrt(D)]`` (whose
+    ``R^T R = A^T A + D``), so the tangent keeps the primal solve's conditioning."""
+    act = active.astype(r.dtype)
+    a, da = r * act[None, :], dr * act[None, :]
+    bottom = jnp.diag(jnp.where(active, jnp.sqrt(jnp.where(active, ridge, 1.0)), 1.0))
+    r2 = jnp.linalg.qr(jnp.concatenate([a, bottom], axis=0), mode="r")
+    rhs = da.T @ (c - a @ z) - a.T @ (da @ z) + a.T @ dc - jnp.where(active, dridge, 0.0) * z
+    y = jsl.solve_triangular(r2, rhs * act, trans="T", lower=False)
+    return jnp.where(active, jsl.solve_triangular(r2, y, lower=False), 0.0)
+
+
+def _qr_tangent(r, c, active, ridge, z, dr, dc, dridge):
+    """:func:`_qr_tangent_one` for every equation (``r``, ``dr`` shared or one per column)."""
+    r_axis = None if r.ndim == 2 else 2
+    ridge, dridge = (jnp.broadcast_to(a, active.shape) for a in (ridge, dridge))
+    dr_axis = None if dr.ndim == 2 else 2
+    one = jax.vmap(_qr_tangent_one, in_axes=(r_axis, 1, 1, 1, 1, dr_axis, 1, 1), out_axes=1)
+    return one(r, c, active, ridge, z, dr, dc, dridge)
 
 
 def _route_of(r):
@@ -897,11 +926,65 @@ def reduced_stlsq(
         rt = _ROUTES[int(which)]
         return _fit_from_scratch(rt, max_iter, unbias, *args, z0, support)
 
-    # A traced route: every branch runs under vmap; the first guess stays inside each loop
-    # and the supports are not compressed (see :func:`_loop` on batched LAPACK calls).
-    # ("gram" is "ne" on a Householder R: one branch for both.)
-    branches = [functools.partial(_fit_in_loop, rt, max_iter, unbias) for rt in _ROUTES[1:]]
-    return jax.lax.switch(jnp.maximum(which, 1) - 1, branches, *args)
+    return _traced_route_fit(max_iter, unbias, support)(which, *args)
+
+
+def _route_switch(max_iter, unbias, support, in_loop, which, *args):
+    """``lax.switch`` over the routes' fits ("gram" is "ne" on a Householder R: one branch)."""
+    if in_loop:
+        fits = [functools.partial(_fit_in_loop, rt, max_iter, unbias) for rt in _ROUTES[1:]]
+    else:
+        fits = [
+            functools.partial(_scratch_fit, rt, max_iter, unbias, support) for rt in _ROUTES[1:]
+        ]
+    return jax.lax.switch(jnp.maximum(which, 1) - 1, fits, *args)
+
+
+def _scratch_fit(route, max_iter, unbias, support, r, c, thr, ridge, allowed, first):
+    return _fit_from_scratch(
+        route, max_iter, unbias, r, c, thr, ridge, allowed, first, None, support
+    )
+
+
+def _traced_route_fit(max_iter, unbias, support):
+    """The fit of a route known only inside the program (``theta`` traced: a user's jit with
+    ``theta`` as an argument), as ``fit(which, r, c, thr, ridge, allowed, first)``.
+
+    Where the route is one for the whole batch (``R`` not vmapped, e.g. a user's vmap over
+    thresholds or noise on one ``theta``) the switch stays a conditional: one route's fit
+    runs, from its first guess solved once per right-hand side, with a threshold path's
+    nested round (:func:`_nested_round`) and compressed supports, as for a concrete
+    ``theta``. Measured on the degree-3 paths of the benchmark (51 thresholds, q = 20):
+    0.9-1.1 ms instead of 2.3 ms. Where ``R`` is vmapped (a route per fit), every branch runs
+    (a select), and the first guess stays inside each loop (see :func:`_loop` on batched
+    LAPACK calls side by side); derivatives take that form too.
+    """
+
+    @jax.custom_batching.custom_vmap
+    def fit(which, r, c, thr, ridge, allowed, first):
+        return _route_switch(
+            max_iter, unbias, support, False, which, r, c, thr, ridge, allowed, first
+        )
+
+    @fit.def_vmap
+    def _rule(size, in_batched, which, *args):
+        per_fit = in_batched[0] or in_batched[1]  # a route per batch element
+        switch = functools.partial(_route_switch, max_iter, unbias, support, per_fit)
+        axes = tuple(0 if b else None for b in in_batched)
+        return jax.vmap(switch, in_axes=axes, axis_size=size)(which, *args), True
+
+    # Derivatives (reverse mode cannot linearise a custom_vmap) go through the switch over
+    # the in-loop fits, the rule for a route per fit, which is right under any batching.
+    @jax.custom_jvp
+    def fit_ad(which, r, c, thr, ridge, allowed, first):
+        return fit(which, r, c, thr, ridge, allowed, first)
+
+    @fit_ad.defjvp
+    def _jvp(primals, tangents):
+        switch = functools.partial(_route_switch, max_iter, unbias, support, True, primals[0])
+        return jax.jvp(switch, primals[1:], tangents[1:])
+
+    return fit_ad
 
 
 def _unit_columns(theta):
