@@ -41,3 +41,32 @@ def test_lazy_quadcopter_names_resolve_to_their_modules():
 
     assert qc.paper_theta is _library.paper_theta and qc.STATE_NAMES is _library.STATE_NAMES
     assert qc.paper_fit is _identify.paper_fit and "paper_mask" in dir(qc)
+
+
+def test_a_warm_discover_lowers_no_eager_programs(tmp_path):
+    """Every program a run lowers is traced and lowered again by every warm run (the cache
+    saves only the compile): the discovery rows are one program for the paper's columns and
+    every single-setting effect, one per effect with a setting grid and none per jnp op."""
+    env = dict(os.environ, SINDYJAX_CACHE_DIR=str(tmp_path / "cache"))
+    log = tmp_path / "drag.csv"
+    cmd = [sys.executable, "-m", "sindyjax.cli._main"]
+    sim = ["simulate", "--out", str(log), "--samples", "401", "--effect", "linear_drag=0.3"]
+    subprocess.run([*cmd, *sim, "--quiet"], check=True, env=env)
+    res = subprocess.run(
+        [*cmd, "discover", "--data", str(log), "--json", str(tmp_path / "r.json"), "--quiet"],
+        capture_output=True,
+        text=True,
+        env=dict(env, JAX_LOG_COMPILES="1"),
+    )
+    assert res.returncode == 0, res.stderr
+    key = "Finished jaxpr to MLIR module conversion jit("
+    names = [ln.split(key)[1].split(")")[0] for ln in res.stderr.splitlines() if key in ln]
+    eager = {"sin", "cos", "add", "multiply", "subtract", "stack", "squeeze", "matmul"}
+    eager |= {"dynamic_slice", "broadcast_in_dim", "concatenate"}
+    assert not eager & set(names), names
+    # No program of a built-in effect's own terms (_linear_drag_terms, _one, ...).
+    assert not [n for n in names if n.startswith("_") and n.endswith("_terms") or n == "_one"]
+    # The logged-derivative rows, the confirming integral rows, the motor lag's terms.
+    assert names.count("catalogue_features") == 1, names
+    assert names.count("_flight_rows") == 1, names
+    assert names.count("effect_terms") == 1, names

@@ -102,3 +102,33 @@ def test_significance_options_are_checked(logs, option):
     theta, b, cands = _rows(logs["null"], True)
     with pytest.raises(ValueError, match=next(iter(option)) + " must lie in"):
         sj.discrepancy.find_and_name(theta, b, Q.paper_mask(), cands, **option)
+
+
+@pytest.mark.parametrize("use_derivatives", [True, False])
+def test_joint_columns_are_the_papers_and_each_effects_own(logs, use_derivatives):
+    """The one program for the paper's columns and every single-setting effect gives the
+    same columns as the paper's library and each effect's own program (to rounding)."""
+    fl = logs["drag"]
+    effects = tuple(get_effect(n) for n in ("linear_drag", "euler_kinematics", "motor_lag"))
+    effects += (get_effect("torque_bias"), get_effect("constant_force"))  # one terms function
+    prob = FlightRows(fl, effects, 0.033, use_derivatives, 0.1)
+    if use_derivatives:
+        paper = np.asarray(Q.paper_theta(fl.x, fl.beta))
+    else:
+        paper = np.asarray(sj.integral_regression(fl, Q.paper_theta, form="difference")[0])
+    np.testing.assert_allclose(prob.paper, paper[prob.keep], rtol=1e-12, atol=1e-14)
+    for e in effects:
+        setting = e.settings[0]
+        own = prob.columns(e, prob.aux(e, setting))
+        np.testing.assert_allclose(prob.block(e, setting), own, rtol=1e-12, atol=1e-14)
+    ones = prob.block(get_effect("torque_bias"), None)
+    assert ones.shape == (prob.rows, 1)
+    # Integral rows of a constant term: the sample interval.
+    want = 1.0 if use_derivatives else np.diff(np.asarray(fl.t))[prob.keep]
+    np.testing.assert_allclose(ones[:, 0], want, rtol=1e-12)
+
+
+def test_a_terms_width_mismatch_names_the_effect(logs):
+    bad = sj.discrepancy.Effect("bad_width", ("a", "b"), ((7,), (8,)), lambda x, b, a: x[6:7])
+    with pytest.raises(ValueError, match="'bad_width': terms must return 2 values"):
+        FlightRows(logs["drag"], (DRAG, bad), 0.033, True, 0.1)

@@ -25,21 +25,32 @@ _DYNAMIC = tuple(range(6, 12))  # 0-based x7..x12
 
 
 def full_features(effects: tuple):
-    """Pointwise features ``(x, z) -> (q,)``: the paper's 16 then every effect's terms."""
+    """Pointwise features ``(x, z) -> (q,)``: the paper's 16 then every effect's terms.
+
+    ``z`` is beta, then each effect's aux. An effect whose terms do not give one value per term
+    name is a ``ValueError`` when the features are traced (its columns would shift the rest).
+    """
     offsets = []
     off = 4
     for e in effects:
         offsets.append((off, off + e.n_aux))
         off += e.n_aux
 
-    def fn(x, z):
+    def catalogue_features(x, z):
         beta = z[:4]
         parts = [paper_theta(x, beta)]
         for e, (a, b) in zip(effects, offsets, strict=True):
-            parts.append(e.terms(x, beta, z[a:b]))
+            terms = jnp.asarray(e.terms(x, beta, z[a:b]))
+            k = len(e.term_names)
+            if terms.shape != (k,):
+                raise ValueError(
+                    f"effect {e.name!r}: terms must return {k} values per sample (one per "
+                    f"term name); got {terms.shape}."
+                )
+            parts.append(terms)
         return jnp.concatenate(parts)
 
-    return fn
+    return catalogue_features
 
 
 @functools.lru_cache(maxsize=16)

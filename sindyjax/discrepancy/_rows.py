@@ -12,6 +12,7 @@ Two kinds of rows share one interface (``b``, ``rows``, ``n_eq``, ``folds``, ``s
 from __future__ import annotations
 
 import dataclasses
+import functools
 import os
 
 import jax
@@ -19,8 +20,9 @@ import numpy as np
 
 from .._host import to_device
 from ..data import Flight, integral_regression, load_flight
-from ..quadcopter import paper_mask, paper_theta
+from ..quadcopter import paper_mask
 from ._effect import Effect, Signals
+from ._gap import full_features
 from ._stats import cv_folds
 
 __all__ = ["FlightRows", "GivenRows", "as_flight", "reversed_signals"]
@@ -78,32 +80,41 @@ def reversed_signals(sig: Signals) -> Signals:
     return dataclasses.replace(sig, t=t, x=sig.x[::-1], beta=sig.beta[::-1], u=u)
 
 
-_COLUMN_FNS: dict = {}
-_BLOCK_FNS: dict = {}
+@functools.lru_cache(maxsize=16)
+def _joint_features(effects: tuple):
+    """``features(x (m, 12), z (m, p)) -> (m, q)``: the paper's 16 columns, then the terms of
+    ``effects`` (``z``: beta, then each effect's aux)."""
+    return jax.vmap(full_features(effects))
 
 
-def _block_features(effect: Effect):
-    """``features(x, z)`` of one effect, z = [beta, aux]; one object per effect, so that the
-    jitted integral regression compiles once per effect and flight length."""
-    fn = _BLOCK_FNS.get(effect)
-    if fn is None:
+@functools.lru_cache(maxsize=64)
+def _term_features(terms):
+    """``features(x, z)`` of one effect's terms, ``z = [beta, aux]``."""
 
-        def fn(x, z):
-            return jax.vmap(effect.terms)(x, z[:, :4], z[:, 4:])
+    def effect_terms(x, z):
+        return jax.vmap(terms)(x, z[:, :4], z[:, 4:])
 
-        _BLOCK_FNS[effect] = fn
-    return fn
+    return effect_terms
 
 
-def _effect_columns(effect: Effect, x, beta, aux):
-    fn = _COLUMN_FNS.get(effect)
-    if fn is None:
-        fn = _COLUMN_FNS[effect] = jax.jit(jax.vmap(effect.terms))
-    return fn(x, beta, aux)
+@functools.lru_cache(maxsize=64)
+def _jitted(features):
+    """``jax.jit(features)``, one object per features function.
+
+    The features functions above are likewise one object per effect tuple or terms function,
+    so each is traced and lowered once per flight shape, here and in the integral regression
+    (a jit keyed by its features); two effects sharing a terms function share its programs.
+    """
+    return jax.jit(features)
 
 
 class FlightRows:
     """Regression rows of one flight for the paper's library and every effect's terms.
+
+    The paper's columns and the terms of every effect with a single setting come from one
+    program at construction; an effect with a setting grid (a filter's time constant) has its
+    own program, run for each setting asked for. An effect's columns are checked when its
+    block is first asked for.
 
     Attributes:
         mode: ``"derivatives"`` or ``"integral"``.
@@ -129,28 +140,37 @@ class FlightRows:
             self.signals, interval_average=True, for_simulation=True
         )
         self.effects = tuple(effects)
+        # On the device once: no transfer, and no "stage" program, per regression.
+        self._t, self._x = to_device(self.signals.t), to_device(self.signals.x)
         self._blocks = {}
-        paper, b = self._regress(paper_theta)
-        t = np.asarray(flight.t)[: b.shape[0]]
+        fixed = tuple(e for e in self.effects if len(e.settings) == 1)
+        a, b = self._regress(_joint_features(fixed), [self.aux(e, e.settings[0]) for e in fixed])
+        t = self.signals.t[: b.shape[0]]
         self.keep = np.flatnonzero(t >= t[0] + burn_in)
         if self.keep.size < 100:
             raise ValueError(
                 f"burn_in = {burn_in} s leaves {self.keep.size} regression rows; at least 100 "
                 "are needed."
             )
-        self.paper, self.b = paper[self.keep], b[self.keep]
+        self.paper, self.b = a[self.keep, :16], b[self.keep]
         self.t_rows = t[self.keep]
         self.rows, self.n_eq = self.b.shape
         self.folds = cv_folds(self.rows)
         self.scale = np.sqrt(np.mean(self.b**2, axis=0))
         self.mask = paper_mask()
+        # The single-setting effects' columns on every sample, unchecked, by block key.
+        ends = np.cumsum([16] + [len(e.term_names) for e in fixed])
+        self._joint = {
+            (e.name, e.settings[0]): a[:, i:j]
+            for e, i, j in zip(fixed, ends[:-1], ends[1:], strict=True)
+        }
 
-    def _regress(self, features):
-        fl = self.flight
+    def _regress(self, features, aux):
+        """Columns ``features(x, z)`` and targets on every sample, ``z = [beta, *aux]``."""
+        z = to_device(np.concatenate([self.signals.beta, *aux], axis=1))
         if self.mode == "derivatives":
-            a = features(to_device(fl.x), to_device(fl.beta))
-            return np.asarray(a), np.asarray(fl.dx)
-        a, b = integral_regression(Flight(fl.t, fl.x, fl.beta), features, form="difference")
+            return np.asarray(_jitted(features)(self._x, z)), np.asarray(self.flight.dx)
+        a, b = integral_regression(Flight(self._t, self._x, z), features, form="difference")
         return np.asarray(a), np.asarray(b)
 
     def aux(self, effect: Effect, setting, for_simulation=False, signals=None):
@@ -168,15 +188,11 @@ class FlightRows:
 
     def columns(self, effect: Effect, aux: np.ndarray) -> np.ndarray:
         """The effect's regression columns ``(r, k)`` for given auxiliary signals."""
-        fl = self.flight
-        if self.mode == "derivatives":
-            a = np.asarray(_effect_columns(effect, to_device(fl.x), to_device(fl.beta), aux))
-        else:
-            z = np.concatenate([np.asarray(fl.beta), aux], axis=1)
-            rows = integral_regression(
-                Flight(fl.t, fl.x, to_device(z)), _block_features(effect), form="difference"
-            )
-            a = np.asarray(rows[0])
+        a, _ = self._regress(_term_features(effect.terms), [aux])
+        return self._checked(effect, a)
+
+    def _checked(self, effect: Effect, a: np.ndarray) -> np.ndarray:
+        """The kept rows of an effect's columns on every sample, checked."""
         a = a[self.keep]
         k = len(effect.term_names)
         if a.shape != (self.rows, k):
@@ -192,7 +208,11 @@ class FlightRows:
         """The effect's columns at ``setting`` (cached)."""
         key = (effect.name, setting)
         if key not in self._blocks:
-            self._blocks[key] = self.columns(effect, self.aux(effect, setting))
+            joint = self._joint.pop(key, None)
+            if joint is None:
+                self._blocks[key] = self.columns(effect, self.aux(effect, setting))
+            else:
+                self._blocks[key] = self._checked(effect, joint)
         return self._blocks[key]
 
     def _effect(self, name):
