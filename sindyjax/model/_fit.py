@@ -217,8 +217,10 @@ def fit(
         wide = precision == "float64"
         rows, n, p = _rows(data, library, derivative, options, t, u, x_dot, wide)
         xi = solver.fit(rows.a, rows.b, None if mask is None else to_device(mask))
-        r2 = r2_score(rows.b, rows.a @ xi, "raw_values")
         xi = np.asarray(xi)
+        # On the host (NumPy): a device product would be a program of its own, traced and
+        # lowered on every run, for a score computed in NumPy anyway.
+        r2 = r2_score(rows.b, np.asarray(rows.a) @ xi, "raw_values")
         status = _fit_status(rows.a, solver)
     inputs = _input_names(data, library, p or 0, input_names)
     info = _fit_info(rows, options, solver, mask is not None, r2, inputs, status)
