@@ -65,7 +65,9 @@ def _window_simulator(effects: tuple, horizon: int, substeps: int):
     # the scans run on the batched arrays: a vmap of the whole scan made JAX batch the scan
     # body again at each vmap level and fixpoint pass (about 1 s of every warm `discover`;
     # now about 0.2 s); the compiled arithmetic is the same.
-    rhs = jax.vmap(jax.vmap(rhs_one, in_axes=(0, 0, None)), in_axes=(0, None, 0))
+    # Jitted so that the four RK4 stages trace it once (a nested jit is inlined into the one
+    # program; traced four times it was about 0.2 s of every warm `discover`).
+    rhs = jax.jit(jax.vmap(jax.vmap(rhs_one, in_axes=(0, 0, None)), in_axes=(0, None, 0)))
 
     def step(xis, xk, inp):
         z, h_total = inp  # z (w, p), h_total (w,)

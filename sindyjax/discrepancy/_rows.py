@@ -80,11 +80,18 @@ def reversed_signals(sig: Signals) -> Signals:
     return dataclasses.replace(sig, t=t, x=sig.x[::-1], beta=sig.beta[::-1], u=u)
 
 
+# The features below are jitted: the integral rows call them once per quadrature node and
+# a nested jit is traced once (and inlined into the one program); at top level (the
+# logged-derivative rows) each is its own program. One object per effect tuple or terms
+# function (lru_cache), so each is traced and lowered once per flight shape, and two effects
+# sharing a terms function share its programs.
+
+
 @functools.lru_cache(maxsize=16)
 def _joint_features(effects: tuple):
     """``features(x (m, 12), z (m, p)) -> (m, q)``: the paper's 16 columns, then the terms of
     ``effects`` (``z``: beta, then each effect's aux)."""
-    return jax.vmap(full_features(effects))
+    return jax.jit(jax.vmap(full_features(effects)))
 
 
 @functools.lru_cache(maxsize=64)
@@ -94,18 +101,7 @@ def _term_features(terms):
     def effect_terms(x, z):
         return jax.vmap(terms)(x, z[:, :4], z[:, 4:])
 
-    return effect_terms
-
-
-@functools.lru_cache(maxsize=64)
-def _jitted(features):
-    """``jax.jit(features)``, one object per features function.
-
-    The features functions above are likewise one object per effect tuple or terms function,
-    so each is traced and lowered once per flight shape, here and in the integral regression
-    (a jit keyed by its features); two effects sharing a terms function share its programs.
-    """
-    return jax.jit(features)
+    return jax.jit(effect_terms)
 
 
 class FlightRows:
@@ -169,7 +165,7 @@ class FlightRows:
         """Columns ``features(x, z)`` and targets on every sample, ``z = [beta, *aux]``."""
         z = to_device(np.concatenate([self.signals.beta, *aux], axis=1))
         if self.mode == "derivatives":
-            return np.asarray(_jitted(features)(self._x, z)), np.asarray(self.flight.dx)
+            return np.asarray(features(self._x, z)), np.asarray(self.flight.dx)
         a, b = integral_regression(Flight(self._t, self._x, z), features, form="difference")
         return np.asarray(a), np.asarray(b)
 
