@@ -70,6 +70,9 @@ def main() -> None:
     cache = work / "cache"
     env = dict(os.environ, SINDYJAX_CACHE_DIR=str(cache), SINDYJAX_NO_CACHE="")
     env.pop("EQX_ON_ERROR", None)
+    # Python's bytecode cache as a user has it (a sandbox may set this; every run would then
+    # compile sindyjax's modules again, cold and warm alike).
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     load = os.getloadavg()
     for argv in (
         ["simulate", "--out", "flight.csv", "--seed", "1", "--noise", "0.001", "--no-derivatives"],
