@@ -48,6 +48,7 @@ import jax.scipy.linalg as jsl
 import numpy as np
 from jax._src import core as jax_core  # trace_state_clean: no public equivalent in jax 0.10
 
+from .._host import to_device
 from .._typing import Array, ArrayLike, Float
 
 __all__ = ["stlsq", "masked_stlsq", "sparsify_dynamics"]
@@ -788,7 +789,8 @@ def route_host(theta, normalize_columns: bool) -> str:
     if _gram_decides(np, kappa, eps):
         return _ROUTES[int(_route_code(np, sv, dtype))]
     with _eager():
-        return _ROUTES[int(_route_jit(jnp.asarray(theta), bool(normalize_columns)))]
+        # (to_device: jnp.asarray of a NumPy theta would run a program of its own)
+        return _ROUTES[int(_route_jit(to_device(theta), bool(normalize_columns)))]
 
 
 def route_check(r, route: str):
