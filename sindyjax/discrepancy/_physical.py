@@ -25,6 +25,7 @@ import numpy as np
 from .._host import to_device
 from ..data import RegressionRows
 from ..identification import STLSQ, Library
+from ..identification._stlsq import support_width
 from ..model import SINDyModel, fit
 from ..quadcopter import STATE_NAMES, paper_mask
 from ..quadcopter._library import PAPER_NAMES
@@ -88,7 +89,9 @@ def fit_rows(theta, b, mask, effects, spec) -> np.ndarray:
     """
     lib = Library(full_features(tuple(effects)), tuple(_column_names(effects, spec)))
     rows = RegressionRows(to_device(theta), to_device(b))
-    model = fit(rows, lib, STLSQ(0.0, normalize_columns=True), mask=mask)
+    # One compiled fit for the nominal template (2 candidates an equation) and the trials'.
+    with support_width(4):
+        model = fit(rows, lib, STLSQ(0.0, normalize_columns=True), mask=mask)
     return np.asarray(model.xi, float)
 
 
