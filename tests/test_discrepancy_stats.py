@@ -154,3 +154,33 @@ def test_uniform_lag_scan_equals_lfilter_and_the_step_response():
     w = _lag_filter(step, t, tau)[:, 0]
     expected = np.where(t >= t[1], 1.0 - np.exp(-(t - t[1]) / tau), 0.0)
     np.testing.assert_allclose(w, expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("f", "lo", "hi", "xatol"),
+    [
+        (lambda v: (v - 0.3) ** 2, -2.0, 3.0, 1e-5),  # smooth, inside
+        (lambda v: abs(v - 1.7) + 0.1 * v, 0.0, 2.0, 1e-3),  # a kink
+        (lambda v: np.exp(v), -1.0, 4.0, 1e-3),  # the minimum on a bound
+        (lambda v: np.cos(3 * v) + 0.1 * v * v, -4.0, 4.0, 1e-3),  # several minima
+        (lambda v: 1.0, 0.0, 1.0, 1e-3),  # flat: a noise-free profile
+        (lambda v: np.log1p((v - 2.5) ** 2) ** 0.5, -7.0, 2.6, 1e-6),
+    ],
+)
+def test_bounded_brent_takes_scipys_steps(f, lo, hi, xatol):
+    """The polisher of a setting is SciPy's bounded Brent method, ported (scipy.optimize is
+    not imported by discover): the same minimiser, value and number of evaluations."""
+    from scipy.optimize import minimize_scalar
+
+    from sindyjax.discrepancy._profile import bounded_brent
+
+    calls = []
+
+    def counted(v):
+        calls.append(v)
+        return f(v)
+
+    x, fx = bounded_brent(counted, lo, hi, xatol=xatol)
+    ref = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": xatol})
+    assert x == float(ref.x) and fx == float(ref.fun)
+    assert len(calls) == ref.nfev

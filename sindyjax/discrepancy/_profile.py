@@ -20,7 +20,7 @@ from scipy import special
 
 from ._stats import lstsq_fit
 
-__all__ = ["equation_rss", "polish_setting", "profile_interval"]
+__all__ = ["bounded_brent", "equation_rss", "polish_setting", "profile_interval"]
 
 
 def equation_rss(prob, spec: dict, eqs, override=None) -> np.ndarray:
@@ -46,19 +46,83 @@ def polish_setting(prob, effect, spec: dict, eqs) -> float:
     rss = [_total(prob, effect.name, spec, eqs, v) for v in logs]
     i = int(np.argmin(rss))
     a, b = logs[max(i - 1, 0)], logs[min(i + 1, len(logs) - 1)]
-    # Imported here: scipy.optimize takes about 0.1 s to import and only an effect with a
-    # setting to polish needs it (a `sindyjax discover` that finds none does not).
-    from scipy.optimize import minimize_scalar
-
-    res = minimize_scalar(
-        lambda v: _total(prob, effect.name, spec, eqs, v),
-        bounds=(a, b),
-        method="bounded",
-        options={"xatol": 1e-3},
-    )
-    if np.isfinite(res.fun) and res.fun <= rss[i]:
-        return float(math.exp(res.x))
+    x, fx = bounded_brent(lambda v: _total(prob, effect.name, spec, eqs, v), a, b, xatol=1e-3)
+    if np.isfinite(fx) and fx <= rss[i]:
+        return float(math.exp(x))
     return float(seeds[i])
+
+
+def bounded_brent(f, lo: float, hi: float, xatol: float = 1e-5, maxiter: int = 500):
+    """``(x, f(x))``: Brent's bounded minimisation of a scalar function on ``[lo, hi]``.
+
+    The iterates of ``scipy.optimize.minimize_scalar(f, bounds=(lo, hi), method="bounded",
+    options={"xatol": xatol})`` (SciPy's ``_minimize_scalar_bounded``, BSD licence, ported
+    step for step; the tests compare the two). Not imported from SciPy: ``scipy.optimize``
+    took 0.2-0.4 s to import, on every ``sindyjax discover`` that polishes a setting.
+    """
+    sqrt_eps = math.sqrt(2.2e-16)
+    golden_mean = 0.5 * (3.0 - math.sqrt(5.0))
+    a, b = float(lo), float(hi)
+    fulc = a + golden_mean * (b - a)
+    nfc = xf = fulc
+    rat = e = 0.0
+    x = xf
+    fx = f(x)
+    num = 1
+    fu = np.inf
+    ffulc = fnfc = fx
+    xm = 0.5 * (a + b)
+    tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+    tol2 = 2.0 * tol1
+    while abs(xf - xm) > (tol2 - 0.5 * (b - a)):
+        golden = True
+        if abs(e) > tol1:  # a parabolic step, if acceptable
+            golden = False
+            r = (xf - nfc) * (fx - ffulc)
+            q = (xf - fulc) * (fx - fnfc)
+            p = (xf - fulc) * q - (xf - nfc) * r
+            q = 2.0 * (q - r)
+            if q > 0.0:
+                p = -p
+            q = abs(q)
+            r, e = e, rat
+            if abs(p) < abs(0.5 * q * r) and p > q * (a - xf) and p < q * (b - xf):
+                rat = (p + 0.0) / q
+                x = xf + rat
+                if (x - a) < tol2 or (b - x) < tol2:
+                    rat = tol1 * (np.sign(xm - xf) + ((xm - xf) == 0))
+            else:
+                golden = True
+        if golden:
+            e = (a - xf) if xf >= xm else (b - xf)
+            rat = golden_mean * e
+        x = xf + (np.sign(rat) + (rat == 0)) * max(abs(rat), tol1)
+        fu = f(x)
+        num += 1
+        if fu <= fx:
+            if x >= xf:
+                a = xf
+            else:
+                b = xf
+            fulc, ffulc = nfc, fnfc
+            nfc, fnfc = xf, fx
+            xf, fx = x, fu
+        else:
+            if x < xf:
+                a = x
+            else:
+                b = x
+            if fu <= fnfc or nfc == xf:
+                fulc, ffulc = nfc, fnfc
+                nfc, fnfc = x, fu
+            elif fu <= ffulc or fulc == xf or fulc == nfc:
+                fulc, ffulc = x, fu
+        xm = 0.5 * (a + b)
+        tol1 = sqrt_eps * abs(xf) + xatol / 3.0
+        tol2 = 2.0 * tol1
+        if num >= maxiter:
+            break
+    return float(xf), float(fx)
 
 
 def _bisect(f, inside: float, outside: float, iterations: int = 25) -> float:
