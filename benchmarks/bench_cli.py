@@ -33,7 +33,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _machine import RESULTS, write_result  # noqa: E402
 
 SMALL = os.environ.get("SINDYJAX_SMALL") == "1"
-REPEATS = 1 if SMALL else 2
+REPEATS = 1 if SMALL else 3  # warm runs (the best is kept)
+COLD_REPEATS = 1 if SMALL else 2  # cold runs, each on an emptied cache (the best is kept)
 EXE = [sys.executable, "-m", "sindyjax.cli._main"]
 
 COMMANDS = {
@@ -92,14 +93,17 @@ def main() -> None:
         import_fit_implementation_s=_python("import sindyjax.cli._fit", env),
         load_average_at_start=list(load),
         note=(
-            "fresh processes, private cache; cold = empty cache, warm = best of "
-            f"{REPEATS} reruns; the machine is shared (see load averages)"
+            f"fresh processes, private cache; cold = best of {COLD_REPEATS} runs on an emptied "
+            f"cache, warm = best of {REPEATS} reruns; the machine is shared (see load averages)"
         ),
     )
     for name in only:
         argv = COMMANDS[name]
-        shutil.rmtree(cache, ignore_errors=True)
-        cold, rc, err = _run(argv + ["--quiet"], env, work)
+        colds = []
+        for _ in range(COLD_REPEATS):
+            shutil.rmtree(cache, ignore_errors=True)
+            colds.append(_run(argv + ["--quiet"], env, work))
+        cold, rc, err = min(colds)
         warm = [_run(argv + ["--quiet"], env, work) for _ in range(REPEATS)]
         no_cache, rc_nc, _ = _run(argv + ["--quiet", "--no-cache"], env, work)
         row = {
