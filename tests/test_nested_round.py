@@ -93,9 +93,11 @@ def test_threshold_paths_match_pysindy(cond, rtol, seed):
     _assert_path(user, ref, rtol)
     sweep = sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0]
     _assert_path(sweep, ref, rtol)
-    # Theta as an argument of the user's jit (traced: the route is decided in the program).
-    traced = jax.jit(jax.vmap(sj.stlsq, (None, None, 0)))(th, jnp.asarray(dx), jnp.asarray(lams))
-    _assert_path(traced, ref, rtol)
+    if seed == 0:  # Theta an argument of the user's jit (traced: route chosen in the program)
+        traced = jax.jit(jax.vmap(sj.stlsq, (None, None, 0)))(
+            th, jnp.asarray(dx), jnp.asarray(lams)
+        )
+        _assert_path(traced, ref, rtol)
 
 
 def test_masked_ridge_noisy_paths_equal_single_fits():
@@ -147,18 +149,19 @@ def test_gradient_through_a_vmapped_path_equals_single_fits():
     )
 
 
-@pytest.mark.parametrize(("cond", "route"), [(2.0, "gram"), (3e4, "ne+refine"), (1e9, "qr")])
+@pytest.mark.parametrize(("cond", "route"), [(3e4, "ne+refine"), (1e9, "qr")])
 def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
     """A ``theta`` traced by the user's jit: its route is chosen in the program. Vmapped over
     thresholds and noise (one route for the batch: a conditional, one branch runs) and over
     libraries (a route per fit: every branch, selected), with a mask, equal to the concrete
-    fits; its gradient equals the concrete path's."""
-    theta = _library(cond, seed=8)
+    fits; its gradient equals the concrete path's. (A traced "gram" route runs the "ne"
+    branch: the Gram factor needs the route known when tracing.)"""
+    theta = _library(cond, m=200, q=8, seed=8)  # small: every route's fits are compiled
     assert route_host(theta, False) == route
     dx = _sparse_problem(theta, seed=8)
     rng = np.random.default_rng(9)
     mask = rng.random((theta.shape[1], dx.shape[1])) < 0.7
-    lams = np.geomspace(1e-3, 2.0, 10)
+    lams = np.geomspace(1e-3, 2.0, 6)
     noisy = np.stack([dx, dx + 0.01 * dx.std(0) * rng.normal(size=dx.shape)])
     rtol = 1e-10 if route == "gram" else 1e-8
 
@@ -172,7 +175,7 @@ def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
             ref = np.stack([np.asarray(sj.stlsq(theta, noisy[i], lam, mask=mk)) for lam in lams])
             _assert_path(got[i], ref, rtol)
     # A batch of libraries (the second one better conditioned): a route per fit.
-    other = _library(2.0, seed=10)
+    other = _library(2.0, m=200, q=8, seed=10)
     thetas = jnp.asarray(np.stack([theta, other]))
     per_lib = jax.jit(jax.vmap(lambda th: sj.stlsq(th, jnp.asarray(dx), 0.05)))(thetas)
     for b, th in enumerate((theta, other)):

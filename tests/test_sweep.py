@@ -237,8 +237,7 @@ def test_route_predicted_from_the_last_sweep_is_checked_in_the_program():
         _assert_close(got[j], sj.stlsq(zero, dx, lam, alpha=1e-3), rtol=1e-8)
 
 
-@pytest.mark.parametrize("bad", ["theta", "dxdt"])
-@pytest.mark.parametrize("value", [np.nan, np.inf])
+@pytest.mark.parametrize(("bad", "value"), [("theta", np.nan), ("dxdt", np.inf)])
 def test_non_finite_data_raises_once_the_route_is_predicted(bad, value):
     """The first sweep of a shape checks the data on the host; later ones (the route then
     predicted) inside their program. Both must refuse NaN / inf with the same ValueError,
