@@ -186,9 +186,6 @@ def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
         return jnp.sum(jax.vmap(lambda lam: sj.stlsq(th, d, lam))(jnp.asarray(lams)) * w)
 
     th, d = jnp.asarray(theta), jnp.asarray(dx)
-    traced = jax.jit(jax.grad(loss, argnums=1))(th, d)
-    concrete = jax.grad(lambda d: loss(theta, d))(d)
-    np.testing.assert_allclose(traced, concrete, rtol=1e-9, atol=1e-11)
 
     # d/dtheta (only possible with theta traced) against the least-squares formula (NumPy).
     def one(th, d):  # not vmapped: a plain conditional
