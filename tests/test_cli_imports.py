@@ -109,3 +109,42 @@ def test_a_warm_discover_lowers_no_eager_programs(tmp_path):
     assert names.count("catalogue_features") == 1, names
     assert names.count("_flight_rows") == 1, names
     assert names.count("effect_terms") == 1, names
+
+
+def test_console_loads_lapack_without_scipy_linalg_and_restores_the_collector(tmp_path):
+    """The console script's own process loads SciPy's LAPACK modules without the rest of
+    ``scipy.linalg`` and keeps the garbage collector off only while importing: the fit (QR and
+    Cholesky through jaxlib's LAPACK kernels) equals the same fit run in this process, the
+    collector is on again after the command, and a later ``import scipy.linalg`` works with
+    the module already loaded."""
+    import json
+
+    from sindyjax.cli._main import main
+
+    log = str(tmp_path / "f.csv")
+    assert main(["simulate", "--out", log, "--samples", "401", "--no-cache", "--quiet"]) == 0
+    assert main(["fit", "--data", log, "--json", str(tmp_path / "ref.json"), "--quiet"]) == 0
+    probe = tmp_path / "probe"
+    code = f"""
+import atexit, gc, sys
+from sindyjax.cli import _main
+
+def after():
+    seen = "scipy.linalg" in sys.modules
+    import numpy as np
+    import scipy.linalg
+    a = np.arange(12.0).reshape(4, 3) + np.eye(4, 3)
+    q, r = scipy.linalg.qr(a, mode="economic")
+    same = scipy.linalg.cython_lapack is sys.modules["scipy.linalg.cython_lapack"]
+    open({str(probe)!r}, "w").write(f"{{seen}} {{np.allclose(q @ r, a) and same}} {{gc.isenabled()}}")
+
+atexit.register(after)
+sys.argv = ["sindyjax", "fit", "--data", {log!r}, "--json", "out.json", "--no-cache", "--quiet"]
+_main.console()
+"""
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path)
+    assert res.returncode == 0, res.stderr
+    assert probe.read_text() == "False True True"
+    ref = json.loads((tmp_path / "ref.json").read_text())
+    out = json.loads((tmp_path / "out.json").read_text())
+    np.testing.assert_allclose(out["xi"], ref["xi"], rtol=1e-12, atol=1e-12)

@@ -20,6 +20,7 @@ import os
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import atexit  # noqa: E402
+import gc  # noqa: E402
 import importlib  # noqa: E402
 import importlib.metadata  # noqa: E402
 import sys  # noqa: E402
@@ -76,6 +77,73 @@ def _configure_jax(float32: bool, use_cache: bool) -> bool:
     return True
 
 
+def _lapack_without_scipy_linalg() -> None:
+    """Load SciPy's ``cython_blas`` and ``cython_lapack`` extension modules without the rest
+    of :mod:`scipy.linalg`.
+
+    jaxlib's CPU LAPACK kernels take their function pointers from these two modules, which it
+    imports the first time a program with a factorisation is lowered: on every run, warm or
+    cold, since JAX's persistent cache skips only XLA's compilation. Importing them the usual
+    way runs ``scipy.linalg``'s ``__init__`` (0.19 s on the 2-core benchmark machine, a sixth
+    of a warm ``sindyjax fit``); loaded on their own they take 10 ms. A later
+    ``import scipy.linalg`` finds them in :data:`sys.modules` and works as usual. Anything
+    unexpected (SciPy missing, another layout) leaves the usual import to happen.
+    """
+    import importlib.machinery
+    import importlib.util
+
+    try:
+        spec = importlib.util.find_spec("scipy")  # the top-level package only: imports nothing
+        if spec is None or spec.origin is None or "scipy.linalg" in sys.modules:
+            return
+        folder = Path(spec.origin).parent / "linalg"
+        for stem in ("cython_blas", "cython_lapack"):
+            name = f"scipy.linalg.{stem}"
+            if name in sys.modules:
+                continue
+            path = next(
+                (
+                    folder / f"{stem}{suffix}"
+                    for suffix in importlib.machinery.EXTENSION_SUFFIXES
+                    if (folder / f"{stem}{suffix}").is_file()
+                ),
+                None,
+            )
+            if path is None:
+                return
+            loader = importlib.machinery.ExtensionFileLoader(name, str(path))
+            module_spec = importlib.util.spec_from_file_location(name, path, loader=loader)
+            module = importlib.util.module_from_spec(module_spec)
+            loader.exec_module(module)
+            sys.modules[name] = module
+        sys.meta_path.insert(0, _BindLapackModules())
+    except Exception:  # noqa: BLE001 - an optimisation only: the usual import still works
+        return
+
+
+class _BindLapackModules:
+    """Import hook for a later ``import scipy.linalg``: once the package has run, bind the two
+    preloaded modules as its attributes (``scipy.linalg.cython_lapack``), as a normal import
+    of the submodules would have. Removes itself at its first use."""
+
+    def find_spec(self, name, path=None, target=None):
+        if name != "scipy.linalg":
+            return None
+        import importlib.util
+
+        sys.meta_path.remove(self)
+        spec = importlib.util.find_spec(name)
+        run = spec.loader.exec_module
+
+        def exec_and_bind(module):
+            run(module)
+            for stem in ("cython_blas", "cython_lapack"):
+                setattr(module, stem, sys.modules[f"scipy.linalg.{stem}"])
+
+        spec.loader.exec_module = exec_and_bind
+        return spec
+
+
 def _one_line(err: BaseException) -> str:
     if isinstance(err, OSError) and err.strerror:
         where = f"{err.filename}: " if err.filename else ""
@@ -96,8 +164,15 @@ def main(argv: list[str] | None = None) -> int:
     try:
         check_arguments(args.command, args)
         prepare_paths(args.command, args)
+        if _OWN_PROCESS[0]:
+            _lapack_without_scipy_linalg()
         args.cached = _configure_jax(args.float32, not args.no_cache)
         module = importlib.import_module(f"sindyjax.cli._{args.command}")
+        if _OWN_PROCESS[0]:
+            # The imports are done: the collector back on, everything imported so far in its
+            # permanent generation (later collections look only at the command's objects).
+            gc.freeze()
+            gc.enable()
         return int(module.run(args) or 0)
     except ValueError as err:
         print(f"{prog}: error: {_one_line(err)}", file=sys.stderr)
@@ -112,6 +187,11 @@ def main(argv: list[str] | None = None) -> int:
         return 2
 
 
+# Whether this process is the console script's (set by console()): a Python caller of main()
+# keeps its own garbage collector and imports.
+_OWN_PROCESS = [False]
+
+
 def console() -> None:
     """The ``sindyjax`` console script: :func:`main`, then a fast exit of the process.
 
@@ -122,7 +202,16 @@ def console() -> None:
     after JAX has been used takes longer than a warm command's own work (measured 0.5-0.6 s of
     a 2 s warm ``sindyjax fit``, see ``benchmarks/results/cli.json``). An exception that
     escapes :func:`main` (a bug) takes the normal exit, with its traceback.
+
+    Two more settings of this process only, each measured on a warm ``sindyjax fit`` pinned
+    to one core of the benchmark machine (1.35 s mean before): the garbage collector is off
+    while JAX, equinox and sindyjax import (their long-lived objects made it run full
+    collections that freed nothing; -0.1 to -0.2 s), then back on with the imported objects
+    frozen; and SciPy's LAPACK modules load without the rest of :mod:`scipy.linalg`
+    (:func:`_lapack_without_scipy_linalg`; -0.1 s).
     """
+    _OWN_PROCESS[0] = True
+    gc.disable()
     code = main()
     for stream in (sys.stdout, sys.stderr):
         try:
