@@ -785,7 +785,8 @@ def _eager():
 def route_host(theta, normalize_columns: bool) -> str:
     """The route of :func:`_route_of` for a concrete ``theta``, decided on the host.
 
-    The ``q x q`` Gram matrix of the scaled ``theta`` comes from one small jitted matmul; its
+    The ``q x q`` Gram matrix of the scaled ``theta`` comes from one BLAS call on the host
+    (:func:`_scaled_gram_host`; a jitted matmul for an array on an accelerator); its
     Cholesky factor's singular values (NumPy, ``q x q``) carry ``cond`` to a relative error of
     about ``eps cond^2 / 2``. Where that is below 1e-3 and ``cond`` is not within 1% of a
     route boundary, that decides; otherwise (ill-conditioned or borderline) the Householder
@@ -796,8 +797,11 @@ def route_host(theta, normalize_columns: bool) -> str:
     theta = jnp.asarray(theta) if isinstance(theta, jax.Array) else np.asarray(theta)
     dtype = theta.dtype
     eps = float(jnp.finfo(dtype).eps)
-    with _eager():
-        g = np.asarray(_scaled_gram(theta, bool(normalize_columns)), np.float64)
+    if _on_host(theta):
+        g = _scaled_gram_host(np.asarray(theta), bool(normalize_columns))
+    else:
+        with _eager():
+            g = np.asarray(_scaled_gram(theta, bool(normalize_columns)), np.float64)
     try:
         sv = np.linalg.svd(np.linalg.cholesky(g).T, compute_uv=False)
         kappa = float(sv[0] / sv[-1])
@@ -827,6 +831,30 @@ def route_check(r, route: str):
         return code
     sure = _gram_decides(jnp, sv[0] / sv[-1], float(jnp.finfo(r.dtype).eps))
     return jnp.where(sure, code, -1)
+
+
+def _on_host(theta) -> bool:
+    """A NumPy array, or a JAX array on CPU devices only (NumPy reads it without a copy)."""
+    if not isinstance(theta, jax.Array):
+        return True
+    try:
+        return all(d.platform == "cpu" for d in theta.devices())
+    except Exception:  # noqa: BLE001 - e.g. a deleted buffer: leave it to the device path
+        return False
+
+
+def _scaled_gram_host(theta: np.ndarray, normalize_columns: bool) -> np.ndarray:
+    """:func:`_scaled_gram` in NumPy (float64 result). On the host a ``(m, q)`` Gram matrix
+    is one BLAS call: 0.04 ms for 2048 x 16 and 7 ms for 200000 x 20, against 0.13 and 15 ms
+    for the jitted one, whose tracing, lowering and cache lookup on top took 30 ms of every
+    warm ``sindyjax fit`` and 70 ms of a first ``stlsq`` call."""
+    g = theta.T @ theta
+    norms = np.sqrt(np.maximum(np.diagonal(g), 0.0))
+    scale = np.where(norms > 0, norms, 1.0) if normalize_columns else np.ones_like(norms)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(norms / scale > 0, norms / scale, 1.0)
+    total = (s * scale).astype(np.float64)
+    return g.astype(np.float64) / (total[:, None] * total[None, :])
 
 
 @functools.partial(jax.jit, static_argnums=1)
