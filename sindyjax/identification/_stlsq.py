@@ -682,7 +682,9 @@ def _fit_jvp(route, max_iter, unbias, in_loop, resumed, primals, tangents):
     loop = _batched_loop(route, max_iter, unbias, in_loop, resumed)
     z, last = loop(r, c, thr, ridge, allowed, first, z0)
     ridge_final = jnp.zeros_like(ridge) if unbias else ridge
-    if max_iter == 0 and not unbias:
+    # No round and no unbiased refit: the result is the first guess, solved on `first`.
+    first_guess_only = max_iter == 0 and not unbias
+    if first_guess_only:
 
         def final(r, c, ridge):
             return jnp.where(allowed, _solve(route, r, c, first, ridge), 0.0)
@@ -696,9 +698,9 @@ def _fit_jvp(route, max_iter, unbias, in_loop, resumed, primals, tangents):
         # Differentiating the stacked QR solve would take sqrt(ridge)'s derivative at a zero
         # ridge (inf * 0 = NaN: every gradient with respect to theta of a "qr"-route fit was
         # NaN); its linearisation is solved with the stacked factor instead.
-        support = first if max_iter == 0 and not unbias else last
+        support = first if first_guess_only else last
         dz = _qr_tangent(r, c, support, ridge_final, final(r, c, ridge_final), dr, dc, d_ridge)
-        return z, (jnp.where(allowed, dz, 0.0) if max_iter == 0 and not unbias else dz)
+        return z, (jnp.where(allowed, dz, 0.0) if first_guess_only else dz)
     _, dz = jax.jvp(final, (r, c, ridge_final), (dr, dc, d_ridge))
     return z, dz
 
@@ -719,9 +721,8 @@ def _qr_tangent_one(r, c, active, ridge, z, dr, dc, dridge):
 
 def _qr_tangent(r, c, active, ridge, z, dr, dc, dridge):
     """:func:`_qr_tangent_one` for every equation (``r``, ``dr`` shared or one per column)."""
-    r_axis = None if r.ndim == 2 else 2
     ridge, dridge = (jnp.broadcast_to(a, active.shape) for a in (ridge, dridge))
-    dr_axis = None if dr.ndim == 2 else 2
+    r_axis, dr_axis = (None if a.ndim == 2 else 2 for a in (r, dr))
     one = jax.vmap(_qr_tangent_one, in_axes=(r_axis, 1, 1, 1, 1, dr_axis, 1, 1), out_axes=1)
     return one(r, c, active, ridge, z, dr, dc, dridge)
 

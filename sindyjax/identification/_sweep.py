@@ -526,8 +526,9 @@ def _fused_callable(cfg, normalize_columns, noisy, shape):
         code = route_check(r, route)
         # Non-finite data (checked here, not on the host, once the route is predicted: a
         # host check reads both arrays again, 30 us of a 0.5 ms path) is reported in the code.
-        data_ok = jnp.all(jnp.isfinite(theta)) & jnp.all(jnp.isfinite(dxdt))
-        code = jnp.where(data_ok, code, jnp.where(jnp.all(jnp.isfinite(theta)), -2, -3))
+        theta_ok = jnp.all(jnp.isfinite(theta))
+        data_ok = theta_ok & jnp.all(jnp.isfinite(dxdt))
+        code = jnp.where(data_ok, code, jnp.where(theta_ok, -2, -3))
         r, c_all, code = jax.lax.optimization_barrier((r, c_all, code))
         xi = _fit_chunk(
             True, r[None], s[None], scale[None], c_all, thr_all, masks_all, idx, None,
