@@ -136,7 +136,8 @@ def after():
     a = np.arange(12.0).reshape(4, 3) + np.eye(4, 3)
     q, r = scipy.linalg.qr(a, mode="economic")
     same = scipy.linalg.cython_lapack is sys.modules["scipy.linalg.cython_lapack"]
-    open({str(probe)!r}, "w").write(f"{{seen}} {{np.allclose(q @ r, a) and same}} {{gc.isenabled()}}")
+    ok = np.allclose(q @ r, a) and same
+    open({str(probe)!r}, "w").write(f"{{seen}} {{ok}} {{gc.isenabled()}}")
 
 atexit.register(after)
 sys.argv = ["sindyjax", "fit", "--data", {log!r}, "--json", "out.json", "--no-cache", "--quiet"]

@@ -217,3 +217,39 @@ def _lstsq_theta_gradient(theta, dx, xi, w):
         e = dx[:, j] - a @ x
         grad[:, s] += np.outer(e, bg) - np.outer(a @ bg, x)
     return grad
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_the_host_gram_decides_the_route_as_the_device_one(dtype, monkeypatch):
+    """``route_host`` reads the scaled Gram matrix with NumPy for a host (or CPU) ``theta``: it
+    must equal the jitted one to rounding and decide the same route, also for rank-deficient
+    libraries (a zero column, a duplicate) and with column normalisation of badly scaled
+    columns, and the decision must be the Householder ``R``'s own (``_route_of``)."""
+    from sindyjax.identification import _stlsq as S
+
+    rng = np.random.default_rng(3)
+    cases = [_library(c, m=300, q=10, seed=k) for k, c in enumerate((1.5, 30.0, 1e3, 3e4, 1e9))]
+    zero = cases[1].copy()
+    zero[:, 4] = 0.0
+    dup = cases[1].copy()
+    dup[:, 7] = dup[:, 2]
+    scaled = cases[2] * np.geomspace(1e-3, 1e3, 10)
+    cases += [zero, dup, scaled, rng.normal(size=(300, 10)) * 50.0]
+    seen = set()
+    for k, theta in enumerate(cases):
+        theta = theta.astype(dtype)
+        for norm in (False, True):
+            host = S._scaled_gram_host(theta, norm)
+            device = np.asarray(S._scaled_gram(jnp.asarray(theta), norm), np.float64)
+            tol = 10 * np.finfo(dtype).eps
+            np.testing.assert_allclose(host, device, rtol=tol, atol=tol)
+            got = {route_host(theta, norm), route_host(jnp.asarray(theta), norm)}
+            with monkeypatch.context() as m:
+                m.setattr(S, "_on_host", lambda _: False)
+                got.add(route_host(theta, norm))
+            r = S._prepare(jnp.asarray(theta), None, norm)[2]
+            assert got == {S._ROUTES[int(S._route_of(r))]}, (k, norm, got)
+            seen.add(got.pop())
+    # The cases reach every route of the precision (pinv: the zero column, the duplicate;
+    # float32's eps cond^2 is never small enough for the plain normal equations).
+    assert seen == (set(S._ROUTES) if dtype == np.float64 else {"ne+refine", "qr", "pinv"})
