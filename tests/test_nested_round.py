@@ -81,6 +81,12 @@ def _assert_path(got, ref, rtol):
     assert np.max(np.abs(got - ref) / scale) <= rtol
 
 
+#: A user's ``jit(vmap(stlsq))`` over thresholds with ``theta`` an argument (traced), made once:
+#: every library of the same shape runs this one compiled program (its route is chosen in the
+#: program), so the three conditionings below compile it once, not three times.
+_TRACED_PATH = jax.jit(jax.vmap(sj.stlsq, (None, None, 0)))
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 @pytest.mark.parametrize(("cond", "rtol"), [(2.0, 1e-10), (30.0, 1e-9), (3e4, 1e-8)])
 def test_threshold_paths_match_pysindy(cond, rtol, seed):
@@ -94,9 +100,7 @@ def test_threshold_paths_match_pysindy(cond, rtol, seed):
     sweep = sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0]
     _assert_path(sweep, ref, rtol)
     if seed == 0:  # Theta an argument of the user's jit (traced: route chosen in the program)
-        traced = jax.jit(jax.vmap(sj.stlsq, (None, None, 0)))(
-            th, jnp.asarray(dx), jnp.asarray(lams)
-        )
+        traced = _TRACED_PATH(th, jnp.asarray(dx), jnp.asarray(lams))
         _assert_path(traced, ref, rtol)
 
 
@@ -112,16 +116,22 @@ def test_masked_ridge_noisy_paths_equal_single_fits():
         alpha=1e-3,
     )  # fmt: skip
     keys = jax.random.split(key, 2)
+
+    # A user's jit(vmap(stlsq)) over thresholds per mask (theta and the mask closed over,
+    # concrete), the right-hand side an argument: one compiled program per mask serves every
+    # noise level and seed (a closure over each noisy dx compiled 8 programs: 20 of 28 s).
+    def user_path(mk):
+        return jax.jit(
+            jax.vmap(lambda lam, d: sj.stlsq(theta, d, lam, mask=mk, alpha=1e-3), (0, None))
+        )
+
+    users = [user_path(mask), user_path(None)]
     for i, level in enumerate([0.0, 0.02]):
         for s in range(2):
             kd = jax.random.split(keys[s], 3)[1]
             noisy = dx + level * dx.std(0) * np.asarray(jax.random.normal(kd, dx.shape))
             for k, mk in enumerate([mask, None]):
-                user = jax.jit(
-                    jax.vmap(
-                        lambda lam, d=noisy, mk=mk: sj.stlsq(theta, d, lam, mask=mk, alpha=1e-3)
-                    )
-                )(jnp.asarray(lams))
+                user = users[k](jnp.asarray(lams), jnp.asarray(noisy))
                 ref = np.stack(
                     [
                         np.asarray(sj.stlsq(theta, noisy, float(lam), mask=mk, alpha=1e-3))
@@ -149,6 +159,30 @@ def test_gradient_through_a_vmapped_path_equals_single_fits():
     )
 
 
+def _grid(th, d, lams, mk):  # (noise, threshold) for one library
+    one = lambda d1, lam: sj.stlsq(th, d1, lam, mask=mk)  # noqa: E731
+    return jax.vmap(jax.vmap(one, (None, 0)), (0, None))(d, lams)
+
+
+def _path_loss(th, d, lams, w):
+    return jnp.sum(jax.vmap(lambda lam: sj.stlsq(th, d, lam))(lams) * w)
+
+
+def _one_loss(th, d, w):  # not vmapped: a plain conditional
+    return jnp.sum(sj.stlsq(th, d, 0.05) * w)
+
+
+#: The traced-theta programs, made once: theta, the data, thresholds and weights are their
+#: arguments, so both conditionings below run the same compiled programs (the route is chosen
+#: inside them); closures over each test's arrays compiled every one of them twice.
+_TRACED = {
+    "grid": jax.jit(_grid),
+    "per_lib": jax.jit(jax.vmap(lambda th, d: sj.stlsq(th, d, 0.05), (0, None))),
+    "grad_one": jax.jit(jax.grad(_one_loss)),  # d/dtheta
+    "grad_path": jax.jit(jax.grad(_path_loss)),
+}
+
+
 @pytest.mark.parametrize(("cond", "route"), [(3e4, "ne+refine"), (1e9, "qr")])
 def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
     """A ``theta`` traced by the user's jit: its route is chosen in the program. Vmapped over
@@ -165,37 +199,30 @@ def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
     noisy = np.stack([dx, dx + 0.01 * dx.std(0) * rng.normal(size=dx.shape)])
     rtol = 1e-10 if route == "gram" else 1e-8
 
-    def grid(th, d, mk):  # (noise, threshold) for one library
-        one = lambda d1, lam: sj.stlsq(th, d1, lam, mask=mk)  # noqa: E731
-        return jax.vmap(jax.vmap(one, (None, 0)), (0, None))(d, jnp.asarray(lams))
-
     for mk in (None, mask):
-        got = jax.jit(grid)(jnp.asarray(theta), jnp.asarray(noisy), mk)
+        got = _TRACED["grid"](jnp.asarray(theta), jnp.asarray(noisy), jnp.asarray(lams), mk)
         for i in range(2):
             ref = np.stack([np.asarray(sj.stlsq(theta, noisy[i], lam, mask=mk)) for lam in lams])
             _assert_path(got[i], ref, rtol)
     # A batch of libraries (the second one better conditioned): a route per fit.
     other = _library(2.0, m=200, q=8, seed=10)
     thetas = jnp.asarray(np.stack([theta, other]))
-    per_lib = jax.jit(jax.vmap(lambda th: sj.stlsq(th, jnp.asarray(dx), 0.05)))(thetas)
+    per_lib = _TRACED["per_lib"](thetas, jnp.asarray(dx))
     for b, th in enumerate((theta, other)):
         _assert_path(per_lib[b], sj.stlsq(th, dx, 0.05), rtol)
     w = jnp.asarray(rng.normal(size=(theta.shape[1], dx.shape[1])))
-
-    def loss(th, d):
-        return jnp.sum(jax.vmap(lambda lam: sj.stlsq(th, d, lam))(jnp.asarray(lams)) * w)
-
     th, d = jnp.asarray(theta), jnp.asarray(dx)
 
     # d/dtheta (only possible with theta traced) against the least-squares formula (NumPy).
-    def one(th, d):  # not vmapped: a plain conditional
-        return jnp.sum(sj.stlsq(th, d, 0.05) * w)
-
     ref_one = _lstsq_theta_gradient(theta, dx, np.asarray(sj.stlsq(theta, dx, 0.05)), w)
     paths = [np.asarray(sj.stlsq(theta, dx, lam)) for lam in lams]
     ref_path = sum(_lstsq_theta_gradient(theta, dx, xi, w) for xi in paths)
-    for f, ref in ((one, ref_one), (loss, ref_path)):
-        g_theta = np.asarray(jax.jit(jax.grad(f))(th, d))
+    grads = (
+        (_TRACED["grad_one"](th, d, w), ref_one),
+        (_TRACED["grad_path"](th, d, jnp.asarray(lams), w), ref_path),
+    )
+    for g_theta, ref in grads:
+        g_theta = np.asarray(g_theta)
         assert np.all(np.isfinite(g_theta))
         err = np.max(np.abs(g_theta - ref)) / np.max(np.abs(ref))
         assert err <= (1e-9 if cond < 10 else 1e-5 if cond < 1e6 else 1e-3), err
