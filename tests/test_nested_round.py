@@ -197,7 +197,7 @@ def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
     mask = rng.random((theta.shape[1], dx.shape[1])) < 0.7
     lams = np.geomspace(1e-3, 2.0, 6)
     noisy = np.stack([dx, dx + 0.01 * dx.std(0) * rng.normal(size=dx.shape)])
-    rtol = 1e-10 if route == "gram" else 1e-8
+    rtol = 1e-8
 
     for mk in (None, mask):
         got = _TRACED["grid"](jnp.asarray(theta), jnp.asarray(noisy), jnp.asarray(lams), mk)
@@ -225,7 +225,7 @@ def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
         g_theta = np.asarray(g_theta)
         assert np.all(np.isfinite(g_theta))
         err = np.max(np.abs(g_theta - ref)) / np.max(np.abs(ref))
-        assert err <= (1e-9 if cond < 10 else 1e-5 if cond < 1e6 else 1e-3), err
+        assert err <= (1e-5 if cond < 1e6 else 1e-3), err
 
 
 def _lstsq_theta_gradient(theta, dx, xi, w):

@@ -101,14 +101,8 @@ def _lapack_without_scipy_linalg() -> None:
             name = f"scipy.linalg.{stem}"
             if name in sys.modules:
                 continue
-            path = next(
-                (
-                    folder / f"{stem}{suffix}"
-                    for suffix in importlib.machinery.EXTENSION_SUFFIXES
-                    if (folder / f"{stem}{suffix}").is_file()
-                ),
-                None,
-            )
+            paths = [folder / f"{stem}{ext}" for ext in importlib.machinery.EXTENSION_SUFFIXES]
+            path = next((p for p in paths if p.is_file()), None)
             if path is None:
                 return
             loader = importlib.machinery.ExtensionFileLoader(name, str(path))
@@ -133,6 +127,8 @@ class _BindLapackModules:
 
         sys.meta_path.remove(self)
         spec = importlib.util.find_spec(name)
+        if spec is None or spec.loader is None:
+            return spec
         run = spec.loader.exec_module
 
         def exec_and_bind(module):

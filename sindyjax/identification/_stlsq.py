@@ -849,20 +849,20 @@ def _scaled_gram_host(theta: np.ndarray, normalize_columns: bool) -> np.ndarray:
     is one BLAS call: 0.04 ms for 2048 x 16 and 7 ms for 200000 x 20, against 0.13 and 15 ms
     for the jitted one, whose tracing, lowering and cache lookup on top took 30 ms of every
     warm ``sindyjax fit`` and 70 ms of a first ``stlsq`` call."""
-    g = theta.T @ theta
-    norms = np.sqrt(np.maximum(np.diagonal(g), 0.0))
-    scale = np.where(norms > 0, norms, 1.0) if normalize_columns else np.ones_like(norms)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(norms / scale > 0, norms / scale, 1.0)
-    total = (s * scale).astype(np.float64)
-    return g.astype(np.float64) / (total[:, None] * total[None, :])
+    return _unit_gram(np, theta, normalize_columns).astype(np.float64)
+
+
+def _unit_gram(xp, theta, normalize_columns):
+    """The Gram matrix of ``theta`` with unit columns (zero columns left at zero), in NumPy or
+    jax.numpy."""
+    g, _, _, total = _gram_scales(theta, normalize_columns, xp)
+    return g / (total[:, None] * total[None, :])
 
 
 @functools.partial(jax.jit, static_argnums=1)
 def _scaled_gram(theta, normalize_columns):
-    """The Gram matrix of ``theta`` with unit columns (zero columns left at zero)."""
-    g, _, _, total = _gram_scales(theta, normalize_columns)
-    return g / (total[:, None] * total[None, :])
+    """:func:`_unit_gram` as one program (for an array on an accelerator)."""
+    return _unit_gram(jnp, theta, normalize_columns)
 
 
 _ROUTES = ("gram", "ne", "ne+refine", "qr", "pinv")
@@ -1196,14 +1196,15 @@ def _prepare_gram(theta, normalize_columns):
     return scale, s, (theta, total), r
 
 
-def _gram_scales(theta, normalize_columns):
+def _gram_scales(theta, normalize_columns, xp=jnp):
     """``(Theta^T Theta, scale, s, scale * s)``: the column scales of :func:`_prepare` read
-    from the Gram matrix's diagonal (the squared column norms), without a scaled copy."""
+    from the Gram matrix's diagonal (the squared column norms), without a scaled copy
+    (``xp``: jax.numpy, or NumPy on the host)."""
     g = theta.T @ theta
-    norms = jnp.sqrt(jnp.maximum(jnp.diagonal(g), 0.0))
-    ones = jnp.ones((theta.shape[1],), g.dtype)
-    scale = jnp.where(norms > 0, norms, 1.0) if normalize_columns else ones
-    s = jnp.where(norms / scale > 0, norms / scale, 1.0)
+    norms = xp.sqrt(xp.maximum(xp.diagonal(g), 0.0))
+    ones = xp.ones((theta.shape[1],), g.dtype)
+    scale = xp.where(norms > 0, norms, 1.0) if normalize_columns else ones
+    s = xp.where(norms / scale > 0, norms / scale, 1.0)
     return g, scale, s, s * scale
 
 
