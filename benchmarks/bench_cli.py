@@ -3,12 +3,16 @@
 Each command runs as a user runs it, a fresh ``sindyjax`` process, in a temporary folder with
 ``SINDYJAX_CACHE_DIR`` pointing at a private cache: first with the cache emptied (cold: import,
 tracing, XLA compilation, run), then again with the cache filled by that run (warm: import,
-tracing, cache load, run), and once with ``--no-cache`` (the pre-cache behaviour). The ratio
-cold / warm is the cache's gain. Also measured: ``sindyjax --help``; per command, the import
-times of JAX and of the command's implementation (``sindyjax.cli._<command>``, JAX included),
-which no cache removes, and the number of programs a warm run still traces and lowers (JAX's
-persistent cache saves XLA's compilation only); and a warm ``fit`` on a log of another length
-in the same row bucket (zero-row padding lets the STLSQ program be reused).
+loading the compiled programs, run), and once with ``--no-cache`` (the pre-cache behaviour).
+The ratio cold / warm is the cache's gain. The cache holds JAX's persistent compilation cache
+and the command's own programs (``sindyjax/_programs.py``: compiled executables keyed by
+everything their trace depends on, so a warm run neither traces nor lowers them); the warm run
+with ``SINDYJAX_NO_PROGRAMS=1`` (JAX's cache only: every program traced and lowered again, XLA's
+compilation loaded) shows what the programs add. Also measured: ``sindyjax --help``; per
+command, the import times of JAX and of the command's implementation
+(``sindyjax.cli._<command>``, JAX included), which no cache removes, and the number of programs
+a warm run still lowers; and a warm ``fit`` on a log of another length in the same row bucket
+(zero-row padding lets the STLSQ program be reused).
 
 Results: ``benchmarks/results/cli.json`` (with the machine and its load average).
 
@@ -105,16 +109,22 @@ def main() -> None:
             colds.append(_run(argv + ["--quiet"], env, work))
         cold, rc, err = min(colds)
         warm = [_run(argv + ["--quiet"], env, work) for _ in range(REPEATS)]
+        jax_only_env = dict(env, SINDYJAX_NO_PROGRAMS="1")
+        _run(argv + ["--quiet"], jax_only_env, work)  # fills JAX's cache for the plain programs
+        jax_only = [_run(argv + ["--quiet"], jax_only_env, work) for _ in range(REPEATS)]
         no_cache, rc_nc, _ = _run(argv + ["--quiet", "--no-cache"], env, work)
         row = {
             "argv": ["sindyjax", *argv],
             "cold_s": cold,
             "warm_s": min(w[0] for w in warm),
+            "warm_jax_cache_only_s": min(w[0] for w in jax_only),
             "no_cache_s": no_cache,
-            "exit_codes": [rc, *(w[1] for w in warm), rc_nc],
+            "exit_codes": [rc, *(w[1] for w in warm + jax_only), rc_nc],
             "cache_mb": sum(p.stat().st_size for p in cache.rglob("*") if p.is_file()) / 2**20,
         }
         row["cold_over_warm"] = row["cold_s"] / row["warm_s"]
+        row["cold_over_warm_jax_cache_only"] = row["cold_s"] / row["warm_jax_cache_only_s"]
+        row["program_files"] = len(list((cache / "programs").glob("*.program")))
         if rc != 0:
             row["error"] = err
         # What no cache removes: importing JAX and the command's implementation (both in
@@ -135,8 +145,9 @@ def main() -> None:
         write_result("cli", results)
         print(
             f"{name:9s} cold {row['cold_s']:6.2f} s  warm {row['warm_s']:6.2f} s  "
-            f"({row['cold_over_warm']:.1f}x)  --no-cache {row['no_cache_s']:6.2f} s"
-            + (f"  ERROR {err}" if rc else ""),
+            f"({row['cold_over_warm']:.1f}x; JAX's cache only "
+            f"{row['warm_jax_cache_only_s']:.2f} s, {row['cold_over_warm_jax_cache_only']:.1f}x)"
+            f"  --no-cache {row['no_cache_s']:6.2f} s" + (f"  ERROR {err}" if rc else ""),
             flush=True,
         )
     print(f"--help {results['help_s']:.3f} s; import jax {results['import_jax_s']:.2f} s")

@@ -8,6 +8,8 @@ and model layers that ``sindyjax.quadcopter`` loads lazily with the paper's libr
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import subprocess
 import sys
 
@@ -82,24 +84,40 @@ def test_console_fast_exit_keeps_exit_codes_outputs_and_atexit(tmp_path):
     assert np.genfromtxt(tmp_path / "h.csv", delimiter=",", names=True).shape == (5,)
 
 
-def test_a_warm_discover_lowers_no_eager_programs(tmp_path):
-    """Every program a run lowers is traced and lowered again by every warm run (the cache
-    saves only the compile): the discovery rows are one program for the paper's columns and
-    every single-setting effect, one per effect with a setting grid and none per jnp op."""
-    env = dict(os.environ, SINDYJAX_CACHE_DIR=str(tmp_path / "cache"))
+def _lowered(stderr: str) -> list[str]:
+    """The programs a run lowered (JAX's compile log), each name without the key suffix
+    that sindyjax._programs gives the programs it keeps."""
+    key = "Finished jaxpr to MLIR module conversion jit("
+    names = [ln.split(key)[1].split(")")[0] for ln in stderr.splitlines() if key in ln]
+    return [re.sub(r"_[0-9a-f]{12}$", "", n) for n in names]
+
+
+def test_a_warm_discover_lowers_no_eager_programs_and_then_nothing(tmp_path):
+    """A cold run lowers each of its programs once, none per jnp op: the discovery rows are
+    one program for the paper's columns and every single-setting effect, one per effect with
+    a setting grid. A warm run loads every program from the cache folder and lowers nothing
+    (the programs' LAPACK kernels then run in a process that never lowered a factorisation),
+    and its report is the cold run's, byte for byte; so is that of a run whose program files
+    were deleted (JAX's own cache kept) and of the run after it."""
+    cache = tmp_path / "cache"
+    env = dict(os.environ, SINDYJAX_CACHE_DIR=str(cache), JAX_LOG_COMPILES="1")
     log = tmp_path / "drag.csv"
     cmd = [sys.executable, "-m", "sindyjax.cli._main"]
     sim = ["simulate", "--out", str(log), "--samples", "401", "--effect", "linear_drag=0.3"]
     subprocess.run([*cmd, *sim, "--quiet"], check=True, env=env)
-    res = subprocess.run(
-        [*cmd, "discover", "--data", str(log), "--json", str(tmp_path / "r.json"), "--quiet"],
-        capture_output=True,
-        text=True,
-        env=dict(env, JAX_LOG_COMPILES="1"),
-    )
-    assert res.returncode == 0, res.stderr
-    key = "Finished jaxpr to MLIR module conversion jit("
-    names = [ln.split(key)[1].split(")")[0] for ln in res.stderr.splitlines() if key in ln]
+
+    def discover(name):
+        out = tmp_path / f"{name}.json"
+        res = subprocess.run(
+            [*cmd, "discover", "--data", str(log), "--json", str(out), "--quiet"],
+            capture_output=True,
+            text=True,
+            env=env,
+        )
+        assert res.returncode == 0, res.stderr
+        return out.read_bytes(), _lowered(res.stderr)
+
+    report, names = discover("cold")
     eager = {"sin", "cos", "add", "multiply", "subtract", "stack", "squeeze", "matmul"}
     eager |= {"dynamic_slice", "broadcast_in_dim", "concatenate"}
     assert not eager & set(names), names
@@ -109,6 +127,14 @@ def test_a_warm_discover_lowers_no_eager_programs(tmp_path):
     assert names.count("catalogue_features") == 1, names
     assert names.count("_flight_rows") == 1, names
     assert names.count("effect_terms") == 1, names
+    assert len(list((cache / "programs").glob("*.program"))) >= 5
+    warm, names = discover("warm")
+    assert names == [] and warm == report
+    shutil.rmtree(cache / "programs")
+    for name in ("rebuilt", "again"):
+        again, _ = discover(name)
+        assert again == report, name
+    assert discover("warm2") == (report, [])
 
 
 def test_console_loads_lapack_without_scipy_linalg_and_restores_the_collector(tmp_path):

@@ -20,10 +20,10 @@ from __future__ import annotations
 
 import argparse
 
-import equinox as eqx
 import jax
 import numpy as np
 
+from .. import _programs as programs
 from .. import quadcopter
 from .._status import Status, status_name
 from ..model import lqr
@@ -34,7 +34,7 @@ from ._fit import fit_logs
 __all__ = ["identified_vehicle", "run", "verdict"]
 
 
-@eqx.filter_jit
+@programs.filter_jit
 def _vehicle(xi):
     """:func:`~sindyjax.quadcopter.physical_parameters` and
     :func:`~sindyjax.quadcopter.identified_params` as one program: run eagerly they were 22

@@ -41,6 +41,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _programs as programs
 from .._typing import Array, Float
 from ._derivatives import sample_value_checks
 from ._multi import flight_segments
@@ -151,7 +152,7 @@ def _cumulative_rows(integ, x, window):
     return rows_a, rows_b
 
 
-@eqx.filter_jit
+@programs.filter_jit
 def _flight_rows(t, x, beta, features, form, window, span, stride, rule, nodes):
     x = _check_samples(t, x, beta, 2, "integral_regression")
     integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)

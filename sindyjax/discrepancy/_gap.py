@@ -16,6 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _programs as programs
 from .._host import to_device
 from ..quadcopter import paper_theta
 
@@ -53,6 +54,13 @@ def full_features(effects: tuple):
     return catalogue_features
 
 
+def features_key(effects: tuple) -> tuple:
+    """What :func:`full_features` of ``effects`` depends on: each effect's terms function,
+    term names and aux count (the key of its programs kept on disk, see
+    :mod:`sindyjax._programs`)."""
+    return tuple((e.terms, e.term_names, e.n_aux) for e in effects)
+
+
 @functools.lru_cache(maxsize=16)
 def _window_simulator(effects: tuple, horizon: int, substeps: int):
     fn = full_features(effects)
@@ -83,7 +91,7 @@ def _window_simulator(effects: tuple, horizon: int, substeps: int):
         x_next = jax.lax.fori_loop(0, substeps, sub, xk)
         return x_next, x_next
 
-    @jax.jit
+    @programs.jit(key=(features_key(effects), horizon, substeps))
     def run(xis, x, z, t, starts):
         idx = starts[:, None] + jnp.arange(horizon)[None, :]
         x0s = x[starts]

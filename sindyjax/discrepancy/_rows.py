@@ -18,11 +18,12 @@ import os
 import jax
 import numpy as np
 
+from .. import _programs as programs
 from .._host import to_device
 from ..data import Flight, integral_regression, load_flight
 from ..quadcopter import paper_mask
 from ._effect import Effect, Signals
-from ._gap import full_features
+from ._gap import features_key, full_features
 from ._stats import cv_folds
 
 __all__ = ["FlightRows", "GivenRows", "as_flight", "reversed_signals"]
@@ -91,7 +92,7 @@ def reversed_signals(sig: Signals) -> Signals:
 def _joint_features(effects: tuple):
     """``features(x (m, 12), z (m, p)) -> (m, q)``: the paper's 16 columns, then the terms of
     ``effects`` (``z``: beta, then each effect's aux)."""
-    return jax.jit(jax.vmap(full_features(effects)))
+    return programs.jit(jax.vmap(full_features(effects)), key=("joint", features_key(effects)))
 
 
 @functools.lru_cache(maxsize=64)
@@ -101,7 +102,7 @@ def _term_features(terms):
     def effect_terms(x, z):
         return jax.vmap(terms)(x, z[:, :4], z[:, 4:])
 
-    return jax.jit(effect_terms)
+    return programs.jit(effect_terms, key=terms)
 
 
 class FlightRows:

@@ -48,6 +48,7 @@ import jax.scipy.linalg as jsl
 import numpy as np
 from jax._src import core as jax_core  # trace_state_clean: no public equivalent in jax 0.10
 
+from .. import _programs as programs
 from .._host import to_device
 from .._typing import Array, ArrayLike, Float
 
@@ -1214,12 +1215,12 @@ def _gram_rhs(ts, r, y):
     return jsl.solve_triangular(r, (theta.T @ y) / total[:, None], trans="T", lower=False)
 
 
-@functools.partial(jax.jit, static_argnums=(1,))
+@programs.jit(static_argnames="normalize_columns")
 def _route_jit(theta, normalize_columns):
     return _route_of(_prepare(theta, None, normalize_columns)[2])
 
 
-@functools.partial(jax.jit, static_argnames=("max_iter", "unbias", "normalize_columns", "route"))
+@programs.jit(static_argnames=("max_iter", "unbias", "normalize_columns", "route"))
 def _stlsq_jit(
     theta, dxdt, threshold, allowed, alpha, support, *, max_iter, unbias, normalize_columns, route
 ):

@@ -9,11 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .. import _programs as programs
 from ..data._flight import Flight, add_noise
 from ..identification._solver import STLSQ
 from ..model._model import SINDyModel, coefficient_errors, support_metrics
@@ -164,13 +164,10 @@ def run_paper_experiment(
     # flights go through `lax.map`, not `vmap`: a vmap over Theta batches jaxlib 0.10.2's CPU
     # LAPACK kernels (QR, SVD), whose nested use of XLA's thread pool can deadlock on a 2-core
     # machine; one flight at a time keeps every factorisation unbatched.
-    theta = jax.jit(jax.vmap(qlib.paper_theta))(noisy.x, noisy.beta)
+    theta = _paper_theta_batch(noisy.x, noisy.beta)
     batches = {}
-    for name, m in (("classical", None), ("masked", jnp.asarray(qlib.paper_mask()))):
-        fit_all = jax.jit(
-            lambda th, dx, m=m: jax.lax.map(lambda a: solver.fit(a[0], a[1], m), (th, dx))
-        )
-        batches[name] = np.asarray(fit_all(theta, noisy.dx))
+    for name, m in (("classical", None), ("masked", qlib.paper_mask())):
+        batches[name] = np.asarray(_fit_flights(theta, noisy.dx, m, solver))
     return PaperExperiment(
         flight=noisy0,
         clean_flight=clean0,
@@ -188,7 +185,16 @@ def run_paper_experiment(
     )
 
 
-@eqx.filter_jit
+_paper_theta_batch = programs.jit(jax.vmap(qlib.paper_theta), key="vmap")
+
+
+@programs.filter_jit
+def _fit_flights(theta, dxdt, mask, solver):
+    """``solver`` on every flight, one at a time (``lax.map``, see :func:`paper_experiment`)."""
+    return jax.lax.map(lambda a: solver.fit(a[0], a[1], mask), (theta, dxdt))
+
+
+@programs.filter_jit
 def _flights(seed, n_flights, params, config, state_noise, derivative_noise):
     """``(clean, noisy)`` batches of ``n_flights`` (flight 0 uses the seed's own keys), their
     flights 0 and :func:`true_xi` of ``params``.
