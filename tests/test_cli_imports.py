@@ -97,8 +97,8 @@ def test_a_warm_discover_lowers_no_eager_programs_and_then_nothing(tmp_path):
     one program for the paper's columns and every single-setting effect, one per effect with
     a setting grid. A warm run loads every program from the cache folder and lowers nothing
     (the programs' LAPACK kernels then run in a process that never lowered a factorisation),
-    and its report is the cold run's, byte for byte; so is that of a run whose program files
-    were deleted (JAX's own cache kept) and of the run after it."""
+    and its report is the cold run's, byte for byte; so are those of a run whose program files
+    were deleted (JAX's own cache kept) and of the warm run after it."""
     cache = tmp_path / "cache"
     env = dict(os.environ, SINDYJAX_CACHE_DIR=str(cache), JAX_LOG_COMPILES="1")
     log = tmp_path / "drag.csv"
@@ -131,9 +131,7 @@ def test_a_warm_discover_lowers_no_eager_programs_and_then_nothing(tmp_path):
     warm, names = discover("warm")
     assert names == [] and warm == report
     shutil.rmtree(cache / "programs")
-    for name in ("rebuilt", "again"):
-        again, _ = discover(name)
-        assert again == report, name
+    assert discover("rebuilt")[0] == report
     assert discover("warm2") == (report, [])
 
 

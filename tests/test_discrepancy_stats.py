@@ -6,13 +6,41 @@ from scipy import stats
 
 from sindyjax.discrepancy._stats import (
     blocked_cv_rss,
+    chi2_ppf,
+    chi2_sf,
     cv_folds,
     hac_covariance,
     lstsq_fit,
     ma1_structure_test,
+    normal_sf,
     wald_test,
     whiteness_test,
 )
+
+
+def test_the_tails_equal_scipys_far_into_the_tail():
+    """The standard-library tails against SciPy's: the normal upper tail, the chi-square upper
+    tail for every degree of freedom the selection uses (1 to 80) from the bulk to values
+    near 1e-250, and the 1-dof quantiles; plus the edges (0, inf, NaN, a bad dof)."""
+    for z in np.concatenate([np.linspace(-8, 8, 161), [20.0, 30.0, -30.0]]):
+        assert normal_sf(z) == pytest.approx(stats.norm.sf(z), rel=1e-12, abs=1e-300)
+    worst = 0.0
+    for dof in range(1, 81):
+        for w in np.concatenate([np.logspace(-8, 3.05, 120), [dof - 0.5, dof, dof + 0.5]]):
+            ref = stats.chi2.sf(w, dof)
+            got = chi2_sf(w, dof)
+            assert got == pytest.approx(ref, rel=1e-11, abs=1e-300), (dof, w, got, ref)
+            worst = max(worst, abs(got - ref) / ref) if ref > 1e-290 else worst
+    assert 0 < stats.chi2.sf(1120.0, 1) < 1e-240  # the grid reaches deep into the tail
+    assert worst < 1e-11
+    for p in (0.5, 0.9, 0.95, 0.99, 0.999):
+        assert chi2_ppf(p) == pytest.approx(stats.chi2.ppf(p, 1), rel=1e-12)
+    assert chi2_ppf(0.95) == pytest.approx(3.841458820694124, rel=1e-14)
+    assert chi2_sf(0.0, 3) == 1.0 and chi2_sf(-1.0, 2) == 1.0 and chi2_sf(np.inf, 4) == 0.0
+    assert np.isnan(chi2_sf(np.nan, 2))
+    for bad in (0, -1, 1.5):
+        with pytest.raises(ValueError, match="positive integer"):
+            chi2_sf(1.0, bad)
 
 
 def test_whiteness_white_vs_smooth():

@@ -16,9 +16,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import special
 
-from ._stats import lstsq_fit
+from ._stats import chi2_ppf, lstsq_fit
 
 __all__ = ["bounded_brent", "equation_rss", "polish_setting", "profile_interval"]
 
@@ -147,7 +146,7 @@ def profile_interval(prob, effect, spec: dict, eqs, setting: float) -> tuple[flo
     rss_star = equation_rss(prob, trial, eqs)
     floor = (1e-12 * np.maximum(prob.scale[list(eqs)], 1e-300)) ** 2
     sig2 = np.maximum(rss_star / max(prob.rows - 1, 1), floor)
-    chi2_95 = float(special.chdtri(1, 0.05))  # scipy.stats.chi2.ppf(0.95, 1), without scipy.stats
+    chi2_95 = chi2_ppf(0.95)
 
     def deviance(v):
         rss = equation_rss(prob, dict(spec, **{effect.name: float(math.exp(v))}), eqs)

@@ -59,13 +59,13 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from scipy import special
 
 from ._profile import equation_rss, polish_setting, profile_interval
 from ._report import EffectEvidence
 from ._stats import (
     blocked_cv_residual,
     blocked_cv_rss,
+    chi2_sf,
     lstsq_fit,
     ma1_structure_test,
     wald_test,
@@ -73,13 +73,6 @@ from ._stats import (
 )
 
 __all__ = ["Group", "Rules", "Selection", "find", "forward_select"]
-
-
-def _chi2_sf(w: float, dof: int) -> float:
-    """The chi-square upper tail ``P(X > w)``, ``scipy.stats.chi2.sf`` (same function,
-    ``scipy.special.chdtrc``; ``scipy.special`` is loaded with ``scipy.optimize`` anyway, while
-    importing ``scipy.stats`` costs about 0.3-0.5 s on every ``sindyjax discover`` run)."""
-    return special.chdtrc(dof, w)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -288,7 +281,7 @@ def evaluate(
         equations=tuple(e + 1 for e in eqs),
         wald=w,
         dof=dof,
-        p_value=float(_chi2_sf(w, max(dof, 1))) if k else 1.0,
+        p_value=float(chi2_sf(w, max(dof, 1))) if k else 1.0,
         evidence=w - dof * math.log(prob.rows) if k else -math.inf,
         cv_gain=1.0 - cv1 / cv0 if cv0 > 0 else 0.0,
         explainable_gain=float(gain_rel),
@@ -491,7 +484,7 @@ def separability(prob, spec: dict, named, groups, rules: Rules) -> tuple[dict, .
                 w, k, *_ = wald_test(a, prob.b[:, j], in_e)
                 w_e, k_e = w_e + w, k_e + k
                 corr = max(corr, _partial_correlation(a[:, ~in_e & ~in_g], a[:, in_e], a[:, in_g]))
-            p = float(_chi2_sf(w_e, k_e)) if k_e else 1.0
+            p = float(chi2_sf(w_e, k_e)) if k_e else 1.0
             if p < rules.alpha:
                 continue
             why = _CONFOUNDED_WHY.get(frozenset({ev.name, g.name}), "their columns overlap")

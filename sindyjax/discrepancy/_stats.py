@@ -7,14 +7,23 @@
 * :func:`whiteness_test`: the Durbin-Watson / von Neumann ratio of a residual, its z-score
   against white noise, and the data's own noise floor ``sum(diff(r)^2) / (2 (m - 1))``.
 * :func:`blocked_cv_rss`: held-out residual sum of squares over interleaved time blocks.
+* :func:`normal_sf`, :func:`chi2_sf`, :func:`chi2_ppf`: the tails and the quantile the tests
+  need, from the standard library (``scipy.special`` cost 0.12-0.2 s of every ``sindyjax
+  discover`` run to import, a tenth of a warm run); ``tests/test_discrepancy_stats.py``
+  compares them with SciPy.
 """
 
 from __future__ import annotations
 
+import math
+import statistics
+
 import numpy as np
-from scipy import special
 
 __all__ = [
+    "normal_sf",
+    "chi2_sf",
+    "chi2_ppf",
     "lstsq_fit",
     "hac_covariance",
     "wald_test",
@@ -23,6 +32,45 @@ __all__ = [
     "blocked_cv_residual",
     "newey_west_lags",
 ]
+
+
+def normal_sf(z: float) -> float:
+    """The standard normal upper tail ``P(Z > z)`` (``scipy.stats.norm.sf``)."""
+    return 0.5 * math.erfc(float(z) / math.sqrt(2.0))
+
+
+def chi2_sf(w: float, dof: int) -> float:
+    """The chi-square upper tail ``P(X > w)`` for an integer ``dof >= 1``
+    (``scipy.stats.chi2.sf``).
+
+    ``Q(dof / 2, w / 2)``, the regularised upper incomplete gamma function, by its finite sum
+    for integer and half-integer order: ``Q(a + 1, x) = Q(a, x) + x^a e^-x / Gamma(a + 1)``
+    from ``Q(1, x) = e^-x`` or ``Q(1/2, x) = erfc(sqrt(x))``. Every term is positive and
+    evaluated in logarithms, so the tail keeps its relative accuracy far into the tail.
+    """
+    if int(dof) != dof or dof < 1:
+        raise ValueError(f"dof must be a positive integer; got {dof!r}.")
+    w = float(w)
+    if math.isnan(w):
+        return math.nan
+    if w <= 0.0:
+        return 1.0
+    if math.isinf(w):
+        return 0.0
+    x, n = 0.5 * w, int(dof) // 2
+    log_x = math.log(x)
+    if dof % 2 == 0:
+        return math.fsum(math.exp(i * log_x - x - math.lgamma(i + 1.0)) for i in range(n))
+    terms = (math.exp((i + 0.5) * log_x - x - math.lgamma(i + 1.5)) for i in range(n))
+    return math.erfc(math.sqrt(x)) + math.fsum(terms)
+
+
+def chi2_ppf(p: float, dof: int = 1) -> float:
+    """The chi-square quantile of ``p`` for one degree of freedom, ``z_{(1-p)/2}^2``
+    (``scipy.stats.chi2.ppf(p, 1)``)."""
+    if dof != 1:
+        raise ValueError(f"chi2_ppf is the one-degree-of-freedom quantile; got dof={dof!r}.")
+    return statistics.NormalDist().inv_cdf(0.5 * (1.0 - float(p))) ** 2
 
 
 def newey_west_lags(m: int) -> int:
@@ -140,7 +188,7 @@ def whiteness_test(r: np.ndarray, null: str = "white") -> dict[str, float]:
     return {
         "dw": dw,
         "z": float(z),
-        "p": float(special.ndtr(-z)),  # normal upper tail (scipy.stats.norm.sf)
+        "p": normal_sf(z),
         "noise_var": noise,
         "total_var": total,
         "excess": total / noise - 1.0,
@@ -177,7 +225,7 @@ def ma1_structure_test(r: np.ndarray, lags: int = 10) -> dict[str, float]:
     return {
         "dw": d2 / ss,
         "z": z,
-        "p": float(special.ndtr(-z)),  # normal upper tail (scipy.stats.norm.sf)
+        "p": normal_sf(z),
         "noise_var": noise,
         "total_var": total,
         "excess": total / noise - 1.0,
