@@ -130,7 +130,13 @@ def main() -> None:
         # What no cache removes: importing JAX and the command's implementation (both in
         # fresh processes; the implementation's time includes JAX's).
         row["import_jax_s"] = _python("import jax", env)
-        row["import_implementation_s"] = _python(f"import sindyjax.cli._{name}", env)
+        # As the console process imports: the collector off (cli/_main.py), SciPy's LAPACK
+        # modules preloaded.
+        row["import_implementation_s"] = _python(
+            "import gc; gc.disable(); from sindyjax.cli import _main; "
+            f"_main._lapack_without_scipy_linalg(); import sindyjax.cli._{name}",
+            env,
+        )
         row["programs_lowered_warm"] = _programs(argv + ["--quiet"], env, work)
         # cold = warm + XLA compilation, so cold / warm >= 3 needs warm <= compilation / 2;
         # a warm run can never beat its imports: the best ratio any cache could give.
