@@ -26,6 +26,7 @@ RANK = {
     "_precision": 0,
     "_lazy": 0,
     "_host": 0,
+    "_programs": 0,
     "data": 1,
     "identification": 2,
     "model": 3,
