@@ -135,3 +135,56 @@ def test_bad_input_gives_clear_errors(prbs_flight):
         integral_regression(f, paper_theta, form="sum")
     with pytest.raises(ValueError, match="rule must be"):
         integral_regression(f, paper_theta, rule="simpson")
+
+
+TRACED = []
+
+
+def _poly_features(x, beta):
+    """1, x, x_i x_j (i <= j), beta, x beta: a small library, traced once per program."""
+    TRACED.append(x.shape)
+    m = x.shape[0]
+    i, j = np.triu_indices(x.shape[1])
+    cols = [jnp.ones((m, 1)), x, x[:, i] * x[:, j], beta, x[:, :1] * beta]
+    return jnp.concatenate(cols, axis=1)
+
+
+def _numpy_rows(t, x, beta, form, span=1, stride=1, nodes=3):
+    """The held-input integral rows, written out in NumPy (Gauss-Legendre on the chord)."""
+    i, j = np.triu_indices(x.shape[1])
+
+    def feats(xx, bb):
+        ones = np.ones((xx.shape[0], 1))
+        return np.concatenate([ones, xx, xx[:, i] * xx[:, j], bb, xx[:, :1] * bb], axis=1)
+
+    s, w = np.polynomial.legendre.leggauss(nodes)
+    s, w = (s + 1) / 2, w / 2
+    h, x0, dx, b = np.diff(t)[:, None], x[:-1], np.diff(x, axis=0), beta[:-1]
+    integ = h * sum(wi * feats(x0 + si * dx, b) for si, wi in zip(s, w, strict=True))
+    if form == "difference":
+        a = sum(integ[k : k + integ.shape[0] - span + 1] for k in range(span))
+        return a[::stride], (x[span:] - x[:-span])[::stride]
+    c = np.concatenate([np.zeros((1, integ.shape[1])), np.cumsum(integ, 0)])
+    return c - c.mean(0), x - x.mean(0)
+
+
+@pytest.mark.parametrize("form,span,stride", [("cumulative", 1, 1), ("difference", 3, 2)])
+def test_rows_of_any_length_equal_numpy_and_share_a_bucket_program(form, span, stride):
+    """Integral rows of flights of many lengths (bucket edges included) equal a NumPy
+    reference; lengths in one bucket (1901 and 2001 samples: 2048) are served by one traced
+    program, a new bucket traces once more."""
+    rng = np.random.default_rng(3)
+    TRACED.clear()
+    for m in (1901, 2001, 2048, 64, 65, 1025, 7):
+        t = np.cumsum(rng.uniform(0.005, 0.015, m))  # uneven steps
+        x = np.cumsum(rng.normal(scale=0.05, size=(m, 3)), axis=0)
+        beta = rng.normal(size=(m, 2))
+        flight = sj.Flight(t=t, x=x, beta=beta)
+        a, b = integral_regression(flight, _poly_features, form=form, span=span, stride=stride)
+        ra, rb = _numpy_rows(t, x, beta, form, span, stride)
+        assert a.shape == ra.shape and b.shape == rb.shape, m
+        np.testing.assert_allclose(a, ra, rtol=1e-10, atol=1e-12 * np.abs(ra).max())
+        np.testing.assert_allclose(b, rb, rtol=1e-10, atol=1e-12 * np.abs(rb).max())
+    # Buckets 2048 (1901, 2001, 2048, 1025), 64 (64, 7) and 128 (65): three programs, each
+    # tracing the features once per Gauss node (3).
+    assert sorted(set(TRACED)) == [(63, 3), (127, 3), (2047, 3)] and len(TRACED) == 9, TRACED

@@ -118,5 +118,7 @@ def test_jit_through_the_rows(batch):
     f = batch[0]
     a1, b1 = eqx.filter_jit(integral_regression)(f, paper_theta)
     a2, b2 = integral_regression(f, paper_theta)
-    np.testing.assert_allclose(a1, a2, rtol=1e-13)
-    np.testing.assert_allclose(b1, b2, rtol=1e-13)
+    # Traced, the flight runs at its own length; concrete, padded to its length bucket (the
+    # cumulative sums and means then round differently: 2e-13 of an entry near zero).
+    for got, want in ((a1, a2), (b1, b2)):
+        np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-14 * np.abs(want).max())

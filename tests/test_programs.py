@@ -142,6 +142,12 @@ def test_jax_jit_semantics_python_scalars_are_traced(folder):
     out = _power(x, 3.0, power=3)
     assert TRACES == [] and np.array_equal(out, 3.0 * x**3)
     assert out.dtype == np.float64  # the weak scalar did not change the array's dtype
+    # float32 mode (the command's --float32; sindyjax.precision): a program of its own, for
+    # the same NumPy argument, keyed on JAX's thread-local x64 setting.
+    with jax.enable_x64(False):
+        out32 = _power(x, 3.0, power=3)
+    assert out32.dtype == np.float32 and len(_files(folder)) == 3 and len(TRACES) == 1
+    np.testing.assert_allclose(out32, 3.0 * x**3, rtol=1e-6)
 
 
 def test_what_cannot_be_described_takes_the_plain_path(folder):

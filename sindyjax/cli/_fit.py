@@ -23,6 +23,7 @@ import numpy as np
 
 from .. import quadcopter
 from ..data import RegressionRows, regression_rows
+from ..data._integral import length_bucket
 from ..identification import STLSQ
 from ..model import fit
 from ..quadcopter import paper_model
@@ -33,10 +34,10 @@ __all__ = ["bucket", "fit_logs", "pad_rows", "run"]
 
 
 def bucket(rows: int) -> int:
-    """Row count after padding: the next power of two up to 1024, then multiples of 1024."""
-    if rows <= 1024:
-        return max(64, 1 << (rows - 1).bit_length())
-    return 1024 * -(-rows // 1024)
+    """Row count after padding: the next power of two up to 1024, then multiples of 1024
+    (the buckets of the rows program's flight lengths, :func:`sindyjax.data._integral.
+    length_bucket`)."""
+    return length_bucket(rows)
 
 
 def _r2(a, b, xi):

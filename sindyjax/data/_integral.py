@@ -38,10 +38,12 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 
 from .. import _programs as programs
+from .._host import to_device
 from .._typing import Array, Float
 from ._derivatives import sample_value_checks
 from ._multi import flight_segments
@@ -161,6 +163,53 @@ def _flight_rows(t, x, beta, features, form, window, span, stride, rule, nodes):
     return _cumulative_rows(integ, x, window)
 
 
+def length_bucket(m: int) -> int:
+    """Samples a flight of ``m`` is padded to for its rows program: the next power of two up
+    to 1024, then the next multiple of 1024 (at most 2x the work below 1024, 1.5x above)."""
+    if m <= 1024:
+        return max(64, 1 << (m - 1).bit_length())
+    return 1024 * -(-m // 1024)
+
+
+@programs.filter_jit
+def _bucketed_rows(t, x, beta, m, features, form, span, stride, rule, nodes):
+    """The rows of :func:`_flight_rows` (difference form, or the cumulative form over the
+    whole flight) of a flight padded to a bucket of samples: ``m`` (traced) are real, the rest
+    continue the last sample at the last step (times increasing, the state and input held),
+    so one compiled program serves every length in the bucket. The difference form is local
+    (its rows of real samples are computed exactly as unpadded); the cumulative form masks the
+    padded intervals out of its running sum and the padded samples out of both means. The
+    caller keeps the first rows (see :func:`_padded_rows`)."""
+    x = _check_samples(t, x, beta, 2, "integral_regression")
+    integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)
+    if form == "difference":
+        return _window_sum(integ, span)[::stride], (x[span:] - x[:-span])[::stride]
+    real = (jnp.arange(x.shape[0]) < m)[:, None]
+    integ = jnp.where(real[1:], integ, 0.0)
+    c = jnp.concatenate([jnp.zeros((1, integ.shape[1]), integ.dtype), jnp.cumsum(integ, 0)])
+    c_mean = jnp.sum(jnp.where(real, c, 0.0), 0) / m
+    x_mean = jnp.sum(jnp.where(real, x, 0.0), 0) / m
+    return c - c_mean, x - x_mean
+
+
+def _padded_rows(t, x, beta, features, form, span, stride, rule, nodes):
+    """:func:`_bucketed_rows` of one flight: padded on the host, its real rows kept (for a
+    flight of NumPy or concrete arrays; traced ones take :func:`_flight_rows`)."""
+    t, x, beta = (np.asarray(a) for a in (t, x, beta))
+    m = t.shape[0]
+    pad = length_bucket(m) - m
+    step = t[-1] - t[-2]
+    t = np.concatenate([t, t[-1] + step * np.arange(1, pad + 1)])
+    x = np.concatenate([x, np.repeat(x[-1:], pad, 0)])
+    beta = np.concatenate([beta, np.repeat(beta[-1:], pad, 0)])
+    a, b = _bucketed_rows(
+        *(to_device(v) for v in (t, x, beta)), to_device(np.asarray(m)), features, form,
+        span, stride, rule, nodes,
+    )  # fmt: skip
+    rows = m if form == "cumulative" else -(-(m - span) // stride)
+    return [to_device(np.asarray(a)[:rows])], [to_device(np.asarray(b)[:rows])]
+
+
 def integral_regression(
     flight,
     features: Callable,
@@ -179,7 +228,10 @@ def integral_regression(
     ``form="cumulative"``: within each window of ``window`` samples (default: the whole
     flight), ``b = x[k] - mean(x)`` and ``A = C[k] - mean(C)`` with ``C`` the running sum of
     the interval integrals. Rows of several flights are stacked; nothing is differenced or
-    integrated across the end of a flight. Identify with
+    integrated across the end of a flight. A flight of concrete arrays is padded to a bucket
+    of lengths (:func:`length_bucket`: 1901 and 2001 samples both run as 2048) for the
+    difference form and the whole-flight cumulative form, so one compiled program serves
+    every length in the bucket; its rows are those of the flight itself. Identify with
     ``sindyjax.stlsq(A, b, threshold, mask=...)``: the result is ``Xi`` of
     ``x' = Theta(x, beta) Xi``.
 
@@ -218,8 +270,11 @@ def integral_regression(
         span + 1 if form == "difference" else 2,
         f"integral_regression (form={form!r}, span={span})",
         "use a shorter span",
-        lambda t, x, beta: _flight_rows(
-            t, x, beta, features, form, window, span, stride, rule, nodes
+        lambda t, x, beta: (
+            _padded_rows(t, x, beta, features, form, span, stride, rule, nodes)
+            if (form == "difference" or window is None)
+            and not any(isinstance(v, jax.core.Tracer) for v in (t, x, beta))
+            else _flight_rows(t, x, beta, features, form, window, span, stride, rule, nodes)
         ),
     )
 
