@@ -17,18 +17,20 @@ The key (SHA-256) is made of:
 - its arguments: the tree structure, each array's shape, dtype and weak type, and every static
   value described by :func:`describe` (Python scalars, strings, tuples, dicts, enums,
   module-level functions and classes, dataclasses of those);
-- the code: sindyjax's version and the size and modification time of each of its source files
-  (an edited checkout never loads a program of its old code); the versions of Python, JAX,
-  jaxlib, equinox, lineax, optimistix, diffrax and NumPy;
-- the configuration: float64 on or off, matmul precision, promotion rules, debug flags,
-  ``EQX_ON_ERROR`` and ``XLA_FLAGS``, the platform, device kind and count, and the CPU (model
-  and instruction-set flags).
+- the code: the size and modification time of each sindyjax source file (an edited checkout
+  never loads a program of its old code), Python's version and every installed distribution
+  (the dist-info folders beside JAX, equinox and NumPy);
+- the configuration: JAX's trace options (float64 on or off, matmul precision, promotion rules,
+  debug flags; read at each call, ``jax.enable_x64`` is thread-local), ``EQX_ON_ERROR`` and
+  ``XLA_FLAGS``, the platform, device kind and count, and the CPU (model and instruction-set
+  flags).
 
 A value that cannot be described this way (a lambda, a closure, an object without a stable
-description), an argument that is a tracer, a sharded array or a program that cannot be
-serialised (one with a host callback) takes the plain path: the jitted function, as if nothing
-were enabled. A file that cannot be read is deleted and the program compiled again. The files
-are pickles, loaded with the same trust as JAX's own cache in the user's cache folder.
+description), an argument that is a tracer or a sharded array takes the plain path: the jitted
+function, as if nothing were enabled. A program that cannot be serialised (one with a host
+callback) runs from memory and is not written. A file that cannot be read is deleted and the
+program compiled again. The files are pickles, loaded with the same trust as JAX's own cache in
+the user's cache folder.
 """
 
 from __future__ import annotations
@@ -52,8 +54,7 @@ import numpy as np
 __all__ = ["describe", "describe_tree", "enable", "enabled", "filter_jit", "jit"]
 
 _FOLDER: list[Path | None] = [None]
-_MEMORY: dict[str, tuple] = {}  # key -> (compiled, template), this process's loaded programs
-_PLAIN: set[str] = set()  # keys whose program could not be serialised
+_MEMORY: dict[str, tuple] = {}  # key -> (compiled, template), this process's programs
 _MAX_FILES = 256  # oldest programs beyond this are removed when a new one is written
 
 
@@ -69,7 +70,6 @@ def enable(folder: str | os.PathLike | None) -> None:
     path = Path(folder)
     path.mkdir(parents=True, exist_ok=True)
     _FOLDER[0] = path
-    _environment.cache_clear()
 
 
 def enabled() -> Path | None:
@@ -167,8 +167,9 @@ def _cpu() -> str:
 
 @functools.lru_cache(maxsize=1)
 def _environment() -> str:
-    """Everything of the process that a trace or an executable depends on (once per process,
-    about a millisecond)."""
+    """Everything of the process that a trace or an executable depends on, but JAX's trace
+    options (once per process: 14 ms, mostly the backend's start, which the first program
+    pays anyway)."""
     # Every installed distribution's name and version (the dist-info folders next to JAX,
     # equinox and NumPy): one listing, where importlib.metadata took 11-14 ms.
     sites = {Path(m.__file__).parent.parent for m in (jax, eqx, np)}
@@ -236,9 +237,6 @@ class _Program:
         except _Unstable:  # e.g. a user's effect with a lambda for its terms
             self._key = _NEVER
 
-    def __get__(self, obj, objtype=None):  # used as a plain function, never as a method
-        return self
-
     def __call__(self, *args, **kwargs):
         if _FOLDER[0] is None or self._key is _NEVER or jax.config.jax_disable_jit:
             return self._jitted(*args, **kwargs)
@@ -246,19 +244,12 @@ class _Program:
             key, dynamic, build = self._split(args, kwargs)
         except _Unstable:
             return self._jitted(*args, **kwargs)
-        if key in _PLAIN:
-            return self._jitted(*args, **kwargs)
-        found = _MEMORY.get(key) or self._load(key)
-        if found is None:
-            found = self._compile(key, dynamic, build)
-            if found is None:
-                return self._jitted(*args, **kwargs)
-        compiled, template = found
+        compiled, template = (
+            _MEMORY.get(key) or self._load(key) or self._compile(key, dynamic, build)
+        )
         arrays = compiled(*dynamic)
         return jax.tree.map(
-            lambda leaf: arrays[leaf.index] if isinstance(leaf, _Slot) else leaf,
-            template,
-            is_leaf=lambda leaf: isinstance(leaf, _Slot),
+            lambda leaf: arrays[leaf.index] if _is_slot(leaf) else leaf, template, is_leaf=_is_slot
         )
 
     def _split(self, args, kwargs):
@@ -364,17 +355,15 @@ class _Program:
         finally:
             jax.config.update("jax_persistent_cache_min_compile_time_secs", minimum)
         template = out_template[0]
+        _MEMORY[key] = (compiled, template)  # run from memory, whether written or not
         if _cache_hits() != hits:
-            _MEMORY[key] = (compiled, template)
             return compiled, template
         try:
             payload, in_tree, out_tree = serialize_executable.serialize(compiled)
             blob = pickle.dumps((payload, in_tree, out_tree, template))
             pickle.loads(blob)  # the template must come back (every class importable)
         except Exception:  # noqa: BLE001 - a host callback, closed-over constants, ...
-            _PLAIN.add(key)
-            return None
-        _MEMORY[key] = (compiled, template)
+            return compiled, template
         _write(_FOLDER[0], key, blob)
         return compiled, template
 

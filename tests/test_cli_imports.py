@@ -125,7 +125,7 @@ def test_a_warm_discover_lowers_no_eager_programs_and_then_nothing(tmp_path):
     assert not [n for n in names if n.startswith("_") and n.endswith("_terms") or n == "_one"]
     # The logged-derivative rows, the confirming integral rows, the motor lag's terms.
     assert names.count("catalogue_features") == 1, names
-    assert names.count("_bucketed_rows") == 1, names
+    assert names.count("_flight_rows") == 1, names
     assert names.count("effect_terms") == 1, names
     assert len(list((cache / "programs").glob("*.program"))) >= 5
     warm, names = discover("warm")

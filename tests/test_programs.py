@@ -38,6 +38,13 @@ def _power(x, c, *, power):
     return c * x**power
 
 
+@programs.filter_jit
+def _checked_sqrt(x):
+    TRACES.append(("sqrt",))
+    x = eqx.error_if(x, jnp.any(x < 0), "negative input")  # a host callback (EQX_ON_ERROR=raise)
+    return jnp.sqrt(x)
+
+
 def _plain_affine(*args):
     return eqx.filter_jit(_affine._fun)(*args)
 
@@ -46,17 +53,14 @@ def _plain_affine(*args):
 def folder(tmp_path):
     programs.enable(tmp_path / "programs")
     programs._MEMORY.clear()
-    programs._PLAIN.clear()
     TRACES.clear()
     yield tmp_path / "programs"
     programs.enable(None)
     programs._MEMORY.clear()
-    programs._PLAIN.clear()
 
 
 def _new_process():
     programs._MEMORY.clear()
-    programs._PLAIN.clear()
 
 
 def _files(folder):
@@ -165,6 +169,19 @@ def test_what_cannot_be_described_takes_the_plain_path(folder):
     np.testing.assert_allclose(inner, np.linalg.solve(a, x) + 0.5, rtol=1e-13)
     np.testing.assert_allclose(batched[1], np.linalg.solve(a, 2 * x) + 0.5, rtol=1e-13)
     assert _files(folder) == []
+
+
+def test_a_program_that_cannot_be_serialised_runs_from_memory(folder):
+    """A host callback (equinox's raising check) cannot be written: the program runs, keeps its
+    check, is traced once per process and leaves no file."""
+    if os.environ.get("EQX_ON_ERROR", "raise") != "raise":
+        pytest.skip("equinox's checks are not host callbacks in this mode")
+    x = np.array([1.0, 4.0, 9.0])
+    np.testing.assert_array_equal(_checked_sqrt(x), [1.0, 2.0, 3.0])
+    np.testing.assert_array_equal(_checked_sqrt(2 * x), np.sqrt(2 * x))
+    assert TRACES == [("sqrt",)] and _files(folder) == []
+    with pytest.raises(Exception, match="negative input"):
+        _checked_sqrt(-x)
 
 
 def test_a_damaged_or_foreign_file_is_compiled_again(folder):

@@ -155,12 +155,24 @@ def _cumulative_rows(integ, x, window):
 
 
 @programs.filter_jit
-def _flight_rows(t, x, beta, features, form, window, span, stride, rule, nodes):
+def _flight_rows(t, x, beta, m, features, form, window, span, stride, rule, nodes):
+    """Rows of one flight. ``m``: ``None``, or (traced) the number of real samples of a flight
+    padded to its length bucket (see :func:`_padded_rows`; the difference form or the
+    whole-flight cumulative form), whose padded intervals and samples the cumulative form
+    masks out of its running sum and both means; the difference form is local, its rows of
+    real samples are computed as unpadded."""
     x = _check_samples(t, x, beta, 2, "integral_regression")
     integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)
     if form == "difference":
         return [_window_sum(integ, span)[::stride]], [(x[span:] - x[:-span])[::stride]]
-    return _cumulative_rows(integ, x, window)
+    if m is None:
+        return _cumulative_rows(integ, x, window)
+    real = (jnp.arange(x.shape[0]) < m)[:, None]
+    integ = jnp.where(real[1:], integ, 0.0)
+    c = jnp.concatenate([jnp.zeros((1, integ.shape[1]), integ.dtype), jnp.cumsum(integ, 0)])
+    c_mean = jnp.sum(jnp.where(real, c, 0.0), 0) / m
+    x_mean = jnp.sum(jnp.where(real, x, 0.0), 0) / m
+    return [c - c_mean], [x - x_mean]
 
 
 def length_bucket(m: int) -> int:
@@ -171,30 +183,10 @@ def length_bucket(m: int) -> int:
     return 1024 * -(-m // 1024)
 
 
-@programs.filter_jit
-def _bucketed_rows(t, x, beta, m, features, form, span, stride, rule, nodes):
-    """The rows of :func:`_flight_rows` (difference form, or the cumulative form over the
-    whole flight) of a flight padded to a bucket of samples: ``m`` (traced) are real, the rest
-    continue the last sample at the last step (times increasing, the state and input held),
-    so one compiled program serves every length in the bucket. The difference form is local
-    (its rows of real samples are computed exactly as unpadded); the cumulative form masks the
-    padded intervals out of its running sum and the padded samples out of both means. The
-    caller keeps the first rows (see :func:`_padded_rows`)."""
-    x = _check_samples(t, x, beta, 2, "integral_regression")
-    integ = interval_integrals(t, x, beta, features, rule=rule, nodes=nodes)
-    if form == "difference":
-        return _window_sum(integ, span)[::stride], (x[span:] - x[:-span])[::stride]
-    real = (jnp.arange(x.shape[0]) < m)[:, None]
-    integ = jnp.where(real[1:], integ, 0.0)
-    c = jnp.concatenate([jnp.zeros((1, integ.shape[1]), integ.dtype), jnp.cumsum(integ, 0)])
-    c_mean = jnp.sum(jnp.where(real, c, 0.0), 0) / m
-    x_mean = jnp.sum(jnp.where(real, x, 0.0), 0) / m
-    return c - c_mean, x - x_mean
-
-
 def _padded_rows(t, x, beta, features, form, span, stride, rule, nodes):
-    """:func:`_bucketed_rows` of one flight: padded on the host, its real rows kept (for a
-    flight of NumPy or concrete arrays; traced ones take :func:`_flight_rows`)."""
+    """:func:`_flight_rows` of one flight padded on the host to :func:`length_bucket` samples
+    (the last sample continued at the last step: times increasing, state and input held), so
+    that one compiled program serves every length in the bucket; its real rows kept."""
     t, x, beta = (np.asarray(a) for a in (t, x, beta))
     m = t.shape[0]
     pad = length_bucket(m) - m
@@ -202,9 +194,9 @@ def _padded_rows(t, x, beta, features, form, span, stride, rule, nodes):
     t = np.concatenate([t, t[-1] + step * np.arange(1, pad + 1)])
     x = np.concatenate([x, np.repeat(x[-1:], pad, 0)])
     beta = np.concatenate([beta, np.repeat(beta[-1:], pad, 0)])
-    a, b = _bucketed_rows(
+    (a,), (b,) = _flight_rows(
         *(to_device(v) for v in (t, x, beta)), to_device(np.asarray(m)), features, form,
-        span, stride, rule, nodes,
+        None, span, stride, rule, nodes,
     )  # fmt: skip
     rows = m if form == "cumulative" else -(-(m - span) // stride)
     return [to_device(np.asarray(a)[:rows])], [to_device(np.asarray(b)[:rows])]
@@ -274,7 +266,7 @@ def integral_regression(
             _padded_rows(t, x, beta, features, form, span, stride, rule, nodes)
             if (form == "difference" or window is None)
             and not any(isinstance(v, jax.core.Tracer) for v in (t, x, beta))
-            else _flight_rows(t, x, beta, features, form, window, span, stride, rule, nodes)
+            else _flight_rows(t, x, beta, None, features, form, window, span, stride, rule, nodes)
         ),
     )
 
