@@ -7,7 +7,8 @@
     A3), a NumPy ``lstsq`` port of the listing looped likewise, and sindyjax through the sweep
     API and through a user's own ``jax.jit(jax.vmap(jax.vmap(sindyjax.stlsq)))``. Agreement
     is checked fit by fit; flops are counted and compared with the machine's peak.
-(b) First call, compilation included, in fresh processes.
+(b) First call, compilation included, in fresh processes (``--first-call-only``: just this,
+    to ``first_call[_coresN].json``), pinned under ``--cores`` and with every core.
 (c) Scaling: samples 2e3..2e6 and candidates 15..210 (degree-4 polynomial library of an
     N-variable Lorenz-96 system, N = 2..6), exact derivatives.
 
@@ -32,6 +33,10 @@ import sys
 import time
 import warnings
 from pathlib import Path
+
+# The cores this process may use before --cores pins it: the first-call runs (b) are timed
+# both pinned and with these, a user's process having every core.
+ALL_CORES = sorted(os.sched_getaffinity(0))
 
 
 def _pin_cores(argv):
@@ -405,17 +410,41 @@ print(json.dumps({"import_s": t_import, "first_call_s": time.perf_counter() - t0
 """
 
 
-def part_b(flight_theta, flight_dx, tmp):
+def part_b(flight_theta, flight_dx, tmp, repeats=3):
+    """First calls (compilation included), each in a fresh process, ``repeats`` times.
+
+    Timed with this process's cores (pinned under ``--cores``) and, when that is fewer, with
+    every core the machine lends (a user's process: XLA:CPU compiles with a thread pool sized
+    from the affinity mask). Each entry gives the median and every run.
+    """
     np.savez(tmp, theta=flight_theta, dx=flight_dx)
+    here = sorted(os.sched_getaffinity(0))
+    settings = [("this_process_cores", here)]
+    if len(here) < len(ALL_CORES):
+        settings.append(("all_cores", ALL_CORES))
     out = {}
-    for mode in ("stlsq", "user_vmap", "sweep"):
-        r = subprocess.run(
-            [sys.executable, "-c", FIRST_CALL, str(tmp), mode],
-            capture_output=True,
-            text=True,
-            check=True,
-        )
-        out[mode] = json.loads(r.stdout.strip().splitlines()[-1])
+    try:
+        for label, cores in settings:
+            block = {"cores": cores}
+            for mode in ("stlsq", "user_vmap", "sweep"):
+                runs = []
+                for _ in range(repeats):
+                    r = subprocess.run(
+                        [sys.executable, "-c", FIRST_CALL, str(tmp), mode],
+                        capture_output=True,
+                        text=True,
+                        check=True,
+                        preexec_fn=lambda c=cores: os.sched_setaffinity(0, c),
+                    )
+                    runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
+                block[mode] = {
+                    "first_call_s": float(np.median([r["first_call_s"] for r in runs])),
+                    "import_s": float(np.median([r["import_s"] for r in runs])),
+                    "runs": runs,
+                }
+            out[label] = block
+    finally:
+        tmp.unlink()
     return out
 
 
@@ -696,11 +725,28 @@ def main():
     ap.add_argument(
         "--cores", type=int, default=0, help="pin the process to this many cores (0: all)"
     )
+    ap.add_argument(
+        "--first-call-only",
+        action="store_true",
+        help="only (b): write first_call.json (or first_call_cores<N>.json)",
+    )
     args = ap.parse_args()
     import jax
 
     jax.config.update("jax_enable_x64", True)
     load = os.getloadavg()
+    if args.first_call_only:
+        _, _, flight, theta = paper_data()
+        b = part_b(theta, np.asarray(flight.dx), RESULTS / "_first_call_tmp.npz", repeats=5)
+        b["note"] = (
+            f"load average at start {load[0]:.1f}, at end {os.getloadavg()[0]:.1f}; medians "
+            "of 5 fresh processes per entry (import excluded from first_call_s)"
+        )
+        print(json.dumps(b, indent=1))
+        print(
+            "wrote", write_result("first_call" + (f"_cores{args.cores}" if args.cores else ""), b)
+        )
+        return
     t0 = time.time()
     PROBE.update(machine_probe())
     print("probe", PROBE, flush=True)
@@ -717,7 +763,6 @@ def main():
     print(json.dumps(d, indent=1), flush=True)
     sj, qc, flight, theta = paper_data()
     b = part_b(theta, np.asarray(flight.dx), RESULTS / "_first_call_tmp.npz")
-    (RESULTS / "_first_call_tmp.npz").unlink()
     print(json.dumps(b, indent=1), flush=True)
     c = {"samples": [], "candidates": []}
     if not args.skip_scaling:
