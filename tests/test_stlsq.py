@@ -1,6 +1,7 @@
 """STLSQ: exact recovery, parity with the listings and PySINDy, masks, jit/vmap/grad, errors."""
 
 import functools
+import itertools
 
 import jax
 import jax.numpy as jnp
@@ -116,6 +117,51 @@ def test_jit_and_vmap_over_thresholds_and_data():
         out[1], sparsify_dynamics_np(theta, dx_noisy, 1e-3, 12), rtol=1e-10, atol=1e-10
     )
     assert _rel(out[0], qc.true_xi()) < 1e-11
+
+
+def _cubic_monomials(x):
+    """All monomials of degree <= 3 of the columns of ``x`` (m, 3): (m, 20), in NumPy."""
+    cols = [np.ones(len(x))]
+    for d in (1, 2, 3):
+        cols += [
+            np.prod(x[:, list(c)], axis=1)
+            for c in itertools.combinations_with_replacement(range(3), d)
+        ]
+    return np.stack(cols, axis=1)
+
+
+def test_closed_over_ill_conditioned_theta_is_factorised_outside_the_users_program():
+    """A ``theta`` closed over in a user's jit, on a route other than "gram", is factorised
+    when the user's function is traced, so the user's program holds no QR (XLA folds a
+    constant's matmul, never a LAPACK call); the fits over thresholds equal the NumPy listing
+    and the gradient the least-squares formula. Lorenz states around z = 25 in a degree-3
+    library: cond(Theta_s) about 170, the "ne+refine" route."""
+    from sindyjax.identification._stlsq import route_host
+
+    rng = np.random.default_rng(11)
+    x = rng.normal(size=(1500, 3)) * 8.0 + np.array([0.0, 0.0, 25.0])
+    theta = _cubic_monomials(x)
+    dx = np.stack([10 * (x[:, 1] - x[:, 0]), x[:, 0] * (28 - x[:, 2]) - x[:, 1]], axis=1)
+    dx = dx + 0.01 * dx.std(0) * rng.normal(size=dx.shape)
+    assert route_host(theta, False) == "ne+refine"
+    lams = np.logspace(-3, 1, 9)
+    f = jax.jit(jax.vmap(lambda lam: sj.stlsq(theta, dx, lam)))
+    assert "geqrf" not in f.lower(jnp.asarray(lams)).compile().as_text()
+    got = np.asarray(f(jnp.asarray(lams)))
+    for i, lam in enumerate(lams):
+        ref = sparsify_dynamics_np(theta, dx, lam, 2)
+        assert np.array_equal(got[i] != 0, ref != 0)
+        np.testing.assert_allclose(got[i], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+
+    def loss(y):
+        return jnp.sum(sj.stlsq(theta, y, 0.5) ** 2)
+
+    y = dx[:, :1]
+    g = np.asarray(jax.jit(jax.grad(loss))(jnp.asarray(y)))
+    xi = sparsify_dynamics_np(theta, y, 0.5, 1)
+    support = np.flatnonzero(xi[:, 0])
+    pinv = np.linalg.pinv(theta[:, support])
+    np.testing.assert_allclose(g, 2 * pinv.T @ (pinv @ y), rtol=1e-7, atol=1e-9 * np.abs(g).max())
 
 
 def test_grad_through_fixed_support_fit_matches_least_squares_derivative():

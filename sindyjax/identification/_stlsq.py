@@ -1123,11 +1123,20 @@ def stlsq(
     # The unbiased refit only differs from the last one when there is a ridge penalty.
     unbias = bool(unbias) and not (_is_concrete(alpha) and float(alpha) == 0.0)
     route = "auto"
+    prepared = None
     if _is_concrete(theta_in):
         # A concrete theta (also one closed over inside a user's jit) decides the route here,
         # on the host, so only one route is compiled (and no route program is lowered:
         # measured 0.45 s of a warm `sindyjax fit`).
         route = route_host(np.asarray(theta_in).astype(dtype), bool(normalize_columns))
+        if route != "gram" and not jax_core.trace_state_clean():
+            # Closed over inside a user's jit: its Householder QR is computed now, once, and
+            # enters the user's program as a constant. XLA folds the Gram route's matmul of a
+            # constant theta at compile time, never a LAPACK QR, which otherwise runs on every
+            # call (measured: 0.8 of the 1.2 ms of a degree-3 threshold path on Lorenz data,
+            # cond 166).
+            with _eager():
+                prepared = _prepare_q_jit(to_device(np.asarray(theta)), bool(normalize_columns))
     # A concrete mask (also one closed over inside a user's jit) compresses the refits onto
     # each equation's allowed candidates.
     support = None if mask is None or not _is_concrete(mask) else support_index(np.asarray(mask))
@@ -1142,6 +1151,7 @@ def stlsq(
         unbias=unbias,
         normalize_columns=bool(normalize_columns),
         route=route,
+        prepared=prepared,
     )
 
 
@@ -1220,10 +1230,29 @@ def _route_jit(theta, normalize_columns):
     return _route_of(_prepare(theta, None, normalize_columns)[2])
 
 
+@functools.partial(jax.jit, static_argnums=1)
+def _prepare_q_jit(theta, normalize_columns):
+    """:func:`_prepare_q` as one program (run eagerly for a theta closed over in a user's jit)."""
+    return _prepare_q(jnp.where(jnp.isfinite(theta), theta, 0.0), normalize_columns)
+
+
 @programs.jit(static_argnames=("max_iter", "unbias", "normalize_columns", "route"))
 def _stlsq_jit(
-    theta, dxdt, threshold, allowed, alpha, support, *, max_iter, unbias, normalize_columns, route
+    theta,
+    dxdt,
+    threshold,
+    allowed,
+    alpha,
+    support,
+    prepared=None,
+    *,
+    max_iter,
+    unbias,
+    normalize_columns,
+    route,
 ):
+    """The fit as one program; ``prepared``: :func:`_prepare_q` of ``theta`` when it was
+    computed already (a route other than "gram")."""
     # All value checks go into ONE error_if per call: on XLA:CPU (jax 0.10) several error_if
     # callbacks in one program, e.g. two vmapped stlsq calls under one jit, can deadlock the
     # runtime's thread pool (seen with 8 callbacks; never with one per call).
@@ -1246,7 +1275,7 @@ def _stlsq_jit(
     else:
         # The m x q Q, not the QR of [Theta, dxdt] (:func:`_prepare`): under a user's vmap over
         # dxdt (noise levels) that would factorise Theta once per batch element.
-        scale, s, qmat, r = _prepare_q(theta, normalize_columns)
+        scale, s, qmat, r = _prepare_q(theta, normalize_columns) if prepared is None else prepared
         c = qmat.T @ dxdt  # (q, n)
     z = reduced_stlsq(
         r,
