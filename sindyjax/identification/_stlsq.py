@@ -1130,13 +1130,12 @@ def stlsq(
         # measured 0.45 s of a warm `sindyjax fit`).
         route = route_host(np.asarray(theta_in).astype(dtype), bool(normalize_columns))
         if route != "gram" and not jax_core.trace_state_clean():
-            # Closed over inside a user's jit: its Householder QR is computed now, once, and
-            # enters the user's program as a constant. XLA folds the Gram route's matmul of a
-            # constant theta at compile time, never a LAPACK QR, which otherwise runs on every
-            # call (measured: 0.8 of the 1.2 ms of a degree-3 threshold path on Lorenz data,
-            # cond 166).
-            with _eager():
-                prepared = _prepare_q_jit(to_device(np.asarray(theta)), bool(normalize_columns))
+            # Closed over inside a user's jit: its Householder QR is computed now, once, on the
+            # host, and enters the user's program as a constant. XLA folds the Gram route's
+            # matmul of a constant theta at compile time, never a LAPACK QR, which otherwise
+            # runs on every call (measured: 0.8 of the 1.2 ms of a degree-3 threshold path on
+            # Lorenz data, cond 166).
+            prepared = _prepare_q_host(np.asarray(theta), bool(normalize_columns))
     # A concrete mask (also one closed over inside a user's jit) compresses the refits onto
     # each equation's allowed candidates.
     support = None if mask is None or not _is_concrete(mask) else support_index(np.asarray(mask))
@@ -1230,10 +1229,20 @@ def _route_jit(theta, normalize_columns):
     return _route_of(_prepare(theta, None, normalize_columns)[2])
 
 
-@functools.partial(jax.jit, static_argnums=1)
-def _prepare_q_jit(theta, normalize_columns):
-    """:func:`_prepare_q` as one program (run eagerly for a theta closed over in a user's jit)."""
-    return _prepare_q(jnp.where(jnp.isfinite(theta), theta, 0.0), normalize_columns)
+def _prepare_q_host(theta: np.ndarray, normalize_columns: bool):
+    """:func:`_prepare_q` in NumPy (LAPACK's Householder QR, as in the program), for a theta
+    closed over in a user's jit: computed while that is traced, instead of a program of its
+    own (whose compilation added 0.2-0.3 s to the user's first call)."""
+
+    def unit(a):
+        n = np.linalg.norm(a, axis=0)
+        return np.where(n > 0, n, 1.0)
+
+    scale = unit(theta) if normalize_columns else np.ones(theta.shape[1], theta.dtype)
+    theta = theta / scale
+    s = unit(theta)
+    qmat, r = np.linalg.qr(theta / s)
+    return tuple(np.asarray(a, theta.dtype) for a in (scale, s, qmat, r))
 
 
 @programs.jit(static_argnames=("max_iter", "unbias", "normalize_columns", "route"))
