@@ -579,6 +579,8 @@ def _blocked_loop(
     if big_n <= 2 * bs:
         args = (r, c, thr, ridge, allowed, first, z0)
         return _compacting_loop(route, max_iter, unbias, in_loop, *args, resumed)
+    if resumed and not in_loop and not unbias and max_iter >= 1 and r.ndim == 2:
+        return _pending_blocks(route, max_iter, r, c, thr, ridge, allowed, first, z0, bs)
     nb = -(-big_n // bs)
     bs = -(-big_n // nb)  # equal blocks, at most nb - 1 padded columns
     pad = nb * bs - big_n
@@ -600,6 +602,38 @@ def _blocked_loop(
         return jnp.moveaxis(a, 0, -2).reshape(q, nb * bs)[:, :big_n]
 
     return unblock(z), unblock(sup)
+
+
+def _pending_blocks(route, max_iter, r, c, thr, ridge, allowed, s1, z1, bs):
+    """The rounds left after round 1 (``(z1, s1)``, from :func:`_nested_round`), run on blocks
+    of ``bs`` of the columns whose support still changes, and on nothing else.
+
+    Blocks of neighbouring columns (:func:`_blocked_loop`'s ``lax.map``) each run as long as
+    their slowest column, and after round 1 nearly every block holds one: in the classical
+    paper sweep (6000 columns of q = 16) 1149 columns still change after round 1 and 73 after
+    round 2, spread over all 12 blocks. Here the pending columns are gathered, in order, into
+    ``ceil(pending / bs)`` blocks (a ``while_loop``: one compiled solver loop of ``bs``
+    columns), each run to its fixed point and scattered back. A column's rounds depend on that
+    column alone, so the result is :func:`_loop`'s.
+    """
+    big_n = thr.shape[1]
+    ridge = jnp.broadcast_to(ridge, thr.shape)
+    pending = jnp.any(((jnp.abs(z1) >= thr) & allowed) != s1, axis=0)
+    nb = -(-big_n // bs)
+    (cols,) = jnp.nonzero(pending, size=nb * bs, fill_value=big_n)  # padding: out of bounds
+    n_blocks = (jnp.sum(pending) + bs - 1) // bs
+
+    def body(state):
+        i, z, sup = state
+        dst = jax.lax.dynamic_slice(cols, (i * bs,), (bs,))
+        take = functools.partial(jnp.take, indices=jnp.minimum(dst, big_n - 1), axis=1)
+        args = tuple(take(a) for a in (c, thr, ridge, allowed, s1, z1))
+        zb, sb = _loop(route, max_iter, False, False, r, *args)
+        # Padding slots repeat the last column; only the pending columns are written.
+        return i + 1, z.at[:, dst].set(zb, mode="drop"), sup.at[:, dst].set(sb, mode="drop")
+
+    _, z, sup = jax.lax.while_loop(lambda st: st[0] < n_blocks, body, (0, z1, s1))
+    return z, sup
 
 
 def _flat_batch(a, batched, size):
