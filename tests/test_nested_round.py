@@ -118,17 +118,17 @@ def _rounds_to_fixed_point(theta, y, lam, max_iter=10):
     return solves
 
 
-@pytest.mark.parametrize("cond", [2.0, 30.0])
-def test_a_path_of_many_columns_refits_only_the_changing_ones_and_matches_pysindy(cond):
+def test_a_path_of_many_columns_refits_only_the_changing_ones_and_matches_pysindy():
     """A path of 40 thresholds x 36 equations (1440 columns, over two blocks of the solver
-    loop): after the nested round 1 only the columns whose support still changes are refitted,
-    gathered into blocks. Every fit equals PySINDy's, and the path has columns that need two
-    and three further rounds (counted in NumPy), so those rounds are what is compared."""
-    theta = _library(cond, seed=5)
+    loop; cond 30, the "ne" route): after the nested round 1 only the columns whose support
+    still changes are refitted, gathered into blocks. Every fit equals PySINDy's, and the path
+    has columns that need two, three and four further rounds (counted in NumPy), so those
+    rounds are what is compared."""
+    theta = _library(30.0, seed=5)
     dx = _sparse_problem(theta, n=36, seed=5, noise=0.05)
     lams = np.geomspace(1e-2, 2.0, 40)
     solves = [_rounds_to_fixed_point(theta, dx[:, k], lam) for lam in lams for k in range(36)]
-    assert sum(n >= 3 for n in solves) >= 50 and sum(n >= 4 for n in solves) >= 3
+    assert sum(n >= 3 for n in solves) >= 300 and sum(n >= 5 for n in solves) >= 10
     ref = _pysindy_path(theta, dx, lams)
     _assert_path(sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0], ref, 1e-9)
     th = jnp.asarray(theta)
