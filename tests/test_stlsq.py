@@ -152,6 +152,15 @@ def test_closed_over_ill_conditioned_theta_is_factorised_outside_the_users_progr
         ref = sparsify_dynamics_np(theta, dx, lam, 2)
         assert np.array_equal(got[i] != 0, ref != 0)
         np.testing.assert_allclose(got[i], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+    # normalize_columns: thresholds on unit-column coefficients, as PySINDy's option.
+    ps = pytest.importorskip("pysindy")
+    lams_n = np.logspace(-2, 2, 5)
+    fn = jax.jit(jax.vmap(lambda lam: sj.stlsq(theta, dx, lam, normalize_columns=True)))
+    got = np.asarray(fn(jnp.asarray(lams_n)))
+    for i, lam in enumerate(lams_n):
+        ref = ps.STLSQ(threshold=lam, alpha=0.0, normalize_columns=True).fit(theta, dx).coef_.T
+        assert np.array_equal(got[i] != 0, ref != 0)
+        np.testing.assert_allclose(got[i], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
 
     def loss(y):
         return jnp.sum(sj.stlsq(theta, y, 0.5) ** 2)

@@ -1070,9 +1070,9 @@ def _traced_route_fit(max_iter, unbias, support):
     return fit_ad
 
 
-def _unit_columns(theta):
-    s = jnp.linalg.norm(theta, axis=0)
-    return jnp.where(s > 0, s, 1.0)
+def _unit_columns(theta, xp=jnp):
+    s = xp.linalg.norm(theta, axis=0)
+    return xp.where(s > 0, s, 1.0)
 
 
 def stlsq(
@@ -1188,13 +1188,14 @@ def stlsq(
     )
 
 
-def _unit_scaled(theta, normalize_columns):
+def _unit_scaled(theta, normalize_columns, xp=jnp):
     """``(Theta_s, scale, s)``: ``Theta`` with unit columns, ``Theta_s = Theta / (scale s)``
-    (``scale``: the user-visible normalisation, ``s``: the solver's own)."""
+    (``scale``: the user-visible normalisation, ``s``: the solver's own; ``xp``: jax.numpy, or
+    NumPy on the host)."""
     q = theta.shape[1]
-    scale = _unit_columns(theta) if normalize_columns else jnp.ones((q,), theta.dtype)
+    scale = _unit_columns(theta, xp) if normalize_columns else xp.ones((q,), theta.dtype)
     theta = theta / scale
-    s = _unit_columns(theta)
+    s = _unit_columns(theta, xp)
     return theta / s, scale, s
 
 
@@ -1267,15 +1268,8 @@ def _prepare_q_host(theta: np.ndarray, normalize_columns: bool):
     """:func:`_prepare_q` in NumPy (LAPACK's Householder QR, as in the program), for a theta
     closed over in a user's jit: computed while that is traced, instead of a program of its
     own (whose compilation added 0.2-0.3 s to the user's first call)."""
-
-    def unit(a):
-        n = np.linalg.norm(a, axis=0)
-        return np.where(n > 0, n, 1.0)
-
-    scale = unit(theta) if normalize_columns else np.ones(theta.shape[1], theta.dtype)
-    theta = theta / scale
-    s = unit(theta)
-    qmat, r = np.linalg.qr(theta / s)
+    theta_s, scale, s = _unit_scaled(theta, normalize_columns, np)
+    qmat, r = np.linalg.qr(theta_s)
     return tuple(np.asarray(a, theta.dtype) for a in (scale, s, qmat, r))
 
 
