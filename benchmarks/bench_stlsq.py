@@ -401,11 +401,14 @@ if mode == "stlsq":
 elif mode == "sweep":
     sj.sweep_theta(theta, dx, np.logspace(-4, 0, 50), noise=np.linspace(0, 0.05, 10),
                    masks=qc.paper_mask(), key=jax.random.key(0)).xi.block_until_ready()
-else:
+else:  # a user's jit(vmap(vmap(stlsq))): 10 noisy right-hand sides x 50 thresholds
     import jax.numpy as jnp
-    m = jnp.asarray(qc.paper_mask()); th = jnp.asarray(theta)
-    f = jax.jit(jax.vmap(lambda lam: sj.stlsq(th, dx, lam, mask=m)))
-    f(jnp.logspace(-4, 0, 50)).block_until_ready()
+    m = jnp.asarray(qc.paper_mask()) if mode == "user_vmap" else None
+    th = jnp.asarray(theta)
+    dxs = jnp.asarray(dx) * (1.0 + 0.01 * jnp.arange(10.0))[:, None, None]
+    f = jax.jit(jax.vmap(jax.vmap(lambda d, lam: sj.stlsq(th, d, lam, mask=m), (None, 0)),
+                         (0, None)))
+    f(dxs, jnp.logspace(-4, 0, 50)).block_until_ready()
 print(json.dumps({"import_s": t_import, "first_call_s": time.perf_counter() - t0}))
 """
 
@@ -426,7 +429,7 @@ def part_b(flight_theta, flight_dx, tmp, repeats=3):
     try:
         for label, cores in settings:
             block = {"cores": cores}
-            for mode in ("stlsq", "user_vmap", "sweep"):
+            for mode in ("stlsq", "user_vmap", "user_vmap_classical", "sweep"):
                 runs = []
                 for _ in range(repeats):
                     r = subprocess.run(

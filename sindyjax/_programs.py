@@ -393,12 +393,12 @@ def _lapack_ready() -> None:
 
     jaxlib sets them when a program with a factorisation is lowered; a program loaded here is
     never lowered in this process, and its first factorisation would call a null pointer (a
-    segmentation fault). No public API does this in jax 0.10; without it (another jaxlib
-    layout) nothing is loaded from disk.
+    segmentation fault). jaxlib 0.9's ``prepare_lapack_call`` does it (and returns a kernel
+    name, unused here); without it (another jaxlib layout) nothing is loaded from disk.
     """
-    from jax._src.lax import linalg
+    from jaxlib import lapack
 
-    linalg.initialize_lapack()
+    lapack.prepare_lapack_call("geqrf_ffi", np.dtype(np.float64))
 
 
 def _is_slot(leaf) -> bool:

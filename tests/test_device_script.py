@@ -10,9 +10,12 @@ import os
 import subprocess
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parent.parent
 
 
+@pytest.mark.slow
 def test_device_script_runs_small_on_cpu(tmp_path):
     env = dict(os.environ, SINDYJAX_DEVICE_SIZE="small", SINDYJAX_RESULTS_DIR=str(tmp_path))
     env["PYTHONPATH"] = str(ROOT)

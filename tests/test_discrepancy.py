@@ -121,6 +121,7 @@ def test_hidden_effect_is_named_and_gap_halves(suite, name):
             assert rep.residual_after[eq - 1] < 0.02, (eq, rep.residual_after)
 
 
+@pytest.mark.slow
 def test_detection_boundary_over_seeds(suite):
     """At 1x the documented magnitude: named and gap halved in >= 90% of 10 seeds; at 0.25x:
     nothing named in any seed (the 2% held-out gain rule and the physical ranges)."""
@@ -348,6 +349,7 @@ def test_bad_input_clear_errors(suite):
         sj.discrepancy.Effect("bad", ("a",), ((13,),), lambda x, b, a: x[:1])
 
 
+@pytest.mark.slow
 def test_trajectory_refinement_of_the_augmented_model(suite):
     """Step 4's optional polish: sj.refine on the named model, its own held inputs and structure."""
     flights, clean = suite

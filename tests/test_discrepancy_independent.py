@@ -74,6 +74,7 @@ def test_real_effects_named_at_3_percent_noise(noisy):
     assert noisy.unexplained == []
 
 
+@pytest.mark.slow
 def test_rotor_drag_and_linear_drag_separability(real, noisy):
     """Item 2: on a 5 s near-hover flight (rotor speeds vary by 3%) at 3% noise, rotor drag
     adds nothing once linear drag is in (their columns correlate 0.999): the report says

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+import pytest
 
 import sindyjax as sj
 
@@ -24,6 +25,7 @@ def _free_port():
         return s.getsockname()[1]
 
 
+@pytest.mark.slow
 def test_two_process_sweep_equals_single_process(tmp_path):
     out = tmp_path / "xi.npy"
     env = dict(os.environ)

@@ -6,6 +6,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _fits import assert_same_fits
 from _ports import sparsify_dynamics_np
 
 import sindyjax as sj
@@ -25,10 +26,7 @@ def _lorenz(x):
 
 def _assert_close(got, ref, rtol=1e-10):
     """Equal to ``rtol`` relative to each equation's coefficient norm, same support."""
-    got, ref = np.asarray(got), np.asarray(ref)
-    assert np.array_equal(got != 0, ref != 0)
-    scale = np.linalg.norm(ref, axis=-2, keepdims=True)
-    assert np.all(np.abs(got - ref) <= rtol * scale), np.max(np.abs(got - ref) / scale)
+    assert_same_fits(got, ref, rtol=rtol)
 
 
 @functools.lru_cache(maxsize=1)

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pysindy as ps
 import pytest
+from _fits import assert_same_fits
 
 import sindyjax as sj
 from sindyjax.identification._stlsq import _nested_round, _solve, route_host
@@ -74,11 +75,9 @@ def _pysindy_path(theta, dx, lams, alpha=0.0):
     return np.stack(out)
 
 
-def _assert_path(got, ref, rtol):
-    got, ref = np.asarray(got), np.asarray(ref)
-    assert np.array_equal(got != 0, ref != 0)
-    scale = np.linalg.norm(ref, axis=-2, keepdims=True) + 1e-300
-    assert np.max(np.abs(got - ref) / scale) <= rtol
+def _assert_path(got, ref, rtol, lams):
+    """Same fits along the path, where each threshold decision is clear (``tests/_fits.py``)."""
+    assert_same_fits(got, ref, lams, rtol=rtol)
 
 
 #: A user's ``jit(vmap(stlsq))`` over thresholds with ``theta`` an argument (traced), made once:
@@ -96,12 +95,12 @@ def test_threshold_paths_match_pysindy(cond, rtol, seed):
     ref = _pysindy_path(theta, dx, lams)
     th = jnp.asarray(theta)
     user = jax.jit(jax.vmap(lambda lam: sj.stlsq(th, dx, lam)))(jnp.asarray(lams))
-    _assert_path(user, ref, rtol)
+    _assert_path(user, ref, rtol, lams)
     sweep = sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0]
-    _assert_path(sweep, ref, rtol)
+    _assert_path(sweep, ref, rtol, lams)
     if seed == 0:  # Theta an argument of the user's jit (traced: route chosen in the program)
         traced = _TRACED_PATH(th, jnp.asarray(dx), jnp.asarray(lams))
-        _assert_path(traced, ref, rtol)
+        _assert_path(traced, ref, rtol, lams)
 
 
 def _rounds_to_fixed_point(theta, y, lam, max_iter=10):
@@ -118,6 +117,7 @@ def _rounds_to_fixed_point(theta, y, lam, max_iter=10):
     return solves
 
 
+@pytest.mark.slow
 def test_a_path_of_many_columns_refits_only_the_changing_ones_and_matches_pysindy():
     """A path of 40 thresholds x 36 equations (1440 columns, over two blocks of the solver
     loop; cond 30, the "ne" route): after the nested round 1 only the columns whose support
@@ -130,9 +130,11 @@ def test_a_path_of_many_columns_refits_only_the_changing_ones_and_matches_pysind
     solves = [_rounds_to_fixed_point(theta, dx[:, k], lam) for lam in lams for k in range(36)]
     assert sum(n >= 3 for n in solves) >= 300 and sum(n >= 5 for n in solves) >= 10
     ref = _pysindy_path(theta, dx, lams)
-    _assert_path(sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0], ref, 1e-9)
+    _assert_path(sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0], ref, 1e-9, lams)
     th = jnp.asarray(theta)
-    _assert_path(jax.jit(jax.vmap(lambda lam: sj.stlsq(th, dx, lam)))(jnp.asarray(lams)), ref, 1e-9)
+    _assert_path(
+        jax.jit(jax.vmap(lambda lam: sj.stlsq(th, dx, lam)))(jnp.asarray(lams)), ref, 1e-9, lams
+    )
 
 
 def test_masked_ridge_noisy_paths_equal_single_fits():
@@ -169,8 +171,8 @@ def test_masked_ridge_noisy_paths_equal_single_fits():
                         for lam in lams
                     ]
                 )
-                _assert_path(res.xi[i, :, k, s], ref, 1e-10)
-                _assert_path(user, ref, 1e-10)
+                _assert_path(res.xi[i, :, k, s], ref, 1e-10, lams)
+                _assert_path(user, ref, 1e-10, lams)
 
 
 def test_gradient_through_a_vmapped_path_equals_single_fits():
@@ -234,13 +236,13 @@ def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
         got = _TRACED["grid"](jnp.asarray(theta), jnp.asarray(noisy), jnp.asarray(lams), mk)
         for i in range(2):
             ref = np.stack([np.asarray(sj.stlsq(theta, noisy[i], lam, mask=mk)) for lam in lams])
-            _assert_path(got[i], ref, rtol)
+            _assert_path(got[i], ref, rtol, lams)
     # A batch of libraries (the second one better conditioned): a route per fit.
     other = _library(2.0, m=200, q=8, seed=10)
     thetas = jnp.asarray(np.stack([theta, other]))
     per_lib = _TRACED["per_lib"](thetas, jnp.asarray(dx))
     for b, th in enumerate((theta, other)):
-        _assert_path(per_lib[b], sj.stlsq(th, dx, 0.05), rtol)
+        _assert_path(per_lib[b], sj.stlsq(th, dx, 0.05), rtol, 0.05)
     w = jnp.asarray(rng.normal(size=(theta.shape[1], dx.shape[1])))
     th, d = jnp.asarray(theta), jnp.asarray(dx)
 

@@ -13,6 +13,8 @@ import re
 import shlex
 from pathlib import Path
 
+import pytest
+
 from sindyjax.cli._main import main
 
 README = Path(__file__).resolve().parents[1] / "README.md"
@@ -40,6 +42,7 @@ def _flag_values(words: list[str], flags: tuple[str, ...]) -> list[str]:
     return [words[i + 1] for i, w in enumerate(words[:-1]) if w in flags]
 
 
+@pytest.mark.slow
 def test_every_readme_command_runs_in_order(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     commands = readme_commands()

@@ -61,6 +61,7 @@ def test_noise_free_perturbed_start_recovers_true_coefficients(clean_flights):
     assert float(res.loss) < 1e-8 < float(res.loss_start)
 
 
+@pytest.mark.slow
 def test_noisy_no_derivatives_halves_error_and_lowers_heldout_error(clean_flights):
     train = _noisy(clean_flights, 0)
     held_noisy = _noisy(clean_flights, 1)
@@ -93,6 +94,7 @@ def test_noisy_no_derivatives_halves_error_and_lowers_heldout_error(clean_flight
     assert all(se[i][j] > 0 for i, j in zip(*np.nonzero(MASK), strict=True))
 
 
+@pytest.mark.slow
 def test_stderr_is_calibrated_over_independent_flights(clean_flights):
     """Two-sided: the standard errors are neither too small nor too wide.
 
@@ -117,6 +119,7 @@ def test_stderr_is_calibrated_over_independent_flights(clean_flights):
     np.testing.assert_allclose(np.asarray(one.xi), np.asarray(res.xi[3]), rtol=1e-9, atol=1e-12)
 
 
+@pytest.mark.slow
 def test_barely_excited_coefficients_are_flagged(clean_flights):
     """Without yaw motion the gyroscopic couplings p r, q r are barely determined by the data."""
     cfg = FlightConfig(
@@ -166,6 +169,7 @@ def test_gradient_matches_finite_differences():
         assert float(g_x0[w, j]) == pytest.approx(float(fd), rel=1e-5, abs=1e-9 / h)
 
 
+@pytest.mark.slow
 def test_diverging_start_returns_failed_status_not_nan(clean_flights):
     flight = _strip(clean_flights[0])
     # Wrong-signed, huge rate couplings: the rollouts blow up within a few samples.

@@ -26,6 +26,7 @@ def _log(tmp_path, name, seed):
     return path, sj.load_flight(path)
 
 
+@pytest.mark.slow
 def test_fit_refine_validate_writes_report(tmp_path):
     train, _ = _log(tmp_path, "train.csv", 11)
     other, held = _log(tmp_path, "other.csv", 21)

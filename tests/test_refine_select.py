@@ -57,6 +57,7 @@ def test_plant_is_the_paper_model():
     np.testing.assert_allclose(theta @ XT, quad_rhs(x[0], b[0]), atol=1e-10)
 
 
+@pytest.mark.slow
 def test_selected_model_is_never_worse_on_held_out_data(noisy_case):
     noisy, clean, start = noisy_case
     sel = sj.refine_select(noisy[0], start, MASK, validate=noisy[1])
@@ -81,6 +82,7 @@ def test_selected_model_is_never_worse_on_held_out_data(noisy_case):
     assert abs(v["difference"]) < 5 * v["difference_se"]
 
 
+@pytest.mark.slow
 def test_a_biased_refinement_is_rejected(noisy_case):
     """Windows started at noisy samples (free_x0=False) bias the fit: rejected, reported."""
     noisy, clean, start = noisy_case
@@ -91,6 +93,7 @@ def test_a_biased_refinement_is_rejected(noisy_case):
     assert sel.to_dict()["refined"]["free_x0"] is False
 
 
+@pytest.mark.slow
 def test_refinement_is_selected_by_cross_validation_where_it_wins():
     """At 50 Hz, noise-free, the integral rows' quadrature bias is what refinement removes."""
     t, x, b = quad_flights([0], 201, dt=0.02, substeps=32, hold=1)

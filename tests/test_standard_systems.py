@@ -126,6 +126,7 @@ def _selection_rows(name, level, seed):
     return rows, true_xi(name, list(lib.names))
 
 
+@pytest.mark.slow
 def test_cv_selection_finds_the_true_support_under_state_noise():
     # The rule (select_threshold's default): 5 contiguous held-out blocks, the sparsest model
     # within one standard error of the best held-out error, on windowed integral rows. All ten

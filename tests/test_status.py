@@ -57,6 +57,7 @@ def test_names_messages_and_the_most_severe_failure():
     assert list(status_name(batch)) == ["successful", "unstable"]
 
 
+@pytest.mark.slow
 def test_refine_converges_or_reports_its_step_budget(flight):
     start = XI * np.array([[1, 1], [1, 1.1], [1, 0.8], [1, 0.9]])
     done = sj.refine(flight, start, MASK, library=LIB, window=WINDOW, max_iter=50)

@@ -7,6 +7,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _fits import assert_same_fits
 from _ports import sparsify_dynamics_np
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -44,8 +45,7 @@ def test_parity_with_numpy_port_of_listings(masked, lam):
     mask = qc.paper_mask() if masked else None
     ref = sparsify_dynamics_np(theta, dx_noisy, lam, 12, mask)
     got = np.asarray(sj.stlsq(theta, dx_noisy, lam, mask=mask))
-    assert np.array_equal(got != 0, ref != 0)
-    assert _rel(got, ref) < 1e-10
+    assert_same_fits(got, ref, lam)
 
 
 def test_paper_phenomenon_classical_dense_masked_exact():
@@ -82,8 +82,8 @@ def test_parity_with_pysindy_stlsq(options):
     opt.fit(theta, dx)
     ref = opt.coef_.T
     got = np.asarray(sj.stlsq(theta, dx, max_iter=10, **options))
-    assert np.array_equal(got != 0, ref != 0)
-    np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-10)
+    plain = not options.get("normalize_columns") and not options.get("unbias")
+    assert_same_fits(got, ref, options["threshold"] if plain else None, rtol=1e-8)
 
 
 @settings(max_examples=25, deadline=None)
@@ -150,8 +150,7 @@ def test_closed_over_ill_conditioned_theta_is_factorised_outside_the_users_progr
     got = np.asarray(f(jnp.asarray(lams)))
     for i, lam in enumerate(lams):
         ref = sparsify_dynamics_np(theta, dx, lam, 2)
-        assert np.array_equal(got[i] != 0, ref != 0)
-        np.testing.assert_allclose(got[i], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+        assert_same_fits(got[i], ref, lam, rtol=1e-9)
     # normalize_columns: thresholds on unit-column coefficients, as PySINDy's option.
     ps = pytest.importorskip("pysindy")
     lams_n = np.logspace(-2, 2, 5)
@@ -159,8 +158,7 @@ def test_closed_over_ill_conditioned_theta_is_factorised_outside_the_users_progr
     got = np.asarray(fn(jnp.asarray(lams_n)))
     for i, lam in enumerate(lams_n):
         ref = ps.STLSQ(threshold=lam, alpha=0.0, normalize_columns=True).fit(theta, dx).coef_.T
-        assert np.array_equal(got[i] != 0, ref != 0)
-        np.testing.assert_allclose(got[i], ref, rtol=1e-9, atol=1e-9 * np.abs(ref).max())
+        assert_same_fits(got[i], ref, rtol=1e-9)  # (thresholds on unit-column coefficients)
 
     def loss(y):
         return jnp.sum(sj.stlsq(theta, y, 0.5) ** 2)

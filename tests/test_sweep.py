@@ -5,6 +5,7 @@ import functools
 import jax
 import numpy as np
 import pytest
+from _fits import assert_same_fits
 from _ports import sparsify_dynamics_np
 
 import sindyjax as sj
@@ -23,10 +24,7 @@ def _flight():
 def _assert_close(got, ref, rtol=1e-10):
     """Equal to ``rtol`` relative to each equation's coefficient norm (the accuracy a
     least-squares solve has: a 0.03 coefficient next to a 6e3 one carries 6e3 * eps error)."""
-    got, ref = np.asarray(got), np.asarray(ref)
-    assert np.array_equal(got != 0, ref != 0)
-    scale = np.linalg.norm(ref, axis=-2, keepdims=True)
-    assert np.all(np.abs(got - ref) <= rtol * scale + 1e-300), np.max(np.abs(got - ref) / scale)
+    assert_same_fits(got, ref, rtol=rtol)
 
 
 def _masks():
@@ -197,6 +195,7 @@ def test_user_jit_of_vmap_of_stlsq_over_theta_masks_thresholds_and_its_grad():
         np.testing.assert_allclose(g[b], jax.grad(loss)(inputs[b]), rtol=1e-10, atol=1e-13)
 
 
+@pytest.mark.slow
 def test_route_predicted_from_the_last_sweep_is_checked_in_the_program():
     """A one-chunk sweep runs the route the previous sweep of the same shape took and checks it
     inside its program: a Theta of that shape that needs another route (ill-conditioned,

@@ -18,6 +18,10 @@ import os
 # factorisation), set before numpy or JAX load; an explicit user setting is kept. Measured in
 # benchmarks/results/openblas_threads.json and the README's runtime notes.
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+# XLA's C++ log to fatal messages only: every executable jaxlib 0.9 loads from a cache logs an
+# error that its compiler's tuning flags (+prefer-no-gather) are "not supported on the host"
+# that compiled it, which a warm run would print each time. Errors that matter raise in Python.
+os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
 
 import atexit  # noqa: E402
 import gc  # noqa: E402

@@ -51,15 +51,29 @@ from jax._src import core as jax_core  # trace_state_clean: no public equivalent
 from .. import _programs as programs
 from .._host import to_device
 from .._typing import Array, ArrayLike, Float
+from ._linalg import pinv, svdvals
 
 __all__ = ["stlsq", "masked_stlsq", "sparsify_dynamics"]
 
-# Up to this many candidates the Cholesky factorisation is unrolled in Python (compile time
+# Up to this many candidates the Cholesky factorisation can be unrolled in Python (compile time
 # grows like q^2); above it the batched LAPACK factorisation is used.
 _UNROLL_MAX = 40
+# The unrolled factorisation is chosen for speed only up to this many candidates (inside
+# :func:`pure_xla` up to ``_UNROLL_MAX``). Measured with jaxlib 0.9.2 on 2 cores, 500-fit
+# classical sweeps of 2001 samples, first call / warm: q = 4: 2.5 s / 3.2 ms unrolled against
+# 2.3 s / 3.6 ms LAPACK; q = 8: 2.9 s / 4.7 ms vs 2.2 s / 5.1 ms; q = 12: 3.5 s / 3.9 ms vs
+# 2.2 s / 3.7 ms; the paper's q = 16: 4.3 s / 20 ms vs 2.2 s / 12 ms.
+_UNROLL_FAST_MAX = 8
 # Below this many right-hand sides (e.g. one fit: n equations) the batched LAPACK factorisation
 # is used as well: it runs as fast there and compiles in a fraction of the unrolled code's time.
 _UNROLL_MIN_BATCH = 256
+
+
+def _unrolls(q: int, batch: int) -> bool:
+    """Whether a batch of ``batch`` factorisations of ``q x q`` matrices is unrolled."""
+    if _PURE_XLA.get():
+        return q <= _UNROLL_MAX
+    return q <= _UNROLL_FAST_MAX and batch >= _UNROLL_MIN_BATCH
 
 
 def _is_concrete(x) -> bool:
@@ -258,8 +272,7 @@ def pure_xla(on: bool = True):
 
 
 def _factor(m):
-    big = math.prod(m.shape[2:]) >= _UNROLL_MIN_BATCH or _PURE_XLA.get()
-    if m.shape[0] <= _UNROLL_MAX and big:
+    if _unrolls(m.shape[0], math.prod(m.shape[2:])):
         return ("cols", _chol_unrolled(m))
     return ("lapack", _chol_lapack(m))
 
@@ -337,7 +350,7 @@ def _solve_one_pinv(r, c, active):
     # in PySINDy, not the rounding error of the SVD's rotations.
     live = active & (jnp.sum(r * r, axis=0) > 0.25)
     a = r * live.astype(r.dtype)[None, :]
-    z = jnp.linalg.pinv(a, rtol=_rank_rtol(r.dtype)) @ c
+    z = pinv(a, _rank_rtol(r.dtype)) @ c
     return jnp.where(live, z, 0.0)
 
 
@@ -515,7 +528,7 @@ def _compacting_loop(
     # recursion compiles the solver twice, which for the unrolled code costs seconds (measured:
     # first call of the classical paper sweep 23 s instead of 2.4 s), and the blocked loop
     # stops block by block there anyway.
-    unrolled = thr.shape[0] <= _UNROLL_MAX and n_cols >= _UNROLL_MIN_BATCH
+    unrolled = _unrolls(thr.shape[0], n_cols)
     small = n_cols < _COMPACT_MIN or unrolled
     left = max_iter if resumed else max_iter - 1  # rounds after z1
     if in_loop or unbias or left < 1 or small or r.ndim != 2:
@@ -774,7 +787,7 @@ def _route_of(r):
     solve of a rank-deficient library (``s_min <= 1000 eps s_max``: a zero or duplicated
     candidate) otherwise.
     """
-    return _route_code(jnp, jnp.linalg.svd(r, compute_uv=False), r.dtype)
+    return _route_code(jnp, svdvals(r), r.dtype)
 
 
 def _route_code(xp, s, dtype):
@@ -861,7 +874,7 @@ def route_check(r, route: str):
     round trip: measured 0.26 ms of a 2.6 ms threshold path, and more in the thread pool's
     wake-ups); it reruns with :func:`route_host`'s route when the check disagrees.
     """
-    sv = jnp.linalg.svd(r, compute_uv=False)
+    sv = svdvals(r)
     code = _route_code(jnp, sv, r.dtype)
     if route != "gram":
         return code
