@@ -57,6 +57,11 @@ class Status(eqx.Enumeration):
         "the least-squares solves are minimum-norm (PySINDy's answer) and the coefficients of "
         "linearly dependent candidates are not identifiable"
     )
+    poor_fit = (
+        "an equation of the fit explains almost none of its left-hand side (R^2 below 0.05 on "
+        "the regression rows; model.info.r2 gives each): its library terms, the left-hand side "
+        "or the flight's excitation do not describe that state's motion"
+    )
 
 
 def first_failure(*checks: tuple[Bool[ArrayLike, "..."], Status]) -> Status:

@@ -242,3 +242,43 @@ def test_solver_fit_is_jit_vmap_and_grad_safe():
         )
     g = jax.grad(lambda d: sj.STLSQ(0.2).fit(th, d).sum())(dx)
     assert np.all(np.isfinite(np.asarray(g))) and np.any(np.asarray(g) != 0)
+
+
+def test_fewer_rows_than_candidates_is_refused():
+    """Twelve samples of Lorenz-63 (NumPy's right-hand side) and the 20 terms of a degree-3
+    library: every support fits exactly, so no fit is returned; 40 samples identify it."""
+    rng = np.random.default_rng(0)
+
+    def lorenz(x):
+        return np.column_stack(
+            [10 * (x[:, 1] - x[:, 0]), x[:, 0] * (28 - x[:, 2]) - x[:, 1], x[:, 0] * x[:, 1]]
+        )
+
+    lib = sj.polynomial_library(3, 3)
+    x = rng.normal(size=(12, 3))
+    with pytest.raises(ValueError, match="12 regression rows for 20 candidate terms"):
+        sj.fit(x, lib, t=0.01, x_dot=lorenz(x))
+    x = rng.normal(size=(40, 3))
+    xi = np.asarray(sj.fit(x, lib, t=0.01, x_dot=lorenz(x)).xi)
+    names = list(lib.names)
+    np.testing.assert_allclose(xi[[names.index("x1"), names.index("x2")], 0], [-10, 10])
+    assert np.count_nonzero(xi) == 2 + 3 + 1
+
+
+def test_a_fit_that_explains_nothing_is_not_successful():
+    """Lorenz-63's third equation replaced by white noise (NumPy): no library term explains
+    it, so the fit says poor_fit and its R^2 shows which equation; the exact system is
+    successful."""
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(400, 3))
+    dx = np.column_stack(
+        [10 * (x[:, 1] - x[:, 0]), x[:, 0] * (28 - x[:, 2]) - x[:, 1], x[:, 0] * x[:, 1]]
+    )
+    lib = sj.polynomial_library(2, 3)
+    model = sj.fit(x, lib, t=0.01, x_dot=dx)
+    assert model.status == sj.Status.successful
+    dx[:, 2] = rng.normal(size=400)
+    model = sj.fit(x, lib, t=0.01, x_dot=dx)
+    assert model.status == sj.Status.poor_fit
+    r2 = np.asarray(model.info.r2)
+    assert r2[:2].min() > 0.999 and r2[2] < 0.05

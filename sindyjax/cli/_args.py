@@ -205,6 +205,13 @@ def _common(p: argparse.ArgumentParser, log_input: bool = True) -> None:
             help="unit of the logs' t column (times are converted to seconds)",
         )
         p.add_argument(
+            "--angles",
+            choices=("rad", "deg"),
+            default="rad",
+            help="unit of the logs' angles x4..x6 and body rates x10..x12 (and their dx "
+            "columns); converted to radians",
+        )
+        p.add_argument(
             "--uniform-time",
             action="store_true",
             help="replace t by the least-squares uniform grid through its stamps (for a log "

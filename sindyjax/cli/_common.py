@@ -99,7 +99,7 @@ def load_logs(paths: list[str], args, method: str = "auto") -> list[Flight]:
     """Read logs with ``args.time_unit`` / ``args.uniform_time`` and check their sampling."""
     flights = []
     for path in paths:
-        flight = load_flight(path, time_unit=args.time_unit)
+        flight = load_flight(path, time_unit=args.time_unit, angles=args.angles)
         _check_units(path, flight, args.time_unit)
         if args.uniform_time:
             flight = _uniform(flight)

@@ -19,6 +19,7 @@ import numpy as np
 from ._flight import Flight
 
 __all__ = [
+    "ANGLE_UNITS",
     "OPTIONAL_COLUMNS",
     "REQUIRED_COLUMNS",
     "TIME_UNITS",
@@ -31,6 +32,14 @@ __all__ = [
 
 #: unit of the ``t`` column -> factor to seconds.
 TIME_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
+#: unit of the angles (x4..x6) and angular rates (x10..x12) -> factor to radians.
+ANGLE_UNITS = {"rad": 1.0, "deg": np.pi / 180.0}
+#: columns in angle units: yaw, pitch, roll and the body rates, and their derivatives.
+ANGLE_COLS = ("x4", "x5", "x6", "x10", "x11", "x12", "dx4", "dx5", "dx6", "dx10", "dx11", "dx12")
+# Beyond these (radians) an angle is not the schema's ZYX Euler angle: pitch lies in
+# [-pi/2, pi/2] and roll in [-pi, pi]; a little slack for estimator overshoot at the wrap.
+_PITCH_MAX = np.pi / 2 + 0.05
+_ROLL_MAX = np.pi + 0.05
 
 STATE_COLS = tuple(f"x{i}" for i in range(1, 13))
 BETA_COLS = tuple(f"beta{i}" for i in range(1, 5))
@@ -82,8 +91,39 @@ def _delimiter(first_line: str) -> str:
     return " " if len(first_line.split()) > 1 else ","
 
 
+#: what :func:`load_flight` reads, for the error on any other file.
+_FORMATS = (
+    "sindyjax reads flight logs in its schema as text CSV (fields separated by , ; tab or "
+    "spaces; a .csv or any other name) or NumPy .npz"
+)
+
+
+def _read_text(path: Path) -> str:
+    """The file as text, or a ValueError that says what the file looks like instead."""
+    raw = path.read_bytes()
+    if raw[:7] == b"ULog\x01\x12\x35":
+        raise ValueError(
+            f"{path}: this is a PX4 ULog file (binary). {_FORMATS}; export the ULog's topics "
+            "to CSV first (e.g. pyulog's ulog2csv) and map them to the schema (t, x1..x12, "
+            "beta1..beta4; see load_flight's docstring)."
+        )
+    if raw[:4] == b"PK\x03\x04":
+        raise ValueError(
+            f"{path}: this is a zip archive; a NumPy .npz log must have the suffix .npz."
+        )
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise ValueError(
+            f"{path}: not a text file (byte {exc.start} is not UTF-8: binary data). {_FORMATS}."
+        ) from None
+    if "\x00" in text[:4096]:
+        raise ValueError(f"{path}: not a text file (NUL bytes: binary data). {_FORMATS}.")
+    return text
+
+
 def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
-    text = path.read_text()
+    text = _read_text(path)
     sep = _delimiter(text.split("\n", 1)[0])
     if sep == " ":
         text = "\n".join(",".join(line.split()) for line in text.splitlines())
@@ -198,7 +238,30 @@ def sampling(t) -> Sampling:
     )
 
 
-def load_flight(path: str | os.PathLike, time_unit: str = "s") -> Flight:
+def _check_conventions(path, cols: dict[str, np.ndarray], angles: str) -> None:
+    """ValueErrors for the signatures of a log written in another convention."""
+    hint = (
+        "are the angles in degrees? pass angles='deg' (--angles deg)"
+        if angles == "rad"
+        else "they were read as degrees (angles='deg'); check the export"
+    )
+    for name, label, bound in (("x5", "pitch", _PITCH_MAX), ("x6", "roll", _ROLL_MAX)):
+        i = int(np.argmax(np.abs(cols[name])))
+        if abs(cols[name][i]) > bound:
+            raise ValueError(
+                f"{path}: {label} {name} reaches {cols[name][i]:.4g} rad at data row {i + 1}, "
+                f"beyond the +-{bound - 0.05:.4g} of the schema's ZYX Euler angles: {hint}."
+            )
+    beta1 = cols["beta1"]
+    if np.median(beta1) > 0:
+        raise ValueError(
+            f"{path}: beta1 (the body-z force) has median {np.median(beta1):.4g} > 0; in the "
+            "schema's NED/FRD frame thrust up is negative (hover beta1 = -m g). Flip its sign "
+            "if the log's z axis points up; motor PWM or normalised commands are not beta."
+        )
+
+
+def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "rad") -> Flight:
     """Read a flight log (``.csv`` or ``.npz``) in the sindyjax schema.
 
     CSV fields may be separated by ``,`` (the schema), ``;``, tabs or spaces (detected from
@@ -208,6 +271,8 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s") -> Flight:
         path: the log file.
         time_unit: unit of the ``t`` column, ``"s"``, ``"ms"`` or ``"us"``; times are returned
             in seconds.
+        angles: unit of the angles ``x4..x6`` (yaw, pitch, roll) and body rates ``x10..x12``
+            (and their ``dx`` columns), ``"rad"`` or ``"deg"``; returned in radians.
 
     Returns:
         A :class:`Flight` (float64 NumPy-backed arrays; ``u``/``dx`` ``None`` if absent).
@@ -215,12 +280,18 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s") -> Flight:
     Raises:
         ValueError: naming the column (and row) for a missing or misnamed required column, a
             partial optional group (e.g. ``u1..u3`` without ``u4``), a non-numeric, NaN or
-            infinite value, or times that are not strictly increasing.
+            infinite value, or times that are not strictly increasing; for a binary file (a
+            PX4 ULog, say) or an unknown format; and for the signatures of a wrong convention:
+            pitch ``x5`` beyond +-pi/2 or roll ``x6`` beyond +-pi (angles in degrees), or a
+            body-z force ``beta1`` that is positive on average (thrust up is negative in the
+            schema's NED frame; raw PWM or motor commands are not ``beta``).
         FileNotFoundError: if the file does not exist.
     """
     path = Path(path)
     if time_unit not in TIME_UNITS:
         raise ValueError(f"time_unit must be one of {', '.join(TIME_UNITS)}; got {time_unit!r}.")
+    if angles not in ANGLE_UNITS:
+        raise ValueError(f"angles must be one of {', '.join(ANGLE_UNITS)}; got {angles!r}.")
     if not path.exists():
         raise FileNotFoundError(f"flight log {path} does not exist.")
     if path.suffix.lower() == ".npz":
@@ -265,6 +336,10 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s") -> Flight:
             "repeated times."
         )
     t = t * TIME_UNITS[time_unit]
+    for name in ANGLE_COLS:
+        if name in cols:
+            cols[name] = cols[name] * ANGLE_UNITS[angles]
+    _check_conventions(path, cols, angles)
     x = np.column_stack([cols[c] for c in STATE_COLS])
     beta = np.column_stack([cols[c] for c in BETA_COLS])
     u = np.column_stack([cols[c] for c in U_COLS]) if U_COLS[0] in cols else None

@@ -46,7 +46,6 @@ import jax
 import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
-from jax._src import core as jax_core  # trace_state_clean: no public equivalent in jax 0.10
 
 from .. import _programs as programs
 from .._host import to_device
@@ -827,7 +826,9 @@ def _eager():
     own (17 for :func:`_scaled_gram`, measured 0.3-0.5 s of a warm ``sindyjax fit``), where a
     plain call runs one compiled program."""
     return (
-        contextlib.nullcontext() if jax_core.trace_state_clean() else jax.ensure_compile_time_eval()
+        contextlib.nullcontext()
+        if jax.core.trace_ctx.is_top_level()
+        else jax.ensure_compile_time_eval()
     )
 
 
@@ -1176,7 +1177,7 @@ def stlsq(
         # on the host, so only one route is compiled (and no route program is lowered:
         # measured 0.45 s of a warm `sindyjax fit`).
         route = route_host(np.asarray(theta_in).astype(dtype), bool(normalize_columns))
-        if route != "gram" and not jax_core.trace_state_clean():
+        if route != "gram" and not jax.core.trace_ctx.is_top_level():
             # Closed over inside a user's jit: its Householder QR is computed now, once, on the
             # host, and enters the user's program as a constant. XLA folds the Gram route's
             # matmul of a constant theta at compile time, never a LAPACK QR, which otherwise

@@ -181,12 +181,14 @@ def fit(
         the solver, the number of rows and the per-equation ``R^2`` (``model.score()``), and
         whose :attr:`~SINDyModel.status` is :attr:`sindyjax.Status.singular` when the library
         is rank-deficient on the data (a zero or duplicated candidate: the minimum-norm
-        solution, PySINDy's answer, was returned), else ``successful``.
+        solution, PySINDy's answer, was returned), :attr:`sindyjax.Status.poor_fit` when an
+        equation's ``R^2`` on the regression rows is below 0.05 (it explains nothing), else
+        ``successful``.
 
     Raises:
         ValueError: for an unknown derivative method, data and library of different dimensions,
-            a mask of the wrong shape, arrays without ``t``, and as the regression builders and
-            :func:`sindyjax.stlsq`.
+            a mask of the wrong shape, arrays without ``t``, fewer regression rows than
+            candidate terms, and as the regression builders and :func:`sindyjax.stlsq`.
 
     Example:
         >>> model = sj.fit(x, sj.polynomial_library(2, 3), sj.STLSQ(0.1), t=0.002)
@@ -216,12 +218,19 @@ def fit(
     with context:
         wide = precision == "float64"
         rows, n, p = _rows(data, library, derivative, options, t, u, x_dot, wide)
+        m_rows, q = np.shape(rows.a)
+        if m_rows < q:
+            raise ValueError(
+                f"{m_rows} regression rows for {q} candidate terms: the fit is underdetermined "
+                "(any support fits exactly). Log a longer flight, join several flights, or use "
+                "a smaller library."
+            )
         xi = solver.fit(rows.a, rows.b, None if mask is None else to_device(mask))
         xi = np.asarray(xi)
         # On the host (NumPy): a device product would be a program of its own, traced and
         # lowered on every run, for a score computed in NumPy anyway.
         r2 = r2_score(rows.b, np.asarray(rows.a) @ xi, "raw_values")
-        status = _fit_status(rows.a, solver)
+        status = _fit_status(rows.a, solver, r2)
     inputs = _input_names(data, library, p or 0, input_names)
     info = _fit_info(rows, options, solver, mask is not None, r2, inputs, status)
     names = _state_names(data, library, n, state_names)
@@ -250,14 +259,21 @@ def _fit_info(rows, options, solver, masked, r2, input_names, status) -> FitInfo
     )
 
 
-def _fit_status(a, solver: STLSQ) -> str:
-    """``"singular"`` when STLSQ took its minimum-norm route (a rank-deficient ``a``).
+#: Below this R^2 on the regression rows an equation counts as unexplained (``poor_fit``).
+POOR_R2 = 0.05
+
+
+def _fit_status(a, solver: STLSQ, r2) -> str:
+    """``"singular"`` when STLSQ took its minimum-norm route (a rank-deficient ``a``), else
+    ``"poor_fit"`` when some equation's ``R^2`` is below :data:`POOR_R2`, else successful.
 
     The route is the one :func:`sindyjax.stlsq` itself picks for these rows (same function,
     same host-side rule), so the status says exactly which solve produced the fit.
     """
     route = route_host(a, bool(solver.normalize_columns))
-    return "singular" if route == "pinv" else "successful"
+    if route == "pinv":
+        return "singular"
+    return "poor_fit" if np.min(np.asarray(r2)) < POOR_R2 else "successful"
 
 
 def _refined(model: SINDyModel, data, mask, refine, validate) -> SINDyModel:
