@@ -3,11 +3,13 @@
 import json
 
 import numpy as np
+import pytest
 
 import sindyjax as sj
 from sindyjax.cli._main import main
 
 
+@pytest.mark.slow
 def test_reproduce_shows_the_papers_phenomenon(tmp_path, capsys):
     out = tmp_path / "res.json"
     code = main(

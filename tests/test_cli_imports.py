@@ -14,6 +14,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 HEAVY = ("diffrax", "scipy.optimize", "sindyjax.identification", "sindyjax.model")
 
@@ -92,6 +93,7 @@ def _lowered(stderr: str) -> list[str]:
     return [re.sub(r"_[0-9a-f]{12}$", "", n) for n in names]
 
 
+@pytest.mark.slow
 def test_a_warm_discover_lowers_no_eager_programs_and_then_nothing(tmp_path):
     """A cold run lowers each of its programs once, none per jnp op: the discovery rows are
     one program for the paper's columns and every single-setting effect, one per effect with

@@ -181,6 +181,7 @@ def test_two_effects_both_named(suite):
     assert rep.validation["gap_after"] <= 0.5 * rep.validation["gap_before"]
 
 
+@pytest.mark.slow
 def test_disturbance_outside_catalogue_is_unexplained():
     """A periodic roll torque the log does not know about: flagged, nothing named.
 

@@ -123,6 +123,7 @@ def test_bad_arguments(logs, capsys, tmp_path):
     assert "KEY=VALUE" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_zero_row_padding_does_not_change_the_fit(logs):
     """One compiled STLSQ serves a bucket of log lengths: padding must not move a digit."""
     from sindyjax.cli._fit import bucket, pad_rows

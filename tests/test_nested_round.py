@@ -217,6 +217,7 @@ _TRACED = {
 
 
 @pytest.mark.parametrize(("cond", "route"), [(3e4, "ne+refine"), (1e9, "qr")])
+@pytest.mark.slow
 def test_traced_theta_paths_masks_batches_and_gradients(cond, route):
     """A ``theta`` traced by the user's jit: its route is chosen in the program. Vmapped over
     thresholds and noise (one route for the batch: a conditional, one branch runs) and over

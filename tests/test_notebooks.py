@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
-#: All but the paper's notebook run under the ``slow`` marker (30-100 s each at the small size).
-SLOW = {p.name for p in NOTEBOOKS} - {"02_reproduce_paper.ipynb"}
+#: Every notebook runs under the ``slow`` marker (30-100 s each at the small size).
+SLOW = {p.name for p in NOTEBOOKS}
 
 
 @pytest.mark.parametrize(

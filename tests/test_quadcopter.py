@@ -58,6 +58,7 @@ def _flight(integrator, substeps):
     return np.asarray(qc.simulate(jax.random.key(3), None, cfg).x)
 
 
+@pytest.mark.slow
 def test_rk4_converges_at_fourth_order_to_tight_reference():
     ref = _flight("dopri8", 1)
     errs = [np.abs(_flight("rk4", s) - ref).max() for s in (1, 2, 4)]
@@ -139,6 +140,7 @@ def test_paper_fit_is_sj_fit_with_the_papers_library_and_mask():
         qc.paper_fit(flight, sj.STLSQ(1e-3), threshold=1e-3)
 
 
+@pytest.mark.slow
 def test_paper_experiment_headline_fits_are_the_first_of_the_batch():
     exp = qc.run_paper_experiment(n_flights=2)
     for which in ("classical", "masked"):

@@ -63,6 +63,7 @@ def _paper():
     return theta, np.asarray(flight.dx), np.asarray(noisy.dx)
 
 
+@pytest.mark.slow
 def test_selection_on_the_papers_problem():
     theta, dx, dx_noisy = _paper()
     xi_true = np.asarray(qc.true_xi())

@@ -5,6 +5,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 SCRIPT = textwrap.dedent(
     """
     import jax
@@ -78,6 +80,7 @@ MANY_FLIGHTS = textwrap.dedent(
 )
 
 
+@pytest.mark.slow
 def test_two_cpu_devices_of_one_process_do_not_deadlock():
     """10^4 flights on 2 virtual CPU devices hung (both devices' batched LAPACK dtrsm kernels
     waiting on the one shared thread pool) before the sharded solves were traced pure-XLA;

@@ -74,6 +74,7 @@ def test_named_selection_matches_positional_indexing():
         res.isel(lam=0)
 
 
+@pytest.mark.slow
 def test_state_noise_sweep_refactorises_theta_and_equals_single_fits():
     flight = _flight()
     res = sj.sweep(
