@@ -26,6 +26,7 @@ def _run(argv):
     return code
 
 
+@pytest.mark.slow
 def test_control_on_a_simulated_log_recovers_the_true_linearisation(logs):
     out = logs / "out.json"
     assert _run(["--data", str(logs / "flight.csv"), "--json", str(out)]) == 0

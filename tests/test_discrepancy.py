@@ -247,6 +247,7 @@ def test_without_rotor_speeds_gyroscopic_not_testable(suite):
     assert sj.discover(fl).named == ["rotor_gyroscopic"]
 
 
+@pytest.mark.slow
 def test_without_derivative_columns(suite):
     """Logs without dx: held-input integral rows (sindyjax.data.integral_regression)."""
     _, clean = suite

@@ -209,6 +209,7 @@ def test_iteration_conventions_against_pysindy(max_iter, alpha):
             assert np.max(np.abs(paper - ref)) > 1e-3
 
 
+@pytest.mark.slow
 def test_solver_is_accepted_by_sweep_selection_and_ensemble():
     th, dx = _correlated_problem()
     solver = sj.STLSQ(0.2, max_iter=5, alpha=1e-3, normalize_columns=True)

@@ -76,6 +76,7 @@ def test_exact_derivatives_are_the_plant_rhs():
     np.testing.assert_allclose(np.asarray(th @ qc.true_xi()), np.asarray(f.dx), atol=1e-11)
 
 
+@pytest.mark.slow
 def test_batch_equals_loop_of_single_flights():
     keys = jax.random.split(jax.random.key(7), 3)
     masses = jnp.array([0.063, 0.068, 0.075])
@@ -122,6 +123,7 @@ def test_noise_model_is_relative_and_reproducible():
         qc.Excitation(kind="square")
 
 
+@pytest.mark.slow
 def test_paper_fit_is_sj_fit_with_the_papers_library_and_mask():
     """Listing A3 through the one fit: on exact states and held inputs the integral form
     recovers every true coefficient (to the quadrature error of the simulator's RK4 steps); the

@@ -141,6 +141,7 @@ def test_barely_excited_coefficients_are_flagged(clean_flights):
     assert well[10, 9] and well[12, 10] and well[7, 6]
 
 
+@pytest.mark.slow
 def test_gradient_matches_finite_differences():
     flight = _strip(
         sj.add_noise(
@@ -188,6 +189,7 @@ def test_diverging_start_returns_failed_status_not_nan(clean_flights):
     json.dumps(report, allow_nan=False)  # no NaN/inf anywhere
 
 
+@pytest.mark.slow
 def test_adam_option_reduces_loss(clean_flights):
     flight = _strip(clean_flights[0])
     start = jnp.where(MASK, XT * (1 + 0.01 * jax.random.normal(jax.random.key(1), XT.shape)), 0)

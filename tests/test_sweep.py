@@ -44,6 +44,7 @@ def _derivative_sweep():
     )
 
 
+@pytest.mark.slow
 def test_derivative_noise_sweep_equals_loop_of_listing_fits():
     res = _derivative_sweep()
     assert res.axes == ("noise", "threshold", "mask", "seed")
@@ -97,6 +98,7 @@ def test_state_noise_sweep_refactorises_theta_and_equals_single_fits():
                 _assert_close(res.xi[0, j, k, s], ref)
 
 
+@pytest.mark.slow
 def test_chunked_equals_unchunked():
     whole = _derivative_sweep()
     chunked = sj.sweep(
