@@ -108,6 +108,8 @@ _EXPORTS = {
     "trim": "model",
     "design_lqr": "quadcopter",
     "fly_closed_loop": "quadcopter",
+    "fit_motors": "quadcopter",
+    "MotorFit": "quadcopter",
     "identified_params": "quadcopter",
     "paper_model": "quadcopter",
     "physical_parameters": "quadcopter",

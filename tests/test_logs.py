@@ -140,7 +140,7 @@ def test_thrust_with_the_wrong_sign_or_pwm_is_refused(plant_log, tmp_path, kind)
 def test_binary_files_say_what_they_are(tmp_path):
     ulog = tmp_path / "flight.ulg"
     ulog.write_bytes(b"ULog\x01\x12\x35\x01" + bytes(range(256)) * 4)
-    with pytest.raises(ValueError, match="PX4 ULog file"):
+    with pytest.raises(ValueError, match="ULog"):
         sj.load_flight(ulog)
     blob = tmp_path / "flight.csv"
     blob.write_bytes(b"t,x1\n" + bytes([0xAD, 0xFF, 0x00, 0x10]) * 64)

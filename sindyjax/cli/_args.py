@@ -217,6 +217,38 @@ def _common(p: argparse.ArgumentParser, log_input: bool = True) -> None:
             help="replace t by the least-squares uniform grid through its stamps (for a log "
             "sampled at a fixed rate whose time stamps jitter)",
         )
+        _motor_options(p)
+
+
+def _motor_options(p: argparse.ArgumentParser) -> None:
+    """Options of a motor-level log (no beta columns: rotor speeds, commands or PWM)."""
+    g = p.add_argument_group(
+        "motor-level logs (no beta columns: the thrust map and mixer are identified)"
+    )
+    g.add_argument(
+        "--inputs",
+        choices=("speed", "command", "pwm"),
+        help="which motor data to model: rotor speeds u1..u4 (rad/s), normalised commands "
+        "cmd1..cmd4 or PWM pwm1..pwm4 (default: what the log has, commands before speeds)",
+    )
+    g.add_argument(
+        "--frame",
+        choices=("quad_x", "quad_plus", "paper"),
+        help="take the mixer from this frame (PX4 motor numbering; 'paper': eqs 18-21) "
+        "instead of identifying it",
+    )
+    g.add_argument("--arm", type=float, help="arm length in m (with --frame)")
+    g.add_argument(
+        "--mass", type=float, help="the vehicle's mass in kg: the thrust coefficient is read too"
+    )
+    g.add_argument(
+        "--pwm-range",
+        type=float,
+        nargs=2,
+        default=(1000.0, 2000.0),
+        metavar=("LOW", "HIGH"),
+        help="PWM (us) of zero and full command",
+    )
 
 
 def _add_reproduce(p: argparse.ArgumentParser) -> None:

@@ -23,8 +23,8 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .._status import Status
-from ..data import Flight, load_flight
-from ..data._logs import sampling
+from ..data import Flight, load_flight, read_ulog
+from ..data._logs import is_ulog, sampling
 from ._io import CliError, write_text
 
 __all__ = [
@@ -67,7 +67,8 @@ def _uniform(flight: Flight) -> Flight:
     k = np.arange(t.shape[0], dtype=float)
     slope, intercept = np.polyfit(k, t, 1)
     t = intercept + slope * k
-    return Flight(t, flight.x, flight.beta, flight.u, flight.dx)
+    return Flight(t, flight.x, flight.beta, flight.u, flight.dx, flight.command,
+                  flight.command_unit)  # fmt: skip
 
 
 def _check_sampling(path: str, flight: Flight, method: str) -> None:
@@ -95,10 +96,61 @@ def _check_sampling(path: str, flight: Flight, method: str) -> None:
         )
 
 
+def motor_level(flights: list[Flight]) -> bool:
+    """Whether the logs carry motor data instead of beta (all or none; else a CliError)."""
+    kinds = {f.beta is None for f in flights}
+    if len(kinds) > 1:
+        raise CliError(
+            "some logs have beta1..beta4 and some only motor data: fit them separately, or "
+            "give every log the same inputs."
+        )
+    return kinds.pop()
+
+
+def motor_fit(flights: list[Flight], args):
+    """:func:`sindyjax.fit_motors` with the command line's motor options."""
+    from ..quadcopter import fit_motors
+
+    return fit_motors(
+        flights,
+        args.inputs,
+        frame=args.frame,
+        arm=args.arm,
+        mass=args.mass,
+        pwm_range=tuple(args.pwm_range),
+        threshold=getattr(args, "threshold", 1e-3),
+    )
+
+
+def _print_ulog(path: str, info: dict, args) -> None:
+    """What was read from a ULog file (one block on stdout, unless ``--quiet``)."""
+    if getattr(args, "quiet", False):
+        return
+    print(
+        f"{path}: PX4 ULog, {info['samples']} samples at {info['rate_hz']:.4g} Hz, "
+        f"{info['duration_s']:.4g} s of {info['log_duration_s']:.4g} s (t = {info['start']:.4g}"
+        f"..{info['end']:.4g} s: {info['airborne']})"
+    )
+    for what, topic in info["topics"].items():
+        print(f"  {what}: {topic}")
+    if info["rate_hz"] < 50:
+        warn(
+            f"{path}: logged at {info['rate_hz']:.3g} Hz: the motor commands are snapshots of "
+            "a faster signal, so the rate equations (10-12) are barely identifiable; the "
+            "thrust balance (eq 9) still is. Log at 100 Hz or more (PX4: SDLOG_PROFILE "
+            "high rate) to identify the mixer."
+        )
+
+
 def load_logs(paths: list[str], args, method: str = "auto") -> list[Flight]:
     """Read logs with ``args.time_unit`` / ``args.uniform_time`` and check their sampling."""
     flights = []
     for path in paths:
+        if is_ulog(path):
+            flight, info = read_ulog(path)
+            _print_ulog(path, info, args)
+            flights.append(_on_device(flight))
+            continue
         flight = load_flight(path, time_unit=args.time_unit, angles=args.angles)
         _check_units(path, flight, args.time_unit)
         if args.uniform_time:
@@ -116,8 +168,9 @@ def _on_device(flight: Flight) -> Flight:
     ``--float32`` the arrays stay NumPy, so code that widens them to float64 still can."""
     if not jax.config.jax_enable_x64:
         return flight
-    arrays = (flight.t, flight.x, flight.beta, flight.u, flight.dx)
-    return Flight(*(None if a is None else jax.device_put(a) for a in arrays))
+    arrays = (flight.t, flight.x, flight.beta, flight.u, flight.dx, flight.command)
+    moved = (None if a is None else jax.device_put(a) for a in arrays)
+    return Flight(*moved, command_unit=flight.command_unit)
 
 
 def require_finite(what: str, *arrays) -> None:

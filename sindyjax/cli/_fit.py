@@ -28,7 +28,17 @@ from ..identification import STLSQ
 from ..model import fit
 from ..quadcopter import paper_model
 from ._args import parse_options
-from ._common import Progress, first_failed, load_logs, report_status, require_finite, write_json
+from ._common import (
+    CliError,
+    Progress,
+    first_failed,
+    load_logs,
+    motor_fit,
+    motor_level,
+    report_status,
+    require_finite,
+    write_json,
+)
 
 __all__ = ["bucket", "fit_logs", "pad_rows", "run"]
 
@@ -170,6 +180,63 @@ def _with_refinement(report: dict, flight, validate, classical: bool) -> dict:
     }
 
 
+def motor_report(fitted) -> dict:
+    """The JSON of a motor-level fit: the fit's fields as ``sindyjax fit`` writes them for a
+    beta log, plus ``"motor_map"`` (:meth:`sindyjax.MotorFit.to_dict`)."""
+    model = fitted.model
+    xi = np.asarray(model.xi)
+    require_finite("the fitted coefficients", xi)
+    info = model.info
+    return {
+        "status": info.status_name,
+        "xi": xi.tolist(),
+        "candidates": list(model.library.names),
+        "derivative": info.derivative,
+        "derivative_options": dict(info.derivative_options),
+        "equations": model.equations(),
+        "threshold": float(info.solver.threshold),
+        "masked": True,
+        "n_flights": info.n_flights,
+        "n_samples": info.n_samples,
+        "n_rows": info.n_rows,
+        "n_terms": int(np.count_nonzero(xi)),
+        "r2": list(info.r2),
+        "motor_map": fitted.to_dict(),
+    }
+
+
+def _px4_estimate(paths) -> float | None:
+    """PX4's own hover-thrust estimate of the first ULog among ``paths`` (else ``None``)."""
+    from ..data import read_ulog
+    from ..data._logs import is_ulog
+
+    for path in paths:
+        if is_ulog(path):
+            return read_ulog(path)[1]["hover_thrust_estimate"]
+    return None
+
+
+def _run_motor(args: argparse.Namespace, flights) -> int:
+    fitted = motor_fit(flights, args)
+    report = {**motor_report(fitted), "data": list(args.data)}
+    px4 = _px4_estimate(args.data)
+    if px4 is not None:
+        report["px4_hover_thrust_estimate"] = px4
+    report_status(report["status"])
+    if args.json:
+        write_json(args.json, report)
+    if not args.quiet:
+        print(fitted.summary())
+        if px4 is not None:
+            print(f"  PX4's own hover_thrust_estimate over the same stretch: {px4:.4g}")
+        print("STLSQ model (inputs g1..g4: each motor's thrust curve):")
+        for line in report["equations"]:
+            print(line)
+        if args.json:
+            print(f"wrote {args.json}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``sindyjax fit``; returns the exit code."""
     options = parse_options(args.derivative, args.option)
@@ -179,6 +246,14 @@ def run(args: argparse.Namespace) -> int:
         flights = load_logs(args.data, args, args.derivative)
         validate = load_logs([args.validate], args)[0] if args.validate else None
         bar.next("fit")
+        if motor_level(flights):
+            if args.classical or args.refine or options or args.derivative != "auto":
+                raise CliError(
+                    "a motor-level log (no beta columns) is fitted by the masked motor-level "
+                    "model on held-input integral rows: drop --classical, --refine, "
+                    "--derivative and --option."
+                )
+            return _run_motor(args, flights)
         fitted = fit_logs(
             flights, args.derivative, args.threshold, args.classical, args.max_iter, **options
         )

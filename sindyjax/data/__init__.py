@@ -20,5 +20,7 @@ from ._regression import derivative_regression as derivative_regression
 from ._regression import regression as regression
 from ._regression import regression_rows as regression_rows
 from ._regression import resolve_method as resolve_method
+from ._ulog import quaternion_to_euler as quaternion_to_euler
+from ._ulog import read_ulog as read_ulog
 from ._weak import weak_regression as weak_regression
 from ._weak import weak_test_functions as weak_test_functions

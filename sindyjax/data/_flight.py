@@ -19,16 +19,32 @@ class Flight(eqx.Module):
         x: states ``(m, n)`` (the quadcopter's x1..x12 in SI units, radians, NED).
         beta: inputs ``(m, p)`` held from each sample to the next (the quadcopter's
             beta1..beta4: body-z force in N, negative when thrusting up, and torques in N m).
+            ``None`` for a log of what a real vehicle records (motor commands or rotor speeds,
+            no body forces): identify such a flight with :func:`sindyjax.fit_motors`.
         u: rotor speeds ``(m, 4)`` in rad/s, or ``None`` when not logged.
         dx: derivatives ``(m, n)``, or ``None`` when not logged. For a simulated flight these are
             the exact right-hand side at each sample with that sample's (held) input.
+        command: motor commands ``(m, 4)`` held from each sample to the next, or ``None``.
+        command_unit: what ``command`` holds: ``"normalised"`` (0..1, PX4's
+            ``actuator_motors``) or ``"pwm"`` (pulse width, PX4's ``actuator_outputs`` in us).
     """
 
     t: Float[Array, " m"]
     x: Float[Array, "m n"]
-    beta: Float[Array, "m p"]
+    beta: Float[Array, "m p"] | None
     u: Float[Array, "m 4"] | None = None
     dx: Float[Array, "m n"] | None = None
+    command: Float[Array, "m 4"] | None = None
+    command_unit: str | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        if self.command_unit not in (None, "normalised", "pwm"):
+            raise ValueError(
+                "command_unit must be 'normalised' (0..1) or 'pwm' (us); got "
+                f"{self.command_unit!r}."
+            )
+        if (self.command is None) != (self.command_unit is None):
+            raise ValueError("pass command= and command_unit= together.")
 
     @property
     def n_samples(self) -> int:
@@ -79,10 +95,10 @@ def add_noise(
         raise ValueError("derivative noise requested but the flight has no derivatives (dx).")
     kx, kd, kb = jax.random.split(key, 3)
     x = flight.x + state * _channel_std(flight.x) * jax.random.normal(kx, flight.x.shape)
-    beta = flight.beta + inputs * _channel_std(flight.beta) * jax.random.normal(
-        kb, flight.beta.shape
-    )
+    beta = flight.beta
+    if beta is not None:
+        beta = beta + inputs * _channel_std(beta) * jax.random.normal(kb, beta.shape)
     dx = flight.dx
     if dx is not None:
         dx = dx + derivative * _channel_std(dx) * jax.random.normal(kd, dx.shape)
-    return Flight(flight.t, x, beta, flight.u, dx)
+    return Flight(flight.t, x, beta, flight.u, dx, flight.command, flight.command_unit)

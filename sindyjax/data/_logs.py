@@ -1,9 +1,11 @@
 """Flight logs: the one CSV schema (and NPZ) used by every sindyjax command.
 
-Schema: a header row, then one row per sample. Required columns ``t``, ``x1``..``x12``,
-``beta1``..``beta4``; optional ``u1``..``u4`` (rotor speeds, rad/s) and ``dx1``..``dx12``
-(measured derivatives). Any column order; extra columns are ignored. SI units, radians, NED axes
-(z down), ``beta1`` the body-z force (negative when thrusting up, hover ``-m g``).
+Schema: a header row, then one row per sample. Required columns ``t``, ``x1``..``x12`` and the
+inputs: ``beta1``..``beta4`` (body force and torques), or, for what a real vehicle logs, one
+motor group: ``u1``..``u4`` (rotor speeds, rad/s), ``cmd1``..``cmd4`` (normalised motor
+commands 0..1) or ``pwm1``..``pwm4`` (PWM, us). Optional ``dx1``..``dx12`` (measured
+derivatives). Any column order; extra columns are ignored. SI units, radians, NED axes (z
+down), ``beta1`` the body-z force (negative when thrusting up, hover ``-m g``).
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ __all__ = [
     "TIME_UNITS",
     "Sampling",
     "flight_columns",
+    "is_ulog",
     "load_flight",
     "sampling",
     "save_flight",
@@ -44,24 +47,33 @@ _ROLL_MAX = np.pi + 0.05
 STATE_COLS = tuple(f"x{i}" for i in range(1, 13))
 BETA_COLS = tuple(f"beta{i}" for i in range(1, 5))
 U_COLS = tuple(f"u{i}" for i in range(1, 5))
+CMD_COLS = tuple(f"cmd{i}" for i in range(1, 5))
+PWM_COLS = tuple(f"pwm{i}" for i in range(1, 5))
 DX_COLS = tuple(f"dx{i}" for i in range(1, 13))
 REQUIRED_COLUMNS = ("t",) + STATE_COLS + BETA_COLS
-OPTIONAL_COLUMNS = U_COLS + DX_COLS
+#: a log without beta needs one of these motor groups.
+MOTOR_COLUMNS = U_COLS + CMD_COLS + PWM_COLS
+OPTIONAL_COLUMNS = U_COLS + CMD_COLS + PWM_COLS + DX_COLS
 
 
 def flight_columns(flight: Flight) -> dict[str, np.ndarray]:
     """The flight as a mapping from schema column names to 1-D NumPy arrays."""
     cols = {"t": np.asarray(flight.t)}
-    x, b = np.asarray(flight.x), np.asarray(flight.beta)
+    x = np.asarray(flight.x)
+    b = np.zeros((x.shape[0], 4)) if flight.beta is None else np.asarray(flight.beta)
     if x.ndim != 2 or x.shape[1] != 12 or b.ndim != 2 or b.shape[1] != 4:
         raise ValueError(
             "the log schema is for one quadcopter flight: x must be (m, 12) and beta (m, 4); "
             f"got {x.shape} and {b.shape} (index a batch with flight[i] first)."
         )
     cols.update({c: x[:, i] for i, c in enumerate(STATE_COLS)})
-    cols.update({c: b[:, i] for i, c in enumerate(BETA_COLS)})
+    if flight.beta is not None:
+        cols.update({c: b[:, i] for i, c in enumerate(BETA_COLS)})
     if flight.u is not None:
         cols.update({c: np.asarray(flight.u)[:, i] for i, c in enumerate(U_COLS)})
+    if flight.command is not None:
+        group = CMD_COLS if flight.command_unit == "normalised" else PWM_COLS
+        cols.update({c: np.asarray(flight.command)[:, i] for i, c in enumerate(group)})
     if flight.dx is not None:
         cols.update({c: np.asarray(flight.dx)[:, i] for i, c in enumerate(DX_COLS)})
     return cols
@@ -94,19 +106,20 @@ def _delimiter(first_line: str) -> str:
 #: what :func:`load_flight` reads, for the error on any other file.
 _FORMATS = (
     "sindyjax reads flight logs in its schema as text CSV (fields separated by , ; tab or "
-    "spaces; a .csv or any other name) or NumPy .npz"
+    "spaces; a .csv or any other name) or NumPy .npz, and PX4 ULog files"
 )
+_ULOG_MAGIC = b"ULog\x01\x12\x35"
+
+
+def is_ulog(path: str | os.PathLike) -> bool:
+    """Whether the file starts with the PX4 ULog header."""
+    with open(path, "rb") as fh:
+        return fh.read(7) == _ULOG_MAGIC
 
 
 def _read_text(path: Path) -> str:
     """The file as text, or a ValueError that says what the file looks like instead."""
     raw = path.read_bytes()
-    if raw[:7] == b"ULog\x01\x12\x35":
-        raise ValueError(
-            f"{path}: this is a PX4 ULog file (binary). {_FORMATS}; export the ULog's topics "
-            "to CSV first (e.g. pyulog's ulog2csv) and map them to the schema (t, x1..x12, "
-            "beta1..beta4; see load_flight's docstring)."
-        )
     if raw[:4] == b"PK\x03\x04":
         raise ValueError(
             f"{path}: this is a zip archive; a NumPy .npz log must have the suffix .npz."
@@ -252,6 +265,31 @@ def _check_conventions(path, cols: dict[str, np.ndarray], angles: str) -> None:
                 f"{path}: {label} {name} reaches {cols[name][i]:.4g} rad at data row {i + 1}, "
                 f"beyond the +-{bound - 0.05:.4g} of the schema's ZYX Euler angles: {hint}."
             )
+    if "cmd1" in cols:
+        cmd = np.column_stack([cols[c] for c in CMD_COLS])
+        if cmd.min() < -0.05 or cmd.max() > 1.05:
+            raise ValueError(
+                f"{path}: the normalised motor commands cmd1..cmd4 span {cmd.min():.4g}.."
+                f"{cmd.max():.4g}, outside 0..1; PWM in us belongs in pwm1..pwm4."
+            )
+    if "pwm1" in cols:
+        pwm = np.column_stack([cols[c] for c in PWM_COLS])
+        if pwm.max() <= 1.05:
+            raise ValueError(
+                f"{path}: pwm1..pwm4 span {pwm.min():.4g}..{pwm.max():.4g}: these look like "
+                "normalised commands (0..1); name them cmd1..cmd4."
+            )
+    if "u1" in cols and "beta1" not in cols:
+        u = np.column_stack([cols[c] for c in U_COLS])
+        med = float(np.median(u))
+        if med < 20.0 or med > 5000.0:
+            raise ValueError(
+                f"{path}: rotor speeds u1..u4 have median {med:.4g}: in rad/s a rotor in "
+                "flight turns about 300-3000 rad/s. Convert RPM with * 2 pi / 60; normalised "
+                "commands belong in cmd1..cmd4."
+            )
+    if "beta1" not in cols:
+        return
     beta1 = cols["beta1"]
     if np.median(beta1) > 0:
         raise ValueError(
@@ -262,7 +300,11 @@ def _check_conventions(path, cols: dict[str, np.ndarray], angles: str) -> None:
 
 
 def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "rad") -> Flight:
-    """Read a flight log (``.csv`` or ``.npz``) in the sindyjax schema.
+    """Read a flight log: ``.csv`` or ``.npz`` in the sindyjax schema, or a PX4 ULog.
+
+    A ULog file (recognised by its header, any name) is read by :func:`sindyjax.data.
+    read_ulog` (needs ``pip install "sindyjax[px4]"``): the armed, airborne part, on one
+    clock, as a motor-level flight; ``time_unit`` and ``angles`` do not apply to it.
 
     CSV fields may be separated by ``,`` (the schema), ``;``, tabs or spaces (detected from
     the header row).
@@ -275,7 +317,10 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "ra
             (and their ``dx`` columns), ``"rad"`` or ``"deg"``; returned in radians.
 
     Returns:
-        A :class:`Flight` (float64 NumPy-backed arrays; ``u``/``dx`` ``None`` if absent).
+        A :class:`Flight` (float64 NumPy-backed arrays; ``u``/``dx`` ``None`` if absent). A
+        motor-level log (no ``beta`` columns) has ``beta`` ``None`` and its commands in
+        ``command`` (``command_unit`` ``"normalised"`` or ``"pwm"``): identify it with
+        :func:`sindyjax.fit_motors`.
 
     Raises:
         ValueError: naming the column (and row) for a missing or misnamed required column, a
@@ -294,20 +339,30 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "ra
         raise ValueError(f"angles must be one of {', '.join(ANGLE_UNITS)}; got {angles!r}.")
     if not path.exists():
         raise FileNotFoundError(f"flight log {path} does not exist.")
+    if is_ulog(path):
+        from ._ulog import read_ulog
+
+        return read_ulog(path)[0]
     if path.suffix.lower() == ".npz":
         with np.load(path) as z:
             cols = {k: np.asarray(z[k], dtype=float).reshape(-1) for k in z.files}
         present = list(cols)
     else:
         cols, present = _read_csv(path)
+    # beta may be absent when motor data is logged instead (a partial beta is a misnaming).
+    motor = any(c in cols for c in MOTOR_COLUMNS) and not any(c in cols for c in BETA_COLS)
     for name in REQUIRED_COLUMNS:
-        if name not in cols:
+        if name not in cols and not (motor and name in BETA_COLS):
             raise ValueError(
                 f"{path}: required column {name!r} is missing{_suggest(name, present)}. "
-                f"Required: t, x1..x12, beta1..beta4."
+                "Required: t, x1..x12 and the inputs: beta1..beta4 (body force and torques) "
+                "or motor data: u1..u4 (rotor speeds, rad/s), cmd1..cmd4 (normalised "
+                "commands) or pwm1..pwm4 (PWM, us)."
             )
+    if "cmd1" in cols and "pwm1" in cols:
+        raise ValueError(f"{path}: give cmd1..cmd4 or pwm1..pwm4, not both.")
     m = cols["t"].shape[0]
-    for group in (U_COLS, DX_COLS):
+    for group in (U_COLS, CMD_COLS, PWM_COLS, DX_COLS):
         have = [c for c in group if c in cols]
         if have and len(have) != len(group):
             lacking = [c for c in group if c not in cols]
@@ -341,7 +396,11 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "ra
             cols[name] = cols[name] * ANGLE_UNITS[angles]
     _check_conventions(path, cols, angles)
     x = np.column_stack([cols[c] for c in STATE_COLS])
-    beta = np.column_stack([cols[c] for c in BETA_COLS])
+    beta = np.column_stack([cols[c] for c in BETA_COLS]) if "beta1" in cols else None
     u = np.column_stack([cols[c] for c in U_COLS]) if U_COLS[0] in cols else None
     dx = np.column_stack([cols[c] for c in DX_COLS]) if DX_COLS[0] in cols else None
-    return Flight(t=t, x=x, beta=beta, u=u, dx=dx)
+    command, unit = None, None
+    for group, name in ((CMD_COLS, "normalised"), (PWM_COLS, "pwm")):
+        if group[0] in cols:
+            command, unit = np.column_stack([cols[c] for c in group]), name
+    return Flight(t=t, x=x, beta=beta, u=u, dx=dx, command=command, command_unit=unit)

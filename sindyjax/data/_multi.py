@@ -105,6 +105,13 @@ class FlightSet(eqx.Module):
 def _check_flight(f: Flight, i: int) -> Flight:
     if not isinstance(f, Flight):
         raise ValueError(f"flight {i} is a {type(f).__name__}, not a sindyjax.data.Flight.")
+    if f.beta is None:
+        raise ValueError(
+            f"flight {i} logs motor inputs (rotor speeds or motor commands), not the body "
+            "thrust and torques beta1..beta4 that this function models: identify it at motor "
+            "level with sindyjax.fit_motors (sindyjax fit does so by itself), which also "
+            "gives the body-level flight (MotorFit.body_flight) for the beta-level tools."
+        )
     t, x, beta = (to_device(a) for a in (f.t, f.x, f.beta))
     if t.ndim != 1 or x.ndim != 2 or beta.ndim != 2:
         raise ValueError(

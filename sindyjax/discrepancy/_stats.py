@@ -20,6 +20,8 @@ import statistics
 
 import numpy as np
 
+from ..identification._hac import _scale, hac_covariance, newey_west_lags
+
 __all__ = [
     "normal_sf",
     "chi2_sf",
@@ -73,16 +75,6 @@ def chi2_ppf(p: float, dof: int = 1) -> float:
     return statistics.NormalDist().inv_cdf(0.5 * (1.0 - float(p))) ** 2
 
 
-def newey_west_lags(m: int) -> int:
-    """The usual Newey-West bandwidth ``floor(4 (m / 100)^(2/9))``."""
-    return int(np.floor(4.0 * (m / 100.0) ** (2.0 / 9.0)))
-
-
-def _scale(a: np.ndarray) -> np.ndarray:
-    s = np.sqrt(np.mean(a**2, axis=0))
-    return np.where(s > 0, s, 1.0)
-
-
 def lstsq_fit(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Least squares ``min ||a c - b||`` with scaled columns.
 
@@ -95,28 +87,6 @@ def lstsq_fit(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, int
     c, _, rank, _ = np.linalg.lstsq(a / s, b, rcond=None)
     c = c / s
     return c, b - a @ c, int(rank)
-
-
-def hac_covariance(a: np.ndarray, resid: np.ndarray, lags: int | None = None) -> np.ndarray:
-    """Newey-West covariance of the least-squares coefficients of ``a`` given its residual.
-
-    ``V = (A^T A)^-1 S (A^T A)^-1`` with ``S = G_0 + sum_l w_l (G_l + G_l^T)``,
-    ``G_l = sum_t g_t g_{t-l}^T``, ``g_t = a_t r_t`` and Bartlett weights
-    ``w_l = 1 - l / (L + 1)``. With ``lags = 0`` this is White's covariance.
-    """
-    m, k = a.shape
-    lags = newey_west_lags(m) if lags is None else lags
-    s = _scale(a)
-    an = a / s
-    g = an * resid[:, None]
-    meat = g.T @ g
-    for lag in range(1, lags + 1):
-        w = 1.0 - lag / (lags + 1.0)
-        gl = g[lag:].T @ g[:-lag]
-        meat += w * (gl + gl.T)
-    bread = np.linalg.pinv(an.T @ an)
-    v = bread @ meat @ bread
-    return v / np.outer(s, s)
 
 
 def wald_test(a: np.ndarray, b: np.ndarray, group: np.ndarray, lags: int | None = None):

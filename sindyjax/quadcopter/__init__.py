@@ -1,9 +1,10 @@
 """The system being identified: the paper's 12-state quadcopter (eqs 5-22).
 
 Plant and presets (``_dynamics``, ``_params``, ``_simulate``), the paper's library and its fit
-(``_library``, ``_identify``), the physical read-out and the identified vehicle
-(``_physical``), hover LQR design (``_lqr``), closed-loop flight (``_closed_loop``) and the
-paper's experiment (``_experiment``). Built on the generic layers below it
+(``_library``, ``_identify``), motor-level identification of the thrust map and mixer
+(``_motors``), the physical read-out and the identified vehicle (``_physical``), hover LQR
+design (``_lqr``), closed-loop flight (``_closed_loop``) and the paper's experiment
+(``_experiment``). Built on the generic layers below it
 (:mod:`sindyjax.data`, :mod:`sindyjax.identification`, :mod:`sindyjax.model`).
 
 Import cost: the paper's library and its fit, the closed loop, the experiment, the simulator
@@ -55,6 +56,13 @@ _LAZY = {
     "lqr_controller": "_closed_loop",
     "PaperExperiment": "_experiment",
     "run_paper_experiment": "_experiment",
+    "FRAMES": "_motors",
+    "INPUT_KINDS": "_motors",
+    "MotorFit": "_motors",
+    "ThrustCurve": "_motors",
+    "fit_motors": "_motors",
+    "motor_library": "_motors",
+    "motor_mask": "_motors",
     "LQRDesign": "_lqr",
     "design_lqr": "_lqr",
     "EXCITATION_KINDS": "_simulate",

@@ -1,0 +1,710 @@
+"""Motor-level identification: the thrust map and the mixer identified with the dynamics.
+
+A real vehicle logs what it sent to its motors (normalised commands, PWM) or what its ESCs
+measured (rotor speeds), not the body thrust and torques ``beta`` of the paper's model. Here the
+map from motor inputs to ``beta`` is part of what is identified:
+
+* **thrust curve** per motor, shared by the four motors: ``T_i = K g(c_i)`` with ``c_i`` the
+  normalised input and ``g(c) = (1 - f) c + f c^2`` (PX4's thrust model, ``THR_MDL_FAC = f``).
+  Rotor speeds have ``c = w / w_ref`` and ``f = 1`` (``T = k w^2``); PWM is normalised over its
+  range (default 1000-2000 us). ``f`` is read from the data by profiling the fit over it (the
+  regression rows are linear in ``g``, so every ``f`` costs one least-squares solve);
+* **mixer**: each motor's roll, pitch and yaw effectiveness, either identified (a free
+  coefficient of every ``g(c_i)`` in each rate equation, ``frame=None``) or taken from a frame
+  type (``"quad_x"``, ``"quad_plus"`` in PX4's numbering, ``"paper"`` for eqs 18-21, or a
+  ``(3, 4)`` array of torque per unit thrust), when one coefficient per axis is left.
+
+The translational and rotational equations are the paper's eqs 6-17 with ``beta`` replaced by
+the map, so the paper's beta-level model is the special case of a known map. What one flight
+determines is the thrust per unit mass ``K / m`` and the angular acceleration per command unit
+``K l / I``; the mass and the thrust coefficient separate only when the mass is known.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+
+from .._typing import Array, Float
+from ..data._flight import Flight
+from ..data._multi import FlightSet
+from ..data._regression import RegressionRows, regression_rows
+from ..identification._hac import hac_covariance, newey_west_lags
+from ..identification._library import Library
+from ..identification._solver import STLSQ
+from ..model._fit import fit
+from ..model._model import SINDyModel
+from ._library import PAPER_NAMES, STATE_NAMES, _paper_features
+
+__all__ = [
+    "FRAMES",
+    "INPUT_KINDS",
+    "MotorFit",
+    "ThrustCurve",
+    "fit_motors",
+    "motor_library",
+    "motor_mask",
+]
+
+#: What a motor-level log's inputs are: rotor speeds (rad/s), normalised commands (0..1), PWM.
+INPUT_KINDS = ("speed", "command", "pwm")
+
+_R2 = 1.0 / np.sqrt(2.0)
+#: (roll, pitch, yaw) torque per unit thrust of motors 1..4 for a unit arm (rotor distance
+#: from the centre) and a unit yaw moment per thrust, in the FRD body frame: roll ``-y_i``,
+#: pitch ``x_i``, yaw ``+1`` for a rotor turning counter-clockwise seen from above.
+FRAMES: dict[str, np.ndarray] = {
+    # PX4 quad_x: 1 front right CCW, 2 rear left CCW, 3 front left CW, 4 rear right CW.
+    "quad_x": np.array(
+        [[-_R2, _R2, _R2, -_R2], [_R2, -_R2, _R2, -_R2], [1.0, 1.0, -1.0, -1.0]]
+    ),
+    # PX4 quad_plus: 1 right CCW, 2 left CCW, 3 front CW, 4 rear CW.
+    "quad_plus": np.array(
+        [[-1.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, -1.0], [1.0, 1.0, -1.0, -1.0]]
+    ),
+    # The paper's eqs 18-21 (Rolling Spider): l is the rotor offset along each body axis.
+    "paper": np.array(
+        [[-1.0, -1.0, 1.0, 1.0], [-1.0, 1.0, 1.0, -1.0], [1.0, -1.0, 1.0, -1.0]]
+    ),
+}  # fmt: skip
+
+_G_NAMES = ("g1", "g2", "g3", "g4")
+_AXES = ("roll", "pitch", "yaw")
+
+
+class ThrustCurve(eqx.Module):
+    """Per-motor thrust in units of the thrust coefficient: ``g(c) = (1 - f) c + f c^2``.
+
+    Attributes:
+        kind: ``"speed"``, ``"command"`` or ``"pwm"`` (:data:`INPUT_KINDS`).
+        factor: ``f`` (PX4's ``THR_MDL_FAC``); 1 for rotor speeds.
+        low, high: the input that maps to ``c = 0`` and ``c = 1`` (0 and ``w_ref`` for speeds,
+            0 and 1 for commands, the PWM range for PWM).
+    """
+
+    kind: str = eqx.field(static=True)
+    factor: float = 1.0
+    low: float = 0.0
+    high: float = 1.0
+
+    def normalised(self, inputs: Float[Array, "m 4"]) -> Float[Array, "m 4"]:
+        """``c = (input - low) / (high - low)``."""
+        return (jnp.asarray(inputs) - self.low) / (self.high - self.low)
+
+    def __call__(self, inputs: Float[Array, "m 4"]) -> Float[Array, "m 4"]:
+        """``g(c)`` of the motor inputs (in their own unit)."""
+        c = self.normalised(inputs)
+        return (1.0 - self.factor) * c + self.factor * c**2
+
+    def inverse(self, g: Float[Array, "..."]) -> Float[Array, "..."]:
+        """The input (in its own unit) whose ``g`` is ``g`` (the quadratic's positive root)."""
+        g = jnp.asarray(g)
+        f = self.factor
+        b = 1.0 - f
+        c = g if f == 0 else (-b + jnp.sqrt(b * b + 4.0 * f * g)) / (2.0 * f)
+        return self.low + c * (self.high - self.low)
+
+    @property
+    def input_unit(self) -> str:
+        """The unit of the motor inputs."""
+        return {"speed": "rad/s", "command": "1", "pwm": "us"}[self.kind]
+
+
+def _frame_matrix(frame, arm: float | None) -> np.ndarray | None:
+    if frame is None:
+        return None
+    if isinstance(frame, str):
+        if frame not in FRAMES:
+            raise ValueError(f"unknown frame {frame!r}; choose one of {sorted(FRAMES)} or None.")
+        geometry = FRAMES[frame].copy()
+    else:
+        geometry = np.asarray(frame, dtype=float)
+        if geometry.shape != (3, 4):
+            raise ValueError(
+                "a custom frame is a (3, 4) array: the roll, pitch and yaw torque per unit "
+                f"thrust of motors 1..4; got shape {geometry.shape}."
+            )
+    if arm is not None:
+        geometry[:2] *= float(arm)
+    return geometry
+
+
+def motor_library(frame: str | np.ndarray | None = None, arm: float | None = None) -> Library:
+    """The paper's candidates with ``beta`` written through a motor-level map.
+
+    The inputs are the four per-motor thrust-curve values ``g1..g4`` (:class:`ThrustCurve`).
+    ``T = -(g1 + g2 + g3 + g4)`` replaces ``b1`` in eqs 7-9 (negative: thrust points up).
+
+    Args:
+        frame: ``None``: the mixer is identified, so each rate equation gets ``g1..g4`` as
+            candidates (17 candidates); a frame name of :data:`FRAMES` or a ``(3, 4)`` array:
+            the roll, pitch and yaw moments ``L, M, N`` of the frame replace ``b2..b4`` (the
+            paper's 16 candidates).
+        arm: the arm length (m) that scales the frame's roll and pitch rows (default 1: the
+            coefficients then absorb it).
+
+    Returns:
+        A :class:`~sindyjax.Library` for 12 states and 4 inputs.
+    """
+    geometry = _frame_matrix(frame, arm)
+    if geometry is not None:
+        mix = jnp.asarray(np.vstack([-np.ones(4), geometry]))
+
+        def framed(x, g):
+            return _paper_features(x, mix @ g)
+
+        names = tuple(
+            n.replace("b1", "T").replace("b2", "L").replace("b3", "M").replace("b4", "N")
+            for n in PAPER_NAMES
+        )
+        return Library(framed, names, n_states=12, n_inputs=4)
+
+    def free(x, g):
+        paper = _paper_features(x, jnp.stack([-jnp.sum(g), g[0], g[0], g[0]]))
+        p, q, r = x[9], x[10], x[11]
+        return jnp.concatenate([paper[:10], g, jnp.stack([q * r, p * r, p * q])])
+
+    names = tuple(n.replace("b1", "T") for n in PAPER_NAMES[:10]) + _G_NAMES
+    return Library(free, names + ("x11 x12", "x10 x12", "x10 x11"), n_states=12, n_inputs=4)
+
+
+def motor_mask(frame: str | np.ndarray | None = None) -> np.ndarray:
+    """The template (eq 26's analogue) of :func:`motor_library`: ``(16 or 17, 12)`` booleans."""
+    from ._library import paper_mask
+
+    if frame is not None:
+        return paper_mask()
+    mask = np.zeros((17, 12), bool)
+    mask[:10] = paper_mask()[:10]
+    mask[10:14, 9:12] = True
+    mask[14, 9] = mask[15, 10] = mask[16, 11] = True
+    return mask
+
+
+#: columns of :func:`motor_library` that depend on the motor inputs.
+def _g_columns(framed: bool) -> np.ndarray:
+    return np.array([7, 8, 9, 10, 12, 14]) if framed else np.arange(7, 14)
+
+
+def _motor_inputs(flight: Flight, kind: str) -> np.ndarray:
+    if kind == "speed":
+        if flight.u is None:
+            raise ValueError(
+                "inputs='speed' needs rotor speeds (the log's u1..u4 in rad/s); this flight "
+                "has none" + (f" (it logs {flight.command_unit} commands)" if flight.command_unit
+                              else "") + "."
+            )  # fmt: skip
+        return np.asarray(flight.u, dtype=float)
+    want = "normalised" if kind == "command" else "pwm"
+    if flight.command is None or flight.command_unit != want:
+        have = flight.command_unit or ("rotor speeds" if flight.u is not None else "no motor data")
+        raise ValueError(
+            f"inputs={kind!r} needs {want} motor commands (the log's "
+            f"{'cmd1..cmd4' if kind == 'command' else 'pwm1..pwm4'}); this flight has {have}."
+        )
+    return np.asarray(flight.command, dtype=float)
+
+
+def _segments(data) -> list[Flight]:
+    if isinstance(data, FlightSet):
+        return list(data.flights)
+    if isinstance(data, Flight):
+        if np.ndim(data.t) == 2:
+            return [data[i] for i in range(np.shape(data.t)[0])]
+        return [data]
+    if isinstance(data, Sequence) and data and all(isinstance(f, Flight) for f in data):
+        return [s for f in data for s in _segments(f)]
+    raise ValueError(
+        f"fit_motors takes a Flight, a list of flights or a FlightSet; got {type(data).__name__}."
+    )
+
+
+def _default_kind(segs: list[Flight]) -> str:
+    f = segs[0]
+    if f.command_unit == "normalised":
+        return "command"
+    if f.command_unit == "pwm":
+        return "pwm"
+    if f.u is not None:
+        return "speed"
+    raise ValueError(
+        "this flight logs no motor inputs: give rotor speeds (u1..u4, rad/s), normalised "
+        "commands (cmd1..cmd4) or PWM (pwm1..pwm4), or fit body forces with sindyjax.fit."
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class Reading:
+    """An identified quantity with its standard error (HAC) and unit."""
+
+    value: float
+    se: float
+    unit: str
+
+    def __str__(self) -> str:
+        return f"{self.value:.4g} +- {self.se:.2g} {self.unit}".rstrip()
+
+    def as_dict(self) -> dict:
+        """``{"value", "se", "unit"}``."""
+        return {"value": self.value, "se": self.se, "unit": self.unit}
+
+
+@dataclasses.dataclass(frozen=True)
+class MotorFit:
+    """The motor-level model of a flight: dynamics, thrust curve and mixer, with uncertainty.
+
+    Attributes:
+        model: the identified :class:`~sindyjax.SINDyModel` on :func:`motor_library` (its
+            inputs are ``g1..g4 = curve(motor inputs)``).
+        curve: the identified :class:`ThrustCurve`.
+        frame: the frame given (a name, ``"custom"``) or ``None`` (mixer identified).
+        readings: name -> :class:`Reading`: ``thrust_per_mass`` (``K / m``: m/s^2 per unit
+            of ``g``), ``curve_factor``, ``hover_input``, ``gravity`` (with ``gravity=None``:
+            the constant of eq 9, a check: 9.81 m/s^2 in a NED log), ``k_thrust`` (with
+            ``mass``), the effectiveness
+            ``roll_m1`` ... ``yaw_m4`` (rad/s^2 per unit of ``g``), and the inertia ratios of
+            the gyroscopic terms.
+        mixer: ``(3, 4)`` identified angular acceleration per unit ``g`` of each motor (rows
+            roll, pitch, yaw); ``mixer_match``: the frame of :data:`FRAMES` whose signs it
+            matches (``None`` if none).
+        mass: the mass given (kg), or ``None``.
+        thrust_per_g: ``K / m`` per unit of the curve ``g`` (the model's own input scale).
+        notes: what this flight cannot tell, and warnings, one sentence each.
+    """
+
+    model: SINDyModel
+    curve: ThrustCurve
+    frame: str | None
+    readings: Mapping[str, Reading]
+    mixer: np.ndarray
+    mixer_match: str | None
+    mass: float | None
+    thrust_per_g: float
+    notes: tuple[str, ...]
+
+    @property
+    def status(self):
+        """The :class:`~sindyjax.Status` of the fit (``poor_fit`` when an equation explains
+        nothing)."""
+        return self.model.status
+
+    def inputs(self, flight: Flight) -> np.ndarray:
+        """The model's inputs ``g1..g4`` for a flight's motor data."""
+        return np.asarray(self.curve(_motor_inputs(flight, self.curve.kind)))
+
+    def body_flight(self, flight: Flight) -> Flight:
+        """The flight with ``beta`` from the identified map: ``beta1`` the body-z force and
+        ``beta2..4`` the torques in units of the (unknown) mass and inertias, i.e. per kg and
+        per kg m^2 (with ``mass`` given, ``beta1`` is in N). A beta-level tool fitted on it
+        reads mass 1 (or the given mass) and unit inertias."""
+        g = self.inputs(flight)
+        k = self.thrust_per_g * (1.0 if self.mass is None else self.mass)
+        beta = np.column_stack([-k * g.sum(axis=1), g @ self.mixer.T])
+        return Flight(flight.t, flight.x, beta, flight.u, flight.dx, flight.command,
+                      flight.command_unit)  # fmt: skip
+
+    def summary(self) -> str:
+        """The identified map in words and numbers."""
+        r = self.readings
+        unit = self.curve.input_unit
+        lines = [
+            f"motor-level fit ({self.curve.kind} inputs, "
+            + (f"frame {self.frame})" if self.frame else "mixer identified)"),
+            f"  thrust per unit mass K/m: {r['thrust_per_mass']}",
+        ]
+        if self.curve.kind != "speed":
+            lines.append(f"  thrust curve factor f (THR_MDL_FAC): {r['curve_factor']}")
+        lines.append(f"  hover input: {r['hover_input']}")
+        if "k_thrust" in r:
+            lines.append(f"  thrust coefficient (mass {self.mass:g} kg): {r['k_thrust']}")
+        if "gravity" in r:
+            lines.append(f"  gravity (constant of eq 9): {r['gravity']}")
+        for j, axis in enumerate(_AXES):
+            row = ", ".join(f"{v:+.4g}" for v in self.mixer[j])
+            lines.append(f"  {axis} effectiveness per motor (rad/s^2 per unit g): {row}")
+        if self.frame is None:
+            lines.append(
+                "  mixer signs match frame " + self.mixer_match
+                if self.mixer_match
+                else "  mixer signs match no known frame (check the motor order)"
+            )
+        for name in ("(Iyy-Izz)/Ixx", "(Izz-Ixx)/Iyy", "(Ixx-Iyy)/Izz"):
+            lines.append(f"  {name}: {r[name]}")
+        lines.append(f"  input unit: {unit}")
+        return "\n".join(lines + [f"  note: {n}" for n in self.notes])
+
+    def to_dict(self) -> dict:
+        """JSON-ready: the readings, the mixer, the curve and the notes."""
+        return {
+            "inputs": self.curve.kind,
+            "input_unit": self.curve.input_unit,
+            "frame": self.frame,
+            "curve": {
+                "factor": float(self.curve.factor),
+                "low": float(self.curve.low),
+                "high": float(self.curve.high),
+            },
+            "readings": {k: v.as_dict() for k, v in self.readings.items()},
+            "mixer": self.mixer.tolist(),
+            "mixer_match": self.mixer_match,
+            "mass": self.mass,
+            "notes": list(self.notes),
+        }
+
+
+def _masked_lstsq(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    xi = np.zeros((a.shape[1], b.shape[1]))
+    for j in range(b.shape[1]):
+        cols = np.flatnonzero(mask[:, j])
+        if cols.size:
+            s = np.sqrt(np.mean(a[:, cols] ** 2, axis=0))
+            s = np.where(s > 0, s, 1.0)
+            xi[cols, j] = np.linalg.lstsq(a[:, cols] / s, b[:, j], rcond=None)[0] / s
+    return xi
+
+
+def _profile_criterion(a, b, mask) -> float:
+    xi = _masked_lstsq(a, b, mask)
+    res = b - a @ xi
+    tss = np.sum((b - b.mean(0)) ** 2, axis=0)
+    eqs = slice(6, 12)
+    return float(np.sum(np.sum(res[:, eqs] ** 2, axis=0) / np.where(tss[eqs] > 0, tss[eqs], 1)))
+
+
+def _profile_factor(a_lin, a_sq, gcols, b, mask) -> tuple[float, np.ndarray, np.ndarray]:
+    def design(f):
+        a = a_lin.copy()
+        a[:, gcols] = (1.0 - f) * a_lin[:, gcols] + f * a_sq[:, gcols]
+        return a
+
+    grid = np.linspace(0.0, 1.0, 21)
+    crit = np.array([_profile_criterion(design(f), b, mask) for f in grid])
+    lo, hi = 0.0, 1.0
+    k = int(np.argmin(crit))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]
+    # Golden-section search on the bracket around the grid minimum.
+    phi = (np.sqrt(5.0) - 1.0) / 2.0
+    x1, x2 = hi - phi * (hi - lo), lo + phi * (hi - lo)
+    f1, f2 = _profile_criterion(design(x1), b, mask), _profile_criterion(design(x2), b, mask)
+    for _ in range(30):
+        if f1 < f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - phi * (hi - lo)
+            f1 = _profile_criterion(design(x1), b, mask)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + phi * (hi - lo)
+            f2 = _profile_criterion(design(x2), b, mask)
+    best = 0.5 * (lo + hi)
+    return float(np.clip(best, 0.0, 1.0)), grid, crit
+
+
+def _joint_covariance(a, b, xi, mask, d_a, lags):
+    """HAC covariance of the equations' coefficients (and of ``f`` when ``d_a`` is given).
+
+    The equations are stacked, each scaled by its residual standard deviation, with one
+    shared column for ``f``: its Gauss-Newton column ``d_a @ xi_j`` in every equation.
+    """
+    blocks, rows_r, index = [], [], []
+    m = a.shape[0]
+    res = b - a @ xi
+    n_col = sum(int(mask[:, j].sum()) for j in range(12)) + (d_a is not None)
+    offset = 0
+    for j in range(12):
+        cols = np.flatnonzero(mask[:, j])
+        if not cols.size:
+            continue
+        sd = np.std(res[:, j])
+        sd = sd if sd > 0 else 1.0
+        block = np.zeros((m, n_col))
+        block[:, offset : offset + cols.size] = a[:, cols] / sd
+        if d_a is not None:
+            block[:, -1] = (d_a @ xi[:, j]) / sd
+        index += [(int(c), j) for c in cols]
+        offset += cols.size
+        blocks.append(block)
+        rows_r.append(res[:, j] / sd)
+    # Equations are interleaved row by row so that the HAC lags span time, not equations.
+    design = np.stack(blocks, axis=1).reshape(-1, n_col)
+    resid = np.stack(rows_r, axis=1).reshape(-1)
+    cov = hac_covariance(design, resid, lags * len(blocks))
+    return cov, index
+
+
+def _match_frame(mixer: np.ndarray) -> str | None:
+    signs = np.sign(np.where(np.abs(mixer) > 0.2 * np.abs(mixer).max(axis=1, keepdims=True),
+                             mixer, 0.0))  # fmt: skip
+    for name, geometry in FRAMES.items():
+        if np.array_equal(signs, np.sign(geometry)):
+            return name
+    return None
+
+
+def fit_motors(
+    data,
+    inputs: str | None = None,
+    *,
+    frame: str | np.ndarray | None = None,
+    arm: float | None = None,
+    mass: float | None = None,
+    pwm_range: tuple[float, float] = (1000.0, 2000.0),
+    curve_factor: float | None = None,
+    gravity: float | None = 9.81,
+    threshold: float = 1e-3,
+    derivative: str = "integral",
+    derivative_options: Mapping | None = None,
+) -> MotorFit:
+    """Identify a quadcopter from what it logs: states and motor inputs, no body forces.
+
+    The paper's eqs 6-17 with ``beta`` written through a per-motor thrust curve and a mixer
+    (module docstring), fitted by masked STLSQ (the paper's Listing A3) on held-input integral
+    rows. The curve factor is profiled (each value one least-squares solve), then the
+    dynamics are fitted at the best factor; standard errors are HAC (Newey-West) on the
+    stacked equations, the factor's from its Gauss-Newton column.
+
+    Args:
+        data: a :class:`~sindyjax.data.Flight` with rotor speeds (``u``) or motor commands
+            (``command``), a list of flights or a :class:`~sindyjax.data.FlightSet`.
+        inputs: ``"speed"`` (rotor speeds, rad/s: ``T = k w^2``), ``"command"`` (normalised
+            0..1) or ``"pwm"`` (us); default: what the flight logs (commands before speeds).
+        frame: the mixer: ``None`` (identified from the data), a name of :data:`FRAMES` or a
+            ``(3, 4)`` array of roll, pitch, yaw torque per unit thrust.
+        arm: arm length (m) for a named frame (then the roll and pitch coefficients are
+            ``K / I`` instead of ``K l / I``).
+        mass: the vehicle's mass (kg), if known: the thrust coefficient is then read too.
+        pwm_range: the PWM (us) of zero and full command (``inputs="pwm"``).
+        curve_factor: fix ``f`` instead of reading it (ignored for rotor speeds, where it is 1).
+        gravity: the gravitational acceleration (m/s^2) in eq 9, known physics (default
+            9.81); ``None`` fits it as the paper does. Fixed, the thrust per unit mass is read
+            from the thrust that holds the vehicle up, which a log's noisy or decimated
+            commands cannot bias; free, it trades off against the constant of eq 9 whenever
+            the collective thrust varies little (errors in the commands shrink it to 0).
+        threshold: the STLSQ threshold (on inputs normalised to about 1 at hover).
+        derivative: the left-hand side, as :func:`sindyjax.fit` (default the integral form).
+        derivative_options: its options (default ``{"form": "difference", "span": s}`` with
+            ``s`` samples spanning about 20 ms: increments over short windows, whose errors
+            are local; the cumulative form's whole-flight rows let one bad stretch bias all).
+
+    Returns:
+        A :class:`MotorFit`.
+
+    Raises:
+        ValueError: for flights without the motor inputs asked for, an unknown kind or frame,
+            a PWM range that is not increasing, inputs outside the curve's range, or fewer
+            rows than candidates.
+    """
+    segs = _segments(data)
+    kind = _default_kind(segs) if inputs is None else inputs
+    if kind not in INPUT_KINDS:
+        raise ValueError(f"inputs must be one of {INPUT_KINDS}; got {kind!r}.")
+    raw = [_motor_inputs(f, kind) for f in segs]
+    allraw = np.concatenate(raw)
+    if kind == "speed":
+        if np.any(allraw < 0):
+            raise ValueError("rotor speeds must be non-negative (rad/s; use |w| for each rotor).")
+        w_ref = float(np.median(allraw))
+        if not w_ref > 0:
+            raise ValueError("the rotor speeds are zero: the motors did not turn in this log.")
+        base = ThrustCurve("speed", 1.0, 0.0, w_ref)
+    elif kind == "command":
+        base = ThrustCurve("command", 0.0, 0.0, 1.0)
+    else:
+        lo, hi = (float(v) for v in pwm_range)
+        if not hi > lo:
+            raise ValueError(f"pwm_range must be (low, high) with high > low; got {pwm_range}.")
+        base = ThrustCurve("pwm", 0.0, lo, hi)
+    c_all = np.asarray(base.normalised(allraw))
+    if kind != "speed" and (c_all.min() < -0.05 or c_all.max() > 1.05):
+        raise ValueError(
+            f"the {kind} inputs span {allraw.min():.4g}..{allraw.max():.4g}, outside the "
+            f"curve's range {base.low:g}..{base.high:g}"
+            + (": pass pwm_range=(low, high)" if kind == "pwm" else
+               ": normalised commands lie in 0..1 (PWM? use inputs='pwm')")
+            + "."
+        )  # fmt: skip
+    library = motor_library(frame, arm)
+    mask = motor_mask(frame)
+    framed = frame is not None
+    gcols = _g_columns(framed)
+    options = dict(derivative_options or {})
+    if derivative == "integral" and not options:
+        dt = float(np.median(np.concatenate([np.diff(np.asarray(f.t)) for f in segs])))
+        options = {"form": "difference", "span": max(1, int(round(0.02 / dt)))}
+
+    def rows_for(power):
+        flights = [
+            Flight(f.t, f.x, np.asarray(base.normalised(r)) ** power, None, f.dx)
+            for f, r in zip(segs, raw, strict=True)
+        ]
+        return regression_rows(flights, library, derivative, **options)
+
+    rows_sq = rows_for(2)
+    a_sq, b = np.asarray(rows_sq.a), np.asarray(rows_sq.b)
+    if gravity is not None:
+        # Known gravity: its column (the constant's integral) moves to the left-hand side.
+        b = b.copy()
+        b[:, 8] -= float(gravity) * a_sq[:, 0]
+        mask = mask.copy()
+        mask[0, 8] = False
+    if a_sq.shape[0] < a_sq.shape[1]:
+        raise ValueError(
+            f"{a_sq.shape[0]} regression rows for {a_sq.shape[1]} candidates: log a longer flight."
+        )
+    notes = []
+    if kind == "speed":
+        factor, a_lin = 1.0, a_sq
+    else:
+        a_lin = np.asarray(rows_for(1).a)
+        if curve_factor is None:
+            factor, _, _ = _profile_factor(a_lin, a_sq, gcols, b, mask)
+        else:
+            factor = float(curve_factor)
+            if not 0.0 <= factor <= 1.0:
+                raise ValueError(f"curve_factor must lie in [0, 1]; got {curve_factor}.")
+    curve = ThrustCurve(kind, factor, base.low, base.high)
+    a = a_lin.copy()
+    a[:, gcols] = (1.0 - factor) * a_lin[:, gcols] + factor * a_sq[:, gcols]
+    rows = RegressionRows(a, b, rows_sq.method, rows_sq.n_flights, rows_sq.n_samples)
+    model = fit(rows, library, STLSQ(threshold), mask=mask, state_names=None)
+    xi_fit = np.asarray(model.xi)
+    xi = xi_fit.copy()
+    if gravity is not None:
+        xi[0, 8] = float(gravity)
+    model = SINDyModel(jnp.asarray(xi), library, STATE_NAMES, model.info)
+    support = mask & (xi != 0)
+    d_a = None
+    if kind != "speed" and curve_factor is None:
+        d_a = np.zeros_like(a)
+        d_a[:, gcols] = a_sq[:, gcols] - a_lin[:, gcols]
+    span = int(options.get("span", 1)) if options.get("form") == "difference" else 1
+    lags = newey_west_lags(a.shape[0]) + span
+    cov, index = _joint_covariance(a, b, xi_fit, support, d_a, lags)
+    var = dict(zip(index, np.diag(cov)[: len(index)], strict=True))
+
+    def coef(i, j):
+        return float(xi[i, j]), float(np.sqrt(var.get((i, j), 0.0)))
+
+    readings = {}
+    # Thrust per unit mass from eq 9, where the thrust acts at cos(theta) cos(phi) ~ 1: in
+    # eqs 7-8 it is scaled by the tilt and vanishes in level flight.
+    k_m, k_m_se = coef(9, 8)
+    scale = curve.high - curve.low
+    # Reported per physical input: per (rad/s)^2 for speeds, per motor at full command else.
+    per = scale**2 if kind == "speed" else 1.0
+    readings["thrust_per_mass"] = Reading(
+        k_m / per,
+        k_m_se / per,
+        "m/s^2 per (rad/s)^2 per motor" if kind == "speed" else "m/s^2 per motor at full command",
+    )
+    f_se = float(np.sqrt(cov[-1, -1])) if d_a is not None else 0.0
+    readings["curve_factor"] = Reading(factor, f_se, "")
+    if gravity is None:
+        gravity, gravity_se = coef(0, 8)
+        readings["gravity"] = Reading(gravity, gravity_se, "m/s^2")
+    else:
+        gravity, gravity_se = float(gravity), 0.0
+    if k_m > 0:
+        g_h = gravity / (4.0 * k_m)
+        hover = float(curve.inverse(g_h))
+        # Delta method in (K/m, f) by central differences.
+        dk = 1e-6 * k_m
+        dh_dk = (float(curve.inverse(gravity / (4 * (k_m + dk))))
+                 - float(curve.inverse(gravity / (4 * (k_m - dk))))) / (2 * dk)  # fmt: skip
+        dh_df = 0.0
+        if d_a is not None:
+            df = 1e-6
+            hi_c = ThrustCurve(kind, min(factor + df, 1.0), curve.low, curve.high)
+            lo_c = ThrustCurve(kind, max(factor - df, 0.0), curve.low, curve.high)
+            dh_df = (float(hi_c.inverse(g_h)) - float(lo_c.inverse(g_h))) / (
+                min(factor + df, 1.0) - max(factor - df, 0.0)
+            )
+        hover_se = float(np.hypot(dh_dk * k_m_se, dh_df * f_se))
+        readings["hover_input"] = Reading(hover, hover_se, curve.input_unit)
+    else:
+        notes.append(
+            f"the thrust per unit mass reads {k_m:.3g} <= 0: motors do not push the vehicle "
+            "up in this log: is z up (ENU)? The schema is NED (z down). Else check the motor "
+            "columns and the PWM range."
+        )
+        readings["hover_input"] = Reading(float("nan"), float("nan"), curve.input_unit)
+    if mass is not None:
+        if not float(mass) > 0:
+            raise ValueError(f"mass must be positive (kg); got {mass}.")
+        unit = "N/(rad/s)^2" if kind == "speed" else "N per motor at full command"
+        readings["k_thrust"] = Reading(k_m * mass / per, k_m_se * mass / per, unit)
+    else:
+        notes.append(
+            "one flight reads the thrust per unit mass only: the mass and the thrust "
+            "coefficient separate when the mass is known (pass mass=, --mass)."
+        )
+    # Mixer: angular acceleration per unit g of each motor.
+    eff_unit = "rad/s^2 per (rad/s)^2" if kind == "speed" else "rad/s^2 at full command"
+    if framed:
+        geometry = _frame_matrix(frame, arm)
+        per_axis = [coef(10, 9), coef(12, 10), coef(14, 11)]
+        mixer = np.array([per_axis[j][0] * geometry[j] for j in range(3)])
+        for j, axis in enumerate(_AXES):
+            readings[f"{axis}_effectiveness"] = Reading(
+                per_axis[j][0] / per, per_axis[j][1] / per, eff_unit + " per unit geometry"
+            )
+        if mass is not None and arm is not None and k_m > 0:
+            # Roll and pitch effectiveness are K / I with the arm in the geometry.
+            k = k_m * float(mass)
+            for j, name in ((0, "Ixx"), (1, "Iyy")):
+                v, s = per_axis[j]
+                if v > 0:
+                    readings[name] = Reading(k / v, k / v * np.hypot(s / v, k_m_se / k_m),
+                                             "kg m^2")  # fmt: skip
+    else:
+        mixer = np.array([[xi[10 + i, 9 + j] for i in range(4)] for j in range(3)])
+        for j, axis in enumerate(_AXES):
+            for i in range(4):
+                v, s = coef(10 + i, 9 + j)
+                readings[f"{axis}_m{i + 1}"] = Reading(v / per, s / per, eff_unit)
+    gyro = (11, 13, 15) if framed else (14, 15, 16)
+    for (name, j), i in zip(
+        (("(Iyy-Izz)/Ixx", 9), ("(Izz-Ixx)/Iyy", 10), ("(Ixx-Iyy)/Izz", 11)), gyro, strict=True
+    ):
+        v, s = coef(i, j)
+        readings[name] = Reading(v, s, "")
+    for key in ("thrust_per_mass",):
+        r = readings[key]
+        if r.value > 0 and r.se > 0.1 * abs(r.value):
+            notes.append(
+                f"{key} is poorly determined ({r.se / abs(r.value):.0%} relative error): the "
+                "collective thrust hardly varies in this log; fly climbs and descents."
+            )
+    # The sign of the thrust's effect on the vertical acceleration, with gravity free: more
+    # thrust accelerates a NED log's vz down (K/m > 0); z up flips it.
+    cols9 = np.flatnonzero(motor_mask(frame)[:, 8])
+    a9 = a[:, cols9]
+    c9, *_ = np.linalg.lstsq(a9, rows_sq.b[:, 8], rcond=None)
+    se9 = np.sqrt(np.diag(hac_covariance(a9, np.asarray(rows_sq.b[:, 8]) - a9 @ c9, lags)))
+    slope, slope_se = c9[list(cols9).index(9)], se9[list(cols9).index(9)]
+    if slope < -3 * slope_se and k_m > 0:
+        notes.append(
+            "more thrust accelerates this log's vz up, not down: is z up (ENU)? The schema "
+            "is NED (z down)."
+        )
+    if "gravity" in readings and abs(gravity - 9.81) > max(0.5, 3 * gravity_se):
+        notes.append(
+            f"the constant of eq 9 reads {gravity:.3g} m/s^2, not 9.81: is z up (ENU) in "
+            "this log? The schema is NED (z down)."
+        )
+    match = _match_frame(mixer) if not framed else None
+    frame_name = None if frame is None else (frame if isinstance(frame, str) else "custom")
+    return MotorFit(
+        model=model,
+        curve=curve,
+        frame=frame_name,
+        readings=readings,
+        mixer=mixer,
+        mixer_match=match,
+        mass=None if mass is None else float(mass),
+        thrust_per_g=k_m,
+        notes=tuple(notes),
+    )

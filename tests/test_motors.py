@@ -1,0 +1,189 @@
+"""Motor-level identification on an independent plant flown by motor commands.
+
+The plant (``_motor_plant``) is NumPy code of its own: a rotation-matrix rigid body, PX4's
+quad_x numbering, a THR_MDL_FAC thrust curve in normalised commands, rotor speeds with an
+optional first-order lag. The truths asserted are its constants.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import _motor_plant as mp
+import numpy as np
+import pytest
+
+import sindyjax as sj
+from sindyjax.cli._main import main
+from sindyjax.data import Flight, load_flight, save_flight
+
+I = mp.INERTIA  # noqa: E741
+RATIOS = ((I[1] - I[2]) / I[0], (I[2] - I[0]) / I[1], (I[0] - I[1]) / I[2])
+
+
+@functools.cache
+def _flight(seed: int, tau: float = 0.0, n: int = 1201):
+    return mp.fly(seed, n=n, tau=tau)
+
+
+def _noisy(d, level, seed):
+    rng = np.random.default_rng(1000 + seed)
+    return d["x"] + level * np.std(d["x"], axis=0) * rng.standard_normal(d["x"].shape)
+
+
+def _commands(d, x=None, unit="normalised"):
+    cmd = d["cmd"] if unit == "normalised" else d["pwm"]
+    return Flight(d["t"], d["x"] if x is None else x, None, command=cmd, command_unit=unit)
+
+
+def _speeds(d, x=None):
+    return Flight(d["t"], d["x"] if x is None else x, None, u=d["w"])
+
+
+def _rel(a, b):
+    return abs(a - b) / abs(b)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_command_level_thrust_map(seed, noise):
+    """Normalised commands in: K/m, the curve factor, the hover command, the mixer and the
+    inertia ratios are the plant's, within a few percent at 1% state noise."""
+    d = _flight(seed)
+    fitted = sj.fit_motors(_commands(d, _noisy(d, noise, seed)), mass=mp.MASS)
+    r = fitted.readings
+    assert fitted.status == sj.Status.successful
+    assert _rel(r["thrust_per_mass"].value, mp.T_MAX / mp.MASS) < 0.03
+    assert _rel(r["k_thrust"].value, mp.T_MAX) < 0.03
+    assert abs(r["curve_factor"].value - mp.FACTOR) < 0.03
+    assert _rel(r["hover_input"].value, mp.hover_command()) < 0.01
+    truth = mp.T_MAX * mp.GEOMETRY / I[:, None]
+    assert np.max(np.abs(fitted.mixer - truth) / np.abs(truth)) < 0.03
+    assert fitted.mixer_match == "quad_x"
+    for name, true in zip(("(Iyy-Izz)/Ixx", "(Izz-Ixx)/Iyy"), RATIOS, strict=False):
+        assert abs(r[name].value - true) < 0.1 * abs(true)
+    # The mass is given: no "cannot separate" note.
+    assert not any("mass and the thrust" in n for n in fitted.notes)
+
+
+def test_standard_errors_cover_the_truth():
+    """Over seeds at 1% noise, K/m and f lie within 3 standard errors of the plant's values."""
+    for seed in range(3):
+        d = _flight(seed)
+        r = sj.fit_motors(_commands(d, _noisy(d, 0.01, seed))).readings
+        for key, true in (("thrust_per_mass", mp.T_MAX / mp.MASS), ("curve_factor", mp.FACTOR)):
+            assert 0 < r[key].se < 0.05 * true
+            assert abs(r[key].value - true) < 3 * r[key].se + 1e-9, (seed, key, r[key])
+
+
+def test_speed_level_reads_the_thrust_coefficient_with_rotor_lag():
+    """Measured rotor speeds (ESC telemetry) in, rotors lagging 20 ms behind the commands:
+    k/m within 3% (the thrust follows the measured speed, so the lag does not bias it)."""
+    d = _flight(0, tau=0.02)
+    fitted = sj.fit_motors(_speeds(d, _noisy(d, 0.001, 0)), mass=mp.MASS)
+    r = fitted.readings
+    assert _rel(r["thrust_per_mass"].value, mp.K_F / mp.MASS) < 0.03
+    assert _rel(r["k_thrust"].value, mp.K_F) < 0.03
+    hover_w = mp.W_MAX * np.sqrt(mp.MASS * mp.G / 4 / mp.T_MAX)
+    assert _rel(r["hover_input"].value, hover_w) < 0.01
+    assert r["curve_factor"].value == 1.0 and fitted.curve.kind == "speed"
+    assert fitted.mixer_match == "quad_x"
+
+
+def test_pwm_and_frame_and_inertia():
+    """PWM in us goes through the same curve; with the frame, arm and mass known the roll and
+    pitch inertias are read; without the mass the report says what cannot be separated."""
+    d = _flight(1)
+    pwm = sj.fit_motors(_commands(d, unit="pwm"), frame="quad_x", arm=mp.ARM, mass=mp.MASS)
+    r = pwm.readings
+    assert _rel(r["hover_input"].value, 1000 + 1000 * mp.hover_command()) < 0.002
+    assert _rel(r["Ixx"].value, I[0]) < 0.03 and _rel(r["Iyy"].value, I[1]) < 0.03
+    assert _rel(r["yaw_effectiveness"].value, mp.T_MAX * mp.KAPPA / I[2]) < 0.03
+    free = sj.fit_motors(_commands(d))
+    assert any("mass and the thrust coefficient" in n for n in free.notes)
+    assert _rel(free.readings["thrust_per_mass"].value, r["thrust_per_mass"].value) < 0.01
+
+
+def test_body_flight_matches_the_plant_forces():
+    """The identified map turns commands into the plant's body force per unit mass and its
+    angular accelerations (what a beta-level model of unit mass and inertia needs)."""
+    d = _flight(2)
+    fitted = sj.fit_motors(_commands(d))
+    body = fitted.body_flight(_commands(d))
+    thrust = mp.thrust_of_command(d["cmd"])
+    assert np.allclose(body.beta[:, 0], -thrust.sum(1) / mp.MASS, rtol=0.02)
+    torques = thrust @ mp.GEOMETRY.T / I
+    scale = np.abs(torques).max(0)
+    assert np.max(np.abs(body.beta[:, 1:] - torques) / scale) < 0.03
+
+
+def test_free_gravity_reads_the_plants():
+    """With gravity fitted (the paper's constant of eq 9) it reads the plant's 9.81, and
+    fixing it does not change the map."""
+    d = _flight(0)
+    free = sj.fit_motors(_commands(d, _noisy(d, 0.01, 0)), gravity=None)
+    fixed = sj.fit_motors(_commands(d, _noisy(d, 0.01, 0)))
+    assert abs(free.readings["gravity"].value - mp.G) < 0.05
+    assert "gravity" not in fixed.readings
+    for key in ("thrust_per_mass", "curve_factor", "hover_input"):
+        assert _rel(free.readings[key].value, fixed.readings[key].value) < 0.01
+
+
+@pytest.mark.parametrize("gravity", [9.81, None])
+def test_z_up_log_is_named(gravity):
+    """A log written z up (ENU height) gets a note that names the cause."""
+    d = _flight(0)
+    x = d["x"].copy()
+    x[:, 2] *= -1
+    x[:, 8] *= -1
+    fitted = sj.fit_motors(_commands(d, x), gravity=gravity)
+    assert any("z up" in n for n in fitted.notes)
+
+
+def test_motor_log_schema_round_trip_and_errors(tmp_path):
+    d = _flight(0)
+    path = tmp_path / "cmd.csv"
+    save_flight(path, _commands(d))
+    back = load_flight(path)
+    assert back.beta is None and back.command_unit == "normalised"
+    np.testing.assert_allclose(back.command, d["cmd"])
+    with pytest.raises(ValueError, match="identify it at motor level with sindyjax.fit_motors"):
+        sj.fit(back, sj.quadcopter.paper_library())
+    # PWM written as normalised commands, commands as PWM, and RPM-like speeds.
+    save_flight(tmp_path / "bad.csv", _commands(d, unit="pwm"))
+    text = (tmp_path / "bad.csv").read_text().replace("pwm", "cmd", 4)
+    (tmp_path / "bad.csv").write_text(text)
+    with pytest.raises(ValueError, match="outside 0..1; PWM in us belongs in pwm1..pwm4"):
+        load_flight(tmp_path / "bad.csv")
+    save_flight(tmp_path / "bad2.csv", _commands(d))
+    text = (tmp_path / "bad2.csv").read_text().replace("cmd", "pwm", 4)
+    (tmp_path / "bad2.csv").write_text(text)
+    with pytest.raises(ValueError, match="look like normalised commands"):
+        load_flight(tmp_path / "bad2.csv")
+    for wrong in (d["w"] * 60 / (2 * np.pi), d["w"] / mp.W_MAX):  # RPM, normalised
+        save_flight(tmp_path / "w.csv", Flight(d["t"], d["x"], None, u=wrong))
+        with pytest.raises(ValueError, match="Convert RPM"):
+            load_flight(tmp_path / "w.csv")
+    (tmp_path / "none.csv").write_text("t," + ",".join(f"x{i}" for i in range(1, 13)) + "\n0" +
+                                       ",0" * 12 + "\n")  # fmt: skip
+    with pytest.raises(ValueError, match="cmd1..cmd4"):
+        load_flight(tmp_path / "none.csv")
+    with pytest.raises(ValueError, match="inputs='speed' needs rotor speeds"):
+        sj.fit_motors(_commands(d), "speed")
+    with pytest.raises(ValueError, match="pwm_range"):
+        sj.fit_motors(_commands(d, unit="pwm"), pwm_range=(1100, 1500))
+
+
+def test_cli_fit_on_a_motor_log(tmp_path, capsys):
+    """``sindyjax fit`` takes a motor-level log as it is and writes the map in its JSON."""
+    d = _flight(0)
+    path = tmp_path / "pwm.csv"
+    save_flight(path, _commands(d, unit="pwm"))
+    out = tmp_path / "fit.json"
+    assert main(["fit", "--data", str(path), "--mass", "0.8", "--json", str(out)]) == 0
+    assert "mixer signs match frame quad_x" in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    hover = report["motor_map"]["readings"]["hover_input"]
+    assert report["status"] == "successful" and hover["unit"] == "us"
+    assert _rel(hover["value"], 1000 + 1000 * mp.hover_command()) < 0.002
