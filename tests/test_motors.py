@@ -187,3 +187,23 @@ def test_cli_fit_on_a_motor_log(tmp_path, capsys):
     hover = report["motor_map"]["readings"]["hover_input"]
     assert report["status"] == "successful" and hover["unit"] == "us"
     assert _rel(hover["value"], 1000 + 1000 * mp.hover_command()) < 0.002
+
+
+@pytest.mark.slow
+def test_cli_discover_on_a_motor_log_names_hidden_drag(tmp_path, capsys):
+    """A motor-level log of a plant with linear drag 0.3 1/s: ``sindyjax discover`` identifies
+    the map, then names linear drag with its reading on the map's body forces."""
+    d = mp.fly(3, n=2001, drag=0.3)
+    path = tmp_path / "drag.csv"
+    save_flight(path, _commands(d, _noisy(d, 0.001, 3)))
+    out = tmp_path / "report.json"
+    argv = ["discover", "--data", str(path), "--mass", str(mp.MASS), "--json", str(out)]
+    assert main(argv) == 0
+    assert "discover runs on the body forces of this map" in capsys.readouterr().out
+    report = json.loads(out.read_text())
+    named = {e["name"]: e for e in report["effects"]}
+    assert "linear_drag" in named, report["rejected"]
+    for axis in ("k_x", "k_y", "k_z"):
+        assert abs(named["linear_drag"]["physical"][axis]["value"] - 0.3) < 0.01
+    assert report["motor_map"]["inputs"] == "command"
+    assert abs(report["physical"]["mass"]["value"] - mp.MASS) < 0.03 * mp.MASS

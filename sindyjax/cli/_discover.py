@@ -14,6 +14,10 @@ pairs and catalogued effects the flight cannot separate), ``physical`` (mass, in
 readings), ``gap_before``, ``gap_after`` and ``validation``. The gap is the
 short-horizon simulation error of the dynamic states normalised by their standard deviation
 (1.0 = as large as the signal); see :mod:`sindyjax.discrepancy._discover`.
+
+A motor-level log (rotor speeds, commands or PWM instead of beta) is identified first
+(:func:`sindyjax.fit_motors`, with ``--inputs``/``--frame``/``--mass``), and the workflow runs
+on the body forces of the identified map; the JSON then has ``motor_map`` as well.
 """
 
 from __future__ import annotations
@@ -21,7 +25,7 @@ from __future__ import annotations
 import argparse
 
 from ..discrepancy import catalogue, discover
-from ._common import Progress, load_logs, report_status, write_json
+from ._common import Progress, load_logs, motor_fit, motor_level, report_status, write_json
 from ._io import CliError
 
 __all__ = ["run"]
@@ -47,6 +51,14 @@ def run(args: argparse.Namespace) -> int:
         bar.next("read logs")
         flight = load_logs([args.data], args)[0]
         validate = load_logs([args.validate], args)[0] if args.validate else None
+        motors = None
+        if motor_level([flight] + ([validate] if validate is not None else [])):
+            # Effects are found on the body forces of the identified map (motor lag then acts
+            # on each motor's thrust); drag, damping, lag and ground effect read the same.
+            bar.next("identify the thrust map")
+            motors = motor_fit([flight], args)
+            flight = motors.body_flight(flight)
+            validate = None if validate is None else motors.body_flight(validate)
         bar.next("find, name, add")
         report = discover(
             flight,
@@ -58,10 +70,19 @@ def run(args: argparse.Namespace) -> int:
             rotor_radius=args.rotor_radius,
         )
     out = report.to_dict()
+    if motors is not None:
+        out["motor_map"] = motors.to_dict()
     if args.json:
         write_json(args.json, out)
     report_status(out["status"])
     if not args.quiet:
+        if motors is not None:
+            print(motors.summary())
+            print(
+                "discover runs on the body forces of this map: beta1 in "
+                + ("N" if motors.mass is not None else "N per kg of mass (no --mass)")
+                + ", torques per unit inertia, so the inertias below read 1 (not identified)."
+            )
         print(report.summary())
         if args.json:
             print(f"wrote {args.json}")
