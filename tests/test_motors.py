@@ -95,7 +95,7 @@ def test_pwm_and_frame_and_inertia():
     """PWM in us goes through the same curve; with the frame, arm and mass known the roll and
     pitch inertias are read; without the mass the report says what cannot be separated."""
     d = _flight(1)
-    pwm = sj.fit_motors(_commands(d, unit="pwm"), frame="quad_x", arm=mp.ARM, mass=mp.MASS)
+    pwm = sj.fit_motors(_commands(d, unit="pwm"), airframe="quad_x", arm=mp.ARM, mass=mp.MASS)
     r = pwm.readings
     assert _rel(r["hover_input"].value, 1000 + 1000 * mp.hover_command()) < 0.002
     assert _rel(r["Ixx"].value, I[0]) < 0.03 and _rel(r["Iyy"].value, I[1]) < 0.03
@@ -182,7 +182,7 @@ def test_cli_fit_on_a_motor_log(tmp_path, capsys):
     save_flight(path, _commands(d, unit="pwm"))
     out = tmp_path / "fit.json"
     assert main(["fit", "--data", str(path), "--mass", "0.8", "--json", str(out)]) == 0
-    assert "mixer signs match frame quad_x" in capsys.readouterr().out
+    assert "mixer signs match airframe quad_x" in capsys.readouterr().out
     report = json.loads(out.read_text())
     hover = report["motor_map"]["readings"]["hover_input"]
     assert report["status"] == "successful" and hover["unit"] == "us"

@@ -212,6 +212,20 @@ def _common(p: argparse.ArgumentParser, log_input: bool = True) -> None:
             "columns); converted to radians",
         )
         p.add_argument(
+            "--frame",
+            choices=("ned", "enu"),
+            default="ned",
+            help="axes of the logs: ned (the schema: NED world, FRD body) or enu (ROS and "
+            "motion-capture exports: ENU world, FLU body), converted to NED/FRD",
+        )
+        p.add_argument(
+            "--columns",
+            metavar="MAP",
+            help="the logs' column names for schema columns: KEY=NAME pairs separated by "
+            "commas (x1=pos_x,qw=quat_w,cmd1=motor0,...), or a file of such pairs (one a "
+            "line, or JSON)",
+        )
+        p.add_argument(
             "--uniform-time",
             action="store_true",
             help="replace t by the least-squares uniform grid through its stamps (for a log "
@@ -232,12 +246,12 @@ def _motor_options(p: argparse.ArgumentParser) -> None:
         "cmd1..cmd4 or PWM pwm1..pwm4 (default: what the log has, commands before speeds)",
     )
     g.add_argument(
-        "--frame",
+        "--airframe",
         choices=("quad_x", "quad_plus", "paper"),
-        help="take the mixer from this frame (PX4 motor numbering; 'paper': eqs 18-21) "
+        help="take the mixer from this airframe (PX4 motor numbering; 'paper': eqs 18-21) "
         "instead of identifying it",
     )
-    g.add_argument("--arm", type=float, help="arm length in m (with --frame)")
+    g.add_argument("--arm", type=float, help="arm length in m (with --airframe)")
     g.add_argument(
         "--mass", type=float, help="the vehicle's mass in kg: the thrust coefficient is read too"
     )

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import sys
 import threading
 
@@ -114,7 +115,7 @@ def motor_fit(flights: list[Flight], args):
     return fit_motors(
         flights,
         args.inputs,
-        frame=args.frame,
+        airframe=args.airframe,
         arm=args.arm,
         mass=args.mass,
         pwm_range=tuple(args.pwm_range),
@@ -142,16 +143,50 @@ def _print_ulog(path: str, info: dict, args) -> None:
         )
 
 
+def column_map(spec: str | None) -> dict[str, str] | None:
+    """``--columns``: ``KEY=NAME`` pairs (commas or lines) or a JSON object, inline or a file."""
+    if not spec:
+        return None
+    text = spec
+    if os.path.isfile(spec):
+        with open(spec) as fh:
+            text = fh.read()
+    text = text.strip()
+    if text.startswith("{"):
+        try:
+            mapping = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise CliError(f"--columns: not valid JSON ({exc}).") from None
+        return {str(k): str(v) for k, v in mapping.items()}
+    mapping = {}
+    for item in text.replace("\n", ",").split(","):
+        item = item.strip()
+        if not item:
+            continue
+        if "=" not in item:
+            raise CliError(f"--columns: {item!r} is not KEY=NAME (e.g. x1=pos_x).")
+        key, name = (p.strip() for p in item.split("=", 1))
+        mapping[key] = name
+    return mapping
+
+
 def load_logs(paths: list[str], args, method: str = "auto") -> list[Flight]:
     """Read logs with ``args.time_unit`` / ``args.uniform_time`` and check their sampling."""
     flights = []
+    columns = column_map(getattr(args, "columns", None))
     for path in paths:
         if is_ulog(path):
             flight, info = read_ulog(path)
             _print_ulog(path, info, args)
             flights.append(_on_device(flight))
             continue
-        flight = load_flight(path, time_unit=args.time_unit, angles=args.angles)
+        flight = load_flight(
+            path,
+            time_unit=args.time_unit,
+            angles=args.angles,
+            columns=columns,
+            frame=getattr(args, "frame", "ned"),
+        )
         _check_units(path, flight, args.time_unit)
         if args.uniform_time:
             flight = _uniform(flight)

@@ -50,10 +50,18 @@ U_COLS = tuple(f"u{i}" for i in range(1, 5))
 CMD_COLS = tuple(f"cmd{i}" for i in range(1, 5))
 PWM_COLS = tuple(f"pwm{i}" for i in range(1, 5))
 DX_COLS = tuple(f"dx{i}" for i in range(1, 13))
+#: attitude as a unit quaternion (w, x, y, z), body to world, in place of x4..x6.
+QUAT_COLS = ("qw", "qx", "qy", "qz")
+#: axes conventions of a log: the schema's NED world / FRD body, or ENU / FLU (ROS, most
+#: motion-capture exports).
+FRAMES = ("ned", "enu")
 REQUIRED_COLUMNS = ("t",) + STATE_COLS + BETA_COLS
 #: a log without beta needs one of these motor groups.
 MOTOR_COLUMNS = U_COLS + CMD_COLS + PWM_COLS
-OPTIONAL_COLUMNS = U_COLS + CMD_COLS + PWM_COLS + DX_COLS
+OPTIONAL_COLUMNS = U_COLS + CMD_COLS + PWM_COLS + DX_COLS + QUAT_COLS
+# ENU -> NED swaps the horizontal axes and flips the vertical; FLU -> FRD flips y and z.
+_ENU_TO_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_FLU_TO_FRD = np.diag([1.0, -1.0, -1.0])
 
 
 def flight_columns(flight: Flight) -> dict[str, np.ndarray]:
@@ -135,7 +143,38 @@ def _read_text(path: Path) -> str:
     return text
 
 
-def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
+def _rename(path, header: list[str], columns) -> list[str]:
+    """The header with the file's column names replaced by the schema names they map to."""
+    if not columns:
+        return header
+    schema = set(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)
+    out = list(header)
+    for key, name in columns.items():
+        if key not in schema:
+            raise ValueError(
+                f"columns: {key!r} is not a schema column (t, x1..x12, beta1..beta4, u1..u4, "
+                "cmd1..cmd4, pwm1..pwm4, dx1..dx12, qw qx qy qz)."
+            )
+        if name not in header:
+            close = _suggest_any(name, header)
+            raise ValueError(f"{path}: columns maps {key!r} to {name!r}, not in the header{close}.")
+        if key in header and key != name:
+            raise ValueError(
+                f"{path}: columns maps {key!r} to {name!r}, but the file has a {key!r} column "
+                "too: map one of them."
+            )
+        out[header.index(name)] = key
+    return out
+
+
+def _suggest_any(name: str, header: list[str]) -> str:
+    scored = sorted((_edit_distance(name.lower(), h.strip().lower()), h) for h in header)
+    if scored and scored[0][0] <= 2:
+        return f" (did you mean {scored[0][1]!r}?)"
+    return f" (columns: {', '.join(header[:30])})"
+
+
+def _read_csv(path: Path, columns=None) -> tuple[dict[str, np.ndarray], list[str]]:
     text = _read_text(path)
     sep = _delimiter(text.split("\n", 1)[0])
     if sep == " ":
@@ -149,6 +188,8 @@ def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise ValueError(f"{path}: duplicated column(s) {dup} in the header.")
+    original = header
+    header = _rename(path, header, columns)
     rows = []
     for lineno, row in enumerate(reader, start=2):
         if not row or all(not c.strip() for c in row):
@@ -174,7 +215,7 @@ def _read_csv(path: Path) -> tuple[dict[str, np.ndarray], list[str]]:
                     f"{row[j]!r} is not a number."
                 ) from None
         cols[name] = vals
-    return cols, header
+    return cols, original
 
 
 def _edit_distance(a: str, b: str) -> int:
@@ -299,7 +340,87 @@ def _check_conventions(path, cols: dict[str, np.ndarray], angles: str) -> None:
         )
 
 
-def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "rad") -> Flight:
+def _rotation_zyx(psi, theta, phi) -> np.ndarray:
+    """``R = Rz(psi) Ry(theta) Rx(phi)`` for each sample, ``(m, 3, 3)``."""
+    cz, sz, cy, sy, cx, sx = (f(a) for a in (psi, theta, phi) for f in (np.cos, np.sin))
+    r = np.empty(psi.shape + (3, 3))
+    r[..., 0, :] = np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], -1)
+    r[..., 1, :] = np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], -1)
+    r[..., 2, :] = np.stack([-sy, cy * sx, cy * cx], -1)
+    return r
+
+
+def _rotation_quaternion(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = (q / np.linalg.norm(q, axis=1, keepdims=True)).T
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], -1),
+        ],
+        axis=1,
+    )
+
+
+def _euler_of(r: np.ndarray) -> np.ndarray:
+    """ZYX Euler angles ``(psi, theta, phi)`` of rotation matrices ``(m, 3, 3)``."""
+    return np.column_stack(
+        [
+            np.arctan2(r[:, 1, 0], r[:, 0, 0]),
+            -np.arcsin(np.clip(r[:, 2, 0], -1.0, 1.0)),
+            np.arctan2(r[:, 2, 1], r[:, 2, 2]),
+        ]
+    )
+
+
+def _attitude_and_axes(path, cols: dict[str, np.ndarray], frame: str) -> None:
+    """Fill x4..x6 from a quaternion and convert an ENU/FLU log to NED/FRD, in place."""
+    if "qw" in cols:
+        have = [c for c in QUAT_COLS if c in cols]
+        if len(have) != 4:
+            raise ValueError(f"{path}: a quaternion needs qw, qx, qy, qz; got {have}.")
+        if any(c in cols for c in ("x4", "x5", "x6")):
+            raise ValueError(f"{path}: give the attitude as x4..x6 or as qw..qz, not both.")
+        q = np.column_stack([cols[c] for c in QUAT_COLS])
+        norm = np.linalg.norm(q, axis=1)
+        i = int(np.argmax(np.abs(norm - 1.0)))
+        if abs(norm[i] - 1.0) > 0.05:
+            raise ValueError(
+                f"{path}: the quaternion qw..qz has norm {norm[i]:.4g} at data row {i + 1}; "
+                "a unit quaternion (w, x, y, z) is expected (is w last? map it with columns)."
+            )
+        rot = _rotation_quaternion(q)
+    elif frame == "enu":
+        rot = _rotation_zyx(cols["x4"], cols["x5"], cols["x6"])
+    else:
+        return
+    if frame == "enu":
+        if any(c in cols for c in DX_COLS):
+            raise ValueError(
+                f"{path}: frame='enu' converts states and inputs, not logged derivatives: drop "
+                "dx1..dx12 (the integral form needs none)."
+            )
+        for a, b in ((0, 3), (6, 9)):
+            v = np.column_stack([cols[f"x{i}"] for i in range(a + 1, b + 1)]) @ _ENU_TO_NED.T
+            for j in range(3):
+                cols[f"x{a + j + 1}"] = v[:, j]
+        rot = _ENU_TO_NED @ rot @ _FLU_TO_FRD
+        rates = np.column_stack([cols[c] for c in ("x10", "x11", "x12")]) @ _FLU_TO_FRD
+        cols["x10"], cols["x11"], cols["x12"] = rates.T
+        if "beta1" in cols:
+            cols["beta1"] = -cols["beta1"]
+            cols["beta3"], cols["beta4"] = -cols["beta3"], -cols["beta4"]
+    cols["x4"], cols["x5"], cols["x6"] = _euler_of(rot).T
+
+
+def load_flight(
+    path: str | os.PathLike,
+    time_unit: str = "s",
+    angles: str = "rad",
+    *,
+    columns: dict[str, str] | None = None,
+    frame: str = "ned",
+) -> Flight:
     """Read a flight log: ``.csv`` or ``.npz`` in the sindyjax schema, or a PX4 ULog.
 
     A ULog file (recognised by its header, any name) is read by :func:`sindyjax.data.
@@ -315,6 +436,17 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "ra
             in seconds.
         angles: unit of the angles ``x4..x6`` (yaw, pitch, roll) and body rates ``x10..x12``
             (and their ``dx`` columns), ``"rad"`` or ``"deg"``; returned in radians.
+        columns: schema name -> the file's column name, for a log in another naming, e.g.
+            ``{"x1": "pos_x", "qw": "quat_w", "cmd1": "motor0"}``. Unmapped schema names are
+            looked up as they are.
+        frame: the log's axes: ``"ned"`` (the schema: NED world, FRD body) or ``"enu"`` (ROS
+            and most motion-capture exports: ENU world, FLU body; yaw, pitch and roll ZYX in
+            those axes). An ENU log is converted: positions and velocities ``(e, n, u) ->
+            (n, e, d)``, attitude ``R_ned_frd = P R_enu_flu Q``, body rates ``(p, -q, -r)``,
+            ``beta`` ``(-b1, b2, -b3, -b4)``.
+
+    The attitude may be given as a quaternion ``qw, qx, qy, qz`` (Hamilton, body to world)
+    instead of ``x4..x6``: it is converted to the schema's ZYX Euler angles.
 
     Returns:
         A :class:`Flight` (float64 NumPy-backed arrays; ``u``/``dx`` ``None`` if absent). A
@@ -337,6 +469,8 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "ra
         raise ValueError(f"time_unit must be one of {', '.join(TIME_UNITS)}; got {time_unit!r}.")
     if angles not in ANGLE_UNITS:
         raise ValueError(f"angles must be one of {', '.join(ANGLE_UNITS)}; got {angles!r}.")
+    if frame not in FRAMES:
+        raise ValueError(f"frame must be one of {', '.join(FRAMES)}; got {frame!r}.")
     if not path.exists():
         raise FileNotFoundError(f"flight log {path} does not exist.")
     if is_ulog(path):
@@ -345,13 +479,21 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "ra
         return read_ulog(path)[0]
     if path.suffix.lower() == ".npz":
         with np.load(path) as z:
-            cols = {k: np.asarray(z[k], dtype=float).reshape(-1) for k in z.files}
-        present = list(cols)
+            present = list(z.files)
+            names = _rename(path, present, columns)
+            cols = {
+                n: np.asarray(z[k], dtype=float).reshape(-1)
+                for n, k in zip(names, present, strict=True)
+                if n in REQUIRED_COLUMNS + OPTIONAL_COLUMNS
+            }
     else:
-        cols, present = _read_csv(path)
+        cols, present = _read_csv(path, columns)
     # beta may be absent when motor data is logged instead (a partial beta is a misnaming).
     motor = any(c in cols for c in MOTOR_COLUMNS) and not any(c in cols for c in BETA_COLS)
+    quaternion = "qw" in cols
     for name in REQUIRED_COLUMNS:
+        if name in ("x4", "x5", "x6") and quaternion:
+            continue
         if name not in cols and not (motor and name in BETA_COLS):
             raise ValueError(
                 f"{path}: required column {name!r} is missing{_suggest(name, present)}. "
@@ -362,7 +504,7 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "ra
     if "cmd1" in cols and "pwm1" in cols:
         raise ValueError(f"{path}: give cmd1..cmd4 or pwm1..pwm4, not both.")
     m = cols["t"].shape[0]
-    for group in (U_COLS, CMD_COLS, PWM_COLS, DX_COLS):
+    for group in (U_COLS, CMD_COLS, PWM_COLS, DX_COLS, QUAT_COLS):
         have = [c for c in group if c in cols]
         if have and len(have) != len(group):
             lacking = [c for c in group if c not in cols]
@@ -394,6 +536,7 @@ def load_flight(path: str | os.PathLike, time_unit: str = "s", angles: str = "ra
     for name in ANGLE_COLS:
         if name in cols:
             cols[name] = cols[name] * ANGLE_UNITS[angles]
+    _attitude_and_axes(path, cols, frame)
     _check_conventions(path, cols, angles)
     x = np.column_stack([cols[c] for c in STATE_COLS])
     beta = np.column_stack([cols[c] for c in BETA_COLS]) if "beta1" in cols else None

@@ -56,7 +56,7 @@ _LAZY = {
     "lqr_controller": "_closed_loop",
     "PaperExperiment": "_experiment",
     "run_paper_experiment": "_experiment",
-    "FRAMES": "_motors",
+    "AIRFRAMES": "_motors",
     "INPUT_KINDS": "_motors",
     "MotorFit": "_motors",
     "ThrustCurve": "_motors",

@@ -10,8 +10,8 @@ map from motor inputs to ``beta`` is part of what is identified:
   range (default 1000-2000 us). ``f`` is read from the data by profiling the fit over it (the
   regression rows are linear in ``g``, so every ``f`` costs one least-squares solve);
 * **mixer**: each motor's roll, pitch and yaw effectiveness, either identified (a free
-  coefficient of every ``g(c_i)`` in each rate equation, ``frame=None``) or taken from a frame
-  type (``"quad_x"``, ``"quad_plus"`` in PX4's numbering, ``"paper"`` for eqs 18-21, or a
+  coefficient of every ``g(c_i)`` in each rate equation, ``airframe=None``) or taken from an
+  airframe type (``"quad_x"``, ``"quad_plus"`` in PX4's numbering, ``"paper"`` for eqs 18-21, or a
   ``(3, 4)`` array of torque per unit thrust), when one coefficient per axis is left.
 
 The translational and rotational equations are the paper's eqs 6-17 with ``beta`` replaced by
@@ -41,7 +41,7 @@ from ..model._model import SINDyModel
 from ._library import PAPER_NAMES, STATE_NAMES, _paper_features
 
 __all__ = [
-    "FRAMES",
+    "AIRFRAMES",
     "INPUT_KINDS",
     "MotorFit",
     "ThrustCurve",
@@ -55,9 +55,9 @@ INPUT_KINDS = ("speed", "command", "pwm")
 
 _R2 = 1.0 / np.sqrt(2.0)
 #: (roll, pitch, yaw) torque per unit thrust of motors 1..4 for a unit arm (rotor distance
-#: from the centre) and a unit yaw moment per thrust, in the FRD body frame: roll ``-y_i``,
+#: from the centre) and a unit yaw moment per thrust, in the FRD body axes: roll ``-y_i``,
 #: pitch ``x_i``, yaw ``+1`` for a rotor turning counter-clockwise seen from above.
-FRAMES: dict[str, np.ndarray] = {
+AIRFRAMES: dict[str, np.ndarray] = {
     # PX4 quad_x: 1 front right CCW, 2 rear left CCW, 3 front left CW, 4 rear right CW.
     "quad_x": np.array(
         [[-_R2, _R2, _R2, -_R2], [_R2, -_R2, _R2, -_R2], [1.0, 1.0, -1.0, -1.0]]
@@ -114,18 +114,20 @@ class ThrustCurve(eqx.Module):
         return {"speed": "rad/s", "command": "1", "pwm": "us"}[self.kind]
 
 
-def _frame_matrix(frame, arm: float | None) -> np.ndarray | None:
-    if frame is None:
+def _airframe_matrix(airframe, arm: float | None) -> np.ndarray | None:
+    if airframe is None:
         return None
-    if isinstance(frame, str):
-        if frame not in FRAMES:
-            raise ValueError(f"unknown frame {frame!r}; choose one of {sorted(FRAMES)} or None.")
-        geometry = FRAMES[frame].copy()
+    if isinstance(airframe, str):
+        if airframe not in AIRFRAMES:
+            raise ValueError(
+                f"unknown airframe {airframe!r}; choose one of {sorted(AIRFRAMES)} or None."
+            )
+        geometry = AIRFRAMES[airframe].copy()
     else:
-        geometry = np.asarray(frame, dtype=float)
+        geometry = np.asarray(airframe, dtype=float)
         if geometry.shape != (3, 4):
             raise ValueError(
-                "a custom frame is a (3, 4) array: the roll, pitch and yaw torque per unit "
+                "a custom airframe is a (3, 4) array: the roll, pitch and yaw torque per unit "
                 f"thrust of motors 1..4; got shape {geometry.shape}."
             )
     if arm is not None:
@@ -133,24 +135,24 @@ def _frame_matrix(frame, arm: float | None) -> np.ndarray | None:
     return geometry
 
 
-def motor_library(frame: str | np.ndarray | None = None, arm: float | None = None) -> Library:
+def motor_library(airframe: str | np.ndarray | None = None, arm: float | None = None) -> Library:
     """The paper's candidates with ``beta`` written through a motor-level map.
 
     The inputs are the four per-motor thrust-curve values ``g1..g4`` (:class:`ThrustCurve`).
     ``T = -(g1 + g2 + g3 + g4)`` replaces ``b1`` in eqs 7-9 (negative: thrust points up).
 
     Args:
-        frame: ``None``: the mixer is identified, so each rate equation gets ``g1..g4`` as
-            candidates (17 candidates); a frame name of :data:`FRAMES` or a ``(3, 4)`` array:
-            the roll, pitch and yaw moments ``L, M, N`` of the frame replace ``b2..b4`` (the
+        airframe: ``None``: the mixer is identified, so each rate equation gets ``g1..g4`` as
+            candidates (17 candidates); an airframe name of :data:`AIRFRAMES` or a ``(3, 4)`` array:
+            the roll, pitch and yaw moments ``L, M, N`` of the airframe replace ``b2..b4`` (the
             paper's 16 candidates).
-        arm: the arm length (m) that scales the frame's roll and pitch rows (default 1: the
+        arm: the arm length (m) that scales the airframe's roll and pitch rows (default 1: the
             coefficients then absorb it).
 
     Returns:
         A :class:`~sindyjax.Library` for 12 states and 4 inputs.
     """
-    geometry = _frame_matrix(frame, arm)
+    geometry = _airframe_matrix(airframe, arm)
     if geometry is not None:
         mix = jnp.asarray(np.vstack([-np.ones(4), geometry]))
 
@@ -172,11 +174,11 @@ def motor_library(frame: str | np.ndarray | None = None, arm: float | None = Non
     return Library(free, names + ("x11 x12", "x10 x12", "x10 x11"), n_states=12, n_inputs=4)
 
 
-def motor_mask(frame: str | np.ndarray | None = None) -> np.ndarray:
+def motor_mask(airframe: str | np.ndarray | None = None) -> np.ndarray:
     """The template (eq 26's analogue) of :func:`motor_library`: ``(16 or 17, 12)`` booleans."""
     from ._library import paper_mask
 
-    if frame is not None:
+    if airframe is not None:
         return paper_mask()
     mask = np.zeros((17, 12), bool)
     mask[:10] = paper_mask()[:10]
@@ -261,7 +263,7 @@ class MotorFit:
         model: the identified :class:`~sindyjax.SINDyModel` on :func:`motor_library` (its
             inputs are ``g1..g4 = curve(motor inputs)``).
         curve: the identified :class:`ThrustCurve`.
-        frame: the frame given (a name, ``"custom"``) or ``None`` (mixer identified).
+        airframe: the airframe given (a name, ``"custom"``) or ``None`` (mixer identified).
         readings: name -> :class:`Reading`: ``thrust_per_mass`` (``K / m``: m/s^2 per unit
             of ``g``), ``curve_factor``, ``hover_input``, ``gravity`` (with ``gravity=None``:
             the constant of eq 9, a check: 9.81 m/s^2 in a NED log), ``k_thrust`` (with
@@ -269,7 +271,7 @@ class MotorFit:
             ``roll_m1`` ... ``yaw_m4`` (rad/s^2 per unit of ``g``), and the inertia ratios of
             the gyroscopic terms.
         mixer: ``(3, 4)`` identified angular acceleration per unit ``g`` of each motor (rows
-            roll, pitch, yaw); ``mixer_match``: the frame of :data:`FRAMES` whose signs it
+            roll, pitch, yaw); ``mixer_match``: the airframe of :data:`AIRFRAMES` whose signs it
             matches (``None`` if none).
         mass: the mass given (kg), or ``None``.
         thrust_per_g: ``K / m`` per unit of the curve ``g`` (the model's own input scale).
@@ -278,7 +280,7 @@ class MotorFit:
 
     model: SINDyModel
     curve: ThrustCurve
-    frame: str | None
+    airframe: str | None
     readings: Mapping[str, Reading]
     mixer: np.ndarray
     mixer_match: str | None
@@ -313,7 +315,7 @@ class MotorFit:
         unit = self.curve.input_unit
         lines = [
             f"motor-level fit ({self.curve.kind} inputs, "
-            + (f"frame {self.frame})" if self.frame else "mixer identified)"),
+            + (f"airframe {self.airframe})" if self.airframe else "mixer identified)"),
             f"  thrust per unit mass K/m: {r['thrust_per_mass']}",
         ]
         if self.curve.kind != "speed":
@@ -326,11 +328,11 @@ class MotorFit:
         for j, axis in enumerate(_AXES):
             row = ", ".join(f"{v:+.4g}" for v in self.mixer[j])
             lines.append(f"  {axis} effectiveness per motor (rad/s^2 per unit g): {row}")
-        if self.frame is None:
+        if self.airframe is None:
             lines.append(
-                "  mixer signs match frame " + self.mixer_match
+                "  mixer signs match airframe " + self.mixer_match
                 if self.mixer_match
-                else "  mixer signs match no known frame (check the motor order)"
+                else "  mixer signs match no known airframe (check the motor order)"
             )
         for name in ("(Iyy-Izz)/Ixx", "(Izz-Ixx)/Iyy", "(Ixx-Iyy)/Izz"):
             lines.append(f"  {name}: {r[name]}")
@@ -342,7 +344,7 @@ class MotorFit:
         return {
             "inputs": self.curve.kind,
             "input_unit": self.curve.input_unit,
-            "frame": self.frame,
+            "airframe": self.airframe,
             "curve": {
                 "factor": float(self.curve.factor),
                 "low": float(self.curve.low),
@@ -435,10 +437,10 @@ def _joint_covariance(a, b, xi, mask, d_a, lags):
     return cov, index
 
 
-def _match_frame(mixer: np.ndarray) -> str | None:
+def _match_airframe(mixer: np.ndarray) -> str | None:
     signs = np.sign(np.where(np.abs(mixer) > 0.2 * np.abs(mixer).max(axis=1, keepdims=True),
                              mixer, 0.0))  # fmt: skip
-    for name, geometry in FRAMES.items():
+    for name, geometry in AIRFRAMES.items():
         if np.array_equal(signs, np.sign(geometry)):
             return name
     return None
@@ -448,7 +450,7 @@ def fit_motors(
     data,
     inputs: str | None = None,
     *,
-    frame: str | np.ndarray | None = None,
+    airframe: str | np.ndarray | None = None,
     arm: float | None = None,
     mass: float | None = None,
     pwm_range: tuple[float, float] = (1000.0, 2000.0),
@@ -471,9 +473,9 @@ def fit_motors(
             (``command``), a list of flights or a :class:`~sindyjax.data.FlightSet`.
         inputs: ``"speed"`` (rotor speeds, rad/s: ``T = k w^2``), ``"command"`` (normalised
             0..1) or ``"pwm"`` (us); default: what the flight logs (commands before speeds).
-        frame: the mixer: ``None`` (identified from the data), a name of :data:`FRAMES` or a
+        airframe: the mixer: ``None`` (identified from the data), a name of :data:`AIRFRAMES` or a
             ``(3, 4)`` array of roll, pitch, yaw torque per unit thrust.
-        arm: arm length (m) for a named frame (then the roll and pitch coefficients are
+        arm: arm length (m) for a named airframe (then the roll and pitch coefficients are
             ``K / I`` instead of ``K l / I``).
         mass: the vehicle's mass (kg), if known: the thrust coefficient is then read too.
         pwm_range: the PWM (us) of zero and full command (``inputs="pwm"``).
@@ -493,7 +495,7 @@ def fit_motors(
         A :class:`MotorFit`.
 
     Raises:
-        ValueError: for flights without the motor inputs asked for, an unknown kind or frame,
+        ValueError: for flights without the motor inputs asked for, an unknown kind or airframe,
             a PWM range that is not increasing, inputs outside the curve's range, or fewer
             rows than candidates.
     """
@@ -526,9 +528,9 @@ def fit_motors(
                ": normalised commands lie in 0..1 (PWM? use inputs='pwm')")
             + "."
         )  # fmt: skip
-    library = motor_library(frame, arm)
-    mask = motor_mask(frame)
-    framed = frame is not None
+    library = motor_library(airframe, arm)
+    mask = motor_mask(airframe)
+    framed = airframe is not None
     gcols = _g_columns(framed)
     options = dict(derivative_options or {})
     if derivative == "integral" and not options:
@@ -644,7 +646,7 @@ def fit_motors(
     # Mixer: angular acceleration per unit g of each motor.
     eff_unit = "rad/s^2 per (rad/s)^2" if kind == "speed" else "rad/s^2 at full command"
     if framed:
-        geometry = _frame_matrix(frame, arm)
+        geometry = _airframe_matrix(airframe, arm)
         per_axis = [coef(10, 9), coef(12, 10), coef(14, 11)]
         mixer = np.array([per_axis[j][0] * geometry[j] for j in range(3)])
         for j, axis in enumerate(_AXES):
@@ -680,7 +682,7 @@ def fit_motors(
             )
     # The sign of the thrust's effect on the vertical acceleration, with gravity free: more
     # thrust accelerates a NED log's vz down (K/m > 0); z up flips it.
-    cols9 = np.flatnonzero(motor_mask(frame)[:, 8])
+    cols9 = np.flatnonzero(motor_mask(airframe)[:, 8])
     a9 = a[:, cols9]
     c9, *_ = np.linalg.lstsq(a9, rows_sq.b[:, 8], rcond=None)
     se9 = np.sqrt(np.diag(hac_covariance(a9, np.asarray(rows_sq.b[:, 8]) - a9 @ c9, lags)))
@@ -695,12 +697,14 @@ def fit_motors(
             f"the constant of eq 9 reads {gravity:.3g} m/s^2, not 9.81: is z up (ENU) in "
             "this log? The schema is NED (z down)."
         )
-    match = _match_frame(mixer) if not framed else None
-    frame_name = None if frame is None else (frame if isinstance(frame, str) else "custom")
+    match = _match_airframe(mixer) if not framed else None
+    airframe_name = (
+        None if airframe is None else (airframe if isinstance(airframe, str) else "custom")
+    )
     return MotorFit(
         model=model,
         curve=curve,
-        frame=frame_name,
+        airframe=airframe_name,
         readings=readings,
         mixer=mixer,
         mixer_match=match,
