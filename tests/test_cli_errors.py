@@ -154,7 +154,11 @@ def test_help_lists_defaults_units_and_keys(capsys):
         ],
         "simulate": ["Rolling Spider", "excitation added", "linear_drag (1 or 3 values, 1/s"],
         "fit": ["integral: form, window, span", "savitzky_golay: window_length, polyorder"],
-        "control": ["(default: 1e6)", "hover altitude in m (default: 1.0)"],
+        "control": [
+            "(default 1e6 for a beta log",
+            "1 for a motor-level log",
+            "hover altitude in m (default: 1.0)",
+        ],
     }.items():
         with pytest.raises(SystemExit):
             main([cmd, "--help"])

@@ -106,16 +106,18 @@ def test_pwm_and_frame_and_inertia():
 
 
 def test_body_flight_matches_the_plant_forces():
-    """The identified map turns commands into the plant's body force per unit mass and its
-    angular accelerations (what a beta-level model of unit mass and inertia needs)."""
+    """The identified map turns commands into the plant's body force per unit mass and, in
+    units of one motor's torque, its angular accelerations; ``motor_inputs`` inverts it."""
     d = _flight(2)
     fitted = sj.fit_motors(_commands(d))
     body = fitted.body_flight(_commands(d))
     thrust = mp.thrust_of_command(d["cmd"])
     assert np.allclose(body.beta[:, 0], -thrust.sum(1) / mp.MASS, rtol=0.02)
-    torques = thrust @ mp.GEOMETRY.T / I
-    scale = np.abs(torques).max(0)
-    assert np.max(np.abs(body.beta[:, 1:] - torques) / scale) < 0.03
+    accel = thrust @ mp.GEOMETRY.T / I
+    scale = np.abs(accel).max(0)
+    got = body.beta[:, 1:] * fitted.torque_scale
+    assert np.max(np.abs(got - accel) / scale) < 0.03
+    np.testing.assert_allclose(fitted.motor_inputs(body.beta), d["cmd"], atol=1e-9)
 
 
 def test_free_gravity_reads_the_plants():
@@ -207,3 +209,45 @@ def test_cli_discover_on_a_motor_log_names_hidden_drag(tmp_path, capsys):
         assert abs(named["linear_drag"]["physical"][axis]["value"] - 0.3) < 0.01
     assert report["motor_map"]["inputs"] == "command"
     assert abs(report["physical"]["mass"]["value"] - mp.MASS) < 0.03 * mp.MASS
+
+
+def _fly_true_plant(cmd_trim, k_motor, x_ref, seconds=8.0, start_offset=0.5):
+    """The independent plant under ``c = c_trim - K_motor (x - x_ref)``, from ``start_offset``
+    m below the reference (NumPy only: the plant's own integrator and kinematics)."""
+    from _plant import _euler_zyx, _rot_zyx
+
+    state = (x_ref[:3] + [0.0, 0.0, start_offset], np.zeros(3), _rot_zyx(0.0, 0.0, 0.0),
+             np.zeros(3))  # fmt: skip
+    h = mp.DT / mp.SUBSTEPS
+    zs, tilts = [], []
+    for _ in range(int(seconds / mp.DT)):
+        x = np.concatenate([state[0], _euler_zyx(state[2]), state[1], state[3]])
+        c = np.clip(cmd_trim - k_motor @ (x - x_ref), 0.0, 1.0)
+        w = mp.W_MAX * np.sqrt((1 - mp.FACTOR) * c + mp.FACTOR * c**2)
+        for _ in range(mp.SUBSTEPS):
+            state = mp._step(state, w, 0.0, h)
+        zs.append(state[0][2])
+        tilts.append(np.abs(x[4:6]).max())
+    return np.array(zs), np.array(tilts)
+
+
+def test_cli_control_on_a_motor_log_flies_the_true_plant(tmp_path):
+    """``sindyjax control`` on a command-level log: a stable, settled closed loop on the
+    identified vehicle, a trim at the plant's hover command, and a motor-level gain that also
+    holds the independent plant itself at the reference."""
+    d = _flight(0)
+    path = tmp_path / "cmd.csv"
+    save_flight(path, _commands(d, _noisy(d, 0.001, 0)))
+    out = tmp_path / "control.json"
+    argv = ["control", "--data", str(path), "--mass", str(mp.MASS), "--duration", "20"]
+    assert main(argv + ["--json", str(out), "--quiet"]) == 0
+    report = json.loads(out.read_text())
+    assert report["status"] == "successful", report["closed_loop"]["verdict"]
+    assert report["closed_loop"]["settled"]
+    trim = np.asarray(report["trim_motor"])
+    assert np.max(np.abs(trim / mp.hover_command() - 1)) < 0.01
+    k_motor = np.asarray(report["K_motor"])
+    x_ref = np.zeros(12)
+    x_ref[2] = -1.0
+    zs, tilts = _fly_true_plant(trim, k_motor, x_ref)
+    assert abs(zs[-1] - x_ref[2]) < 0.02 and tilts.max() < 0.05

@@ -400,8 +400,10 @@ def _add_control(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--r",
-        default="1e6",
-        help="LQR input weight: one number (times I4) or 4 comma-separated diagonal entries",
+        default=None,
+        help="LQR input weight: one number (times I4) or 4 comma-separated diagonal entries "
+        "(default 1e6 for a beta log in N and N m; 1 for a motor-level log, whose inputs are "
+        "in units of one motor's thrust and torque)",
     )
     p.add_argument(
         "--free-attitude",
@@ -495,7 +497,8 @@ def check_arguments(command: str, args) -> None:
                 f"({args.duration} s)."
             )
         weights(args.q, 12, "q")
-        weights(args.r, 4, "r")
+        if args.r is not None:
+            weights(args.r, 4, "r")
     elif command == "simulate":
         if args.samples < 2:
             raise ArgumentError(f"--samples must be at least 2; got {args.samples}.")

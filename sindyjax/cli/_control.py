@@ -28,32 +28,43 @@ from .. import quadcopter
 from .._status import Status, status_name
 from ..model import lqr
 from ._args import weights
-from ._common import Progress, first_failed, load_logs, report_status, require_finite, write_json
+from ._common import (
+    Progress,
+    first_failed,
+    load_logs,
+    motor_fit,
+    motor_level,
+    report_status,
+    require_finite,
+    write_json,
+)
 from ._fit import fit_logs
 
 __all__ = ["identified_vehicle", "run", "verdict"]
 
 
 @programs.filter_jit
-def _vehicle(xi):
+def _vehicle(xi, base):
     """:func:`~sindyjax.quadcopter.physical_parameters` and
     :func:`~sindyjax.quadcopter.identified_params` as one program: run eagerly they were 22
     tiny programs, each traced, lowered and looked up in the compilation cache on every run."""
     phys = quadcopter.physical_parameters(xi)
-    return phys, quadcopter.identified_params(phys)
+    return phys, quadcopter.identified_params(phys, base)
 
 
-def identified_vehicle(xi) -> tuple[quadcopter.QuadParams, dict]:
+def identified_vehicle(xi, base=None) -> tuple[quadcopter.QuadParams, dict]:
     """The plant flown by ``sindyjax control``: :func:`sindyjax.quadcopter.identified_params`
     (mass of eq 9, which makes the plant hover exactly at the model's trim, and the identified
-    inertias; rotor constants and limits of the Rolling Spider); returns it and a JSON-ready
-    description."""
-    phys, params = _vehicle(jax.device_put(np.asarray(xi)))
+    inertias; rotor constants and limits of ``base``: the Rolling Spider by default, the
+    identified motors of a motor-level log, :meth:`sindyjax.MotorFit.vehicle`); returns it and
+    a JSON-ready description."""
+    base = quadcopter.rolling_spider() if base is None else base
+    phys, params = _vehicle(jax.device_put(np.asarray(xi)), base)
     if not np.all(np.isfinite([params.mass, params.ixx, params.iyy, params.izz])):
         # A vehicle that is not physical is NaN in the one program: the eager functions give
         # their own error messages (a ValueError naming the bad mass or inertia).
         phys = quadcopter.physical_parameters(xi)
-        params = quadcopter.identified_params(phys)
+        params = quadcopter.identified_params(phys, base)
     info = {
         "mass_kg": [float(phys.mass_x), float(phys.mass_y), float(phys.mass_z)],
         "plant_mass_kg": float(params.mass),
@@ -63,12 +74,19 @@ def identified_vehicle(xi) -> tuple[quadcopter.QuadParams, dict]:
     return params, info
 
 
-def verdict(cl: dict, slowest_pole: float, args, max_thrust: float, trim_thrust: float) -> str:
+def verdict(
+    cl: dict,
+    slowest_pole: float,
+    args,
+    max_thrust: float,
+    trim_thrust: float,
+    rotors: str = "Rolling Spider rotor limits",
+) -> str:
     """One line: settled in how long, or why not and which option to change."""
     if trim_thrust > max_thrust:
         return (
             f"cannot hover: the trim needs {trim_thrust:.3g} N of thrust and the rotors give "
-            f"at most {max_thrust:.3g} N (Rolling Spider rotor limits)."
+            f"at most {max_thrust:.3g} N ({rotors})."
         )
     if cl["settled"]:
         return f"settled within 2% of {args.altitude:g} m after {cl['settling_time_s']:.2f} s."
@@ -96,7 +114,17 @@ def verdict(cl: dict, slowest_pole: float, args, max_thrust: float, trim_thrust:
     )
 
 
-def _closed_loop(design, args, params) -> tuple[dict, float]:
+_ROLLING_SPIDER_PLANT = (
+    "identified vehicle: mass and inertias from the fit, rotor constants and limits of "
+    "sindyjax.quadcopter.rolling_spider(), no hidden effects"
+)
+_MOTOR_PLANT = (
+    "identified vehicle: mass and inertias from the fit, the identified motors (thrust per "
+    "unit g, full command the limit; sindyjax.MotorFit.vehicle), no hidden effects"
+)
+
+
+def _closed_loop(design, args, params, plant: str = _ROLLING_SPIDER_PLANT) -> tuple[dict, float]:
     A, B, K = np.asarray(design.A), np.asarray(design.B), np.asarray(design.K)
     poles = np.linalg.eigvals(A - B @ K)
     result = quadcopter.fly_closed_loop(
@@ -113,10 +141,7 @@ def _closed_loop(design, args, params) -> tuple[dict, float]:
         "settling_definition": (
             "first time after which the altitude stays within 2% of the target until the end"
         ),
-        "plant": (
-            "identified vehicle: mass and inertias from the fit, rotor constants and limits "
-            "of sindyjax.quadcopter.rolling_spider(), no hidden effects"
-        ),
+        "plant": plant,
     }
     return cl, float(np.max(poles.real))
 
@@ -150,11 +175,13 @@ def _design_report(args, fit: dict, phys: dict, design, Q, R) -> dict:
     }
 
 
-def _fly(out: dict, design, args, params) -> dict:
+def _fly(out: dict, design, args, params, motors=None) -> dict:
     """``out`` with the gain, the closed loop flown on the identified vehicle and the status."""
-    cl, slowest = _closed_loop(design, args, params)
+    plant = _ROLLING_SPIDER_PLANT if motors is None else _MOTOR_PLANT
+    cl, slowest = _closed_loop(design, args, params, plant)
     max_thrust = 4 * float(params.k_thrust) * float(params.omega_max) ** 2
-    cl = {**cl, "verdict": verdict(cl, slowest, args, max_thrust, -out["trim"][0])}
+    rotors = "Rolling Spider rotor limits" if motors is None else "the identified motors"
+    cl = {**cl, "verdict": verdict(cl, slowest, args, max_thrust, -out["trim"][0], rotors)}
     return {
         **out,
         "status": first_failed(out["status"], cl["status"]),
@@ -177,21 +204,31 @@ def _lqr_error(design, Q, R) -> str:
 def run(args: argparse.Namespace) -> int:
     """Run ``sindyjax control``; returns the exit code."""
     Q = np.diag(weights(args.q, 12, "q"))
-    R = np.diag(weights(args.r, 4, "r"))
     with Progress(["read log", "fit", "design", "fly"], args.quiet, "sindyjax control") as bar:
         bar.next("read log")
         flight = load_logs([args.data], args, args.derivative)[0]
+        motors = None
+        if motor_level([flight]):
+            # Identify the motors first; the LQR is designed on the body forces of their map
+            # and converted to motor commands at the trim.
+            motors = motor_fit([flight], args)
+            flight = motors.body_flight(flight)
+        R = np.diag(weights(args.r or ("1" if motors is not None else "1e6"), 4, "r"))
         bar.next("fit")
         fit = fit_logs([flight], args.derivative, args.threshold, args.classical)
         xi = np.asarray(fit["xi"])
         bar.next("design (trim, A, B, LQR)")
-        params, phys = identified_vehicle(xi)
+        params, phys = identified_vehicle(xi, None if motors is None else motors.vehicle())
         design = quadcopter.design_lqr(xi, Q, R, free_attitude=args.free_attitude)
         require_finite("the trim and linearisation", design.trim.u, design.A, design.B)
         out = _design_report(args, fit, phys, design, Q, R)
+        if motors is not None:
+            out = {**out, **_motor_design(motors, design)}
         if design.lqr_ok:
             bar.next(f"fly {args.duration:g} s")
-            out = _fly(out, design, args, params)
+            out = _fly(out, design, args, params, motors)
+            if motors is not None:
+                out["K_motor"] = motors.motor_gain(design.K, design.trim.u).tolist()
         else:
             out = {**out, "lqr_error": _lqr_error(design, Q, R)}
     report_status(out["status"])
@@ -201,14 +238,37 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _motor_design(motors, design) -> dict:
+    """The motor-level parts of the report: the map, and the trim in motor inputs."""
+    return {
+        "motor_map": motors.to_dict(),
+        "trim_motor": motors.motor_inputs(np.asarray(design.trim.u)).tolist(),
+        "trim_motor_unit": motors.curve.input_unit,
+        "input_units": (
+            "beta1 in N" + ("" if motors.mass is not None else " per kg (no --mass)")
+            + "; beta2..4 in units of one motor's torque at unit g (MotorFit.body_flight); "
+            "K_motor: the gain in motor inputs per state unit at the trim"
+        ),
+    }  # fmt: skip
+
+
 def _print(out: dict, phys: dict, args) -> None:
+    motor = "trim_motor" in out
+    inertia_unit = "(per motor torque at unit g)/(rad/s^2)" if motor else "kg m^2"
     print(
         f"{out['method']} fit ({out['derivative']}), {out['n_terms']} terms; identified mass "
         f"{phys['plant_mass_kg']:.4g} kg, inertia "
-        f"{', '.join(f'{v:.3g}' for v in phys['inertia_kg_m2'])} kg m^2; "
+        f"{', '.join(f'{v:.3g}' for v in phys['inertia_kg_m2'])} {inertia_unit}; "
         f"trim beta1 = {out['trim'][0]:.6g} N"
         + ("" if out["trim_exact"] else f" (not exact, residual {out['trim_residual']:.2g})")
     )
+    if "trim_motor" in out:
+        trim = ", ".join(f"{v:.4g}" for v in out["trim_motor"])
+        print(
+            f"motor-level log: the LQR is designed on the identified map's body forces; trim "
+            f"motor inputs {trim} {out['trim_motor_unit']}; the gain in motor inputs is "
+            "K_motor in the JSON"
+        )
     print(f"controllable: {out['controllable']} (measure {out['controllability_measure']:.3g})")
     cl = out["closed_loop"]
     if cl is None:

@@ -287,6 +287,7 @@ class MotorFit:
     mass: float | None
     thrust_per_g: float
     notes: tuple[str, ...]
+    _g_max: float = 1.0
 
     @property
     def status(self):
@@ -298,16 +299,80 @@ class MotorFit:
         """The model's inputs ``g1..g4`` for a flight's motor data."""
         return np.asarray(self.curve(_motor_inputs(flight, self.curve.kind)))
 
-    def body_flight(self, flight: Flight) -> Flight:
-        """The flight with ``beta`` from the identified map: ``beta1`` the body-z force and
-        ``beta2..4`` the torques in units of the (unknown) mass and inertias, i.e. per kg and
-        per kg m^2 (with ``mass`` given, ``beta1`` is in N). A beta-level tool fitted on it
-        reads mass 1 (or the given mass) and unit inertias."""
-        g = self.inputs(flight)
+    @property
+    def torque_scale(self) -> np.ndarray:
+        """``(3,)`` one motor's angular acceleration at unit ``g`` about roll, pitch and yaw
+        (the mean magnitude of each mixer row): the unit of :meth:`body_flight`'s torques."""
+        scale = np.array([np.mean(np.abs(row[np.abs(row) > 0.2 * np.abs(row).max()]))
+                          for row in self.mixer])  # fmt: skip
+        return np.where(scale > 0, scale, 1.0)
+
+    @property
+    def body_map(self) -> np.ndarray:
+        """``(4, 4)`` matrix ``A`` with ``beta = A @ g`` (the units of :meth:`body_flight`)."""
         k = self.thrust_per_g * (1.0 if self.mass is None else self.mass)
-        beta = np.column_stack([-k * g.sum(axis=1), g @ self.mixer.T])
+        return np.vstack([-k * np.ones(4), self.mixer / self.torque_scale[:, None]])
+
+    def body_flight(self, flight: Flight) -> Flight:
+        """The flight with ``beta = body_map @ g`` from the identified map.
+
+        ``beta1`` is the body-z force in N with ``mass`` given, else in N per kg of mass (a
+        beta-level fit then reads mass 1). ``beta2..4`` are the torques in units of one
+        motor's torque at unit ``g`` about each axis (the inertias are not identified from
+        one flight), so a beta-level fit reads the inertias as ``1 / torque_scale``: the
+        inverse of one motor's angular acceleration at unit ``g``.
+        """
+        beta = self.inputs(flight) @ self.body_map.T
         return Flight(flight.t, flight.x, beta, flight.u, flight.dx, flight.command,
                       flight.command_unit)  # fmt: skip
+
+    def motor_inputs(self, beta: Float[Array, "... 4"]) -> np.ndarray:
+        """The motor inputs (in their own unit) that produce ``beta`` (:meth:`body_flight`'s
+        units): ``g = body_map^-1 beta``, then the curve's inverse; ``g`` is clipped to the
+        curve's range first (what the motors can do)."""
+        g = np.linalg.solve(self.body_map, np.asarray(beta, float)[..., None])[..., 0]
+        return np.asarray(self.curve.inverse(np.clip(g, 0.0, self.g_max)))
+
+    @property
+    def g_max(self) -> float:
+        """The largest ``g``: 1 (full command) for commands and PWM, the log's largest
+        ``(w / w_ref)^2`` for rotor speeds (the log does not show the rotors' limit)."""
+        return float(self._g_max)
+
+    def motor_gain(self, gain: Float[Array, "4 12"], beta_trim: Float[Array, " 4"]) -> np.ndarray:
+        """An LQR gain on ``beta`` as a gain on the motor inputs at the trim:
+        ``d input / d beta = diag(1 / g'(c)) body_map^-1``, in input units per state unit."""
+        c = self.curve.normalised(self.motor_inputs(beta_trim))
+        f = self.curve.factor
+        dg_dc = (1.0 - f) + 2.0 * f * np.asarray(c)
+        d_input = (self.curve.high - self.curve.low) / dg_dc
+        return (d_input[:, None] * np.linalg.inv(self.body_map)) @ np.asarray(gain)
+
+    def vehicle(self, rotor_radius: float = 0.033):
+        """The vehicle that :meth:`body_flight`'s units describe, as simulator parameters.
+
+        Its rotors are the identified motors: ``u_i = sqrt(g_i)`` in ``[0, sqrt(g_max)]``,
+        ``k_thrust`` the thrust per unit ``g``, a paper-layout mixer whose roll, pitch and yaw
+        torque per motor at unit ``g`` is 1 (``arm = 1 / k_thrust``, ``k_torque = 1``), mass
+        (the given one, else 1) and inertias ``1 / torque_scale``. Flown with an LQR designed
+        in these units, the closed loop meets the identified thrust limits.
+        """
+        from ._params import QuadParams
+
+        k = self.thrust_per_g * (1.0 if self.mass is None else self.mass)
+        inertia = 1.0 / self.torque_scale
+        return QuadParams(
+            mass=1.0 if self.mass is None else self.mass,
+            ixx=inertia[0],
+            iyy=inertia[1],
+            izz=inertia[2],
+            k_thrust=k,
+            k_torque=1.0,
+            arm=1.0 / k,
+            rotor_radius=rotor_radius,
+            omega_min=0.0,
+            omega_max=float(np.sqrt(self.g_max)),
+        )
 
     def summary(self) -> str:
         """The identified map in words and numbers."""
@@ -711,4 +776,5 @@ def fit_motors(
         mass=None if mass is None else float(mass),
         thrust_per_g=k_m,
         notes=tuple(notes),
+        _g_max=float(np.max(np.asarray(curve(allraw)))) if kind == "speed" else 1.0,
     )
