@@ -16,7 +16,7 @@ a warm run still lowers; and a warm ``fit`` on a log of another length in the sa
 
 Results: ``benchmarks/results/cli.json`` (with the machine and its load average).
 
-Run: ``/work/venv/bin/python benchmarks/bench_cli.py [COMMAND ...]`` (``SINDYJAX_SMALL=1``:
+Run: ``python benchmarks/bench_cli.py [COMMAND ...]`` (``SINDYJAX_SMALL=1``:
 one warm repeat instead of two). With command names only those are rerun and merged into the
 existing results file; the file is rewritten after every command, so a run cut short keeps
 what it measured.

@@ -18,7 +18,7 @@ Accuracy is reported as the largest relative gain difference to SciPy. Results g
 SciPy runs with one BLAS thread (set before NumPy is imported), its fastest setting for
 matrices this small.
 
-Run: ``/work/venv/bin/python benchmarks/bench_control.py`` (``SINDYJAX_SMALL=1``: smaller
+Run: ``python benchmarks/bench_control.py`` (``SINDYJAX_SMALL=1``: smaller
 batches, fewer repeats).
 """
 
@@ -164,7 +164,7 @@ def main():
 
     payload = {
         "problem": "paper eqs 41-42 (n=12, p=4), Q=I, R=1e6 I; batches of +-10% perturbations",
-        "note": "machine shared with other agents while this ran: absolute times are noisy; "
+        "note": "machine shared with other jobs while this ran: absolute times are noisy; "
         "SciPy with one BLAS thread (its fastest setting here)",
         "single": {
             "sindyjax_s": single_sj,

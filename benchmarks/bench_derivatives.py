@@ -1,6 +1,6 @@
 """Noise robustness of every derivative method: coefficient error vs state noise.
 
-Scenario (issue 5): the paper's 10 s flight (2001 samples, 5 ms) with a new PRBS input level
+Scenario: the paper's 10 s flight (2001 samples, 5 ms) with a new PRBS input level
 every sample, logged without derivatives; Gaussian state noise from 0.01% to 10% of each
 channel's standard deviation; the paper's library fitted by STLSQ at lambda = 1e-3, classical
 (all 16 x 12 candidates) and masked (the paper's template). For each method and noise level
@@ -8,7 +8,7 @@ the median over seeds of the median and worst relative error of the 16 true coef
 of the support errors. Also the speed of the jitted derivative methods next to PySINDy's on
 the same 2001 x 12 signal (ratio), one flight and a batch of 32 (vmapped vs a loop).
 
-Run: ``/work/venv/bin/python benchmarks/bench_derivatives.py [--seeds 3] [--quick]``.
+Run: ``python benchmarks/bench_derivatives.py [--seeds 3] [--quick]``.
 Writes ``benchmarks/results/derivatives.json`` and ``derivatives.png``.
 """
 
@@ -181,7 +181,7 @@ def main(argv=None):
         "results": results,
         "timings": timings,
         "note": "errors are medians over seeds; max_relative_worst_seed is the worst seed. The "
-        "machine was shared with other agents while this ran (timings are best of 20).",
+        "machine was shared with other jobs while this ran (timings are best of 20).",
     }
     out = write_result("derivatives", payload)
     _plot(results, noise, RESULTS / "derivatives.png")

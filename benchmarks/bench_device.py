@@ -10,7 +10,7 @@ Driven by ``benchmarks/device.sh``; the size comes from ``SINDYJAX_DEVICE_SIZE``
 
 Every number is a wall time after a compiling call, with the device name; results go to
 ``benchmarks/results/device_<size>.json``. Nothing here compares with PySINDy (that is
-``bench_stlsq.py``, on the CPU): the point is throughput where the accelerator is lent.
+``bench_stlsq.py``, on the CPU): the point is throughput on an accelerator.
 """
 
 from __future__ import annotations

@@ -36,8 +36,8 @@ import _nulls  # noqa: E402
 import _plant  # noqa: E402
 from _machine import RESULTS, write_result  # noqa: E402
 
-from sindyjax.discrepancy import catalogue  # noqa: E402
-from sindyjax.discrepancy._rows import FlightRows  # noqa: E402
+from sindyjax.quadcopter.discovery import catalogue  # noqa: E402
+from sindyjax.quadcopter.discovery._rows import FlightRows  # noqa: E402
 
 Q = sj.quadcopter
 
@@ -151,7 +151,7 @@ def main_integral(seeds: int, null_seeds: int, state: float = 1e-4):
             "discrepancy_rate": float(np.mean([r.discrepancy for r in null])),
         },
         "wall_s": time.time() - t0,
-        "note": "machine shared with other agents while this ran",
+        "note": "machine shared with other jobs while this ran",
     }
     print(write_result("discrepancy_integral", payload))
 
@@ -213,7 +213,7 @@ def main_nulls(seeds: int):
         ),
         "pipelines": rows,
         "wall_s": time.time() - t0,
-        "note": "machine shared with other agents while this ran",
+        "note": "machine shared with other jobs while this ran",
     }
     print(write_result("discrepancy_nulls", payload))
 
@@ -394,7 +394,7 @@ def main(argv=None):
             "effect is there."
         ),
         "wall_s": time.time() - t0,
-        "note": "machine shared with other agents (load ~5-10 on 2 cores) while this ran",
+        "note": "machine shared with other jobs (load ~5-10 on 2 cores) while this ran",
     }
     path = write_result("discrepancy_detection", payload)
     plot(payload)

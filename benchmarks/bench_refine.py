@@ -17,7 +17,7 @@ reverse mode (``RecursiveCheckpointAdjoint`` + ``jax.jacrev``), for the three ze
 implementations (``zoh="step"``, ``"interval"``, ``"window"``), and the time of a whole refine
 with the two LM linear solvers (``"normal"`` vs ``"qr"``).
 
-Run: ``/work/venv/bin/python benchmarks/bench_refine.py`` (``SINDYJAX_SMALL=1`` for a quick
+Run: ``python benchmarks/bench_refine.py`` (``SINDYJAX_SMALL=1`` for a quick
 run on a shorter flight; ``--part1`` reruns only the SciPy comparison).
 """
 
@@ -55,7 +55,7 @@ LIB = sj.quadcopter.paper_library()
 N = 401 if SMALL else 801
 WINDOW = 100 if SMALL else 200
 LOADED = (
-    "The machine was shared with five other agents running tests and benchmarks at the same "
+    "The machine was shared with other jobs running tests and benchmarks at the same "
     "time (2 cores): absolute times are inflated and noisy; both sides of each ratio ran in "
     "the same process, interleaved."
 )

@@ -16,7 +16,7 @@ Run: ``python benchmarks/bench_stlsq.py`` (``--quick`` for a smoke run). Writes
 ``benchmarks/results/stlsq.json`` and ``benchmarks/results/stlsq.png``. ``--cores 1`` runs
 the whole benchmark, PySINDy and sindyjax alike, pinned to one core (``os.sched_setaffinity``
 before anything starts a thread; XLA:CPU then runs one worker thread) and writes
-``stlsq_cores1.json``/``.png``: on this shared 2-core machine the two XLA:CPU threads of the
+``stlsq_cores1.json``/``.png``: on a shared 2-core machine the two XLA:CPU threads of the
 default hand hundreds of small kernels per sweep to each other, and with a third process on
 the cores every hand-off waits for the scheduler (measured at load 2.6: the classical 500-fit
 sweep 29-210 ms with two threads, 13.4 ms pinned to one core).
@@ -299,7 +299,7 @@ def part_a(repeat, n_pysindy, masked=True, ps_repeats=3):
 
 
 def machine_probe():
-    """This machine's achievable float64 rates, measured with jax (and NumPy) in this process.
+    """The host's achievable float64 rates, measured with jax (and NumPy) in this process.
 
     ``matmul_gflops``: a jitted 1024 x 1024 x 1024 matmul (XLA's dot, both cores);
     ``numpy_matmul_gflops`` the same with NumPy's OpenBLAS; ``copy_gb_s_dram``: read + write of

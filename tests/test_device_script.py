@@ -1,8 +1,8 @@
 """benchmarks/device.sh, the prepared accelerator run, at its small size on the CPU.
 
-No GPU is lent to this project's test machines, so this is what keeps the script working: it
-was found broken once (its refinement step passed a bare ``xi``). The small run must finish,
-name its device, and recover the paper's sparse structure in its multi-flight sweep.
+A GPU is not available in CI, so this is what keeps the script working (a refinement step
+that passes a bare ``xi`` is the kind of break it catches). The small run must finish, name
+its device, and recover the paper's sparse structure in its multi-flight sweep.
 """
 
 import json

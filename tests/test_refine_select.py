@@ -74,7 +74,7 @@ def test_selected_model_is_never_worse_on_held_out_data(noisy_case):
     e_start = _truth_error(clean, start)
     e_ref = _truth_error(clean, sel.result.xi)
     e_sel = _truth_error(clean, sel.model)
-    assert e_ref > e_start, (e_start, e_ref)  # the failing case of issue 14 reproduced
+    assert e_ref > e_start, (e_start, e_ref)  # the case where refine returns a worse model
     assert sel.selected == "stlsq" and e_sel == e_start
     np.testing.assert_array_equal(np.asarray(rep["xi"]), np.asarray(start.xi))
     assert rep["equations"] == start.equations()
