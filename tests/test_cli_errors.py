@@ -177,7 +177,7 @@ def test_vocabularies_match_the_functions_they_feed():
         assert tuple(spec["range"]) == (lo, hi)
         assert np.shape(getattr(sj.quadcopter.Effects(), name)) == spec["shape"]
     # The discovery catalogue names its effects in the same vocabulary.
-    assert {e.name for e in sj.discrepancy.catalogue()} == fields
+    assert {e.name for e in sj.quadcopter.discovery.catalogue()} == fields
 
     def kw(fn):
         return {

@@ -317,15 +317,15 @@ def test_registered_effect_is_selectable(suite):
     try:
         with pytest.raises(ValueError, match="already registered"):
             sj.register_effect(vertical)
-        assert sj.discrepancy.get_effect("vertical_drag_test") is vertical
+        assert sj.quadcopter.discovery.get_effect("vertical_drag_test") is vertical
         rep = sj.discover(flights[("vertical", 0)])
         # Same term as linear drag's z part, one coefficient instead of three: cheaper.
         assert rep.named == ["vertical_drag_test"], rep.summary()
         coef = rep.effects[0].coefficients["x9 (eq 9)"][0]
         assert coef == pytest.approx(-0.1, rel=0.05)
     finally:
-        sj.discrepancy.unregister_effect("vertical_drag_test")
-    assert "vertical_drag_test" not in [e.name for e in sj.discrepancy.catalogue()]
+        sj.quadcopter.discovery.unregister_effect("vertical_drag_test")
+    assert "vertical_drag_test" not in [e.name for e in sj.quadcopter.discovery.catalogue()]
 
 
 def test_bad_input_clear_errors(suite):
@@ -348,7 +348,10 @@ def test_bad_input_clear_errors(suite):
     with pytest.raises(ValueError, match="must be a sindyjax.Flight"):
         sj.discover(np.zeros((10, 12)))
     with pytest.raises(ValueError, match="equations"):
-        sj.discrepancy.Effect("bad", ("a",), ((13,),), lambda x, b, a: x[:1])
+        sj.discrepancy.Effect("bad", ("a",), ((0,),), lambda x, b, a: x[:1])
+    beyond = sj.discrepancy.Effect("beyond", ("a",), ((13,),), lambda x, b, a: x[:1])
+    with pytest.raises(ValueError, match="equation 13 but the quadcopter has 12"):
+        sj.discover(fl, effects=[beyond])
 
 
 @pytest.mark.slow

@@ -15,9 +15,9 @@ import pytest
 from _nulls import pipeline
 
 import sindyjax as sj
-from sindyjax.discrepancy import get_effect
-from sindyjax.discrepancy._physical import fit_rows
-from sindyjax.discrepancy._rows import FlightRows
+from sindyjax.quadcopter.discovery import get_effect
+from sindyjax.quadcopter.discovery._physical import fit_rows
+from sindyjax.quadcopter.discovery._rows import FlightRows
 
 Q = sj.quadcopter
 DRAG = get_effect("linear_drag")

@@ -167,7 +167,7 @@ def test_uniform_lag_scan_equals_lfilter_and_the_step_response():
     the textbook ``1 - exp(-(t - t_1) / tau)`` (any length, including 1, 2 and non-powers of 2)."""
     from scipy.signal import lfilter
 
-    from sindyjax.discrepancy._builtin import _lag_filter, _uniform_lag
+    from sindyjax.quadcopter.discovery._builtin import _lag_filter, _uniform_lag
 
     rng = np.random.default_rng(3)
     for m in (1, 2, 3, 7, 1000, 2001):

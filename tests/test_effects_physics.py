@@ -159,7 +159,7 @@ def test_one_effect_vocabulary():
     names = set(Q.EFFECT_NAMES)
     fields = {f for f in Q.Effects.__dataclass_fields__}
     assert names == fields
-    assert names == {e.name for e in sj.discrepancy.BUILTIN_EFFECTS}
+    assert names == {e.name for e in sj.quadcopter.discovery.BUILTIN_EFFECTS}
     for name, spec in Q.EFFECT_NAMES.items():
         eff = Q.Effects(**{name: np.ones(spec["shape"])})
         assert np.shape(getattr(eff, name)) == spec["shape"]
@@ -168,7 +168,7 @@ def test_one_effect_vocabulary():
         old = Q.Effects(rotor_inertia=2e-8)
     assert float(old.rotor_gyroscopic) == 2e-8 and float(old.rotor_inertia) == 2e-8
     with pytest.warns(DeprecationWarning):
-        assert sj.discrepancy.get_effect("rotor_inertia").name == "rotor_gyroscopic"
+        assert sj.quadcopter.discovery.get_effect("rotor_inertia").name == "rotor_gyroscopic"
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Q.Effects(rotor_gyroscopic=1e-8)

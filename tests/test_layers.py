@@ -1,6 +1,6 @@
 """The package's layers read bottom-up, and stay that way.
 
-data -> identification -> model (generic) -> quadcopter (the system) -> discrepancy -> cli.
+data -> identification -> model -> discrepancy (generic) -> quadcopter (the system) -> cli.
 Every ``import`` statement of every module (at the top or inside a function) is parsed with
 ``ast`` and resolved to the sindyjax subpackage it reaches; a module may import its own layer
 and the layers below it, never one above. The moved quadcopter names stay reachable from
@@ -30,12 +30,13 @@ RANK = {
     "data": 1,
     "identification": 2,
     "model": 3,
-    "quadcopter": 4,
-    "datasets": 4,
-    "_paper": 4,
-    "plotting": 4,
-    "discrepancy": 5,
+    "discrepancy": 4,
+    "quadcopter": 5,
+    "datasets": 5,
+    "_paper": 5,
+    "plotting": 5,
     "cli": 6,
+    "_discover": 6,  # ``sindyjax.discover``: the generic engine or the quadcopter's
     "__init__": 6,  # ``import sindyjax`` pulls in everything: only the CLI may
 }
 
@@ -138,3 +139,25 @@ def test_moved_names_still_import_from_model_with_a_deprecation_warning(name):
 def test_model_has_no_other_lazy_names():
     with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
         _ = sj.model.no_such_name
+
+
+@pytest.mark.parametrize("name", ["catalogue", "register_effect", "DiscoveryReport", "Signals"])
+def test_quadcopter_discovery_names_still_read_from_discrepancy_with_a_warning(name):
+    with pytest.warns(DeprecationWarning, match=f"sindyjax.quadcopter.discovery.{name}"):
+        old = getattr(sj.discrepancy, name)
+    assert old is getattr(sj.quadcopter.discovery, name)
+
+
+def test_the_generic_engine_imports_nothing_of_a_system():
+    """Every module of sindyjax/discrepancy/ reaches only the generic layers below it."""
+    for path in sorted((PACKAGE / "discrepancy").glob("*.py")):
+        parts = {part for _, part in _imported_parts(path)}
+        assert parts <= {
+            "_typing",
+            "_status",
+            "_precision",
+            "data",
+            "identification",
+            "model",
+            "discrepancy",
+        }, (path.name, parts)

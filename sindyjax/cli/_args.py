@@ -426,7 +426,7 @@ def _add_discover(p: argparse.ArgumentParser) -> None:
         default=None,
         help="comma-separated catalogue names to select from (default: every registered "
         'effect; `python -c "import sindyjax as sj; print([e.name for e in '
-        'sj.discrepancy.catalogue()])"` lists them)',
+        'sj.quadcopter.discovery.catalogue()])"` lists them)',
     )
     p.add_argument(
         "--no-derivatives",

@@ -13,7 +13,7 @@ be biased), ``rejected`` (with the reason), ``unexplained``, ``identifiability``
 pairs and catalogued effects the flight cannot separate), ``physical`` (mass, inertias, effect
 readings), ``gap_before``, ``gap_after`` and ``validation``. The gap is the
 short-horizon simulation error of the dynamic states normalised by their standard deviation
-(1.0 = as large as the signal); see :mod:`sindyjax.discrepancy._discover`.
+(1.0 = as large as the signal); see :mod:`sindyjax.quadcopter.discovery`.
 
 A motor-level log (rotor speeds, commands or PWM instead of beta) is identified first
 (:func:`sindyjax.fit_motors`, with ``--inputs``/``--frame``/``--mass``), and the workflow runs
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import argparse
 
-from ..discrepancy import catalogue, discover
+from ..quadcopter.discovery import catalogue, discover
 from ._common import Progress, load_logs, motor_fit, motor_level, report_status, write_json
 from ._io import CliError
 

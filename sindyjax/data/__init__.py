@@ -16,6 +16,7 @@ from ._multi import concatenate_flights as concatenate_flights
 from ._multi import flight_segments as flight_segments
 from ._regression import REGRESSION_METHODS as REGRESSION_METHODS
 from ._regression import RegressionRows as RegressionRows
+from ._regression import as_flights as as_flights
 from ._regression import derivative_regression as derivative_regression
 from ._regression import regression as regression
 from ._regression import regression_rows as regression_rows

@@ -1,21 +1,68 @@
-"""Find, name and add effects missing from the paper's model (the discrepancy workflow)."""
+"""The generic discrepancy engine: find, name and add effects missing from a model.
 
-from ._catalogue import BUILTIN_EFFECTS as BUILTIN_EFFECTS
-from ._catalogue import Effect as Effect
-from ._catalogue import Nominal as Nominal
-from ._catalogue import Signals as Signals
-from ._catalogue import catalogue as catalogue
-from ._catalogue import get_effect as get_effect
-from ._catalogue import register_effect as register_effect
-from ._catalogue import unregister_effect as unregister_effect
-from ._discover import discover as discover
-from ._discover import find_and_name as find_and_name
-from ._discover import simulation_gap as simulation_gap
-from ._plots import plot_residuals as plot_residuals
-from ._plots import plot_trajectories as plot_trajectories
-from ._report import DiscoveryReport as DiscoveryReport
-from ._report import EffectEvidence as EffectEvidence
-from ._report import RowsDiscovery as RowsDiscovery
+Nothing here knows a particular system: :func:`discover` takes data, the nominal library (and
+mask) and candidate :class:`Effect` objects in any number of states and inputs;
+:func:`find_and_name` runs the same engine on rows a user built. The engine's parts are public
+for a system that brings its own rows (:class:`GivenRows`, :func:`forward_select`,
+:class:`Rules`, :class:`Group`): the quadcopter's catalogue, its vehicle read-out and its
+command line live in :mod:`sindyjax.quadcopter.discovery` and call them.
+
+The quadcopter names that used to live here (``catalogue``, ``register_effect``,
+``DiscoveryReport``, ``plot_residuals``, ...) are in :mod:`sindyjax.quadcopter.discovery`;
+reading them from here still works but warns (``DeprecationWarning``), and imports the
+quadcopter only then.
+"""
+
+import importlib
+import warnings
+
+from ._effect import Effect as Effect
+from ._effect import call_interpret as call_interpret
+from ._effect import call_terms as call_terms
+from ._engine import Discovery as Discovery
+from ._engine import discover as discover
+from ._engine import find_and_name as find_and_name
+from ._engine import unexplained_equations as unexplained_equations
+from ._evidence import EffectEvidence as EffectEvidence
+from ._evidence import RowsDiscovery as RowsDiscovery
+from ._locate import locate as locate
+from ._rows import GivenRows as GivenRows
+from ._select import Group as Group
 from ._select import Rules as Rules
+from ._select import Selection as Selection
+from ._select import forward_select as forward_select
+from ._stats import cv_folds as cv_folds
 from ._stats import hac_covariance as hac_covariance
+from ._stats import lstsq_fit as lstsq_fit
 from ._stats import whiteness_test as whiteness_test
+
+#: Names that moved to :mod:`sindyjax.quadcopter.discovery` (the system's catalogue).
+_MOVED = frozenset(
+    {
+        "BUILTIN_EFFECTS",
+        "DiscoveryReport",
+        "Nominal",
+        "Signals",
+        "catalogue",
+        "get_effect",
+        "plot_residuals",
+        "plot_trajectories",
+        "register_effect",
+        "simulation_gap",
+        "unregister_effect",
+    }
+)
+
+
+def __getattr__(name: str):
+    # PEP 562: only for names not defined above.
+    if name in _MOVED:
+        warnings.warn(
+            f"sindyjax.discrepancy.{name} moved to sindyjax.quadcopter.discovery.{name} (the "
+            "discrepancy engine is generic; the quadcopter's catalogue lives with the "
+            "quadcopter); import it from there. The old path will be removed.",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return getattr(importlib.import_module("sindyjax.quadcopter.discovery"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -1,65 +1,26 @@
 """The :class:`Effect` type: a named physical effect as candidate terms with a physical reading.
 
-An :class:`Effect` is a small library of candidate terms, each allowed in a few of the paper's
-equations (1-based, x1'..x12'), plus an optional per-flight preprocessing (``aux``) for terms
-that need the time history (a filtered input) or the rotor speeds, an optional nonlinear
-setting (the motor time constant) polished continuously inside its ``setting_bounds``, a
-physical reading of the fitted coefficients and the physically possible range of each reading
-(``plausible``). Term functions are pointwise: ``terms(x (12,), beta (4,), aux (n_aux,)) ->
-(k,)`` written with ``jax.numpy``; everything that depends on the time history goes into
-``aux``, computed once per flight by ``aux(signals, setting) -> (m, n_aux)`` (NumPy) and held
-between samples like the inputs.
+An :class:`Effect` is a small library of candidate terms, each allowed in a few equations of
+the system (1-based: ``1`` is ``x1'``), for any number of states and inputs. Its terms are
+pointwise, ``terms(x (n,), u (p,)) -> (k,)`` written with ``jax.numpy``; an optional
+``interpret`` turns the fitted coefficients into physical readings, each with the physically
+possible range (``plausible``) that decides whether the effect may be named.
+
+A system may add to that (the quadcopter's catalogue does, :mod:`sindyjax.quadcopter.discovery`):
+a per-flight preprocessing ``aux`` for terms that need the time history (a filtered input),
+read as a third argument ``terms(x, u, aux)``, and a nonlinear setting (a time constant)
+polished continuously inside ``setting_bounds``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import inspect
 from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["Effect", "Signals", "Nominal"]
-
-
-@dataclasses.dataclass(frozen=True)
-class Signals:
-    """The logged signals an effect's ``aux`` preprocessing may use (NumPy arrays).
-
-    Attributes:
-        t: sample times ``(m,)`` in s.
-        x: states ``(m, 12)``.
-        beta: commanded inputs ``(m, 4)``.
-        u: commanded rotor speeds ``(m, 4)`` in rad/s, or ``None``.
-        rotor_radius: rotor radius in m (ground effect).
-        interval_average: the regression rows are integrals over sample intervals (logs
-            without derivatives), so held signals should be interval means, not sample values.
-    """
-
-    t: np.ndarray
-    x: np.ndarray
-    beta: np.ndarray
-    u: np.ndarray | None
-    rotor_radius: float
-    interval_average: bool = False
-    for_simulation: bool = False
-
-
-@dataclasses.dataclass(frozen=True)
-class Nominal:
-    """Vehicle constants read off the refitted nominal model (for physical readings).
-
-    Attributes:
-        mass: ``1 / Xi(f10, eq 9)`` in kg.
-        inertia: ``(I_xx, I_yy, I_zz)`` = ``1 / Xi(f11, 10), 1 / Xi(f13, 11), 1 / Xi(f15, 12)``.
-        gravity: ``Xi(f1, eq 9)`` in m/s^2.
-    """
-
-    mass: float
-    inertia: tuple[float, float, float]
-    gravity: float
-    mass_std: float = float("nan")
-    inertia_std: tuple[float, float, float] = (float("nan"),) * 3
-    gravity_std: float = float("nan")
+__all__ = ["Effect", "call_interpret", "call_terms"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -69,18 +30,21 @@ class Effect:
     Attributes:
         name: catalogue name (unique in the registry).
         term_names: printable name of each candidate term.
-        equations: for each term, the 1-based equations (x1'..x12') it may enter.
-        terms: pointwise ``terms(x (12,), beta (4,), aux (n_aux,)) -> (k,)`` in ``jax.numpy``.
+        equations: for each term, the 1-based equations (``1`` for ``x1'``) it may enter.
+        terms: pointwise ``terms(x (n,), u (p,)) -> (k,)`` in ``jax.numpy``; with ``aux``,
+            ``terms(x, u, aux (n_aux,))``.
         n_aux: number of auxiliary held signals the terms read.
-        aux: ``aux(signals: Signals, setting) -> (m, n_aux)`` NumPy preprocessing, or ``None``.
+        aux: ``aux(signals, setting) -> (m, n_aux)`` NumPy preprocessing of the system's
+            logged signals (the quadcopter passes its ``Signals``), or ``None``.
         settings: profile grid of a nonlinear setting (e.g. a time constant); each value is
             tried and the best (smallest residual) is kept. ``(None,)`` when there is none.
         setting_name: what the setting is, with its unit (for the report).
         needs_rotor_speeds: the terms need logged rotor speeds ``u``; without them the effect
             is reported as not testable.
         description: one line of physics.
-        interpret: ``interpret(coefs, nominal, setting) -> {quantity: (value, std, unit)}``
-            where ``coefs[(term_name, equation)] = (value, std)``; ``None`` for no reading.
+        interpret: ``interpret(coefs) -> {quantity: (value, std, unit)}`` where
+            ``coefs[(term_name, equation)] = (value, std)``; a system may pass more (the
+            quadcopter calls ``interpret(coefs, nominal, setting)``). ``None``: no reading.
         plausible: ``{quantity: (low, high)}``, the physically possible range of each reading
             of ``interpret``. A candidate whose reading lies outside by more than three
             standard deviations (or is not finite) is not named but ``rejected``.
@@ -122,10 +86,10 @@ class Effect:
                 "equation lists; give one tuple of 1-based equations per term."
             )
         for q in eqs:
-            if not q or any(e < 1 or e > 12 for e in q):
+            if not q or any(e < 1 for e in q):
                 raise ValueError(
                     f"effect {self.name!r}: equations must be non-empty lists of 1-based "
-                    f"equation numbers in 1..12; got {q}."
+                    f"equation numbers; got {q}."
                 )
         if self.n_aux and self.aux is None:
             raise ValueError(f"effect {self.name!r}: n_aux = {self.n_aux} but no aux function.")
@@ -169,3 +133,28 @@ class Effect:
                     f"{q} = {v:.3g} +- {s:.2g} {unit} outside its physical range [{lo:g}, {hi:g}]"
                 )
         return "; ".join(bad)
+
+
+def _arity(fn) -> int:
+    """Positional parameters ``fn`` takes (``inf`` for ``*args``)."""
+    try:
+        params = inspect.signature(fn).parameters.values()
+    except (TypeError, ValueError):
+        return 3
+    if any(p.kind is p.VAR_POSITIONAL for p in params):
+        return 3
+    return sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params)
+
+
+def call_terms(effect: Effect | Callable, x, u, aux=None):
+    """An effect's terms (or a terms function) at one sample, with or without the ``aux``
+    argument it declares."""
+    terms = effect.terms if isinstance(effect, Effect) else effect
+    if _arity(terms) >= 3:
+        return terms(x, u, x[:0] if aux is None else aux)
+    return terms(x, u)
+
+
+def call_interpret(effect: Effect, coefs: dict, *extra):
+    """``effect.interpret(coefs, *extra)`` with as many arguments as it takes."""
+    return effect.interpret(coefs, *extra[: max(0, _arity(effect.interpret) - 1)])

@@ -1,244 +1,31 @@
-"""Regression rows of the discrepancy workflow: the paper's columns, effect columns, targets.
+"""Regression rows of the discrepancy engine: nominal columns, candidate blocks, targets.
 
-Two kinds of rows share one interface (``b``, ``rows``, ``n_eq``, ``folds``, ``scale``,
-``design(eq, spec)``) so that one selection engine (:mod:`._select`) serves both:
-
-* :class:`FlightRows`: a whole 12-state quadcopter flight, with logged derivatives or the
-  held-input integral rows ``x[k+1] - x[k]`` (:func:`sindyjax.data.integral_regression`), the
-  paper's 16 columns and the terms of every catalogued effect at a setting;
-* :class:`GivenRows`: rows a user built (:func:`sindyjax.discrepancy.find_and_name`).
+The selection engine (:mod:`._select`) reads rows through one interface (``b``, ``rows``,
+``n_eq``, ``folds``, ``scale``, ``mask``, ``design(eq, spec)``). :class:`GivenRows` holds rows
+built elsewhere (a user's, or those :func:`sindyjax.discrepancy.discover` builds from a
+library); a system may bring its own (the quadcopter's flight rows compute effect columns at
+a setting on demand).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import functools
-import os
-
-import jax
 import numpy as np
 
-from .. import _programs as programs
-from .._host import to_device
-from ..data import Flight, integral_regression, load_flight
-from ..quadcopter import paper_mask
-from ._effect import Effect, Signals
-from ._gap import features_key, full_features
 from ._stats import cv_folds
 
-__all__ = ["FlightRows", "GivenRows", "as_flight", "reversed_signals"]
-
-
-def _check_arrays(what, m, u, dx, arrays):
-    if u is not None and u.shape != (m, 4):
-        raise ValueError(f"{what}: rotor speeds u must be (m, 4) = ({m}, 4); got {u.shape}.")
-    if dx is not None and dx.shape != (m, 12):
-        raise ValueError(f"{what}: derivatives dx must be (m, 12) = ({m}, 12); got {dx.shape}.")
-    for name, a in arrays:
-        if a is not None and not np.all(np.isfinite(a)):
-            raise ValueError(
-                f"{what}: {name} contains NaN or inf; remove or repair those samples first."
-            )
-
-
-def as_flight(flight, what: str) -> Flight:
-    """One quadcopter flight as NumPy arrays, checked (one-line ``ValueError`` otherwise)."""
-    if isinstance(flight, (str, os.PathLike)):
-        flight = load_flight(flight)
-    if not isinstance(flight, Flight):
-        raise ValueError(
-            f"{what} must be a sindyjax.Flight or the path of a flight log (CSV/NPZ); got "
-            f"{type(flight).__name__}."
-        )
-    t, x, beta = (np.asarray(a, float) for a in (flight.t, flight.x, flight.beta))
-    if t.ndim != 1:
-        raise ValueError(
-            f"{what} must be one flight (t of shape (m,)); got t of shape {t.shape}. Index a "
-            "batch with flight[i]."
-        )
-    m = t.shape[0]
-    if x.shape != (m, 12) or beta.shape != (m, 4):
-        raise ValueError(
-            f"{what}: the discrepancy workflow is for the paper's quadcopter: x must be (m, 12) "
-            f"and beta (m, 4) with m = {m}; got {x.shape} and {beta.shape}."
-        )
-    if m < 200:
-        raise ValueError(
-            f"{what} has {m} samples; the statistical tests need at least 200 (1 s at 200 Hz)."
-        )
-    if not np.all(np.diff(t) > 0):
-        raise ValueError(f"{what}: sample times t must be strictly increasing.")
-    u = None if flight.u is None else np.asarray(flight.u, float)
-    dx = None if flight.dx is None else np.asarray(flight.dx, float)
-    _check_arrays(what, m, u, dx, (("t", t), ("x", x), ("beta", beta), ("u", u), ("dx", dx)))
-    return Flight(t, x, beta, u, dx)
-
-
-def reversed_signals(sig: Signals) -> Signals:
-    """The signals run backwards in time (for the causality check of filtered settings)."""
-    t = sig.t[-1] + sig.t[0] - sig.t[::-1]
-    u = None if sig.u is None else sig.u[::-1]
-    return dataclasses.replace(sig, t=t, x=sig.x[::-1], beta=sig.beta[::-1], u=u)
-
-
-# The features below are jitted: the integral rows call them once per quadrature node and
-# a nested jit is traced once (and inlined into the one program); at top level (the
-# logged-derivative rows) each is its own program. One object per effect tuple or terms
-# function (lru_cache), so each is traced and lowered once per flight shape, and two effects
-# sharing a terms function share its programs.
-
-
-@functools.lru_cache(maxsize=16)
-def _joint_features(effects: tuple):
-    """``features(x (m, 12), z (m, p)) -> (m, q)``: the paper's 16 columns, then the terms of
-    ``effects`` (``z``: beta, then each effect's aux)."""
-    return programs.jit(jax.vmap(full_features(effects)), key=("joint", features_key(effects)))
-
-
-@functools.lru_cache(maxsize=64)
-def _term_features(terms):
-    """``features(x, z)`` of one effect's terms, ``z = [beta, aux]``."""
-
-    def effect_terms(x, z):
-        return jax.vmap(terms)(x, z[:, :4], z[:, 4:])
-
-    return programs.jit(effect_terms, key=terms)
-
-
-class FlightRows:
-    """Regression rows of one flight for the paper's library and every effect's terms.
-
-    The paper's columns and the terms of every effect with a single setting come from one
-    program at construction; an effect with a setting grid (a filter's time constant) has its
-    own program, run for each setting asked for. An effect's columns are checked when its
-    block is first asked for.
-
-    Attributes:
-        mode: ``"derivatives"`` or ``"integral"``.
-        paper: the paper's 16 columns ``(r, 16)``; b: targets ``(r, 12)``.
-        keep: flight sample index of each row (after the burn-in).
-        rows, n_eq, folds, scale: row count, 12, CV fold of each row, RMS of each target.
-    """
-
-    def __init__(self, flight: Flight, effects, rotor_radius, use_derivatives, burn_in=0.0):
-        self.flight = flight
-        self.mode = "derivatives" if (flight.dx is not None and use_derivatives) else "integral"
-        self.signals = Signals(
-            t=np.asarray(flight.t),
-            x=np.asarray(flight.x),
-            beta=np.asarray(flight.beta),
-            u=None if flight.u is None else np.asarray(flight.u),
-            rotor_radius=float(rotor_radius),
-            interval_average=self.mode == "integral",
-        )
-        # Within a simulated interval the held input should be the interval mean of the
-        # produced signal (what the plant integrates), whatever the regression rows are.
-        self.sim_signals = dataclasses.replace(
-            self.signals, interval_average=True, for_simulation=True
-        )
-        self.effects = tuple(effects)
-        # On the device once: no transfer, and no "stage" program, per regression.
-        self._t, self._x = to_device(self.signals.t), to_device(self.signals.x)
-        self._blocks = {}
-        fixed = tuple(e for e in self.effects if len(e.settings) == 1)
-        a, b = self._regress(_joint_features(fixed), [self.aux(e, e.settings[0]) for e in fixed])
-        t = self.signals.t[: b.shape[0]]
-        self.keep = np.flatnonzero(t >= t[0] + burn_in)
-        if self.keep.size < 100:
-            raise ValueError(
-                f"burn_in = {burn_in} s leaves {self.keep.size} regression rows; at least 100 "
-                "are needed."
-            )
-        self.paper, self.b = a[self.keep, :16], b[self.keep]
-        self.t_rows = t[self.keep]
-        self.rows, self.n_eq = self.b.shape
-        self.folds = cv_folds(self.rows)
-        self.scale = np.sqrt(np.mean(self.b**2, axis=0))
-        self.mask = paper_mask()
-        # The single-setting effects' columns on every sample, unchecked, by block key.
-        ends = np.cumsum([16] + [len(e.term_names) for e in fixed])
-        self._joint = {
-            (e.name, e.settings[0]): a[:, i:j]
-            for e, i, j in zip(fixed, ends[:-1], ends[1:], strict=True)
-        }
-
-    def _regress(self, features, aux):
-        """Columns ``features(x, z)`` and targets on every sample, ``z = [beta, *aux]``."""
-        z = to_device(np.concatenate([self.signals.beta, *aux], axis=1))
-        if self.mode == "derivatives":
-            return np.asarray(features(self._x, z)), np.asarray(self.flight.dx)
-        a, b = integral_regression(Flight(self._t, self._x, z), features, form="difference")
-        return np.asarray(a), np.asarray(b)
-
-    def aux(self, effect: Effect, setting, for_simulation=False, signals=None):
-        """The effect's held auxiliary signals ``(m, n_aux)`` at ``setting``."""
-        sig = signals or (self.sim_signals if for_simulation else self.signals)
-        if effect.aux is None:
-            return np.zeros((self.signals.t.shape[0], 0))
-        a = np.asarray(effect.aux(sig, setting), float)
-        if a.shape != (sig.t.shape[0], effect.n_aux):
-            raise ValueError(
-                f"effect {effect.name!r}: aux must return (m, n_aux) = ({sig.t.shape[0]}, "
-                f"{effect.n_aux}); got {a.shape}."
-            )
-        return a
-
-    def columns(self, effect: Effect, aux: np.ndarray) -> np.ndarray:
-        """The effect's regression columns ``(r, k)`` for given auxiliary signals."""
-        a, _ = self._regress(_term_features(effect.terms), [aux])
-        return self._checked(effect, a)
-
-    def _checked(self, effect: Effect, a: np.ndarray) -> np.ndarray:
-        """The kept rows of an effect's columns on every sample, checked."""
-        a = a[self.keep]
-        k = len(effect.term_names)
-        if a.shape != (self.rows, k):
-            raise ValueError(
-                f"effect {effect.name!r}: terms must return {k} values per sample (one per "
-                f"term name); got {a.shape[1:]}."
-            )
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"effect {effect.name!r}: its terms are NaN or inf on this log.")
-        return a
-
-    def block(self, effect: Effect, setting) -> np.ndarray:
-        """The effect's columns at ``setting`` (cached)."""
-        key = (effect.name, setting)
-        if key not in self._blocks:
-            joint = self._joint.pop(key, None)
-            if joint is None:
-                self._blocks[key] = self.columns(effect, self.aux(effect, setting))
-            else:
-                self._blocks[key] = self._checked(effect, joint)
-        return self._blocks[key]
-
-    def _effect(self, name):
-        return next(e for e in self.effects if e.name == name)
-
-    def design(self, eq: int, spec: dict, override: dict | None = None):
-        """Columns of equation ``eq`` (0-based) for a model ``{effect name: setting}``.
-
-        ``override`` maps effect names to ready columns (used by the causality check).
-        Returns ``(A, labels)`` with labels ``("paper", index)`` or ``(effect, term index)``.
-        """
-        cols = [self.paper[:, self.mask[:, eq]]]
-        labels = [("paper", int(i)) for i in np.flatnonzero(self.mask[:, eq])]
-        for eff in self.effects:
-            if eff.name not in spec:
-                continue
-            idx = [i for i, q in enumerate(eff.equations) if eq + 1 in q]
-            if idx:
-                if override and eff.name in override:
-                    block = override[eff.name]
-                else:
-                    block = self.block(eff, spec[eff.name])
-                cols.append(block[:, idx])
-                labels += [(eff.name, i) for i in idx]
-        return np.concatenate(cols, axis=1), labels
+__all__ = ["GivenRows"]
 
 
 class GivenRows:
-    """The :class:`FlightRows` interface over given rows ``b ~= A Xi`` and candidate blocks."""
+    """Given rows ``b ~= A Xi`` with a nominal mask and candidate blocks.
+
+    Args:
+        theta: nominal columns ``(r, q)``.
+        target: targets ``(r, n)``.
+        mask: ``(q, n)`` nominal structure.
+        blocks: ``{name: (columns (r, k), [1-based equations of each column])}``.
+        block_size: rows per cross-validation block.
+    """
 
     def __init__(self, theta, target, mask, blocks, block_size):
         self.paper = np.asarray(theta, float)
@@ -251,7 +38,8 @@ class GivenRows:
         self.effects = ()
 
     def design(self, eq, spec, override=None):
-        """Columns of equation ``eq`` (0-based) and their labels, as :meth:`FlightRows.design`."""
+        """Columns of equation ``eq`` (0-based) for the candidates in ``spec``, with labels
+        ``("paper", nominal column)`` or ``(candidate, column index)``."""
         cols = [self.paper[:, self.mask[:, eq]]]
         labels = [("paper", int(i)) for i in np.flatnonzero(self.mask[:, eq])]
         for name, (a, eqs) in self.blocks.items():

@@ -41,7 +41,11 @@ and must pass, to be named:
 4. physics (the ``judge`` callback of :func:`discover`): plausible readings, a causal filter.
 
 Candidates failing 3-4 are ``rejected`` with the reason; the residual they would absorb stays
-``unexplained``. The passing candidate with the largest evidence is added; repeat. Finally
+``unexplained``. The passing candidate with the largest evidence is added; repeat. With
+``Rules.pairs``, when no single candidate passes, pairs of candidates sharing an equation are
+tested together by the same rules at the family-wise level ``alpha / pairs searched``, each
+member significant given the other, and the best passing pair is added (effects that only
+explain together, as a drag and a constant force do for drag on airspeed in wind). Finally
 every named group must carry at least ``min_share`` (10%) of the held-out improvement its
 equations gained over the nominal model (drop-one cross-validation), else it is rejected too.
 
@@ -60,8 +64,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+from ._evidence import EffectEvidence
 from ._profile import equation_rss, polish_setting, profile_interval
-from ._report import EffectEvidence
 from ._stats import (
     blocked_cv_residual,
     blocked_cv_rss,
@@ -77,7 +81,12 @@ __all__ = ["Group", "Rules", "Selection", "find", "forward_select"]
 
 @dataclasses.dataclass(frozen=True)
 class Rules:
-    """The decision rules (see the module docstring); defaults are those of :func:`discover`."""
+    """The decision rules (see the module docstring); defaults are those of :func:`discover`.
+
+    ``pairs``: search pairs of candidates when no single one passes (off by default: the
+    quadcopter's catalogue is validated one candidate at a time; the generic
+    :func:`sindyjax.discrepancy.discover` turns it on).
+    """
 
     alpha: float = 1e-4
     alpha_find: float = 1e-3
@@ -89,6 +98,7 @@ class Rules:
     confirm_resolution: float = 1e-3
     min_explainable: float = 0.5
     min_size: float = 0.01
+    pairs: bool = False
 
     def __post_init__(self):
         for name in ("alpha", "alpha_find"):
@@ -215,12 +225,13 @@ def _setting(prob, group, spec, eqs):
     return s, lo_hi, ""
 
 
-def _statistics(prob, group, spec, trial, eqs, cv):
-    """Wald, dof, CV sums and in-sample RSS before/after, over the group's equations."""
+def _statistics(prob, names, spec, trial, eqs, cv):
+    """Wald, dof, CV sums and in-sample RSS before/after, over the group's equations
+    (``names``: the candidates whose columns are tested together)."""
     w_total, k_total, cv0, cv1, rss0, rss1 = 0.0, 0, 0.0, 0.0, {}, {}
     for j in eqs:
         a1, labels = prob.design(j, trial)
-        group_cols = np.array([lab[0] == group.name for lab in labels])
+        group_cols = np.array([lab[0] in names for lab in labels])
         w, k, _, _, r1 = wald_test(a1, prob.b[:, j], group_cols)
         w_total, k_total = w_total + w, k_total + k
         _, r0, _ = lstsq_fit(prob.design(j, spec)[0], prob.b[:, j])
@@ -261,7 +272,7 @@ def evaluate(
     eqs = _equations(prob, group)
     setting, interval, edge = _setting(prob, group, spec, eqs)
     trial = dict(spec, **{group.name: setting})
-    w, k, cv0, cv1, rss0, rss1 = _statistics(prob, group, spec, trial, eqs, cv)
+    w, k, cv0, cv1, rss0, rss1 = _statistics(prob, {group.name}, spec, trial, eqs, cv)
     floor = sum(cv(dict(saturated, **trial), j) for j in eqs)
     explainable = cv0 - min(floor, cv1)
     gain_rel = (cv0 - cv1) / explainable if explainable > 0 else 0.0
@@ -302,6 +313,107 @@ def evaluate(
     return dataclasses.replace(ev, reason="; ".join(reasons))
 
 
+def _pair_evidence(prob, pair, spec, current, rules, cv, saturated, n_pairs):
+    """Evidence of two candidates added together, and of each given the other.
+
+    The pair is judged by the rules of a single candidate on the union of its equations, at
+    the family-wise level ``alpha / n_pairs`` (Bonferroni over the pairs searched); each
+    member must also be significant at that level given the other (a real effect paired
+    with a passenger does not carry the passenger in).
+    """
+    g1, g2 = pair
+    union = Group(
+        f"{g1.name}+{g2.name}", tuple(sorted(set(g1.effect_equations) | set(g2.effect_equations)))
+    )
+    eqs = _equations(prob, union)
+    trial = dict(spec, **{g1.name: g1.settings[0], g2.name: g2.settings[0]})
+    w, k, cv0, cv1, rss0, rss1 = _statistics(prob, {g1.name, g2.name}, spec, trial, eqs, cv)
+    floor = sum(cv(dict(saturated, **trial), j) for j in eqs)
+    explainable = cv0 - min(floor, cv1)
+    flagged = [j for j in eqs if current[j].get("derivative_flagged", current[j]["flagged"])]
+    excess = sum(max(rss0[j] - prob.rows * current[j]["noise_var"], 0.0) for j in flagged)
+    explained = sum(rss0[j] - rss1[j] for j in flagged) / excess if excess > 0 else math.nan
+    size = math.sqrt(max(cv0 - cv1, 0.0) / (prob.rows * len(eqs))) / max(
+        float(np.sqrt(np.mean(prob.scale[eqs] ** 2))), 1e-300
+    )
+    ev = EffectEvidence(
+        name=union.name,
+        equations=tuple(e + 1 for e in eqs),
+        wald=w,
+        dof=k,
+        p_value=float(chi2_sf(w, max(k, 1))) if k else 1.0,
+        evidence=w - k * math.log(prob.rows) if k else -math.inf,
+        cv_gain=1.0 - cv1 / cv0 if cv0 > 0 else 0.0,
+        explainable_gain=float((cv0 - cv1) / explainable) if explainable > 0 else 0.0,
+        size=float(size),
+        explained=explained if (flagged and excess > 0) else math.nan,
+    )
+    family = dataclasses.replace(rules, alpha=rules.alpha / max(n_pairs, 1))
+    reasons = _reasons(ev, family)
+    members = []
+    for g, other in ((g1, g2), (g2, g1)):
+        base = dict(spec, **{other.name: other.settings[0]})
+        mw, mk, *_ = _statistics(prob, {g.name}, base, trial, _equations(prob, g), cv)
+        p = float(chi2_sf(mw, max(mk, 1))) if mk else 1.0
+        if not p < family.alpha:
+            reasons.append(f"{g.name} adds nothing significant given {other.name} (p = {p:.2g})")
+        members.append(
+            dataclasses.replace(
+                ev,
+                name=g.name,
+                equations=tuple(e for e in g.effect_equations if e - 1 < prob.n_eq),
+                wald=mw,
+                dof=mk,
+                p_value=p,
+                evidence=mw - mk * math.log(prob.rows) if mk else -math.inf,
+                caveat="",
+                together=other.name,
+            )
+        )
+    return ev, "; ".join(reasons), members
+
+
+def _pair_step(prob, groups, spec, current, rules, cv, judge, last):
+    """When no single candidate passes: the best pair that passes together, or ``None``.
+
+    Pairs are searched among candidates without a setting search that share an equation
+    (drag on airspeed is, on ground speed, a drag plus a force fixed by the wind: neither
+    alone explains enough to be named).
+    """
+    free = [g for g in groups if g.name not in spec and not g.has_setting]
+    pairs = [
+        (a, b)
+        for i, a in enumerate(free)
+        for b in free[i + 1 :]
+        if set(a.effect_equations) & set(b.effect_equations)
+    ]
+    if not pairs:
+        return None
+    saturated = dict({g.name: g.settings[0] for g in groups}, **spec)
+    scored = []
+    for pair in pairs:
+        ev, why, members = _pair_evidence(
+            prob, pair, spec, current, rules, cv, saturated, len(pairs)
+        )
+        if not why:
+            scored.append((ev.evidence, members))
+    for _, members in sorted(scored, key=lambda s: -s[0]):
+        judged, ok = [], True
+        for m in members:
+            other = next(x for x in members if x is not m)
+            physical, why = (
+                judge(m, dict(spec, **{other.name: None})) if judge is not None else ({}, "")
+            )
+            if why:
+                last[m.name] = dataclasses.replace(m, physical=physical, reason=why)
+                ok = False
+                break
+            judged.append(dataclasses.replace(m, physical=physical, named=True))
+        if ok:
+            return judged
+    return None
+
+
 def _step(prob, groups, spec, current, rules, cv, judge, last, rejected):
     """One forward step: the best candidate that passes every rule, or ``None``."""
     saturated = dict({g.name: g.settings[0] for g in groups}, **spec)
@@ -317,7 +429,13 @@ def _step(prob, groups, spec, current, rules, cv, judge, last, rejected):
             rejected[ev.name] = last[ev.name] = dataclasses.replace(ev, reason=why)
             continue
         rejected.pop(ev.name, None)
-        return dataclasses.replace(ev, named=True)
+        return [dataclasses.replace(ev, named=True)]
+    if rules.pairs:
+        pair = _pair_step(prob, groups, spec, current, rules, cv, judge, last)
+        if pair is not None:
+            for ev in pair:
+                rejected.pop(ev.name, None)
+            return pair
     return None
 
 
@@ -354,11 +472,12 @@ def forward_select(prob, groups, rules: Rules, judge: Callable | None = None) ->
     spec, named, last, rejected = {}, [], {}, {}
     current = find0
     while len(named) < rules.max_effects:
-        ev = _step(prob, groups, spec, current, rules, cv, judge, last, rejected)
-        if ev is None:
+        evs = _step(prob, groups, spec, current, rules, cv, judge, last, rejected)
+        if evs is None:
             break
-        spec[ev.name] = ev.setting if ev.setting is not None else _seed(groups, ev.name)
-        named.append(ev)
+        for ev in evs:
+            spec[ev.name] = ev.setting if ev.setting is not None else _seed(groups, ev.name)
+            named.append(ev)
         current, _ = find(prob, spec, rules)
     named, dropped = _prune(prob, spec, named, rules, cv)
     for ev in dropped:

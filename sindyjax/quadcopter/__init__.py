@@ -3,9 +3,11 @@
 Plant and presets (``_dynamics``, ``_params``, ``_simulate``), the paper's library and its fit
 (``_library``, ``_identify``), motor-level identification of the thrust map and mixer
 (``_motors``), the physical read-out and the identified vehicle (``_physical``), hover LQR
-design (``_lqr``), closed-loop flight (``_closed_loop``) and the paper's experiment
-(``_experiment``). Built on the generic layers below it
-(:mod:`sindyjax.data`, :mod:`sindyjax.identification`, :mod:`sindyjax.model`).
+design (``_lqr``), closed-loop flight (``_closed_loop``), the paper's experiment
+(``_experiment``) and discovery of missing effects on a flight (``discovery``: the catalogue,
+the flight rows and the report, on the generic engine :mod:`sindyjax.discrepancy`). Built on
+the generic layers below it (:mod:`sindyjax.data`, :mod:`sindyjax.identification`,
+:mod:`sindyjax.model`, :mod:`sindyjax.discrepancy`).
 
 Import cost: the paper's library and its fit, the closed loop, the experiment, the simulator
 and the LQR design (``_library``, ``_identify``, ``_closed_loop``, ``_experiment``,
@@ -15,6 +17,8 @@ LQR design pulls in optimistix (about 0.15 s after JAX), the library and the fit
 ``sindyjax simulate`` does not need (``python -X importtime``, 2-core machine); diffrax
 (about 0.2 s) is imported only by the simulator's diffrax integrators.
 """
+
+import importlib
 
 from .._lazy import load_lazy as _load_lazy
 from ._dynamics import beta_to_rotor_speeds as beta_to_rotor_speeds
@@ -75,15 +79,21 @@ _LAZY = {
     "simulate_batch": "_simulate",
 }
 
-__all__ = sorted({n for n in globals() if not n.startswith("_")} | set(_LAZY))
+__all__ = sorted(
+    {n for n in globals() if not n.startswith("_") and n != "importlib"}
+    | set(_LAZY)
+    | {"discovery"}
+)
 
 
 def __getattr__(name: str):
     """Import a lazily exported name's submodule on first access (then cache the name)."""
+    if name == "discovery":
+        return importlib.import_module(".discovery", __name__)
     if name in _LAZY:
         return _load_lazy(__name__, globals(), _LAZY, name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | {"discovery"})

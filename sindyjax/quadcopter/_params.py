@@ -24,7 +24,7 @@ def _f(value) -> Array:
 
 
 #: The effect vocabulary shared by :class:`Effects` (``sindyjax simulate --effect NAME=VALUE``),
-#: the discovery catalogue (:func:`sindyjax.discrepancy.catalogue`) and the docs:
+#: the discovery catalogue (:func:`sindyjax.quadcopter.discovery.catalogue`) and the docs:
 #: ``name -> {"shape", "unit", "range", "description"}``. ``range`` is the physically valid
 #: interval of each component (the simulator accepts any value; discovery rejects readings
 #: outside it).

@@ -33,8 +33,9 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ..quadcopter._params import EFFECT_NAMES
-from ._effect import Effect, Signals
+from ...discrepancy import Effect
+from .._params import EFFECT_NAMES
+from ._signals import Signals
 
 __all__ = ["BUILTIN_EFFECTS"]
 

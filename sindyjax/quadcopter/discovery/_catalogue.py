@@ -21,9 +21,10 @@ from __future__ import annotations
 
 import warnings
 
-from ..quadcopter._params import EFFECT_ALIASES
+from ...discrepancy import Effect
+from .._params import EFFECT_ALIASES
 from ._builtin import BUILTIN_EFFECTS
-from ._effect import Effect, Nominal, Signals
+from ._signals import Nominal, Signals
 
 __all__ = [
     "Effect",

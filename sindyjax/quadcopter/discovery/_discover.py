@@ -7,7 +7,7 @@ The workflow of :func:`discover` (each step in its own module):
    squares on the template), so that a wrong mass or inertia is absorbed by the coefficients
    and is not mistaken for a missing effect. Rows are the logged derivatives when the log has
    them, else the held-input integral form (rows ``x[k+1] - x[k]``).
-2. **Find and name** (:mod:`._select`, one engine shared with :func:`find_and_name`): the
+2. **Find and name** (:mod:`sindyjax.discrepancy._select`, the generic engine): the
    Durbin-Watson whiteness test per equation (on logged-derivative rows confirmed on the
    held-input integral rows built from the states, see :func:`._select.find`), then forward
    group selection over the catalogue with statistical, practical (held-out) and physical
@@ -31,10 +31,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ..data import Flight
-from ._catalogue import Effect, Signals, catalogue, get_effect
+from ...data import Flight
+from ...discrepancy import Group, Rules, forward_select, locate, unexplained_equations
+from ._catalogue import Effect, catalogue, get_effect
 from ._gap import simulation_gap
-from ._locate import locate, regimes
 from ._physical import (
     final_fit,
     identifiability,
@@ -45,12 +45,12 @@ from ._physical import (
     reading,
     vehicle_constants,
 )
-from ._report import DiscoveryReport, RowsDiscovery
-from ._rows import FlightRows, GivenRows, as_flight
-from ._select import Group, Rules, forward_select
-from ._stats import hac_covariance, lstsq_fit
+from ._regimes import regimes
+from ._report import DiscoveryReport
+from ._rows import FlightRows, as_flight
+from ._signals import Signals
 
-__all__ = ["discover", "find_and_name", "simulation_gap"]
+__all__ = ["discover", "simulation_gap"]
 
 
 def _group(effect: Effect) -> Group:
@@ -185,11 +185,6 @@ def _notes(sel, prob) -> tuple[str, ...]:
     return tuple(notes)
 
 
-def _unexplained(sel, n: int) -> list[int]:
-    """Equations still flagged after naming, or whose held-out residual holds structure."""
-    return sorted({j + 1 for j in range(n) if sel.find_after[j]["flagged"]} | set(sel.structured))
-
-
 def _check_options(horizon, rotor_radius, burn_in):
     if not burn_in >= 0:
         raise ValueError(f"burn_in must be non-negative; got {burn_in}.")
@@ -202,6 +197,12 @@ def _pool(effects):
     names = [e.name for e in pool]
     if len(set(names)) != len(names):
         raise ValueError(f"effects contains a name twice: {names}.")
+    for e in pool:
+        if max(e.effect_equations) > 12:
+            raise ValueError(
+                f"effect {e.name!r} enters equation {max(e.effect_equations)} but the quadcopter "
+                "has 12 (equations are 1-based, x1'..x12')."
+            )
     return pool
 
 
@@ -345,7 +346,7 @@ def _report(prob, sel, testable, not_testable, validate, rules, options):
         tested=tested,
         rejected=tuple(r for r in sel.rejected if r.name not in named_names),
         not_testable=not_testable,
-        unexplained=_unexplained(sel, 12),
+        unexplained=unexplained_equations(sel, 12),
         notes=_notes(sel, prob),
         identifiability=idents,
         physical=physical,
@@ -367,164 +368,4 @@ def _report(prob, sel, testable, not_testable, validate, rules, options):
         traces=traces,
         _effects=testable,
         _rotor_radius=float(options[0]),
-    )
-
-
-# --------------------------------------------------------------------------------------------
-# the same selection on any regression rows (e.g. a real log with only some equations)
-# --------------------------------------------------------------------------------------------
-
-
-def _candidate_blocks(candidates: dict, rows: int, n: int):
-    blocks, groups = {}, []
-    for name, (cols, eqs) in candidates.items():
-        cols = np.asarray(cols, float)
-        cols = cols[:, None] if cols.ndim == 1 else cols
-        eqs = [(q,) if np.isscalar(q) else tuple(q) for q in eqs]
-        if cols.shape[0] != rows or cols.ndim != 2 or cols.shape[1] != len(eqs):
-            raise ValueError(
-                f"candidate {name!r}: columns must be (r, k) with one equation list per column; "
-                f"got {cols.shape} and {len(eqs)} lists."
-            )
-        if any(e < 1 or e > n for q in eqs for e in q):
-            raise ValueError(f"candidate {name!r}: equations must lie in 1..{n}.")
-        if not np.all(np.isfinite(cols)):
-            raise ValueError(f"candidate {name!r} contains NaN or inf.")
-        blocks[name] = (cols, eqs)
-        groups.append(Group(name, tuple(sorted({e for q in eqs for e in q}))))
-    return blocks, groups
-
-
-def _check_rows(theta, target, mask):
-    if theta.ndim != 2 or target.ndim != 2 or theta.shape[0] != target.shape[0]:
-        raise ValueError(
-            f"theta (r, q) and target (r, n) must share their rows; got {theta.shape} and "
-            f"{target.shape}."
-        )
-    if mask.shape != (theta.shape[1], target.shape[1]):
-        raise ValueError(
-            f"mask must be (q, n) = {(theta.shape[1], target.shape[1])}; got {mask.shape}."
-        )
-    if theta.shape[0] < 100:
-        raise ValueError(f"at least 100 rows are needed; got {theta.shape[0]}.")
-    for a, what in ((theta, "theta"), (target, "target")):
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{what} contains NaN or inf.")
-
-
-def _rows_coefficients(prob, ev, spec):
-    coefs = {}
-    for j in ev.equations:
-        a, labels = prob.design(j - 1, spec)
-        c, r, _ = lstsq_fit(a, prob.b[:, j - 1])
-        se = np.sqrt(np.clip(np.diag(hac_covariance(a, r)), 0, None))
-        for k, lab in enumerate(labels):
-            if lab[0] == ev.name:
-                coefs[f"{ev.name}[{lab[1]}] (eq {j})"] = (float(c[k]), float(se[k]))
-    return dataclasses.replace(ev, coefficients=coefs)
-
-
-def _confirm_rows(confirm, mask, blocks, cv_block):
-    """The integral rows that confirm a given-rows discrepancy (see :func:`find_and_name`)."""
-    if not (isinstance(confirm, tuple) and len(confirm) == 3):
-        raise ValueError("confirm must be a tuple (theta_c, target_c, candidates_c).")
-    theta_c, target_c = np.asarray(confirm[0], float), np.asarray(confirm[1], float)
-    _check_rows(theta_c, target_c, mask)
-    blocks_c, _ = _candidate_blocks(confirm[2], theta_c.shape[0], target_c.shape[1])
-    if set(blocks_c) != set(blocks):
-        raise ValueError(
-            f"confirm's candidates must have the same names as candidates: {sorted(blocks)}; "
-            f"got {sorted(blocks_c)}."
-        )
-    rows = GivenRows(theta_c, target_c, mask, blocks_c, cv_block)
-    rows.mode = "integral"
-    return rows
-
-
-def find_and_name(
-    theta: np.ndarray,
-    target: np.ndarray,
-    mask: np.ndarray,
-    candidates: dict,
-    *,
-    alpha: float = 1e-4,
-    alpha_find: float = 1e-3,
-    min_explained: float = 0.25,
-    min_gain: float = 0.03,
-    min_share: float = 0.1,
-    min_explainable: float = 0.5,
-    min_size: float = 0.01,
-    resolution: float = 1e-4,
-    cv_block: int = 20,
-    max_effects: int = 4,
-    confirm: tuple | None = None,
-    confirm_resolution: float = 1e-3,
-) -> RowsDiscovery:
-    """The Find and Name steps of :func:`discover` on arbitrary regression rows.
-
-    For data that are not a whole 12-state quadcopter flight (e.g. the Crazyflie log's three
-    angular-rate equations): the nominal model is least squares of ``target`` on ``theta``
-    within ``mask``; each candidate group is tested by the same engine as :func:`discover`
-    (HAC Wald, Schwarz evidence, held-out gain, share of the excess explained, share of the
-    held-out improvement) and forward-selected. Candidates have no physical reading here, so
-    no plausibility check: interpret the named coefficients yourself. Rows should be in time
-    order (the whiteness test and the CV blocks rely on it). When the targets are
-    differentiated signals, pass ``confirm``: the same equations' held-input integral rows
-    built from the logged states (``sj.data.integral_regression``); as in :func:`discover`,
-    an equation then counts as disagreeing only if those rows flag it too (MA(1)-robust
-    structure test), so a differentiator's coloured error is not a discrepancy. Without it,
-    such an error can be flagged here.
-
-    Args:
-        theta: nominal candidate columns ``(r, q)``.
-        target: regression targets ``(r, n)``.
-        mask: ``(q, n)`` nominal structure.
-        candidates: ``{name: (columns (r, k), [1-based equations of each column])}``.
-        alpha, alpha_find, min_explained, min_gain, min_share, min_explainable, min_size,
-            resolution, max_effects: as in :func:`discover`.
-        cv_block: rows per cross-validation block.
-        confirm: optional ``(theta_c, target_c, candidates_c)``: integral rows of the same
-            equations (same ``mask`` and candidate names, any row count >= 100).
-        confirm_resolution: ``resolution`` of the confirmation rows (their quadrature error).
-
-    Returns:
-        A :class:`RowsDiscovery`.
-
-    Raises:
-        ValueError: for inconsistent shapes or non-finite values.
-    """
-    theta, target = np.asarray(theta, float), np.asarray(target, float)
-    mask = np.asarray(mask, bool)
-    _check_rows(theta, target, mask)
-    rules = Rules(
-        alpha=alpha,
-        alpha_find=alpha_find,
-        min_explained=min_explained,
-        min_gain=min_gain,
-        min_share=min_share,
-        resolution=resolution,
-        max_effects=max_effects,
-        min_explainable=min_explainable,
-        min_size=min_size,
-        confirm_resolution=confirm_resolution,
-    )
-    blocks, groups = _candidate_blocks(candidates, theta.shape[0], target.shape[1])
-    prob = GivenRows(theta, target, mask, blocks, cv_block)
-    if confirm is not None:
-        prob.confirm = _confirm_rows(confirm, mask, blocks, cv_block)
-    sel = forward_select(prob, groups, rules)
-    named = tuple(_rows_coefficients(prob, ev, sel.spec) for ev in sel.named)
-    sd = np.std(target, axis=0)
-    sd = np.where(sd > 0, sd, 1.0)
-    n = target.shape[1]
-    return RowsDiscovery(
-        equations=[j + 1 for j in range(n) if sel.find_before[j]["flagged"]],
-        named=named,
-        tested=tuple(next((x for x in named if x.name == t.name), t) for t in sel.tested),
-        unexplained=_unexplained(sel, n),
-        find_before=sel.find_before,
-        find_after=sel.find_after,
-        residual_before=np.sqrt(np.mean(sel.resid_before**2, axis=0)) / sd,
-        residual_after=np.sqrt(np.mean(sel.resid_after**2, axis=0)) / sd,
-        rejected=sel.rejected,
     )

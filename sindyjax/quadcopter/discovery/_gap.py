@@ -16,9 +16,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _programs as programs
-from .._host import to_device
-from ..quadcopter import paper_theta
+from ... import _programs as programs
+from ..._host import to_device
+from ...discrepancy import call_terms
+from .._library import paper_theta
 
 __all__ = ["full_features", "simulation_gap"]
 
@@ -41,7 +42,7 @@ def full_features(effects: tuple):
         beta = z[:4]
         parts = [paper_theta(x, beta)]
         for e, (a, b) in zip(effects, offsets, strict=True):
-            terms = jnp.asarray(e.terms(x, beta, z[a:b]))
+            terms = jnp.asarray(call_terms(e, x, beta, z[a:b]))
             k = len(e.term_names)
             if terms.shape != (k,):
                 raise ValueError(

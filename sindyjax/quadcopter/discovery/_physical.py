@@ -22,17 +22,16 @@ import math
 
 import numpy as np
 
-from .._host import to_device
-from ..data import RegressionRows
-from ..identification import STLSQ, Library
-from ..identification._stlsq import support_width
-from ..model import SINDyModel, fit
-from ..quadcopter import STATE_NAMES, paper_mask
-from ..quadcopter._library import PAPER_NAMES
-from ._effect import Nominal
+from ..._host import to_device
+from ...data import RegressionRows
+from ...discrepancy import call_interpret, hac_covariance, lstsq_fit
+from ...identification import STLSQ, Library
+from ...identification._stlsq import support_width
+from ...model import SINDyModel, fit
+from .._library import PAPER_NAMES, STATE_NAMES, paper_mask
 from ._gap import full_features
 from ._rows import reversed_signals
-from ._stats import hac_covariance, lstsq_fit
+from ._signals import Nominal
 
 __all__ = ["final_fit", "identifiability", "judge_candidate", "model_of", "vehicle_constants"]
 
@@ -232,7 +231,7 @@ def reading(effect, xi, se, offset, setting, interval):
     if effect.interpret is None:
         return {}
     coefs = effect_coefficients(effect, offset, xi, se)
-    out = dict(effect.interpret(coefs, vehicle_constants(xi, se), setting))
+    out = dict(call_interpret(effect, coefs, vehicle_constants(xi, se), setting))
     if interval is not None and "tau" in out:
         lo, hi = interval
         out["tau"] = (1e3 * setting, 1e3 * (hi - lo) / 3.92, "ms")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..quadcopter._library import STATE_NAMES
+from .._library import STATE_NAMES
 
 __all__ = ["plot_residuals", "plot_trajectories"]
 

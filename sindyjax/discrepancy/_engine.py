@@ -1,0 +1,616 @@
+"""The generic discrepancy engine: find where a model and data disagree, name what is missing.
+
+Nothing here knows a particular system. :func:`discover` takes data (anything
+:func:`sindyjax.fit` accepts), the nominal model's library (and mask), and candidate effects
+(:class:`Effect`, pointwise ``terms(x, u)`` in any number of states and inputs); it builds
+the regression rows once for the library and every candidate (logged derivatives when given,
+else the held-input integral rows), and runs the one selection engine (:mod:`._select`):
+per-equation whiteness tests, forward group selection with statistical (HAC Wald, Schwarz
+evidence), practical (blocked cross-validation) and physical (plausible readings) rules, and
+the equations left unexplained. :func:`find_and_name` runs the same engine on rows a user
+built. A system can bring its own rows and catalogue (the quadcopter does:
+:func:`sindyjax.quadcopter.discovery.discover`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import jax.numpy as jnp
+import numpy as np
+
+from ..data import RegressionRows, as_flights, regression_rows, resolve_method
+from ..identification import Library
+from ..model import SINDyModel
+from ._effect import Effect, call_interpret, call_terms
+from ._evidence import EffectEvidence, RowsDiscovery, _num
+from ._rows import GivenRows
+from ._select import Group, Rules, forward_select
+from ._stats import hac_covariance, lstsq_fit
+
+__all__ = ["Discovery", "discover", "find_and_name", "unexplained_equations"]
+
+
+def unexplained_equations(sel, n: int) -> list[int]:
+    """Equations (1-based) still flagged after naming, or whose held-out residual holds
+    structure."""
+    return sorted({j + 1 for j in range(n) if sel.find_after[j]["flagged"]} | set(sel.structured))
+
+
+def _candidate_blocks(candidates: dict, rows: int, n: int):
+    blocks, groups = {}, []
+    for name, (cols, eqs) in candidates.items():
+        cols = np.asarray(cols, float)
+        cols = cols[:, None] if cols.ndim == 1 else cols
+        eqs = [(q,) if np.isscalar(q) else tuple(q) for q in eqs]
+        if cols.shape[0] != rows or cols.ndim != 2 or cols.shape[1] != len(eqs):
+            raise ValueError(
+                f"candidate {name!r}: columns must be (r, k) with one equation list per column; "
+                f"got {cols.shape} and {len(eqs)} lists."
+            )
+        if any(e < 1 or e > n for q in eqs for e in q):
+            raise ValueError(f"candidate {name!r}: equations must lie in 1..{n}.")
+        if not np.all(np.isfinite(cols)):
+            raise ValueError(f"candidate {name!r} contains NaN or inf.")
+        blocks[name] = (cols, eqs)
+        groups.append(Group(name, tuple(sorted({e for q in eqs for e in q}))))
+    return blocks, groups
+
+
+def _check_rows(theta, target, mask):
+    if theta.ndim != 2 or target.ndim != 2 or theta.shape[0] != target.shape[0]:
+        raise ValueError(
+            f"theta (r, q) and target (r, n) must share their rows; got {theta.shape} and "
+            f"{target.shape}."
+        )
+    if mask.shape != (theta.shape[1], target.shape[1]):
+        raise ValueError(
+            f"mask must be (q, n) = {(theta.shape[1], target.shape[1])}; got {mask.shape}."
+        )
+    if theta.shape[0] < 100:
+        raise ValueError(f"at least 100 rows are needed; got {theta.shape[0]}.")
+    for a, what in ((theta, "theta"), (target, "target")):
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{what} contains NaN or inf.")
+
+
+def _rows_coefficients(prob, ev, spec):
+    coefs = {}
+    for j in ev.equations:
+        a, labels = prob.design(j - 1, spec)
+        c, r, _ = lstsq_fit(a, prob.b[:, j - 1])
+        se = np.sqrt(np.clip(np.diag(hac_covariance(a, r)), 0, None))
+        for k, lab in enumerate(labels):
+            if lab[0] == ev.name:
+                coefs[f"{ev.name}[{lab[1]}] (eq {j})"] = (float(c[k]), float(se[k]))
+    return dataclasses.replace(ev, coefficients=coefs)
+
+
+def _confirm_rows(confirm, mask, blocks, cv_block):
+    """The integral rows that confirm a given-rows discrepancy (see :func:`find_and_name`)."""
+    if not (isinstance(confirm, tuple) and len(confirm) == 3):
+        raise ValueError("confirm must be a tuple (theta_c, target_c, candidates_c).")
+    theta_c, target_c = np.asarray(confirm[0], float), np.asarray(confirm[1], float)
+    _check_rows(theta_c, target_c, mask)
+    blocks_c, _ = _candidate_blocks(confirm[2], theta_c.shape[0], target_c.shape[1])
+    if set(blocks_c) != set(blocks):
+        raise ValueError(
+            f"confirm's candidates must have the same names as candidates: {sorted(blocks)}; "
+            f"got {sorted(blocks_c)}."
+        )
+    rows = GivenRows(theta_c, target_c, mask, blocks_c, cv_block)
+    rows.mode = "integral"
+    return rows
+
+
+def find_and_name(
+    theta: np.ndarray,
+    target: np.ndarray,
+    mask: np.ndarray,
+    candidates: dict,
+    *,
+    alpha: float = 1e-4,
+    alpha_find: float = 1e-3,
+    min_explained: float = 0.25,
+    min_gain: float = 0.03,
+    min_share: float = 0.1,
+    min_explainable: float = 0.5,
+    min_size: float = 0.01,
+    resolution: float = 1e-4,
+    cv_block: int = 20,
+    max_effects: int = 4,
+    confirm: tuple | None = None,
+    confirm_resolution: float = 1e-3,
+) -> RowsDiscovery:
+    """The Find and Name steps of :func:`discover` on arbitrary regression rows.
+
+    For data that are not a whole 12-state quadcopter flight (e.g. the Crazyflie log's three
+    angular-rate equations): the nominal model is least squares of ``target`` on ``theta``
+    within ``mask``; each candidate group is tested by the same engine as :func:`discover`
+    (HAC Wald, Schwarz evidence, held-out gain, share of the excess explained, share of the
+    held-out improvement) and forward-selected. Candidates have no physical reading here, so
+    no plausibility check: interpret the named coefficients yourself. Rows should be in time
+    order (the whiteness test and the CV blocks rely on it). When the targets are
+    differentiated signals, pass ``confirm``: the same equations' held-input integral rows
+    built from the logged states (``sj.data.integral_regression``); as in :func:`discover`,
+    an equation then counts as disagreeing only if those rows flag it too (MA(1)-robust
+    structure test), so a differentiator's coloured error is not a discrepancy. Without it,
+    such an error can be flagged here.
+
+    Args:
+        theta: nominal candidate columns ``(r, q)``.
+        target: regression targets ``(r, n)``.
+        mask: ``(q, n)`` nominal structure.
+        candidates: ``{name: (columns (r, k), [1-based equations of each column])}``.
+        alpha, alpha_find, min_explained, min_gain, min_share, min_explainable, min_size,
+            resolution, max_effects: as in :func:`discover`.
+        cv_block: rows per cross-validation block.
+        confirm: optional ``(theta_c, target_c, candidates_c)``: integral rows of the same
+            equations (same ``mask`` and candidate names, any row count >= 100).
+        confirm_resolution: ``resolution`` of the confirmation rows (their quadrature error).
+
+    Returns:
+        A :class:`RowsDiscovery`.
+
+    Raises:
+        ValueError: for inconsistent shapes or non-finite values.
+    """
+    theta, target = np.asarray(theta, float), np.asarray(target, float)
+    mask = np.asarray(mask, bool)
+    _check_rows(theta, target, mask)
+    rules = Rules(
+        alpha=alpha,
+        alpha_find=alpha_find,
+        min_explained=min_explained,
+        min_gain=min_gain,
+        min_share=min_share,
+        resolution=resolution,
+        max_effects=max_effects,
+        min_explainable=min_explainable,
+        min_size=min_size,
+        confirm_resolution=confirm_resolution,
+    )
+    blocks, groups = _candidate_blocks(candidates, theta.shape[0], target.shape[1])
+    prob = GivenRows(theta, target, mask, blocks, cv_block)
+    if confirm is not None:
+        prob.confirm = _confirm_rows(confirm, mask, blocks, cv_block)
+    sel = forward_select(prob, groups, rules)
+    named = tuple(_rows_coefficients(prob, ev, sel.spec) for ev in sel.named)
+    sd = np.std(target, axis=0)
+    sd = np.where(sd > 0, sd, 1.0)
+    n = target.shape[1]
+    return RowsDiscovery(
+        equations=[j + 1 for j in range(n) if sel.find_before[j]["flagged"]],
+        named=named,
+        tested=tuple(next((x for x in named if x.name == t.name), t) for t in sel.tested),
+        unexplained=unexplained_equations(sel, n),
+        find_before=sel.find_before,
+        find_after=sel.find_after,
+        residual_before=np.sqrt(np.mean(sel.resid_before**2, axis=0)) / sd,
+        residual_after=np.sqrt(np.mean(sel.resid_after**2, axis=0)) / sd,
+        rejected=sel.rejected,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# discover for any system: data, the nominal library (and mask), candidate effects
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Discovery:
+    """What :func:`discover` found, named, rejected and left unexplained, for any system.
+
+    Attributes:
+        equations: 1-based equations whose nominal residual disagrees with the data.
+        effects: the named effects (:class:`EffectEvidence`, ``.name``, coefficients with
+            HAC standard errors, physical readings).
+        rejected: candidates that passed the statistics but not a physical or share rule,
+            with the reason.
+        tested: every candidate's evidence at its last test.
+        unexplained: equations still disagreeing after the named effects are added (or
+            whose held-out residual still holds structure).
+        find_before, find_after: per-equation whiteness statistics before and after.
+        residual_before, residual_after: per-equation RMS residual / RMS of the target.
+        validation: on held-out data, ``{"residual_before": [...], "residual_after": [...]}``
+            per equation (models fitted on the training data), or ``None``.
+        nominal_model, model: the nominal model and the model with the named effects, as
+            :class:`~sindyjax.SINDyModel` on the library plus every candidate's terms.
+        method: how the regression rows were formed (``"given"`` or ``"integral"``).
+        notes: plain-language notes (e.g. disagreement only on logged derivatives).
+    """
+
+    equations: list[int]
+    effects: tuple[EffectEvidence, ...]
+    rejected: tuple[EffectEvidence, ...]
+    tested: tuple[EffectEvidence, ...]
+    unexplained: list[int]
+    find_before: tuple[dict, ...]
+    find_after: tuple[dict, ...]
+    residual_before: np.ndarray
+    residual_after: np.ndarray
+    validation: dict | None
+    nominal_model: SINDyModel
+    model: SINDyModel
+    method: str
+    notes: tuple[str, ...] = ()
+
+    @property
+    def named(self) -> list[str]:
+        """Names of the named effects."""
+        return [e.name for e in self.effects]
+
+    @property
+    def discrepancy(self) -> bool:
+        """Whether any equation disagrees with the nominal model."""
+        return bool(self.equations)
+
+    def to_dict(self) -> dict:
+        """JSON-ready dictionary."""
+        val = None
+        if self.validation is not None:
+            val = {k: [_num(v) for v in vs] for k, vs in self.validation.items()}
+        return {
+            "discrepancy": self.discrepancy,
+            "equations": list(self.equations),
+            "effects": [e.to_dict() for e in self.effects],
+            "rejected": [e.to_dict() for e in self.rejected],
+            "unexplained": list(self.unexplained),
+            "residual_before": [_num(v) for v in self.residual_before],
+            "residual_after": [_num(v) for v in self.residual_after],
+            "validation": val,
+            "method": self.method,
+            "notes": list(self.notes),
+        }
+
+    def summary(self) -> str:
+        """The report as text: disagreeing equations, named effects with readings, the rest."""
+        names = self.model.state_names
+        if not self.equations:
+            lines = ["No discrepancy: every equation's residual is white at the rules' level."]
+        else:
+            eqs = ", ".join(f"{j} ({names[j - 1]}')" for j in self.equations)
+            lines = [f"Discrepancy in equation(s) {eqs} (rows: {self.method})."]
+        for e in self.effects:
+            lines.append(
+                f"Named: {e.name} in eqs {list(e.equations)}  (evidence {e.evidence:.4g}, "
+                f"p = {e.p_value:.2g}, CV gain {100 * e.cv_gain:.1f}%, "
+                f"{100 * e.explainable_gain:.0f}% of the explainable)"
+            )
+            if e.together:
+                lines.append(
+                    f"    named together with {e.together}: neither explains enough alone, "
+                    "the pair passes the rules at the family-wise level"
+                )
+            for k, (v, s) in e.coefficients.items():
+                lines.append(f"    {k}: {v:.4g} +- {s:.2g}")
+            lines += e.reading_lines()
+            if e.caveat:
+                lines.append(f"    caveat: {e.caveat}")
+        for e in self.rejected:
+            lines.append(f"Rejected: {e.name} ({e.reason})")
+        if self.unexplained:
+            lines.append(f"Unexplained: eqs {self.unexplained}.")
+        elif self.equations:
+            lines.append("Unexplained: none (every disagreeing equation is explained).")
+        if self.validation is not None:
+            before = np.asarray(self.validation["residual_before"])
+            after = np.asarray(self.validation["residual_after"])
+            eqs = sorted({q for e in self.effects for q in e.equations}) or self.equations
+            for j in eqs:
+                lines.append(
+                    f"Held out, eq {j}: residual {before[j - 1]:.4g} -> {after[j - 1]:.4g} "
+                    "of the target's RMS"
+                )
+        lines += [f"Note: {n}" for n in self.notes]
+        return "\n".join(lines)
+
+
+def _check_effects(effects, n: int) -> tuple[Effect, ...]:
+    if isinstance(effects, Effect):
+        effects = (effects,)
+    effects = tuple(effects)
+    if not effects:
+        raise ValueError("effects: give at least one candidate Effect to test.")
+    for e in effects:
+        if not isinstance(e, Effect):
+            raise ValueError(
+                f"effects must be sindyjax.discrepancy.Effect objects; got {type(e).__name__}."
+            )
+        if e.aux is not None or len(e.settings) > 1:
+            raise ValueError(
+                f"effect {e.name!r} needs a per-flight preprocessing (aux) or a setting search; "
+                "the generic engine evaluates pointwise terms(x, u). Such effects need a "
+                "system's own rows (the quadcopter's: sj.discover(flight))."
+            )
+        if max(e.effect_equations) > n:
+            raise ValueError(
+                f"effect {e.name!r} enters equation {max(e.effect_equations)} but the data "
+                f"have {n} states (equations are 1-based, 1..{n})."
+            )
+    names = [e.name for e in effects]
+    if len(set(names)) != len(names):
+        raise ValueError(f"effects contains a name twice: {names}.")
+    return effects
+
+
+def _joint_library(library: Library, effects, x0, u0) -> tuple[Library, list[int]]:
+    """The library's candidates followed by every effect's terms, as one library."""
+    sizes = []
+    for e in effects:
+        try:
+            v = jnp.asarray(call_terms(e, x0, u0))
+        except (IndexError, TypeError) as err:
+            raise ValueError(
+                f"effect {e.name!r}: terms(x, u) failed on one sample of the data "
+                f"(x of shape {x0.shape}, u of shape {u0.shape}): {err}"
+            ) from err
+        if v.shape != (len(e.term_names),):
+            raise ValueError(
+                f"effect {e.name!r}: terms must return {len(e.term_names)} values per sample "
+                f"(one per term name); got shape {v.shape}."
+            )
+        sizes.append(len(e.term_names))
+
+    def fn(x, u):
+        parts = [library.fn(x, u)] + [
+            jnp.asarray(call_terms(e, x, u), x.dtype).reshape(-1) for e in effects
+        ]
+        return jnp.concatenate(parts)
+
+    names = tuple(library.names) + tuple(f"{t} [{e.name}]" for e in effects for t in e.term_names)
+    return Library(fn, names, library.n_states, library.n_inputs), sizes
+
+
+def _given_rows(rows: RegressionRows, q: int, effects, sizes, mask, cv_block, mode):
+    a, b = np.asarray(rows.a, float), np.asarray(rows.b, float)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        bad = np.flatnonzero(~np.all(np.isfinite(a), axis=0))
+        which = ", ".join(str(i) for i in bad[:5])
+        raise ValueError(
+            f"the regression rows contain NaN or inf (columns {which}): check the data and "
+            "the library and effect terms on its range (log of a negative, division by 0)."
+        )
+    blocks, off = {}, q
+    for e, k in zip(effects, sizes, strict=True):
+        blocks[e.name] = (a[:, off : off + k], [tuple(eq) for eq in e.equations])
+        off += k
+    prob = GivenRows(a[:, :q], b, mask, blocks, cv_block)
+    prob.mode = mode
+    return prob
+
+
+def _fit_all(prob, spec, effects, q):
+    """Least squares of every equation on its mask plus the candidates in ``spec``, with
+    HAC standard errors, as full ``(q + K, n)`` matrices (zeros elsewhere)."""
+    k_all = sum(len(e.term_names) for e in effects)
+    xi = np.zeros((q + k_all, prob.n_eq))
+    se = np.zeros_like(xi)
+    offs, off = {}, q
+    for e in effects:
+        offs[e.name] = off
+        off += len(e.term_names)
+    for j in range(prob.n_eq):
+        a, labels = prob.design(j, spec)
+        if a.shape[1] == 0:
+            continue
+        c, r, _ = lstsq_fit(a, prob.b[:, j])
+        s = np.sqrt(np.clip(np.diag(hac_covariance(a, r)), 0, None))
+        for k, (who, i) in enumerate(labels):
+            row = i if who == "paper" else offs[who] + i
+            xi[row, j], se[row, j] = c[k], s[k]
+    return xi, se, offs
+
+
+def _coefs(effect, off, xi, se) -> dict:
+    out = {}
+    for i, (tn, q) in enumerate(zip(effect.term_names, effect.equations, strict=True)):
+        for eq in q:
+            out[(tn, eq)] = (float(xi[off + i, eq - 1]), float(se[off + i, eq - 1]))
+    return out
+
+
+def _reading_of(effect, coefs) -> dict:
+    if effect.interpret is None:
+        return {}
+    return dict(call_interpret(effect, coefs))
+
+
+def _norm_residual(prob, xi, q, effects, spec):
+    cols = [prob.paper] + [prob.blocks[e.name][0] for e in effects]
+    keep = np.ones(xi.shape[0], bool)
+    off = q
+    for e in effects:
+        k = len(e.term_names)
+        keep[off : off + k] = e.name in spec
+        off += k
+    r = prob.b - np.concatenate(cols, axis=1)[:, keep] @ xi[keep]
+    sd = np.sqrt(np.mean((prob.b - prob.b.mean(axis=0)) ** 2, axis=0))
+    return np.sqrt(np.mean(r**2, axis=0)) / np.where(sd > 0, sd, 1.0)
+
+
+def _notes(sel) -> tuple[str, ...]:
+    unconfirmed = [
+        j + 1
+        for j, w in enumerate(sel.find_before)
+        if w.get("derivative_flagged") and not w["flagged"]
+    ]
+    if not unconfirmed:
+        return ()
+    return (
+        f"eqs {unconfirmed} disagree on the logged derivatives but not on the held-input "
+        "integral rows built from the states: an artefact of how the derivatives were "
+        "computed, not counted as a discrepancy.",
+    )
+
+
+def discover(
+    data,
+    library: Library,
+    effects: Sequence[Effect] | Effect,
+    *,
+    mask=None,
+    validate=None,
+    t=None,
+    u=None,
+    x_dot=None,
+    state_names: Sequence[str] | None = None,
+    alpha: float = 1e-4,
+    alpha_find: float = 1e-3,
+    min_explained: float = 0.25,
+    min_gain: float = 0.03,
+    min_share: float = 0.1,
+    min_explainable: float = 0.5,
+    min_size: float = 0.01,
+    resolution: float | None = None,
+    cv_block: int = 20,
+    max_effects: int = 4,
+    pairs: bool = True,
+) -> Discovery:
+    """Find where a nominal model and data disagree and name the missing effects, any system.
+
+    The nominal model is the ``library`` within ``mask`` (every candidate in every equation
+    when ``mask`` is ``None``), refitted by least squares so that wrong nominal constants are
+    absorbed and not mistaken for a missing effect. The rows are the logged derivatives when
+    the data carry them (``x_dot=`` or a flight's ``dx``), confirmed on the held-input
+    integral rows built from the states (an equation disagrees only if both say so); else
+    the held-input integral rows ``x[k+1] - x[k]`` (inputs held between samples). Each
+    candidate effect is then tested by the rules of :mod:`sindyjax.discrepancy._select`
+    (HAC Wald, Schwarz evidence, held-out gain and share of the explainable discrepancy,
+    share of the improvement; an implausible reading rejects it) and forward-selected.
+
+    Args:
+        data: anything :func:`sindyjax.fit` accepts as data: states ``x (m, n)`` with
+            ``t=``, ``u=`` (held inputs) and optional ``x_dot=``; a :class:`~sindyjax.Flight`,
+            a list of flights or a :class:`~sindyjax.FlightSet`.
+        library: the nominal model's candidate functions (:class:`~sindyjax.Library`).
+        effects: the candidate effects (:class:`Effect`), ``terms(x, u)`` pointwise.
+        mask: ``(q, n)`` boolean structure of the nominal model, or ``None`` (all terms).
+        validate: optional held-out data of the same system (same forms as ``data``; arrays
+            as a tuple ``(x, t, u)`` or ``(x, t, u, x_dot)``).
+        t, u, x_dot: with array ``data``, as in :func:`sindyjax.fit`.
+        state_names: names of the states for the report and the model.
+        alpha, alpha_find, min_explained, min_gain, min_share, min_explainable, min_size,
+            max_effects: the naming rules (as :func:`sindyjax.quadcopter.discovery.discover`).
+        resolution: residuals below this fraction of the target's RMS are not a discrepancy;
+            default 1e-4 for derivative rows, 1e-3 for integral rows (their quadrature error).
+        cv_block: rows per cross-validation block.
+        pairs: when no single candidate passes, try pairs sharing an equation (effects that
+            only explain together), at the family-wise level ``alpha / pairs searched``.
+
+    Returns:
+        A :class:`Discovery` (``.effects``, ``.rejected``, ``.unexplained``, ``.summary()``).
+
+    Raises:
+        ValueError: for data :func:`sindyjax.fit` would refuse, fewer than 100 rows, an
+            effect entering an equation the data do not have, terms of the wrong size, or
+            non-finite rows.
+
+    Example:
+        >>> report = sj.discrepancy.discover(x, library, [friction], t=t, u=force)
+        >>> report.named
+        ['coulomb_friction']
+    """
+    segs = as_flights(data, t=t, u=u, x_dot=x_dot)
+    if any(f.beta is None for f in segs):
+        raise ValueError(
+            "the data carry no inputs array (a motor-level quadcopter log?): pass u= or a "
+            "Flight with inputs; for a quadcopter motor log use sj.discover(flight)."
+        )
+    n = segs[0].x.shape[1]
+    if not isinstance(library, Library):
+        raise ValueError(f"library must be a sindyjax.Library; got {type(library).__name__}.")
+    effects = _check_effects(effects, n)
+    q = library.n_features
+    mask = np.ones((q, n), bool) if mask is None else np.asarray(mask, bool)
+    if mask.shape != (q, n):
+        raise ValueError(f"mask must be (q, n) = {(q, n)} (library x states); got {mask.shape}.")
+    joint, sizes = _joint_library(library, effects, segs[0].x[0], segs[0].beta[0])
+    method = resolve_method(segs, "auto")
+    opts = {} if method == "given" else {"form": "difference"}
+    rows = regression_rows(segs, joint, method, **opts)
+    if rows.a.shape[0] < 100:
+        raise ValueError(
+            f"the data give {rows.a.shape[0]} regression rows; the statistical tests need at "
+            "least 100."
+        )
+    mode = "derivatives" if method == "given" else "integral"
+    prob = _given_rows(rows, q, effects, sizes, mask, cv_block, mode)
+    if method == "given":
+        confirm = regression_rows(segs, joint, "integral", form="difference")
+        prob.confirm = _given_rows(confirm, q, effects, sizes, mask, cv_block, "integral")
+    if resolution is None:
+        resolution = 1e-4 if method == "given" else 1e-3
+    rules = Rules(
+        alpha=alpha,
+        alpha_find=alpha_find,
+        min_explained=min_explained,
+        min_gain=min_gain,
+        min_share=min_share,
+        resolution=resolution,
+        max_effects=max_effects,
+        min_explainable=min_explainable,
+        min_size=min_size,
+        confirm_resolution=1e-3,
+        pairs=pairs,
+    )
+    by_name = {e.name: e for e in effects}
+
+    def judge(ev, spec):
+        trial = dict(spec, **{ev.name: None})
+        xi, se, offs = _fit_all(prob, trial, effects, q)
+        e = by_name[ev.name]
+        phys = _reading_of(e, _coefs(e, offs[e.name], xi, se))
+        return phys, e.implausible(phys)
+
+    groups = [Group(e.name, e.effect_equations) for e in effects]
+    sel = forward_select(prob, groups, rules, judge)
+    xi0, _, _ = _fit_all(prob, {}, effects, q)
+    xi1, se1, offs = _fit_all(prob, sel.spec, effects, q)
+    named = []
+    for ev in sel.named:
+        e = by_name[ev.name]
+        raw = _coefs(e, offs[e.name], xi1, se1)
+        coefs = {f"{tn} (eq {eq})": v for (tn, eq), v in raw.items()}
+        named.append(dataclasses.replace(ev, coefficients=coefs, physical=_reading_of(e, raw)))
+    named = tuple(named)
+    names = tuple(state_names) if state_names is not None else tuple(f"x{i + 1}" for i in range(n))
+    if len(names) != n:
+        raise ValueError(f"state_names must name the {n} states; got {len(names)}.")
+    validation = None
+    if validate is not None:
+        validation = _validation(validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, sel)
+    named_names = {e.name for e in named}
+    return Discovery(
+        equations=[j + 1 for j in range(n) if sel.find_before[j]["flagged"]],
+        effects=named,
+        rejected=tuple(r for r in sel.rejected if r.name not in named_names),
+        tested=tuple(next((x for x in named if x.name == t_.name), t_) for t_ in sel.tested),
+        unexplained=unexplained_equations(sel, n),
+        find_before=sel.find_before,
+        find_after=sel.find_after,
+        residual_before=_norm_residual(prob, xi0, q, effects, {}),
+        residual_after=_norm_residual(prob, xi1, q, effects, sel.spec),
+        validation=validation,
+        nominal_model=SINDyModel(jnp.asarray(xi0), joint, names),
+        model=SINDyModel(jnp.asarray(xi1), joint, names),
+        method=method,
+        notes=_notes(sel),
+    )
+
+
+def _validation(validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, sel):
+    if isinstance(validate, tuple):
+        x, tv, uv, *rest = validate + (None,) * (4 - len(validate))
+        segs = as_flights(x, t=tv, u=uv, x_dot=rest[0] if rest else None)
+    else:
+        segs = as_flights(validate)
+    method = resolve_method(segs, "auto")
+    opts = {} if method == "given" else {"form": "difference"}
+    rows = regression_rows(segs, joint, method, **opts)
+    mode = "derivatives" if method == "given" else "integral"
+    vprob = _given_rows(rows, q, effects, sizes, mask, cv_block, mode)
+    before = _norm_residual(vprob, xi0, q, effects, {})
+    after = _norm_residual(vprob, xi1, q, effects, sel.spec)
+    return {"residual_before": before.tolist(), "residual_after": after.tolist()}

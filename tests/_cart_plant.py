@@ -1,0 +1,76 @@
+"""An independent cart on a spring, with Coulomb friction and air drag, in NumPy.
+
+Written apart from sindyjax (no JAX, no sindyjax formulas): a cart of mass ``MASS`` on a
+spring ``SPRING`` with viscous damping ``DAMPING``, pushed by a force held between samples
+(zero-order hold), with optional Coulomb friction ``coulomb`` (N) and quadratic air drag
+``drag`` (N s^2/m^2), integrated by RK4 with 20 substeps per sample. States ``x1`` position
+(m), ``x2`` velocity (m/s); input ``u1`` force (N).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+MASS = 2.0
+SPRING = 3.0
+DAMPING = 0.4
+DT = 0.01
+SUBSTEPS = 20
+
+
+def _acc(pos, vel, f, coulomb, drag):
+    # tanh(v / 1 mm/s) is sign(v) away from rest; the stiff exact sign would need an event
+    # solver at each reversal.
+    friction = coulomb * math.tanh(vel / 1e-3)
+    return (f - SPRING * pos - DAMPING * vel - friction - drag * vel * abs(vel)) / MASS
+
+
+def force(seed: int, n: int) -> np.ndarray:
+    """A held force (N): a sum of sines plus a random telegraph, large against the friction
+    so that the cart reverses often and seldom sticks (under 2% of the time)."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) * DT
+    f = np.zeros(n)
+    for _ in range(5):
+        amp, freq, phase = rng.uniform(0.5, 1.5), rng.uniform(0.1, 1.5), rng.uniform(0, 6)
+        f += amp * np.sin(2 * np.pi * freq * t + phase)
+    hold = np.repeat(rng.choice([-1.0, 1.0], n // 50 + 1), 50)[:n]
+    return 5.0 * f + 4.0 * hold
+
+
+def fly(
+    seed: int,
+    n: int = 3001,
+    coulomb: float = 0.0,
+    drag: float = 0.0,
+    noise: float = 1e-3,
+) -> dict:
+    """Simulate ``n`` samples; state noise ``noise`` times each state's standard deviation.
+
+    Returns:
+        ``{"t", "x" (n, 2) noisy, "x_true", "u" (n, 1), "dx" (n, 2) exact derivatives}``.
+    """
+    u = force(seed, n)
+    x = np.zeros((n, 2))
+    dx = np.zeros((n, 2))
+    pos = vel = 0.0
+    h = DT / SUBSTEPS
+    for k in range(n):
+        f = float(u[k])
+        x[k] = pos, vel
+        dx[k] = vel, _acc(pos, vel, f, coulomb, drag)
+        for _ in range(SUBSTEPS):
+            a1 = _acc(pos, vel, f, coulomb, drag)
+            p2, v2 = pos + 0.5 * h * vel, vel + 0.5 * h * a1
+            a2 = _acc(p2, v2, f, coulomb, drag)
+            p3, v3 = pos + 0.5 * h * v2, vel + 0.5 * h * a2
+            a3 = _acc(p3, v3, f, coulomb, drag)
+            p4, v4 = pos + h * v3, vel + h * a3
+            a4 = _acc(p4, v4, f, coulomb, drag)
+            pos += h / 6 * (vel + 2 * v2 + 2 * v3 + v4)
+            vel += h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+    rng = np.random.default_rng(10_000 + seed)
+    noisy = x + noise * x.std(axis=0) * rng.standard_normal(x.shape)
+    return {"t": np.arange(n) * DT, "x": noisy, "x_true": x, "u": u[:, None], "dx": dx}

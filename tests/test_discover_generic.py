@@ -1,0 +1,190 @@
+"""The generic discrepancy engine on a system that is not the quadcopter.
+
+An independent NumPy cart (tests/_cart_plant.py: mass on a spring with viscous damping,
+pushed by a held force, RK4 with substeps) with hidden Coulomb friction and/or quadratic air
+drag; the nominal model is a degree-1 polynomial library in (x1, x2, u1), the candidates are
+written here as a user would write them. The truth: F_c / m = 1.0 / 2.0 = 0.5 m/s^2 and
+c_d / m = 0.8 / 2.0 = 0.4 1/m.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from _cart_plant import MASS, fly
+from scipy.signal import savgol_filter
+
+import sindyjax as sj
+
+COULOMB, DRAG = 1.0, 0.8
+LIBRARY = sj.polynomial_library(1, 2, 1)  # 1, x1, x2, u1
+
+FRICTION = sj.Effect(
+    name="coulomb_friction",
+    term_names=("sign(x2)",),
+    equations=((2,),),
+    terms=lambda x, u: jnp.sign(x[1:2]),
+    description="dry friction against the motion",
+    interpret=lambda c: {"F_c/m": (-c[("sign(x2)", 2)][0], c[("sign(x2)", 2)][1], "m/s^2")},
+    plausible={"F_c/m": (0.0, 50.0)},
+)
+AIR_DRAG = sj.Effect(
+    name="air_drag",
+    term_names=("x2|x2|",),
+    equations=((2,),),
+    terms=lambda x, u: x[1:2] * jnp.abs(x[1:2]),
+    interpret=lambda c: {"c_d/m": (-c[("x2|x2|", 2)][0], c[("x2|x2|", 2)][1], "1/m")},
+    plausible={"c_d/m": (0.0, 50.0)},
+)
+CUBIC = sj.Effect(
+    name="stiffening_spring",
+    term_names=("x1^3",),
+    equations=((2,),),
+    terms=lambda x, u: x[0:1] ** 3,
+)
+EFFECTS = [FRICTION, AIR_DRAG, CUBIC]
+
+
+@functools.cache
+def _flight(seed, coulomb, drag):
+    return fly(seed, coulomb=coulomb, drag=drag)
+
+
+def _discover(seed, coulomb, drag, **kw):
+    d = _flight(seed, coulomb, drag)
+    return sj.discover(d["x"], LIBRARY, EFFECTS, t=d["t"], u=d["u"], **kw)
+
+
+def _reading(rep, name, quantity):
+    ev = next(e for e in rep.effects if e.name == name)
+    return ev.physical[quantity][0]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_coulomb_friction_is_named_with_its_reading(seed):
+    held = _flight(50 + seed, COULOMB, 0.0)
+    rep = _discover(seed, COULOMB, 0.0, validate=(held["x"], held["t"], held["u"]))
+    assert rep.named == ["coulomb_friction"], rep.summary()
+    assert abs(_reading(rep, "coulomb_friction", "F_c/m") / (COULOMB / MASS) - 1) < 0.05
+    assert rep.equations == [2] and rep.unexplained == []
+    # The named model predicts the held-out flight's increments better than the nominal one
+    # (state noise on the increments sets the floor of both: 0.084 -> 0.058 on seed 0).
+    assert rep.validation["residual_after"][1] < 0.8 * rep.validation["residual_before"][1]
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_air_drag_is_named_with_its_reading(seed):
+    rep = _discover(seed, 0.0, DRAG)
+    assert rep.named == ["air_drag"], rep.summary()
+    assert abs(_reading(rep, "air_drag", "c_d/m") / (DRAG / MASS) - 1) < 0.05
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_friction_and_drag_that_only_explain_together_are_named_as_a_pair(seed):
+    """On these flights neither candidate alone removes half the explainable discrepancy
+    (the viscous term absorbs part of each): one-at-a-time selection names nothing, the pair
+    step names both, with readings within 10%."""
+    alone = _discover(seed, COULOMB, DRAG, pairs=False)
+    assert alone.named == [] and alone.unexplained == [2], alone.summary()
+    rep = _discover(seed, COULOMB, DRAG)
+    assert sorted(rep.named) == ["air_drag", "coulomb_friction"], rep.summary()
+    assert {e.together for e in rep.effects} == {"air_drag", "coulomb_friction"}
+    assert abs(_reading(rep, "coulomb_friction", "F_c/m") / (COULOMB / MASS) - 1) < 0.1
+    assert abs(_reading(rep, "air_drag", "c_d/m") / (DRAG / MASS) - 1) < 0.1
+    assert "named together with" in rep.summary()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_nothing_is_named_on_the_nominal_cart(seed):
+    rep = _discover(seed, 0.0, 0.0)
+    assert rep.named == [] and rep.unexplained == [], rep.summary()
+    assert rep.to_dict()["effects"] == []
+
+
+def test_derivative_rows_are_confirmed_on_the_states():
+    """Logged derivatives: exact ones name the effect; Savitzky-Golay ones on the null are
+    not a discrepancy (their error is not in the states' integral rows)."""
+    d = _flight(3, COULOMB, 0.0)
+    rep = sj.discover(d["x"], LIBRARY, EFFECTS, t=d["t"], u=d["u"], x_dot=d["dx"])
+    assert rep.method == "given" and rep.named == ["coulomb_friction"], rep.summary()
+    assert abs(_reading(rep, "coulomb_friction", "F_c/m") / (COULOMB / MASS) - 1) < 0.05
+    null = _flight(3, 0.0, 0.0)
+    dx = savgol_filter(null["x"], 15, 3, deriv=1, delta=0.01, axis=0)
+    rep = sj.discover(null["x"], LIBRARY, EFFECTS, t=null["t"], u=null["u"], x_dot=dx)
+    assert rep.named == [], rep.summary()
+
+
+def test_an_implausible_reading_is_rejected_not_named():
+    """Friction that pushes (a negative F_c) is not physics: with the sign of the data's
+    friction flipped in the candidate's plausible range, the effect is rejected."""
+    pushing = sj.Effect(
+        name="coulomb_friction",
+        term_names=("sign(x2)",),
+        equations=((2,),),
+        terms=lambda x, u: jnp.sign(x[1:2]),
+        interpret=FRICTION.interpret,
+        plausible={"F_c/m": (-50.0, -0.01)},
+    )
+    d = _flight(0, COULOMB, 0.0)
+    rep = sj.discover(d["x"], LIBRARY, [pushing], t=d["t"], u=d["u"])
+    assert rep.named == [] and rep.unexplained == [2]
+    assert "outside its physical range" in rep.rejected[0].reason
+
+
+def test_the_generic_call_refuses_bad_input_with_the_fix():
+    d = _flight(0, 0.0, 0.0)
+    x, t, u = d["x"], d["t"], d["u"]
+    beyond = sj.Effect("beyond", ("x1",), ((3,),), lambda x, u: x[:1])
+    with pytest.raises(ValueError, match="enters equation 3 but the data have 2 states"):
+        sj.discover(x, LIBRARY, [beyond], t=t, u=u)
+    wrong = sj.Effect("wrong", ("a",), ((2,),), lambda x, u: x)
+    with pytest.raises(ValueError, match="must return 1 values per sample"):
+        sj.discover(x, LIBRARY, [wrong], t=t, u=u)
+    with pytest.raises(ValueError, match=r"mask must be \(q, n\) = \(4, 2\)"):
+        sj.discover(x, LIBRARY, EFFECTS, t=t, u=u, mask=np.ones((3, 2), bool))
+    with pytest.raises(ValueError, match="at least 100"):
+        sj.discover(x[:50], LIBRARY, EFFECTS, t=t[:50], u=u[:50])
+    with pytest.raises(ValueError, match="sample times"):
+        sj.discover(x, LIBRARY, EFFECTS, u=u)
+    with pytest.raises(ValueError, match="name twice"):
+        sj.discover(x, LIBRARY, [FRICTION, FRICTION], t=t, u=u)
+    bad = x.copy()
+    bad[10, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        sj.discover(bad, LIBRARY, EFFECTS, t=t, u=u)
+
+
+def test_a_flight_and_the_engine_entry_give_the_same_report():
+    d = _flight(0, COULOMB, 0.0)
+    flight = sj.Flight(d["t"], d["x"], d["u"])
+    a = sj.discover(flight, LIBRARY, EFFECTS)
+    b = sj.discrepancy.discover(d["x"], LIBRARY, EFFECTS, t=d["t"], u=d["u"])
+    assert a.named == b.named == ["coulomb_friction"]
+    assert np.allclose(a.model.xi, b.model.xi)
+    # The named model is a SINDyModel on the library plus the candidates' terms.
+    names = a.model.library.names
+    assert names[:4] == LIBRARY.names and "sign(x2) [coulomb_friction]" in names
+
+
+@pytest.mark.slow
+def test_detection_rates_over_many_seeds():
+    """Ten seeds per world: each effect named with its reading within 10% in >= 9 of 10, the
+    pair in >= 8 of 10, nothing named on >= 9 of 10 nulls."""
+    seeds = range(10, 20)
+    hits = {"coulomb": 0, "drag": 0, "both": 0, "null": 0}
+    for s in seeds:
+        r = _discover(s, COULOMB, 0.0)
+        ok = r.named == ["coulomb_friction"]
+        hits["coulomb"] += ok and abs(_reading(r, "coulomb_friction", "F_c/m") / 0.5 - 1) < 0.1
+        r = _discover(s, 0.0, DRAG)
+        hits["drag"] += (
+            r.named == ["air_drag"] and abs(_reading(r, "air_drag", "c_d/m") / 0.4 - 1) < 0.1
+        )
+        r = _discover(s, COULOMB, DRAG)
+        hits["both"] += sorted(r.named) == ["air_drag", "coulomb_friction"]
+        hits["null"] += _discover(s, 0.0, 0.0).named == []
+    assert hits["coulomb"] >= 9 and hits["drag"] >= 9 and hits["null"] >= 9, hits
+    assert hits["both"] >= 8, hits
