@@ -12,7 +12,10 @@ derivative columns: ``python benchmarks/bench_discrepancy.py --integral --seeds 
 --null-seeds 40`` (writes discrepancy_integral.json); realistic noise pipelines with nothing
 hidden: ``--nulls --seeds 20`` (discrepancy_nulls.json); the independent NumPy multirotor
 with catalogued and uncatalogued effects at 0.1/1/3% state noise: ``--mixture --seeds 5``
-(discrepancy_mixture.json).
+(discrepancy_mixture.json); processing pipelines of real logs (Savitzky-Golay and zero-phase
+Butterworth derivatives, moving-mean states, states interpolated from 50 Hz, combinations) on
+the independent multirotor, nothing hidden and a parasitic drag hidden: ``--processing
+--seeds 5`` (discrepancy_processing.json).
 """
 
 from __future__ import annotations
@@ -282,6 +285,66 @@ def main_mixture(seeds: int):
     print(write_result("discrepancy_mixture", payload))
 
 
+PIPELINES = (
+    "raw", "sg7o2", "sg15o3", "sg31o4", "bw5", "bw10", "bw20",
+    "mm3", "mm5", "mm7", "mm11", "rs50", "mm5+sg15o3", "rs50+sg15o3",
+)  # fmt: skip
+
+
+def main_processing(seeds: int, pipelines=PIPELINES):
+    """Each pipeline over ``seeds`` flights of the independent plant (2001 samples, 0.1% state
+    noise): the plant's own physics (rate damping 1.7 1/s, rotor drag, Euler kinematics) is
+    the truth; anything else named is a false alarm. Then a parasitic drag of 0.3 1/s hidden
+    (no rotor drag): linear_drag must be named with its reading."""
+    import _processing
+
+    plant_truth = {"rate_damping", "euler_kinematics", "rotor_drag"}
+    rows = {}
+    for pipe in pipelines:
+        exact, extra, d_err, drag_named, k_err, kinds, secs = 0, [], [], 0, [], set(), []
+        for s in range(seeds):
+            for hidden in (False, True):
+                kw = {"rotor_drag": 0.0, "airframe_drag": 0.3} if hidden else {}
+                raw = _plant.fly(500 + s, n=2001, **kw)
+                t, x, beta, u, dx = _processing.apply(pipe, *raw, seed=s)
+                t0 = time.perf_counter()
+                rep = sj.discover(sj.Flight(t, x, beta, u, dx))
+                secs.append(time.perf_counter() - t0)
+                kinds |= {p["kind"] for p in rep.processing}
+                phys = {e.name: e.physical for e in rep.effects}
+                if not hidden:
+                    exact += set(rep.named) == plant_truth
+                    extra += sorted(set(rep.named) - plant_truth)
+                    if "rate_damping" in phys:
+                        d = phys["rate_damping"]
+                        d_err.append(max(abs(d[q][0] / 1.7 - 1) for q in ("d_p", "d_q")))
+                else:
+                    drag_named += "linear_drag" in rep.named
+                    extra += sorted(set(rep.named) - {"linear_drag"} - plant_truth)
+                    if "linear_drag" in phys:
+                        d = phys["linear_drag"]
+                        k_err.append(max(abs(d[q][0] / 0.3 - 1) for q in ("k_x", "k_y", "k_z")))
+        rows[pipe] = {
+            "plant_physics_exactly_named_rate": exact / seeds,
+            "false_names": extra,
+            "false_name_rate": len(extra) / (2 * seeds),
+            "rate_damping_max_rel_error": float(max(d_err)) if d_err else None,
+            "hidden_drag_named_rate": drag_named / seeds,
+            "hidden_drag_max_rel_error": float(max(k_err)) if k_err else None,
+            "processing_found": sorted(kinds),
+            "discover_seconds_median": float(np.median(secs)),
+        }
+        print(pipe, rows[pipe], flush=True)
+    payload = {
+        "scenario": "independent NumPy multirotor (tests/_plant.py), 10 s at 5 ms, 0.1% state "
+        "noise, logs through tests/_processing.py pipelines; per seed one flight with the "
+        "plant's own physics only and one with a parasitic drag of 0.3 1/s hidden",
+        "seeds": seeds,
+        "pipelines": rows,
+    }
+    print(write_result("discrepancy_processing", payload))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=20)
@@ -292,6 +355,8 @@ def main(argv=None):
         "--nulls", action="store_true", help="realistic noise pipelines, nothing hidden"
     )
     ap.add_argument("--mixture", action="store_true", help="independent plant, 0.1/1/3% noise")
+    ap.add_argument("--processing", action="store_true", help="real-log processing pipelines")
+    ap.add_argument("--pipelines", default=",".join(PIPELINES))
     args = ap.parse_args(argv)
     if args.integral:
         main_integral(args.seeds, args.null_seeds)
@@ -301,6 +366,9 @@ def main(argv=None):
         return
     if args.mixture:
         main_mixture(args.seeds)
+        return
+    if args.processing:
+        main_processing(args.seeds, tuple(args.pipelines.split(",")))
         return
     seeds = list(range(args.seeds))
     factors = [float(f) for f in args.factors.split(",")]

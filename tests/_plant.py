@@ -8,6 +8,7 @@ body frame:
 
 * rotor drag ``F_b = -c (sum_i w_i) diag(1, 1, 0) R^T v`` (Martin & Salaun 2010),
 * aerodynamic rate damping ``M_b = -D omega``,
+* optionally a parasitic airframe drag ``a = -k v`` on the inertial velocity,
 * optionally a blade-flapping moment ``M_b = k (v_by, -v_bx, 0)`` (the vehicle pitches back
   when flying forward) and a gusting roll torque ``I_xx A sin(2 pi 1.3 t)``, which no
   catalogued effect describes.
@@ -72,7 +73,7 @@ def _rhs(state, w, aero):
     f_b = np.array([0.0, 0.0, -thrust]) - aero["rotor_drag"] * w.sum() * v_b * [1, 1, 0]
     m_b = np.asarray(torque) - aero["rate_damping"] * INERTIA * om
     m_b = m_b + aero["flapping"] * np.array([v_b[1], -v_b[0], 0.0]) + aero["gust"]
-    acc = np.array([0.0, 0.0, G]) + rot @ f_b / MASS
+    acc = np.array([0.0, 0.0, G]) + rot @ f_b / MASS - aero.get("airframe_drag", 0.0) * v
     om_dot = (m_b - np.cross(om, INERTIA * om)) / INERTIA
     return v, acc, rot @ _hat(om), om_dot
 
@@ -127,17 +128,20 @@ def fly(
     damping=None,
     gust: float = 0.0,
     thrust_excitation: float = 0.05,
+    airframe_drag: float = 0.0,
 ):
     """One flight: ``(t, x (n, 12), beta (n, 4), u (n, 4))`` in the paper's convention.
 
     ``thrust_excitation``: RMS of the multisine on the collective thrust, relative to the
     commanded thrust (0.05: the rotor speeds vary by about 3%, a near-hover flight).
+    ``airframe_drag``: a parasitic drag ``-k v`` on the inertial velocity, per unit mass (1/s).
     """
     rng = np.random.default_rng(seed)
     aero = {
         "rotor_drag": rotor_drag,
         "rate_damping": RATE_DAMPING if damping is None else np.asarray(damping),
         "flapping": flapping,
+        "airframe_drag": airframe_drag,
     }
     t = np.arange(n) * DT
     freqs = np.geomspace(0.3, 6.0, 7)

@@ -63,7 +63,11 @@ def _reading(rep, name, quantity):
     return ev.physical[quantity][0]
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+#: One seed of each case in the default run, the others under the slow marker.
+SLOW = pytest.mark.slow
+
+
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=SLOW)])
 def test_coulomb_friction_is_named_with_its_reading(seed):
     held = _flight(50 + seed, COULOMB, 0.0)
     rep = _discover(seed, COULOMB, 0.0, validate=(held["x"], held["t"], held["u"]))
@@ -75,14 +79,14 @@ def test_coulomb_friction_is_named_with_its_reading(seed):
     assert rep.validation["residual_after"][1] < 0.8 * rep.validation["residual_before"][1]
 
 
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=SLOW)])
 def test_air_drag_is_named_with_its_reading(seed):
     rep = _discover(seed, 0.0, DRAG)
     assert rep.named == ["air_drag"], rep.summary()
     assert abs(_reading(rep, "air_drag", "c_d/m") / (DRAG / MASS) - 1) < 0.05
 
 
-@pytest.mark.parametrize("seed", [1, 2])
+@pytest.mark.parametrize("seed", [1, pytest.param(2, marks=SLOW)])
 def test_friction_and_drag_that_only_explain_together_are_named_as_a_pair(seed):
     """On these flights neither candidate alone removes half the explainable discrepancy
     (the viscous term absorbs part of each): one-at-a-time selection names nothing, the pair
@@ -97,7 +101,7 @@ def test_friction_and_drag_that_only_explain_together_are_named_as_a_pair(seed):
     assert "named together with" in rep.summary()
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("seed", [0, 1, pytest.param(2, marks=SLOW), pytest.param(3, marks=SLOW)])
 def test_nothing_is_named_on_the_nominal_cart(seed):
     rep = _discover(seed, 0.0, 0.0)
     assert rep.named == [] and rep.unexplained == [], rep.summary()

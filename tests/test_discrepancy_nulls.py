@@ -40,4 +40,5 @@ def test_false_alarm_rate(clean, name):
     assert all("motor_lag" not in r.named for r in reps)
     # The derivative rows alone flag these logs (the differentiator's coloured error); the
     # report says why they are not a discrepancy.
-    assert sum(any("integral rows" in n for n in r.notes) for r in reps) >= N // 2
+    flagged_dx = [any("integral rows" in n for n in r.notes) or r.processing for r in reps]
+    assert sum(bool(f) for f in flagged_dx) >= N // 2

@@ -26,6 +26,11 @@ from ._engine import unexplained_equations as unexplained_equations
 from ._evidence import EffectEvidence as EffectEvidence
 from ._evidence import RowsDiscovery as RowsDiscovery
 from ._locate import locate as locate
+from ._processing import centred_mean as centred_mean
+from ._processing import derivative_artefacts as derivative_artefacts
+from ._processing import estimate_smoothing as estimate_smoothing
+from ._processing import interpolation_knots as interpolation_knots
+from ._processing import interval_means as interval_means
 from ._rows import GivenRows as GivenRows
 from ._select import Group as Group
 from ._select import Rules as Rules

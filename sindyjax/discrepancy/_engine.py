@@ -20,13 +20,20 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from ..data import RegressionRows, as_flights, regression_rows, resolve_method
+from ..data import Flight, RegressionRows, as_flights, regression_rows, resolve_method
 from ..identification import Library
 from ..model import SINDyModel
 from ._effect import Effect, call_interpret, call_terms
 from ._evidence import EffectEvidence, RowsDiscovery, _num
+from ._processing import (
+    centred_mean,
+    derivative_artefacts,
+    estimate_smoothing,
+    interpolation_knots,
+    interval_means,
+)
 from ._rows import GivenRows
-from ._select import Group, Rules, forward_select
+from ._select import Group, Rules, find, forward_select
 from ._stats import hac_covariance, lstsq_fit
 
 __all__ = ["Discovery", "discover", "find_and_name", "unexplained_equations"]
@@ -175,6 +182,7 @@ def find_and_name(
     prob = GivenRows(theta, target, mask, blocks, cv_block)
     if confirm is not None:
         prob.confirm = _confirm_rows(confirm, mask, blocks, cv_block)
+        prob, rules, _ = _states_decide(prob, rules)
     sel = forward_select(prob, groups, rules)
     named = tuple(_rows_coefficients(prob, ev, sel.spec) for ev in sel.named)
     sd = np.std(target, axis=0)
@@ -219,6 +227,8 @@ class Discovery:
             :class:`~sindyjax.SINDyModel` on the library plus every candidate's terms.
         method: how the regression rows were formed (``"given"`` or ``"integral"``).
         notes: plain-language notes (e.g. disagreement only on logged derivatives).
+        processing: what the data's processing was found to be (``{"kind": "derivative
+            processing" | "non-causal smoothing", "evidence", "action", ...}``).
     """
 
     equations: list[int]
@@ -235,6 +245,7 @@ class Discovery:
     model: SINDyModel
     method: str
     notes: tuple[str, ...] = ()
+    processing: tuple[dict, ...] = ()
 
     @property
     def named(self) -> list[str]:
@@ -262,16 +273,20 @@ class Discovery:
             "validation": val,
             "method": self.method,
             "notes": list(self.notes),
+            "processing": [dict(p) for p in self.processing],
         }
 
     def summary(self) -> str:
         """The report as text: disagreeing equations, named effects with readings, the rest."""
         names = self.model.state_names
+        lines = [
+            f"Processing: {p['kind']} ({p['evidence']}); {p['action']}." for p in self.processing
+        ]
         if not self.equations:
-            lines = ["No discrepancy: every equation's residual is white at the rules' level."]
+            lines.append("No discrepancy: every equation's residual is white at the rules' level.")
         else:
             eqs = ", ".join(f"{j} ({names[j - 1]}')" for j in self.equations)
-            lines = [f"Discrepancy in equation(s) {eqs} (rows: {self.method})."]
+            lines.append(f"Discrepancy in equation(s) {eqs} (rows: {self.method}).")
         for e in self.effects:
             lines.append(
                 f"Named: {e.name} in eqs {list(e.equations)}  (evidence {e.evidence:.4g}, "
@@ -305,6 +320,86 @@ class Discovery:
                 )
         lines += [f"Note: {n}" for n in self.notes]
         return "\n".join(lines)
+
+
+def _states_decide(prob, rules):
+    """Rows with integral confirmation: where the logged derivatives disagree with the
+    nominal model and the states do not, select on the integral rows (see
+    :mod:`._processing`). Returns ``(rows, rules, processing entries)``."""
+    confirm = getattr(prob, "confirm", None)
+    if confirm is None:
+        return prob, rules, []
+    artefacts = derivative_artefacts(find(prob, {}, rules)[0])
+    if not artefacts:
+        return prob, rules, []
+    entry = {
+        "kind": "derivative processing",
+        "equations": artefacts,
+        "evidence": f"eqs {artefacts} disagree with the nominal model on the logged "
+        "derivatives but not on the held-input integral rows built from the states",
+        "action": "the states decide: effects are selected and read on the integral rows",
+    }
+    return confirm, dataclasses.replace(rules, resolution=rules.confirm_resolution), [entry]
+
+
+def _smoothing_entry(window: int, gain: float) -> dict:
+    return {
+        "kind": "non-causal smoothing",
+        "window": int(window),
+        "evidence": f"a centred moving mean over {window} samples of the inputs raises the "
+        f"rows' log-likelihood by {gain:.4g} (a causal system cannot respond before its inputs "
+        "step: the states were smoothed)",
+        "action": "the same smoother is applied to the inputs of every column",
+    }
+
+
+def _original_clocks(segs):
+    """Segments whose states were linearly interpolated onto a faster clock, put back on
+    their original samples (inputs averaged over each interval), and the processing entry."""
+    out, hit = [], []
+    for f in segs:
+        knots = interpolation_knots(np.asarray(f.x))
+        if knots is None:
+            out.append(f)
+            continue
+        dx = None if f.dx is None else jnp.asarray(np.asarray(f.dx)[knots])
+        beta = jnp.asarray(interval_means(np.asarray(f.beta), knots), f.x.dtype)
+        out.append(Flight(jnp.asarray(f.t)[knots], jnp.asarray(f.x)[knots], beta, None, dx))
+        hit.append(1 - knots.size / f.t.shape[0])
+    if not hit:
+        return segs, []
+    entry = {
+        "kind": "interpolated states",
+        "evidence": f"in {len(hit)} segment(s) {100 * max(hit):.0f}% of the samples lie exactly "
+        "on the line through their neighbours (states interpolated onto a faster clock)",
+        "action": "rows on the original samples, inputs averaged over each interval",
+    }
+    return out, [entry]
+
+
+def _rows_of(segs, joint, method: str):
+    """Regression rows of every segment, and ``(window, gain)`` of the centred smoothing the
+    states were found to have seen (integral rows; the inputs then get the same smoother and
+    each segment loses ``window // 2`` rows at either end)."""
+    if method == "given":
+        return regression_rows(segs, joint, "given"), (1, 0.0)
+    rows = regression_rows(segs, joint, "integral", form="difference")
+    a, b = np.asarray(rows.a, float), np.asarray(rows.b, float)
+    finite = np.all(np.isfinite(a), axis=0)
+    window, gain = estimate_smoothing(a[:, finite], b) if finite.any() else (1, 0.0)
+    if window == 1:
+        return rows, (1, 0.0)
+    h = window // 2
+    parts_a, parts_b = [], []
+    for f in segs:
+        u = jnp.asarray(centred_mean(np.asarray(f.beta, float), window), f.x.dtype)
+        r = regression_rows([Flight(f.t, f.x, u)], joint, "integral", form="difference")
+        parts_a.append(np.asarray(r.a)[h : r.a.shape[0] - h])
+        parts_b.append(np.asarray(r.b)[h : r.b.shape[0] - h])
+    smoothed = RegressionRows(
+        jnp.asarray(np.concatenate(parts_a)), jnp.asarray(np.concatenate(parts_b)), "integral"
+    )
+    return smoothed, (window, gain)
 
 
 def _check_effects(effects, n: int) -> tuple[Effect, ...]:
@@ -518,6 +613,7 @@ def discover(
             "the data carry no inputs array (a motor-level quadcopter log?): pass u= or a "
             "Flight with inputs; for a quadcopter motor log use sj.discover(flight)."
         )
+    segs, resampled = _original_clocks(segs)
     n = segs[0].x.shape[1]
     if not isinstance(library, Library):
         raise ValueError(f"library must be a sindyjax.Library; got {type(library).__name__}.")
@@ -528,8 +624,7 @@ def discover(
         raise ValueError(f"mask must be (q, n) = {(q, n)} (library x states); got {mask.shape}.")
     joint, sizes = _joint_library(library, effects, segs[0].x[0], segs[0].beta[0])
     method = resolve_method(segs, "auto")
-    opts = {} if method == "given" else {"form": "difference"}
-    rows = regression_rows(segs, joint, method, **opts)
+    rows, smoothing = _rows_of(segs, joint, method)
     if rows.a.shape[0] < 100:
         raise ValueError(
             f"the data give {rows.a.shape[0]} regression rows; the statistical tests need at "
@@ -538,7 +633,7 @@ def discover(
     mode = "derivatives" if method == "given" else "integral"
     prob = _given_rows(rows, q, effects, sizes, mask, cv_block, mode)
     if method == "given":
-        confirm = regression_rows(segs, joint, "integral", form="difference")
+        confirm, smoothing = _rows_of(segs, joint, "integral")
         prob.confirm = _given_rows(confirm, q, effects, sizes, mask, cv_block, "integral")
     if resolution is None:
         resolution = 1e-4 if method == "given" else 1e-3
@@ -555,6 +650,10 @@ def discover(
         confirm_resolution=1e-3,
         pairs=pairs,
     )
+    prob, rules, processing = _states_decide(prob, rules)
+    processing = resampled + processing
+    if smoothing[0] > 1:
+        processing.append(_smoothing_entry(*smoothing))
     by_name = {e.name: e for e in effects}
 
     def judge(ev, spec):
@@ -597,6 +696,7 @@ def discover(
         model=SINDyModel(jnp.asarray(xi1), joint, names),
         method=method,
         notes=_notes(sel),
+        processing=tuple(processing),
     )
 
 
@@ -606,9 +706,9 @@ def _validation(validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, se
         segs = as_flights(x, t=tv, u=uv, x_dot=rest[0] if rest else None)
     else:
         segs = as_flights(validate)
+    segs, _ = _original_clocks(segs)
     method = resolve_method(segs, "auto")
-    opts = {} if method == "given" else {"form": "difference"}
-    rows = regression_rows(segs, joint, method, **opts)
+    rows, _ = _rows_of(segs, joint, method)
     mode = "derivatives" if method == "given" else "integral"
     vprob = _given_rows(rows, q, effects, sizes, mask, cv_block, mode)
     before = _norm_residual(vprob, xi0, q, effects, {})

@@ -265,21 +265,15 @@ def _reasons(ev: EffectEvidence, rules: Rules) -> list[str]:
     return reasons
 
 
-def evaluate(
-    prob, group: Group, spec: dict, current, rules: Rules, cv, saturated
-) -> EffectEvidence:
-    """Test adding ``group`` to ``spec``: setting, Wald, evidence, CV gain, explained share."""
-    eqs = _equations(prob, group)
-    setting, interval, edge = _setting(prob, group, spec, eqs)
-    trial = dict(spec, **{group.name: setting})
-    w, k, cv0, cv1, rss0, rss1 = _statistics(prob, {group.name}, spec, trial, eqs, cv)
-    floor = sum(cv(dict(saturated, **trial), j) for j in eqs)
+def _evidence(prob, name, eqs, stats, dof, floor, current) -> EffectEvidence:
+    """The evidence of a candidate (or pair) from its statistics over its equations ``eqs``:
+    ``stats = (wald, k, cv0, cv1, rss0, rss1)``, ``floor`` the saturated model's CV error."""
+    w, k, cv0, cv1, rss0, rss1 = stats
     explainable = cv0 - min(floor, cv1)
     gain_rel = (cv0 - cv1) / explainable if explainable > 0 else 0.0
     size = math.sqrt(max(cv0 - cv1, 0.0) / (prob.rows * len(eqs))) / max(
         float(np.sqrt(np.mean(prob.scale[eqs] ** 2))), 1e-300
     )
-    dof = k + (1 if group.has_setting else 0)
     # The naming rules judge the rows they fit: the share explained is of the equations these
     # rows flag (before the integral-row confirmation, which only decides what is reported
     # as a discrepancy); without that share, spurious effects soak up a differentiator's
@@ -287,8 +281,8 @@ def evaluate(
     flagged = [j for j in eqs if current[j].get("derivative_flagged", current[j]["flagged"])]
     excess = sum(max(rss0[j] - prob.rows * current[j]["noise_var"], 0.0) for j in flagged)
     explained = sum(rss0[j] - rss1[j] for j in flagged) / excess if excess > 0 else math.nan
-    ev = EffectEvidence(
-        name=group.name,
+    return EffectEvidence(
+        name=name,
         equations=tuple(e + 1 for e in eqs),
         wald=w,
         dof=dof,
@@ -298,6 +292,22 @@ def evaluate(
         explainable_gain=float(gain_rel),
         size=float(size),
         explained=explained if (flagged and excess > 0) else math.nan,
+    )
+
+
+def evaluate(
+    prob, group: Group, spec: dict, current, rules: Rules, cv, saturated
+) -> EffectEvidence:
+    """Test adding ``group`` to ``spec``: setting, Wald, evidence, CV gain, explained share."""
+    eqs = _equations(prob, group)
+    setting, interval, edge = _setting(prob, group, spec, eqs)
+    trial = dict(spec, **{group.name: setting})
+    w, k, cv0, cv1, rss0, rss1 = _statistics(prob, {group.name}, spec, trial, eqs, cv)
+    floor = sum(cv(dict(saturated, **trial), j) for j in eqs)
+    dof = k + (1 if group.has_setting else 0)
+    ev = _evidence(prob, group.name, eqs, (w, k, cv0, cv1, rss0, rss1), dof, floor, current)
+    ev = dataclasses.replace(
+        ev,
         setting=None if not group.has_setting else float(setting),
         setting_interval=interval,
     )
@@ -329,25 +339,7 @@ def _pair_evidence(prob, pair, spec, current, rules, cv, saturated, n_pairs):
     trial = dict(spec, **{g1.name: g1.settings[0], g2.name: g2.settings[0]})
     w, k, cv0, cv1, rss0, rss1 = _statistics(prob, {g1.name, g2.name}, spec, trial, eqs, cv)
     floor = sum(cv(dict(saturated, **trial), j) for j in eqs)
-    explainable = cv0 - min(floor, cv1)
-    flagged = [j for j in eqs if current[j].get("derivative_flagged", current[j]["flagged"])]
-    excess = sum(max(rss0[j] - prob.rows * current[j]["noise_var"], 0.0) for j in flagged)
-    explained = sum(rss0[j] - rss1[j] for j in flagged) / excess if excess > 0 else math.nan
-    size = math.sqrt(max(cv0 - cv1, 0.0) / (prob.rows * len(eqs))) / max(
-        float(np.sqrt(np.mean(prob.scale[eqs] ** 2))), 1e-300
-    )
-    ev = EffectEvidence(
-        name=union.name,
-        equations=tuple(e + 1 for e in eqs),
-        wald=w,
-        dof=k,
-        p_value=float(chi2_sf(w, max(k, 1))) if k else 1.0,
-        evidence=w - k * math.log(prob.rows) if k else -math.inf,
-        cv_gain=1.0 - cv1 / cv0 if cv0 > 0 else 0.0,
-        explainable_gain=float((cv0 - cv1) / explainable) if explainable > 0 else 0.0,
-        size=float(size),
-        explained=explained if (flagged and excess > 0) else math.nan,
-    )
+    ev = _evidence(prob, union.name, eqs, (w, k, cv0, cv1, rss0, rss1), k, floor, current)
     family = dataclasses.replace(rules, alpha=rules.alpha / max(n_pairs, 1))
     reasons = _reasons(ev, family)
     members = []

@@ -32,7 +32,15 @@ from collections.abc import Sequence
 import numpy as np
 
 from ...data import Flight
-from ...discrepancy import Group, Rules, forward_select, locate, unexplained_equations
+from ...discrepancy import (
+    Group,
+    Rules,
+    derivative_artefacts,
+    forward_select,
+    locate,
+    unexplained_equations,
+)
+from ...discrepancy._select import find
 from ._catalogue import Effect, catalogue, get_effect
 from ._gap import simulation_gap
 from ._physical import (
@@ -47,7 +55,7 @@ from ._physical import (
 )
 from ._regimes import regimes
 from ._report import DiscoveryReport
-from ._rows import FlightRows, as_flight
+from ._rows import FlightRows, as_flight, original_clock
 from ._signals import Signals
 
 __all__ = ["discover", "simulation_gap"]
@@ -270,18 +278,15 @@ def discover(
             effect name; a validation flight missing signals the training flight has; bad
             options.
     """
-    flight = as_flight(flight, "flight")
-    validate = None if validate is None else as_flight(validate, "validate")
+    flight, resampled = original_clock(as_flight(flight, "flight"))
+    if validate is not None:
+        validate, _ = original_clock(as_flight(validate, "validate"))
     _check_options(horizon, rotor_radius, burn_in)
     testable, not_testable = _testable(_pool(effects), flight, validate, rotor_radius)
     prob = FlightRows(flight, testable, rotor_radius, use_derivatives, burn_in)
     confirm_resolution = 1e-3 if resolution is None else resolution
     if resolution is None:
         resolution = 1e-4 if prob.mode == "derivatives" else 1e-3
-    if prob.mode == "derivatives":
-        # Confirmation on the states: the held-input integral rows (derivative-free, so free of
-        # the differentiator's coloured error) must flag an equation too (see _select.find).
-        prob.confirm = FlightRows(flight, testable, rotor_radius, False, burn_in)
     rules = Rules(
         alpha=alpha,
         alpha_find=alpha_find,
@@ -294,6 +299,9 @@ def discover(
         min_explainable=min_explainable,
         min_size=min_size,
     )
+    prob, rules, processing = _states_decide(
+        prob, flight, testable, rules, options_rows=(rotor_radius, burn_in)
+    )
     sel = forward_select(
         prob,
         [_group(e) for e in testable],
@@ -301,10 +309,59 @@ def discover(
         lambda ev, spec: judge_candidate(prob, testable, ev, spec),
     )
     options = (rotor_radius, use_derivatives, burn_in, horizon)
-    return _report(prob, sel, testable, not_testable, validate, rules, options)
+    processing = ([resampled] if resampled else []) + processing
+    return _report(prob, sel, testable, not_testable, validate, rules, options, processing)
 
 
-def _report(prob, sel, testable, not_testable, validate, rules, options):
+def _states_decide(prob, flight, testable, rules, options_rows):
+    """The rows the selection runs on, and what the log's processing was found to be.
+
+    Logged derivatives are confirmed on the held-input integral rows built from the states
+    (an equation disagrees only if both say so, :func:`sindyjax.discrepancy.forward_select`);
+    where the derivatives disagree with the nominal model and the states do not, the
+    derivatives carry their differentiator's error, and the selection runs on the integral
+    rows instead: no effect is named or read on an artefact. Integral rows that have seen a
+    non-causal smoother of the states get the same smoother on every column
+    (:func:`sindyjax.discrepancy.estimate_smoothing`).
+    """
+    rotor_radius, burn_in = options_rows
+    processing = []
+    if prob.mode == "derivatives":
+        # Confirmation on the states: the held-input integral rows (derivative-free, so free of
+        # the differentiator's coloured error) must flag an equation too (see _select.find).
+        prob.confirm = FlightRows(flight, testable, rotor_radius, False, burn_in)
+        artefacts = derivative_artefacts(find(prob, {}, rules)[0])
+        if artefacts:
+            processing.append(
+                {
+                    "kind": "derivative processing",
+                    "equations": artefacts,
+                    "evidence": f"eqs {artefacts} disagree with the nominal model on the logged "
+                    "dx but not on the held-input integral rows built from the states",
+                    "action": "the states decide: effects are selected and read on the "
+                    "integral rows",
+                }
+            )
+            prob = prob.confirm
+            rules = dataclasses.replace(rules, resolution=rules.confirm_resolution)
+    rows = getattr(prob, "confirm", None) or prob
+    if rows.smoothing > 1:
+        ms = 1e3 * rows.smoothing * float(np.median(np.diff(flight.t)))
+        processing.append(
+            {
+                "kind": "non-causal smoothing",
+                "window": int(rows.smoothing),
+                "evidence": f"a centred moving mean over {rows.smoothing} samples ({ms:.3g} ms) "
+                f"on every column raises the rows' log-likelihood by {rows.smoothing_gain:.4g} "
+                "(a causal plant cannot respond before its inputs step: the states were "
+                "smoothed)",
+                "action": "the same smoother is applied to every nominal and candidate column",
+            }
+        )
+    return prob, rules, processing
+
+
+def _report(prob, sel, testable, not_testable, validate, rules, options, processing=()):
     """Steps 3-4: refit, readings, identifiability, gaps, location; the report."""
     spec = sel.spec
     xi_nom, se_nom, _ = final_fit(prob, {}, testable)
@@ -368,4 +425,5 @@ def _report(prob, sel, testable, not_testable, validate, rules, options):
         traces=traces,
         _effects=testable,
         _rotor_radius=float(options[0]),
+        processing=tuple(processing),
     )

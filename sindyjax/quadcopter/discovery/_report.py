@@ -36,6 +36,9 @@ class DiscoveryReport:
         not_testable: ``[{"name", "reason"}]`` effects that this log cannot test (e.g. the
             rotor gyroscopic effect without rotor speeds, ground effect far from the ground).
         unexplained: 1-based equations that still disagree after adding the named effects.
+        processing: what the log's processing was found to be, each
+            ``{"kind": "derivative processing" | "non-causal smoothing", "evidence", "action",
+            ...}``, stated once at the top of the summary and in the JSON.
         notes: plain-language cautions (e.g. a derivative-smoothing artefact that looks like
             a motor lag).
         identifiability: ``[{"equation", "terms", "correlation", "why"}]`` coefficient pairs
@@ -89,6 +92,7 @@ class DiscoveryReport:
     traces: dict = dataclasses.field(repr=False, default_factory=dict)
     _effects: tuple = dataclasses.field(repr=False, default=())
     _rotor_radius: float = dataclasses.field(repr=False, default=0.033)
+    processing: tuple[dict, ...] = ()
 
     @property
     def status(self) -> Status:
@@ -163,6 +167,7 @@ class DiscoveryReport:
             "unexplained": [int(e) for e in self.unexplained],
             "not_testable": list(self.not_testable),
             "notes": list(self.notes),
+            "processing": [dict(p) for p in self.processing],
             "identifiability": list(self.identifiability),
             "physical": _physical_json(self.physical),
             "rules": dict(self.rules),
@@ -232,7 +237,10 @@ class DiscoveryReport:
 
     def summary(self) -> str:
         """A printable report: verdict; named, rejected (with reason), unexplained; gaps."""
-        lines = self._verdict_lines()
+        lines = [
+            f"Processing: {p['kind']} ({p['evidence']}); {p['action']}." for p in self.processing
+        ]
+        lines += self._verdict_lines()
         for e in self.effects:
             lines.append(
                 f"Named: {e.name} in eqs {list(e.equations)}  (evidence {e.evidence:.4g}, "

@@ -18,12 +18,20 @@ import numpy as np
 from ... import _programs as programs
 from ..._host import to_device
 from ...data import Flight, integral_regression, load_flight
-from ...discrepancy import Effect, call_terms, cv_folds
+from ...discrepancy import (
+    Effect,
+    call_terms,
+    centred_mean,
+    cv_folds,
+    estimate_smoothing,
+    interpolation_knots,
+    interval_means,
+)
 from .._library import paper_mask
 from ._gap import features_key, full_features
 from ._signals import Signals
 
-__all__ = ["FlightRows", "as_flight", "reversed_signals"]
+__all__ = ["FlightRows", "as_flight", "original_clock", "reversed_signals"]
 
 
 def _check_arrays(what, m, u, dx, arrays):
@@ -71,6 +79,30 @@ def as_flight(flight, what: str) -> Flight:
     return Flight(t, x, beta, u, dx)
 
 
+def original_clock(flight: Flight) -> tuple[Flight, dict | None]:
+    """The flight on its states' original clock when they were linearly interpolated onto a
+    faster one (:func:`sindyjax.discrepancy.interpolation_knots`), with the inputs averaged
+    over each original interval, and the processing entry; else the flight and ``None``."""
+    x = np.asarray(flight.x)
+    knots = interpolation_knots(x)
+    if knots is None:
+        return flight, None
+    t = np.asarray(flight.t)
+    u = None if flight.u is None else interval_means(flight.u, knots)
+    dx = None if flight.dx is None else np.asarray(flight.dx)[knots]
+    out = Flight(t[knots], x[knots], interval_means(flight.beta, knots), u, dx)
+    fast = 1.0 / float(np.median(np.diff(t)))
+    slow = 1.0 / float(np.median(np.diff(t[knots])))
+    entry = {
+        "kind": "interpolated states",
+        "evidence": f"the states of {100 * (1 - knots.size / t.size):.0f}% of the samples lie "
+        f"exactly on the line through their neighbours: sampled at {slow:.3g} Hz and "
+        f"interpolated onto {fast:.3g} Hz",
+        "action": f"rows on the {slow:.3g} Hz samples, inputs averaged over each interval",
+    }
+    return out, entry
+
+
 def reversed_signals(sig: Signals) -> Signals:
     """The signals run backwards in time (for the causality check of filtered settings)."""
     t = sig.t[-1] + sig.t[0] - sig.t[::-1]
@@ -112,12 +144,17 @@ class FlightRows:
 
     Attributes:
         mode: ``"derivatives"`` or ``"integral"``.
+        smoothing: width (samples) of the centred moving mean the logged states are found to
+            have been smoothed with (1: none), applied to the inputs; ``smoothing_gain``
+            its log-likelihood gain (:func:`sindyjax.discrepancy.estimate_smoothing`).
         paper: the paper's 16 columns ``(r, 16)``; b: targets ``(r, 12)``.
         keep: flight sample index of each row (after the burn-in).
         rows, n_eq, folds, scale: row count, 12, CV fold of each row, RMS of each target.
     """
 
-    def __init__(self, flight: Flight, effects, rotor_radius, use_derivatives, burn_in=0.0):
+    def __init__(
+        self, flight: Flight, effects, rotor_radius, use_derivatives, burn_in=0.0, smoothing="auto"
+    ):
         self.flight = flight
         self.mode = "derivatives" if (flight.dx is not None and use_derivatives) else "integral"
         self.signals = Signals(
@@ -138,9 +175,26 @@ class FlightRows:
         self._t, self._x = to_device(self.signals.t), to_device(self.signals.x)
         self._blocks = {}
         fixed = tuple(e for e in self.effects if len(e.settings) == 1)
+        self.smoothing, self.smoothing_gain = 1, 0.0
         a, b = self._regress(_joint_features(fixed), [self.aux(e, e.settings[0]) for e in fixed])
+        if smoothing == "auto" and self.mode == "integral":
+            # Non-causal smoothing of the states (see sindyjax.discrepancy._processing): the
+            # saturated columns at hand (the paper's and every single-setting effect's).
+            finite = np.all(np.isfinite(a), axis=0)
+            self.smoothing, self.smoothing_gain = estimate_smoothing(a[:, finite], b)
+        elif smoothing != "auto":
+            self.smoothing = int(smoothing)
+        if self.smoothing > 1:
+            # Model the smoothing where it acts: the held inputs (and the effects' input-derived
+            # signals) step, the states do not; features of the smoothed states are already
+            # the smoothed features to second order, features of the inputs are not.
+            a, b = self._regress(
+                _joint_features(fixed), [self.aux(e, e.settings[0]) for e in fixed]
+            )
         t = self.signals.t[: b.shape[0]]
-        self.keep = np.flatnonzero(t >= t[0] + burn_in)
+        h = self.smoothing // 2
+        idx = np.arange(t.shape[0])
+        self.keep = np.flatnonzero((t >= t[0] + burn_in) & (idx >= h) & (idx < t.shape[0] - h))
         if self.keep.size < 100:
             raise ValueError(
                 f"burn_in = {burn_in} s leaves {self.keep.size} regression rows; at least 100 "
@@ -161,7 +215,8 @@ class FlightRows:
 
     def _regress(self, features, aux):
         """Columns ``features(x, z)`` and targets on every sample, ``z = [beta, *aux]``."""
-        z = to_device(np.concatenate([self.signals.beta, *aux], axis=1))
+        z = np.concatenate([self.signals.beta, *aux], axis=1)
+        z = to_device(centred_mean(z, getattr(self, "smoothing", 1)))
         if self.mode == "derivatives":
             return np.asarray(features(self._x, z)), np.asarray(self.flight.dx)
         a, b = integral_regression(Flight(self._t, self._x, z), features, form="difference")
@@ -181,7 +236,8 @@ class FlightRows:
         return a
 
     def columns(self, effect: Effect, aux: np.ndarray) -> np.ndarray:
-        """The effect's regression columns ``(r, k)`` for given auxiliary signals."""
+        """The effect's regression columns ``(r, k)`` for given auxiliary signals (through
+        the rows' estimated smoother, as every column)."""
         a, _ = self._regress(_term_features(effect.terms), [aux])
         return self._checked(effect, a)
 

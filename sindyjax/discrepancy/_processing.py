@@ -1,0 +1,161 @@
+"""How the data were processed: derivative artefacts and non-causal smoothing of the states.
+
+Real logs are processed before they are fitted: derivatives from a smoothing differentiator,
+states smoothed by a centred moving mean (motion-capture exports), topics interpolated onto
+one clock. Two diagnoses keep such processing from creating or hiding physics:
+
+* **The states decide.** Where the logged derivatives disagree with the model but the
+  held-input integral rows built from the states show no structure at all, the derivatives
+  carry the differentiator's error: the rows switch to the integral rows, so that no effect
+  is named (or read) on an artefact (:func:`derivative_artefacts`).
+* **Interpolated states.** States resampled onto a faster clock by linear interpolation are
+  put back on their original samples (:func:`interpolation_knots`).
+* **Non-causal smoothing of the states.** A centred smoother spreads each held-input step
+  over both sides of it; the rows' left-hand side (increments of the smoothed states) then
+  sees a smoothed right-hand side. :func:`estimate_smoothing` profiles the width of a
+  centred moving mean applied to every column (the nominal ones and every candidate's) by
+  the Gaussian log-likelihood of the saturated fit, and keeps a width above one sample only
+  when it pays for itself by more than ``2 ln(rows)``; the same smoother is then applied to
+  every column, so both sides of the regression see the same filter and effects are selected
+  as usual.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "SMOOTHING_WINDOWS",
+    "centred_mean",
+    "derivative_artefacts",
+    "estimate_smoothing",
+    "interpolation_knots",
+    "interval_means",
+]
+
+#: Widths (samples) of the centred moving means profiled by :func:`estimate_smoothing`.
+SMOOTHING_WINDOWS = (1, 3, 5, 7, 9, 11, 13)
+
+
+def centred_mean(a: np.ndarray, window: int) -> np.ndarray:
+    """The centred moving mean of every column of ``a (r, k)`` over ``window`` rows (odd).
+
+    The first and last ``window // 2`` rows average fewer samples (zero padding is not
+    used); callers drop them.
+    """
+    if window <= 1:
+        return a
+    a = np.asarray(a, float)
+    c = np.cumsum(np.concatenate([np.zeros((1,) + a.shape[1:]), a], axis=0), axis=0)
+    h = window // 2
+    r = a.shape[0]
+    lo = np.clip(np.arange(r) - h, 0, r)
+    hi = np.clip(np.arange(r) + h + 1, 0, r)
+    return (c[hi] - c[lo]) / (hi - lo).reshape((-1,) + (1,) * (a.ndim - 1))
+
+
+def _loglik(a: np.ndarray, b: np.ndarray, trim: int) -> float:
+    a, b = a[trim : a.shape[0] - trim], b[trim : b.shape[0] - trim]
+    scale = np.sqrt(np.mean(a**2, axis=0))
+    scale = np.where(scale > 0, scale, 1.0)
+    coef, *_ = np.linalg.lstsq(a / scale, b, rcond=None)
+    rss = np.sum((b - (a / scale) @ coef) ** 2, axis=0)
+    rss = np.maximum(rss, 1e-300)
+    return float(-0.5 * b.shape[0] * np.sum(np.log(rss / b.shape[0])))
+
+
+def estimate_smoothing(
+    columns: np.ndarray, targets: np.ndarray, windows=SMOOTHING_WINDOWS
+) -> tuple[int, float]:
+    """The width of a centred moving mean that the rows' left-hand side has seen.
+
+    Args:
+        columns: every candidate column of the saturated model ``(r, k)``, in time order.
+        targets: the left-hand sides ``(r, n)`` (increments of the logged states).
+        windows: odd widths to profile (1 = no smoothing).
+
+    Returns:
+        ``(window, gain)``: the chosen width and the log-likelihood it gains over no
+        smoothing (0 for width 1). A width above one is chosen only when its gain exceeds
+        ``2 ln(rows)``; every width is compared on the same rows (the largest width's ends
+        dropped).
+    """
+    trim = max(windows) // 2
+    base = _loglik(columns, targets, trim)
+    best, gain = 1, 0.0
+    for w in windows:
+        if w <= 1:
+            continue
+        g = _loglik(centred_mean(columns, w), targets, trim) - base
+        if g > gain:
+            best, gain = w, g
+    if gain <= 2.0 * math.log(max(targets.shape[0], 2)):
+        return 1, 0.0
+    return int(best), float(gain)
+
+
+#: An equation flagged on the logged derivatives is contradicted by the states when the
+#: integral rows' structure test gives ``p`` above this (no hint of structure at all): a
+#: smoothing differentiator's error measured p >= 0.29 there (Savitzky-Golay 7-15 samples,
+#: zero-phase Butterworth 10 Hz on an independent plant), a real 2 ms motor lag too small for
+#: the integral rows' resolution p = 1.6e-4 (unconfirmed, not contradicted).
+CONTRADICTED_P = 0.01
+
+
+def derivative_artefacts(find_result) -> list[int]:
+    """1-based equations that disagree on the logged derivatives while the integral rows
+    from the states show no structure at all (``p > CONTRADICTED_P``): the derivatives'
+    processing, not the physics (entries of the engine's find step)."""
+    return [
+        j + 1
+        for j, w in enumerate(find_result)
+        if w.get("derivative_flagged")
+        and not w["flagged"]
+        and w.get("integral", {}).get("p", 0.0) > CONTRADICTED_P
+    ]
+
+
+def interpolation_knots(x: np.ndarray, rel_tol: float = 1e-9) -> np.ndarray | None:
+    """Sample indices of the original clock of states interpolated onto a faster one.
+
+    States resampled by linear interpolation (topics put onto a common clock) lie, between
+    the original samples, exactly on the line through their neighbours: their second
+    difference vanishes to round-off in every state at once, which measured states never
+    do. Rows built on every interpolated sample repeat the same increment, a smoother the
+    model does not see; rows on the original samples (with the inputs averaged over each
+    interval) do not.
+
+    Args:
+        x: the logged states ``(m, n)``.
+        rel_tol: a second difference below ``rel_tol`` times the states' magnitude is zero.
+
+    Returns:
+        The indices of the original samples (first and last included), or ``None`` when the
+        states are not interpolated (fewer than 30% of the samples on a line).
+    """
+    x = np.asarray(x, float)
+    if x.shape[0] < 5:
+        return None
+    d2 = np.abs(x[2:] - 2 * x[1:-1] + x[:-2])
+    mag = np.abs(x[2:]) + 2 * np.abs(x[1:-1]) + np.abs(x[:-2]) + np.std(x, axis=0)
+    on_line = np.all(d2 <= rel_tol * mag, axis=1)
+    if on_line.mean() < 0.3:
+        return None
+    knots = np.concatenate([[0], 1 + np.flatnonzero(~on_line), [x.shape[0] - 1]])
+    knots = np.unique(knots)
+    if knots.size < 10 or np.median(np.diff(knots)) < 2:
+        return None
+    return knots
+
+
+def interval_means(a: np.ndarray, knots: np.ndarray) -> np.ndarray:
+    """The mean of ``a (m, k)`` over each interval ``[knots[i], knots[i + 1])``, at each knot
+    (the last knot keeps its own sample): held inputs on the original clock."""
+    a = np.asarray(a, float)
+    out = np.empty((knots.size,) + a.shape[1:])
+    for i, (lo, hi) in enumerate(zip(knots[:-1], knots[1:], strict=True)):
+        out[i] = a[lo:hi].mean(axis=0)
+    out[-1] = a[knots[-1]]
+    return out
