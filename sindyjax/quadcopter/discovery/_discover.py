@@ -6,7 +6,11 @@ The workflow of :func:`discover` (each step in its own module):
    with its coefficients refitted to the flight (masked STLSQ at threshold 0, i.e. least
    squares on the template), so that a wrong mass or inertia is absorbed by the coefficients
    and is not mistaken for a missing effect. Rows are the logged derivatives when the log has
-   them, else the held-input integral form (rows ``x[k+1] - x[k]``).
+   them, else the held-input integral form (rows ``x[k+1] - x[k]``). The log's processing is
+   diagnosed first (:mod:`sindyjax.discrepancy._processing`): states interpolated onto a
+   faster clock go back to their own samples, derivatives contradicted by the states give way
+   to the integral rows, and a centred smoothing of the states is put on every column's
+   inputs; the report says what it found (``processing``).
 2. **Find and name** (:mod:`sindyjax.discrepancy._select`, the generic engine): the
    Durbin-Watson whiteness test per equation (on logged-derivative rows confirmed on the
    held-input integral rows built from the states, see :func:`._select.find`), then forward
