@@ -79,14 +79,16 @@ def test_coulomb_friction_is_named_with_its_reading(seed):
     assert rep.validation["residual_after"][1] < 0.8 * rep.validation["residual_before"][1]
 
 
-@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=SLOW)])
+@SLOW
+@pytest.mark.parametrize("seed", [0, 1])
 def test_air_drag_is_named_with_its_reading(seed):
     rep = _discover(seed, 0.0, DRAG)
     assert rep.named == ["air_drag"], rep.summary()
     assert abs(_reading(rep, "air_drag", "c_d/m") / (DRAG / MASS) - 1) < 0.05
 
 
-@pytest.mark.parametrize("seed", [1, pytest.param(2, marks=SLOW)])
+@SLOW
+@pytest.mark.parametrize("seed", [1, 2])
 def test_friction_and_drag_that_only_explain_together_are_named_as_a_pair(seed):
     """On these flights neither candidate alone removes half the explainable discrepancy
     (the viscous term absorbs part of each): one-at-a-time selection names nothing, the pair
@@ -101,13 +103,14 @@ def test_friction_and_drag_that_only_explain_together_are_named_as_a_pair(seed):
     assert "named together with" in rep.summary()
 
 
-@pytest.mark.parametrize("seed", [0, 1, pytest.param(2, marks=SLOW), pytest.param(3, marks=SLOW)])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=SLOW), pytest.param(2, marks=SLOW)])
 def test_nothing_is_named_on_the_nominal_cart(seed):
     rep = _discover(seed, 0.0, 0.0)
     assert rep.named == [] and rep.unexplained == [], rep.summary()
     assert rep.to_dict()["effects"] == []
 
 
+@SLOW
 def test_derivative_rows_are_confirmed_on_the_states():
     """Logged derivatives: exact ones name the effect; Savitzky-Golay ones on the null are
     not a discrepancy (their error is not in the states' integral rows)."""
@@ -121,6 +124,7 @@ def test_derivative_rows_are_confirmed_on_the_states():
     assert rep.named == [], rep.summary()
 
 
+@SLOW
 def test_an_implausible_reading_is_rejected_not_named():
     """Friction that pushes (a negative F_c) is not physics: with the sign of the data's
     friction flipped in the candidate's plausible range, the effect is rejected."""

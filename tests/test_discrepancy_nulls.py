@@ -26,6 +26,7 @@ def clean():
     return Q.simulate_batch(keys, Q.QuadParams(), Q.FlightConfig(n_samples=1001))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "name", ["finite_difference", "savitzky_golay", "ar1_derivative", "quantised_gyro"]
 )

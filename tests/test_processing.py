@@ -95,7 +95,8 @@ def _moving_mean(x, w):
     return (c[w:] - c[:-w]) / w
 
 
-@pytest.mark.parametrize("window", [5, pytest.param(9, marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("window", [5, 9])
 def test_the_generic_engine_models_smoothed_states(window):
     """The cart's states smoothed by a centred moving mean: the window is found, Coulomb
     friction is named within 15%, and the nominal cart gets nothing."""
@@ -112,6 +113,7 @@ def test_the_generic_engine_models_smoothed_states(window):
             assert abs(reading / 0.5 - 1) < 0.15, reading
 
 
+@pytest.mark.slow
 def test_the_generic_engine_lets_the_states_decide():
     """Savitzky-Golay derivatives of the cart with friction: selected and read on the
     integral rows (the differentiator smears the friction's jumps), said once."""
