@@ -53,6 +53,7 @@ def test_control_on_a_simulated_log_recovers_the_true_linearisation(logs):
     assert abs(cl["final_altitude_m"] - 1.0) < 0.02
 
 
+@pytest.mark.slow
 def test_control_with_weights_classical_and_estimated_derivatives(logs):
     out = logs / "fast.json"
     argv = ["--data", str(logs / "noisy.csv"), "--q", "1", "--r", "1e4", "--json", str(out)]

@@ -51,6 +51,7 @@ def _bagged():
     return sj.ensemble(theta, dx, 0.5, key=jax.random.key(0), n_bags=40)
 
 
+@pytest.mark.slow
 def test_inclusion_probabilities_separate_true_and_absent_terms_at_low_noise():
     _, _, xi_true = _problem()
     ens = _bagged()

@@ -12,6 +12,9 @@ from _plants import LAG_TRUE, add_state_noise, lag_flights
 
 import sindyjax as sj
 
+#: Each case fits a batch of grey-box models (about 50 s on 2 cores together): slow suite.
+pytestmark = pytest.mark.slow
+
 START = {"tau": 0.02, "k": 35.0, "c": 1.0, "b": 7.0}
 
 

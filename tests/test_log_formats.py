@@ -77,6 +77,7 @@ def test_quaternion_columns(flight, tmp_path):
         sj.load_flight(tmp_path / "q2.csv")
 
 
+@pytest.mark.slow
 def test_cli_fit_on_an_enu_export_equals_the_ned_fit(flight, tmp_path, capsys):
     """``--frame enu --angles deg --columns ...``: the same map as the NED log's; the same
     export declared NED gets the z-up note."""

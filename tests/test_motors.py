@@ -231,6 +231,7 @@ def _fly_true_plant(cmd_trim, k_motor, x_ref, seconds=8.0, start_offset=0.5):
     return np.array(zs), np.array(tilts)
 
 
+@pytest.mark.slow
 def test_cli_control_on_a_motor_log_flies_the_true_plant(tmp_path):
     """``sindyjax control`` on a command-level log: a stable, settled closed loop on the
     identified vehicle, a trim at the plant's hover command, and a motor-level gain that also

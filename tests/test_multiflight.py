@@ -62,6 +62,7 @@ def test_a_batched_flight_a_list_and_a_flightset_give_the_same_rows(batch):
     assert len(flight_segments(batch)) == 2
 
 
+@pytest.mark.slow
 def test_no_row_crosses_a_boundary(batch):
     """Gluing two flights into one record (times shifted to keep increasing) creates one
     spurious one-step row at the seam; the FlightSet's rows are all exact."""

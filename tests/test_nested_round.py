@@ -86,7 +86,9 @@ def _assert_path(got, ref, rtol, lams):
 _TRACED_PATH = jax.jit(jax.vmap(sj.stlsq, (None, None, 0)))
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize(
+    "seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)]
+)
 @pytest.mark.parametrize(("cond", "rtol"), [(2.0, 1e-10), (30.0, 1e-9), (3e4, 1e-8)])
 def test_threshold_paths_match_pysindy(cond, rtol, seed):
     theta = _library(cond, seed=seed)
@@ -137,6 +139,7 @@ def test_a_path_of_many_columns_refits_only_the_changing_ones_and_matches_pysind
     )
 
 
+@pytest.mark.slow
 def test_masked_ridge_noisy_paths_equal_single_fits():
     theta = _library(30.0, seed=3)
     dx = _sparse_problem(theta, seed=3, noise=0.0)

@@ -85,12 +85,14 @@ def runs():
     return _run("x32"), _run("x64")
 
 
+@pytest.mark.slow
 def test_import_changes_no_global_setting(runs):
     x32, x64 = runs
     assert x32["x64_after_import"] is False and x32["default_dtype"] == "float32"
     assert x64["x64_after_import"] is True and x64["default_dtype"] == "float64"
 
 
+@pytest.mark.slow
 def test_import_fit_and_stlsq_leave_the_environment_unchanged(runs):
     # Neither importing sindyjax nor sj.fit / sj.stlsq / sj.precision sets an environment
     # variable (OPENBLAS_NUM_THREADS used to be set on import); the command line sets it.

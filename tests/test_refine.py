@@ -48,6 +48,7 @@ def _noisy(clean, i, level=0.01):
     return _strip(sj.add_noise(jax.random.key(100 + i), clean[i], state=level))
 
 
+@pytest.mark.slow
 def test_noise_free_perturbed_start_recovers_true_coefficients(clean_flights):
     flight = _strip(clean_flights[0])
     pert = 1.0 + 0.05 * jax.random.normal(jax.random.key(1), XT.shape)

@@ -51,6 +51,7 @@ def _run_on_cpu_devices(script, n_devices, timeout):
     assert out.stdout.strip().startswith("OK")
 
 
+@pytest.mark.slow
 def test_sharded_sweep_equals_unsharded():
     _run_on_cpu_devices(SCRIPT, 4, timeout=600)
 

@@ -74,6 +74,7 @@ def test_refine_converges_or_reports_its_step_budget(flight):
     assert report["refined"]["status"] == "not_converged"
 
 
+@pytest.mark.slow
 def test_refine_reports_a_diverging_rollout(flight):
     # x2' = +200 x2: the rollouts leave the divergence bound within every 1-s window.
     bad = XI.copy()
@@ -110,6 +111,7 @@ def test_rank_deficient_library_reports_singular_with_the_minimum_norm_fit():
     np.testing.assert_allclose(np.asarray(model.xi)[:2], xi / 2, atol=1e-10)
 
 
+@pytest.mark.slow
 def test_result_types_are_frozen(flight):
     model = sj.fit(flight, LIB, sj.STLSQ(0.0), mask=MASK)
     res = sj.refine(flight, XI, MASK, library=LIB, window=WINDOW, max_iter=1)

@@ -130,6 +130,7 @@ def _cubic_monomials(x):
     return np.stack(cols, axis=1)
 
 
+@pytest.mark.slow
 def test_closed_over_ill_conditioned_theta_is_factorised_outside_the_users_program():
     """A ``theta`` closed over in a user's jit, on a route other than "gram", is factorised
     when the user's function is traced, so the user's program holds no QR (XLA folds a
@@ -245,7 +246,15 @@ def _rank_deficient_fixtures():
     return ps, out
 
 
-@pytest.mark.parametrize("lam, alpha", [(0.0, 0.0), (0.05, 0.0), (0.3, 0.0), (0.3, 1e-3)])
+@pytest.mark.parametrize(
+    "lam, alpha",
+    [
+        pytest.param(0.0, 0.0, marks=pytest.mark.slow),
+        (0.05, 0.0),
+        (0.3, 0.0),
+        pytest.param(0.3, 1e-3, marks=pytest.mark.slow),
+    ],
+)
 def test_zero_and_duplicated_columns_give_pysindys_answer(lam, alpha):
     """No silent all-zero model: the minimum-norm (or ridge) fit PySINDy 2.x returns.
 

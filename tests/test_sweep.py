@@ -65,6 +65,7 @@ def test_derivative_noise_sweep_equals_loop_of_listing_fits():
     assert not np.allclose(res.xi[1, :, :, 0], res.xi[1, :, :, 1])
 
 
+@pytest.mark.slow
 def test_named_selection_matches_positional_indexing():
     res = _derivative_sweep()
     np.testing.assert_array_equal(res.isel(noise=1, mask=0), res.xi[1, :, 0])

@@ -33,7 +33,7 @@ def _run(args, timeout=TIMEOUT):
 
 
 CASES = [
-    pytest.param("float64", 0, "theta", id="float64-all-cores-theta"),
+    pytest.param("float64", 0, "theta", id="float64-all-cores-theta", marks=pytest.mark.slow),
     pytest.param("float64", 1, "other", id="float64-one-core-other", marks=pytest.mark.slow),
     pytest.param("float32", 0, "other", id="float32-all-cores-other", marks=pytest.mark.slow),
     pytest.param("float32", 1, "theta", id="float32-one-core-theta", marks=pytest.mark.slow),
