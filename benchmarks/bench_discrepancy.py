@@ -15,7 +15,9 @@ with catalogued and uncatalogued effects at 0.1/1/3% state noise: ``--mixture --
 (discrepancy_mixture.json); processing pipelines of real logs (Savitzky-Golay and zero-phase
 Butterworth derivatives, moving-mean states, states interpolated from 50 Hz, combinations) on
 the independent multirotor, nothing hidden and a parasitic drag hidden: ``--processing
---seeds 5`` (discrepancy_processing.json).
+--seeds 5`` (discrepancy_processing.json); flights in wind on the independent multirotor
+(drag on the airspeed; steady wind 0-4 m/s in random directions, gusts up to 1.5 m/s):
+``--wind --seeds 4`` (discrepancy_wind.json).
 """
 
 from __future__ import annotations
@@ -345,6 +347,85 @@ def main_processing(seeds: int, pipelines=PIPELINES):
     print(write_result("discrepancy_processing", payload))
 
 
+def _wind_one(seed, wind, gust, n=2001, noise=1e-3):
+    log = {}
+    t, x, beta, u = _plant.fly(seed, n=n, wind=wind, wind_gust=gust, record=log)
+    fl = sj.Flight(jnp.asarray(t), jnp.asarray(x), jnp.asarray(beta), jnp.asarray(u), None)
+    t1 = time.perf_counter()
+    rep = sj.discover(sj.add_noise(jax.random.key(seed + 1), fl, state=noise))
+    wall = time.perf_counter() - t1
+    read = {e.name: {k: v[0] for k, v in e.physical.items()} for e in rep.effects}
+    return {
+        "wind": list(wind),
+        "mean_wind": [float(v) for v in log["wind"].mean(axis=0)],
+        "gust": gust,
+        "named": list(rep.named),
+        "unexplained": list(rep.unexplained),
+        "readings": read,
+        "notes": list(rep.notes),
+        "wall_s": wall,
+    }
+
+
+def main_wind(seeds: int):
+    """Steady wind 0-4 m/s (random direction per seed) and gusts on top of 2 m/s, on the
+    independent plant whose rotor drag acts on the airspeed: detection of the drag, the
+    reading of k_rd and of the wind, wrong names."""
+    t0 = time.time()
+    plant_physics = {"rate_damping", "euler_kinematics", "rotor_drag", "wind"}
+    rng = np.random.default_rng(0)
+    cases = [(s, 0.0) for s in (0.0, 1.0, 2.0, 3.0, 4.0)] + [(2.0, g) for g in (0.5, 1.0, 1.5)]
+    rows = []
+    for speed, gust in cases:
+        runs = []
+        for seed in range(seeds):
+            ang = rng.uniform(0, 2 * np.pi)
+            wind = (speed * np.cos(ang), speed * np.sin(ang))
+            r = _wind_one(seed, wind, gust)
+            k = r["readings"].get("rotor_drag", {}).get("k_rd", np.nan)
+            w = r["readings"].get("wind", {})
+            # The truth is the flight's mean wind (the slowest gusts do not average out in 10 s).
+            mx, my = r["mean_wind"]
+            err_w = float(np.hypot(w.get("w_x", np.nan) - mx, w.get("w_y", np.nan) - my))
+            r["k_rd_error"] = float(abs(k / _plant.ROTOR_DRAG - 1.0))
+            r["wind_error_m_s"] = err_w if speed > 0 else None
+            r["wrong_names"] = sorted(set(r["named"]) - plant_physics)
+            runs.append(r)
+            print(speed, gust, seed, r["named"], r["unexplained"], r["k_rd_error"], err_w)
+        drag = [r["k_rd_error"] <= 0.1 for r in runs]
+        windok = [
+            (r["wind_error_m_s"] is not None and r["wind_error_m_s"] <= 0.3) if speed > 0 else
+            ("wind" not in r["named"])
+            for r in runs
+        ]  # fmt: skip
+        rows.append(
+            {
+                "wind_m_s": speed,
+                "gust_rms_m_s": gust,
+                "drag_within_10pct_rate": float(np.mean(drag)),
+                "wind_within_0.3_m_s_rate": float(np.mean(windok)),
+                "wrong_name_rate": float(np.mean([bool(r["wrong_names"]) for r in runs])),
+                "unexplained_rate": float(np.mean([bool(r["unexplained"]) for r in runs])),
+                "median_k_rd_error": float(np.nanmedian([r["k_rd_error"] for r in runs])),
+                "runs": runs,
+            }
+        )
+    payload = {
+        "scenario": (
+            "independent NumPy multirotor (tests/_plant.py), rotor drag 0.47 1/s at hover on "
+            "the airspeed v - w (k_rd = 1.31e-4 kg/rad), rate damping 1.7 1/s, exact Euler "
+            "kinematics; steady horizontal wind of the given speed in a random direction per "
+            "seed, gusts a sum of five sines 0.05-0.5 Hz per axis with the given RMS; 10 s "
+            "flights (2001 samples at 5 ms), 0.1% white state noise, integral rows"
+        ),
+        "truth": {"k_rd": _plant.ROTOR_DRAG},
+        "rules": "wind_within_0.3_m_s_rate counts, at 0 m/s, the runs that name no wind",
+        "rows": rows,
+        "wall_s": time.time() - t0,
+    }
+    print(write_result("discrepancy_wind", payload))
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--seeds", type=int, default=20)
@@ -357,7 +438,11 @@ def main(argv=None):
     ap.add_argument("--mixture", action="store_true", help="independent plant, 0.1/1/3% noise")
     ap.add_argument("--processing", action="store_true", help="real-log processing pipelines")
     ap.add_argument("--pipelines", default=",".join(PIPELINES))
+    ap.add_argument("--wind", action="store_true", help="independent plant in steady wind, gusts")
     args = ap.parse_args(argv)
+    if args.wind:
+        main_wind(args.seeds)
+        return
     if args.integral:
         main_integral(args.seeds, args.null_seeds)
         return

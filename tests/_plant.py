@@ -6,12 +6,16 @@ with a rotation matrix (not Euler angles) integrated by RK4 and re-orthonormalis
 PD controller at 200 Hz with multisine excitation, and its own aerodynamics written in the
 body frame:
 
-* rotor drag ``F_b = -c (sum_i w_i) diag(1, 1, 0) R^T v`` (Martin & Salaun 2010),
+* rotor drag ``F_b = -c (sum_i w_i) diag(1, 1, 0) R^T v_air`` (Martin & Salaun 2010),
 * aerodynamic rate damping ``M_b = -D omega``,
-* optionally a parasitic airframe drag ``a = -k v`` on the inertial velocity,
+* optionally a parasitic airframe drag ``a = -k v_air`` on the airspeed,
 * optionally a blade-flapping moment ``M_b = k (v_by, -v_bx, 0)`` (the vehicle pitches back
   when flying forward) and a gusting roll torque ``I_xx A sin(2 pi 1.3 t)``, which no
   catalogued effect describes.
+
+Both drags act on the airspeed ``v_air = v - w(t)``: a steady horizontal wind plus optional
+gusts (a sum of sines between 0.05 and 0.5 Hz per horizontal axis, random phases), zero by
+default.
 
 The logged state uses the paper's convention (NED position, ZYX Euler angles psi, theta, phi
 extracted from R, inertial velocity, body rates); ``beta`` is the commanded collective force
@@ -69,13 +73,14 @@ def _rot_zyx(psi, theta, phi):
 def _rhs(state, w, aero):
     _, v, rot, om = state
     thrust, *torque = _MIX @ (w**2)
+    v = v - aero["wind"]  # the aerodynamics see the airspeed
     v_b = rot.T @ v
     f_b = np.array([0.0, 0.0, -thrust]) - aero["rotor_drag"] * w.sum() * v_b * [1, 1, 0]
     m_b = np.asarray(torque) - aero["rate_damping"] * INERTIA * om
     m_b = m_b + aero["flapping"] * np.array([v_b[1], -v_b[0], 0.0]) + aero["gust"]
     acc = np.array([0.0, 0.0, G]) + rot @ f_b / MASS - aero.get("airframe_drag", 0.0) * v
     om_dot = (m_b - np.cross(om, INERTIA * om)) / INERTIA
-    return v, acc, rot @ _hat(om), om_dot
+    return state[1], acc, rot @ _hat(om), om_dot
 
 
 def _add(state, k, h):
@@ -129,12 +134,18 @@ def fly(
     gust: float = 0.0,
     thrust_excitation: float = 0.05,
     airframe_drag: float = 0.0,
+    wind=(0.0, 0.0),
+    wind_gust: float = 0.0,
+    record: dict | None = None,
 ):
     """One flight: ``(t, x (n, 12), beta (n, 4), u (n, 4))`` in the paper's convention.
 
     ``thrust_excitation``: RMS of the multisine on the collective thrust, relative to the
     commanded thrust (0.05: the rotor speeds vary by about 3%, a near-hover flight).
-    ``airframe_drag``: a parasitic drag ``-k v`` on the inertial velocity, per unit mass (1/s).
+    ``airframe_drag``: a parasitic drag ``-k v_air`` on the airspeed, per unit mass (1/s).
+    ``wind``: the steady horizontal wind ``(w_north, w_east)`` in m/s; ``wind_gust``: RMS of the
+    gusts on each horizontal axis in m/s (five sines from 0.05 to 0.5 Hz, random phases).
+    ``record``: a dict that receives the wind at every sample (``record["wind"]``, (n, 2)).
     """
     rng = np.random.default_rng(seed)
     aero = {
@@ -148,6 +159,12 @@ def fly(
     phases = rng.uniform(0, 2 * np.pi, (4, 7))
     amp = np.array([thrust_excitation, 25.0, 25.0, 3.0])[:, None] * np.sqrt(2 / 7)
     excite = np.sum(amp[None] * np.sin(2 * np.pi * freqs * t[:, None, None] + phases), axis=-1)
+    gust_f = np.geomspace(0.05, 0.5, 5)
+    gust_ph = rng.uniform(0, 2 * np.pi, (2, 5))
+    gusts = wind_gust * np.sqrt(2 / 5) * np.sin(2 * np.pi * gust_f * t[:, None, None] + gust_ph)
+    winds = np.asarray(wind, float)[None] + gusts.sum(axis=-1)
+    if record is not None:
+        record["wind"] = winds
     pos0, vel0, psi0 = _reference(0.0)
     state = (pos0, vel0, _rot_zyx(psi0, 0.0, 0.0), np.zeros(3))
     xs, betas, us = [], [], []
@@ -158,6 +175,7 @@ def fly(
         betas.append(np.array([-thrust, *torque]))
         us.append(w)
         aero["gust"] = np.array([INERTIA[0] * gust * np.sin(2 * np.pi * 1.3 * t[k]), 0.0, 0.0])
+        aero["wind"] = np.array([winds[k, 0], winds[k, 1], 0.0])
         for _ in range(SUBSTEPS):
             state = _rk4(state, w, aero, DT / SUBSTEPS)
     return t, np.array(xs), np.array(betas), np.array(us)

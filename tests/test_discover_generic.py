@@ -196,3 +196,52 @@ def test_detection_rates_over_many_seeds():
         hits["null"] += _discover(s, 0.0, 0.0).named == []
     assert hits["coulomb"] >= 9 and hits["drag"] >= 9 and hits["null"] >= 9, hits
     assert hits["both"] >= 8, hits
+
+
+def _crossover(c, *, others):
+    """Friction's own reading, plus (with the drag in the model) the speed at which the drag
+    equals the friction, sqrt(F_c / c_d), read through the drag's reading."""
+    f, sf = -c[("sign(x2)", 2)][0], c[("sign(x2)", 2)][1]
+    out = {"F_c/m": (f, sf, "m/s^2")}
+    if "air_drag" in others:
+        d, sd, _ = others["air_drag"]["c_d/m"]
+        v = np.sqrt(f / d)
+        out["v_cross"] = (v, 0.5 * v * np.hypot(sf / f, sd / d), "m/s")
+    return out
+
+
+@SLOW
+@pytest.mark.parametrize("limit", [10.0, 1.0])
+def test_a_reading_through_another_effect_is_derived_and_judged(limit):
+    """``uses``: friction reads the drag's coefficient too (the crossover speed sqrt(F_c/c_d),
+    1.118 m/s on this cart); a derived reading outside its range rejects the candidate whose
+    entry makes it, with the reason."""
+    friction = sj.Effect(
+        name="coulomb_friction",
+        term_names=("sign(x2)",),
+        equations=((2,),),
+        terms=lambda x, u: jnp.sign(x[1:2]),
+        interpret=_crossover,
+        plausible={"F_c/m": (0.0, 50.0), "v_cross": (0.0, limit)},
+        uses=("air_drag",),
+    )
+    d = _flight(1, COULOMB, DRAG)
+    rep = sj.discover(d["x"], LIBRARY, [friction, AIR_DRAG, CUBIC], t=d["t"], u=d["u"])
+    truth = np.sqrt(COULOMB / DRAG)
+    if limit > truth:
+        assert sorted(rep.named) == ["air_drag", "coulomb_friction"], rep.summary()
+        assert abs(_reading(rep, "coulomb_friction", "v_cross") / truth - 1) < 0.05
+    else:
+        assert rep.named == [] and rep.unexplained == [2], rep.summary()
+        why = " ".join(e.reason for e in rep.tested)
+        assert "v_cross" in why and "outside its physical range [0, 1]" in why, why
+
+
+def test_an_effect_cannot_use_itself_and_cycles_are_refused():
+    with pytest.raises(ValueError, match="cannot use its own readings"):
+        sj.Effect("a", ("1",), ((1,),), lambda x, u: x[:1], uses=("a",))
+    a = sj.Effect("a", ("1",), ((1,),), lambda x, u: x[:1], uses=("b",))
+    b = sj.Effect("b", ("1",), ((1,),), lambda x, u: x[:1], uses=("a",))
+    with pytest.raises(ValueError, match="in a cycle"):
+        sj.discrepancy.reading_order([a, b])
+    assert [e.name for e in sj.discrepancy.reading_order([a, CUBIC])] == ["a", "stiffening_spring"]

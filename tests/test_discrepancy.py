@@ -236,7 +236,7 @@ def test_without_rotor_speeds_gyroscopic_not_testable(suite):
     fl = flights[("gyro_big", 0)]
     no_u = sj.Flight(fl.t, fl.x, fl.beta, None, fl.dx)
     rep = sj.discover(no_u)
-    assert [d["name"] for d in rep.not_testable] == ["rotor_drag", "rotor_gyroscopic"]
+    assert [d["name"] for d in rep.not_testable] == ["rotor_drag", "rotor_gyroscopic", "wind"]
     assert all("rotor speeds" in d["reason"] for d in rep.not_testable)
     assert "rotor_gyroscopic" not in [e.name for e in rep.tested]
     # The discrepancy is still found, and honestly left unexplained (nothing else fits it).
@@ -301,7 +301,7 @@ def test_report_json_and_cli(suite, tmp_path):
     assert rep["gap_after"] < rep["gap_before"]
     # Missing file and bad option: exit code 2 with a message.
     assert main(["discover", "--data", str(tmp_path / "nope.csv")]) == 2
-    assert main(["discover", "--data", str(tmp_path / "train.csv"), "--effects", "wind"]) == 2
+    assert main(["discover", "--data", str(tmp_path / "train.csv"), "--effects", "gusts"]) == 2
 
 
 def test_registered_effect_is_selectable(suite):
@@ -342,7 +342,7 @@ def test_bad_input_clear_errors(suite):
     with pytest.raises(ValueError, match="strictly increasing"):
         sj.discover(sj.Flight(fl.t[::-1], fl.x, fl.beta))
     with pytest.raises(ValueError, match="unknown effect"):
-        sj.discover(fl, effects=["wind"])
+        sj.discover(fl, effects=["gusts"])
     with pytest.raises(ValueError, match="alpha"):
         sj.discover(fl, alpha=2.0)
     with pytest.raises(ValueError, match="must be a sindyjax.Flight"):

@@ -62,6 +62,7 @@ EFFECTS = {
     "euler_kinematics": (1, "1 (blend)", 0.0, 1.0),
     "torque_bias": (3, "N m", -math.inf, math.inf),
     "constant_force": (3, "N", -math.inf, math.inf),
+    "wind": (3, "m/s", -15.0, 15.0),
 }
 #: deprecated effect name -> its name (:data:`sindyjax.quadcopter.EFFECT_ALIASES`).
 EFFECT_ALIASES = {"rotor_inertia": "rotor_gyroscopic"}
@@ -439,6 +440,11 @@ def _add_discover(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=float, default=0.25, help="simulation window of the gap, in s")
     p.add_argument(
         "--rotor-radius", type=float, default=0.033, help="rotor radius in m (ground effect)"
+    )
+    p.add_argument(
+        "--pairs",
+        action="store_true",
+        help="when no single effect passes, also try pairs that only explain together",
     )
     _common(p)
 

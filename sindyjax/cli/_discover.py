@@ -68,6 +68,7 @@ def run(args: argparse.Namespace) -> int:
             alpha=args.alpha,
             horizon=args.horizon,
             rotor_radius=args.rotor_radius,
+            pairs=args.pairs,
         )
     out = report.to_dict()
     if motors is not None:

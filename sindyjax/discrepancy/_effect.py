@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-__all__ = ["Effect", "call_interpret", "call_terms"]
+__all__ = ["Effect", "call_interpret", "call_terms", "implausible_with", "reading_order"]
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -54,6 +54,11 @@ class Effect:
             is rejected. ``None``: the range of ``settings``.
         applicable: optional ``applicable(signals) -> reason | None``: why this flight cannot
             test the effect (e.g. it never came near the ground), or ``None``.
+        uses: names of other effects whose readings this one's ``interpret`` combines with
+            its own (a wind read through a drag coefficient: the fitted coefficient is
+            ``k w``). When any of them is in the model, ``interpret`` receives their readings
+            as the keyword ``others={name: {quantity: (value, std, unit)}}``, and the
+            readings it derives from them are judged by ``plausible`` like its own.
     """
 
     name: str
@@ -70,6 +75,7 @@ class Effect:
     plausible: dict = dataclasses.field(default_factory=dict)
     setting_bounds: tuple[float, float] | None = None
     applicable: Callable | None = None
+    uses: tuple[str, ...] = ()
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.isidentifier():
@@ -78,6 +84,9 @@ class Effect:
         eqs = tuple(tuple(int(e) for e in ((q,) if np.isscalar(q) else q)) for q in self.equations)
         object.__setattr__(self, "equations", eqs)
         object.__setattr__(self, "settings", tuple(self.settings) or (None,))
+        object.__setattr__(self, "uses", tuple(str(u) for u in self.uses))
+        if self.name in self.uses:
+            raise ValueError(f"effect {self.name!r} cannot use its own readings (uses).")
         if len(self.term_names) == 0:
             raise ValueError(f"effect {self.name!r} needs at least one term.")
         if len(eqs) != len(self.term_names):
@@ -155,6 +164,40 @@ def call_terms(effect: Effect | Callable, x, u, aux=None):
     return terms(x, u)
 
 
-def call_interpret(effect: Effect, coefs: dict, *extra):
-    """``effect.interpret(coefs, *extra)`` with as many arguments as it takes."""
-    return effect.interpret(coefs, *extra[: max(0, _arity(effect.interpret) - 1)])
+def call_interpret(effect: Effect, coefs: dict, *extra, others: dict | None = None):
+    """``effect.interpret(coefs, *extra)`` with as many arguments as it takes; the readings
+    ``others`` of the effects it ``uses`` (those in the model) go in as a keyword."""
+    args = extra[: max(0, _arity(effect.interpret) - 1)]
+    if effect.uses:
+        used = {k: v for k, v in (others or {}).items() if k in effect.uses}
+        return effect.interpret(coefs, *args, others=used)
+    return effect.interpret(coefs, *args)
+
+
+def implausible_with(effects, name: str, spec, readings: dict) -> str:
+    """Why the candidate ``name`` is not physical ("" if it is): its own readings, then those
+    of the effects in ``spec`` that read through it (a wind through a drag coefficient).
+    ``readings``: ``{name: reading}`` of the trial model."""
+    by_name = {e.name: e for e in effects}
+    why = by_name[name].implausible(readings[name])
+    for user in effects:
+        if not why and user.name in spec and user.name != name and name in user.uses:
+            bad = user.implausible(readings[user.name])
+            why = f"with it, {user.name} reads {bad}" if bad else ""
+    return why
+
+
+def reading_order(effects) -> list:
+    """``effects`` ordered so that every effect comes after those whose readings it uses."""
+    names = {e.name for e in effects}
+    done, out, pending = set(), [], list(effects)
+    while pending:
+        ready = [e for e in pending if all(u in done or u not in names for u in e.uses)]
+        if not ready:
+            cycle = ", ".join(e.name for e in pending)
+            raise ValueError(f"effects {cycle} use each other's readings in a cycle (uses).")
+        for e in ready:
+            out.append(e)
+            done.add(e.name)
+            pending.remove(e)
+    return out

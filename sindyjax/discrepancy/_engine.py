@@ -23,7 +23,7 @@ import numpy as np
 from ..data import Flight, RegressionRows, as_flights, regression_rows, resolve_method
 from ..identification import Library
 from ..model import SINDyModel
-from ._effect import Effect, call_interpret, call_terms
+from ._effect import Effect, call_interpret, call_terms, implausible_with, reading_order
 from ._evidence import EffectEvidence, RowsDiscovery, _num
 from ._processing import (
     centred_mean,
@@ -293,11 +293,7 @@ class Discovery:
                 f"p = {e.p_value:.2g}, CV gain {100 * e.cv_gain:.1f}%, "
                 f"{100 * e.explainable_gain:.0f}% of the explainable)"
             )
-            if e.together:
-                lines.append(
-                    f"    named together with {e.together}: neither explains enough alone, "
-                    "the pair passes the rules at the family-wise level"
-                )
+            lines += e.together_lines()
             for k, (v, s) in e.coefficients.items():
                 lines.append(f"    {k}: {v:.4g} +- {s:.2g}")
             lines += e.reading_lines()
@@ -506,10 +502,18 @@ def _coefs(effect, off, xi, se) -> dict:
     return out
 
 
-def _reading_of(effect, coefs) -> dict:
+def _reading_of(effect, coefs, others=None) -> dict:
     if effect.interpret is None:
         return {}
-    return dict(call_interpret(effect, coefs))
+    return dict(call_interpret(effect, coefs, others=others))
+
+
+def _readings(effects, names, offs, xi, se) -> dict:
+    """Readings of the effects ``names`` in the fit ``(xi, se)``, each after those it uses."""
+    out = {}
+    for e in reading_order([e for e in effects if e.name in names]):
+        out[e.name] = _reading_of(e, _coefs(e, offs[e.name], xi, se), out)
+    return out
 
 
 def _norm_residual(prob, xi, q, effects, spec):
@@ -659,20 +663,20 @@ def discover(
     def judge(ev, spec):
         trial = dict(spec, **{ev.name: None})
         xi, se, offs = _fit_all(prob, trial, effects, q)
-        e = by_name[ev.name]
-        phys = _reading_of(e, _coefs(e, offs[e.name], xi, se))
-        return phys, e.implausible(phys)
+        every = _readings(effects, set(trial), offs, xi, se)
+        return every[ev.name], implausible_with(effects, ev.name, spec, every)
 
-    groups = [Group(e.name, e.effect_equations) for e in effects]
+    groups = [Group(e.name, e.effect_equations, uses=e.uses) for e in effects]
     sel = forward_select(prob, groups, rules, judge)
     xi0, _, _ = _fit_all(prob, {}, effects, q)
     xi1, se1, offs = _fit_all(prob, sel.spec, effects, q)
     named = []
+    readings = _readings(effects, set(sel.spec), offs, xi1, se1)
     for ev in sel.named:
         e = by_name[ev.name]
         raw = _coefs(e, offs[e.name], xi1, se1)
         coefs = {f"{tn} (eq {eq})": v for (tn, eq), v in raw.items()}
-        named.append(dataclasses.replace(ev, coefficients=coefs, physical=_reading_of(e, raw)))
+        named.append(dataclasses.replace(ev, coefficients=coefs, physical=readings[e.name]))
     named = tuple(named)
     names = tuple(state_names) if state_names is not None else tuple(f"x{i + 1}" for i in range(n))
     if len(names) != n:

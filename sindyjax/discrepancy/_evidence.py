@@ -102,6 +102,15 @@ class EffectEvidence:
             "named_with": self.together or None,
         }
 
+    def together_lines(self) -> list[str]:
+        """The line saying it was named in a pair (empty when it passed alone)."""
+        if not self.together:
+            return []
+        return [
+            f"    named together with {self.together}: neither explains enough alone, the pair "
+            "passes the rules at the family-wise level"
+        ]
+
     def reading_lines(self) -> list[str]:
         """``quantity = value +- std unit`` lines of the physical reading."""
         out = []

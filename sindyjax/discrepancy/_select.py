@@ -40,14 +40,17 @@ and must pass, to be named:
    range, not at its edge;
 4. physics (the ``judge`` callback of :func:`discover`): plausible readings, a causal filter.
 
-Candidates failing 3-4 are ``rejected`` with the reason; the residual they would absorb stays
-``unexplained``. The passing candidate with the largest evidence is added; repeat. With
-``Rules.pairs``, when no single candidate passes, pairs of candidates sharing an equation are
-tested together by the same rules at the family-wise level ``alpha / pairs searched``, each
-member significant given the other, and the best passing pair is added (effects that only
-explain together, as a drag and a constant force do for drag on airspeed in wind). Finally
-every named group must carry at least ``min_share`` (10%) of the held-out improvement its
-equations gained over the nominal model (drop-one cross-validation), else it is rejected too.
+Among passing candidates the largest evidence is tried first, except that one adding nothing
+significant once a passing candidate with fewer coefficients (on a shared equation) is in goes
+after that simpler one. Candidates failing 3-4 are ``rejected`` with the reason; the residual
+they would absorb stays ``unexplained``. The first passing candidate in that order is added;
+repeat. With ``Rules.pairs``, when no single candidate passes, pairs of candidates sharing an
+equation are tested together by the same rules at the family-wise level ``alpha / pairs
+searched``, each member significant given the other, and the best passing pair is added
+(effects that only explain together, as a drag and a constant force do for drag on airspeed in
+wind). Finally every named group must carry at least ``min_share`` (10%) of the held-out
+improvement its equations gained over the nominal model (drop-one cross-validation), else it is
+rejected too.
 
 After naming: where a named effect's equations still hold structure in their held-out
 residual, its reading gets a ``caveat`` (possibly biased by something outside the catalogue)
@@ -117,13 +120,20 @@ class Rules:
 
 @dataclasses.dataclass(frozen=True)
 class Group:
-    """A candidate group: its name, equations (1-based) and optional setting search."""
+    """A candidate group: its name, equations (1-based) and optional setting search.
+
+    ``uses``: the groups whose readings this one's reading goes through (a wind read through
+    a drag coefficient); a named group that another named group uses is held to the
+    ``min_share`` rule together with its users (dropping the drag would drop the wind's
+    reading too).
+    """
 
     name: str
     effect_equations: tuple[int, ...]
     settings: tuple = (None,)
     setting_bounds: tuple[float, float] | None = None
     setting_name: str = ""
+    uses: tuple[str, ...] = ()
 
     @property
     def has_setting(self) -> bool:
@@ -414,7 +424,8 @@ def _step(prob, groups, spec, current, rules, cv, judge, last, rejected):
     ]
     for ev in results:
         last[ev.name] = ev
-    for ev in sorted((e for e in results if not e.reason), key=lambda e: -e.evidence):
+    passing = sorted((e for e in results if not e.reason), key=lambda e: -e.evidence)
+    for ev in _occam(prob, groups, passing, spec, rules, cv):
         physical, why = judge(ev, spec) if judge is not None else ({}, "")
         ev = dataclasses.replace(ev, physical=physical)
         if why:
@@ -431,12 +442,53 @@ def _step(prob, groups, spec, current, rules, cv, judge, last, rejected):
     return None
 
 
-def _prune(prob, spec, named, rules, cv):
-    """Named groups must carry ``min_share`` of their equations' held-out improvement."""
+def _occam(prob, groups, ordered, spec, rules, cv):
+    """Passing candidates in the order they are tried: by evidence, except that one that adds
+    nothing significant (HAC Wald, ``p >= alpha``) once a passing candidate with fewer
+    coefficients on a shared equation is in goes after that simpler one. Near hover the
+    wind's force through the rotor plane (6 coefficients) and a constant force (2) make
+    nearly the same columns; the Schwarz penalty alone let the wind win on 2 of 10 flights
+    with a constant force hidden (measured)."""
+    out = list(ordered)
+    i = 0
+    while i < len(out):
+        ev = out[i]
+        for other in out[i + 1 :]:
+            if other.dof >= ev.dof or not set(other.equations) & set(ev.equations):
+                continue
+            base = dict(spec, **{other.name: _setting_of(groups, other)})
+            trial = dict(base, **{ev.name: _setting_of(groups, ev)})
+            w, k, *_ = _statistics(prob, {ev.name}, base, trial, _equations_of(prob, ev), cv)
+            p = float(chi2_sf(w, max(k, 1))) if k else 1.0
+            if p >= rules.alpha:
+                out.remove(other)
+                out.insert(i, other)
+                break
+        else:
+            i += 1
+    return out
+
+
+def _setting_of(groups, ev):
+    return ev.setting if ev.setting is not None else _seed(groups, ev.name)
+
+
+def _equations_of(prob, ev):
+    return [e - 1 for e in ev.equations if e - 1 < prob.n_eq]
+
+
+def _prune(prob, spec, named, rules, cv, groups=()):
+    """Named groups must carry ``min_share`` of their equations' held-out improvement (a
+    group others read through, together with those users)."""
+    users = {
+        ev.name: {g.name for g in groups if ev.name in g.uses and g.name in spec} for ev in named
+    }
     keep, dropped = [], []
+    eqs_of = {g.name: g.effect_equations for g in groups}
     for ev in named:
-        eqs = [e - 1 for e in ev.equations]
-        without = {k: v for k, v in spec.items() if k != ev.name}
+        out = {ev.name} | users[ev.name]
+        eqs = sorted({e - 1 for n in out for e in eqs_of.get(n, ev.equations) if e <= prob.n_eq})
+        without = {k: v for k, v in spec.items() if k not in out}
         nominal = sum(cv({}, j) for j in eqs)
         full = sum(cv(spec, j) for j in eqs)
         alone = sum(cv(without, j) for j in eqs) - full
@@ -471,7 +523,7 @@ def forward_select(prob, groups, rules: Rules, judge: Callable | None = None) ->
             spec[ev.name] = ev.setting if ev.setting is not None else _seed(groups, ev.name)
             named.append(ev)
         current, _ = find(prob, spec, rules)
-    named, dropped = _prune(prob, spec, named, rules, cv)
+    named, dropped = _prune(prob, spec, named, rules, cv, groups)
     for ev in dropped:
         spec.pop(ev.name)
         rejected[ev.name] = last[ev.name] = ev

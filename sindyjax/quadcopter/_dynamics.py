@@ -107,7 +107,7 @@ def thrust_axis(x: Float[Array, "12"]) -> Float[Array, "3"]:
 def _aero(x, params, rotor_speeds):
     """Accelerations (inertial) and angular accelerations of the aerodynamic effects."""
     eff = params.effects
-    v = x[6:9]
+    v = x[6:9] - eff.wind  # the drags act on the airspeed
     accel = -eff.linear_drag * v - eff.quadratic_drag * jnp.abs(v) * v
     accel = accel + eff.constant_force / params.mass
     # Rotor drag acts in the rotor plane: remove the thrust-axis component of the velocity.

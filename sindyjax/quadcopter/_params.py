@@ -104,6 +104,15 @@ EFFECT_NAMES: dict[str, dict] = {
         "range": (-np.inf, np.inf),
         "description": "constant inertial force (steady wind) added in eqs 7-9",
     },
+    "wind": {
+        "shape": (3,),
+        "unit": "m/s",
+        "range": (-15.0, 15.0),
+        "description": (
+            "steady wind w (NED, m/s): the drags act on the airspeed v - w; discovery reads "
+            "its horizontal part through the rotor drag, k (sum_i omega_i) (w - n (n . w))"
+        ),
+    },
 }
 
 #: Deprecated effect names -> current names.
@@ -152,6 +161,8 @@ class Effects(eqx.Module):
         torque_bias: ``(3,)`` constant body torques in N m (e.g. a centre-of-mass offset) added
             to ``beta2..beta4`` (eqs 10-12).
         constant_force: ``(3,)`` constant inertial force in N (steady wind) added in eqs 7-9.
+        wind: ``(3,)`` steady wind ``w`` in m/s (NED): the linear, quadratic and rotor drags
+            act on the airspeed ``v - w`` instead of the inertial velocity ``v``.
     """
 
     linear_drag: Float[Array, "3"] = eqx.field(converter=_f)
@@ -164,6 +175,7 @@ class Effects(eqx.Module):
     euler_kinematics: Float[Array, ""] = eqx.field(converter=_f)
     torque_bias: Float[Array, "3"] = eqx.field(converter=_f)
     constant_force: Float[Array, "3"] = eqx.field(converter=_f)
+    wind: Float[Array, "3"] = eqx.field(converter=_f)
 
     def __init__(
         self,
@@ -177,6 +189,7 @@ class Effects(eqx.Module):
         euler_kinematics=0.0,
         torque_bias=None,
         constant_force=None,
+        wind=None,
         *,
         rotor_inertia=None,
     ):
@@ -198,6 +211,7 @@ class Effects(eqx.Module):
         self.euler_kinematics = _f(euler_kinematics)
         self.torque_bias = _f(_zeros3() if torque_bias is None else torque_bias)
         self.constant_force = _f(_zeros3() if constant_force is None else constant_force)
+        self.wind = _f(_zeros3() if wind is None else wind)
 
     @property
     def rotor_inertia(self) -> Float[Array, ""]:

@@ -25,7 +25,15 @@ Physics and sources:
   the flight came within three rotor radii of the ground.
 * ``motor_lag``: first-order rotor-speed response; the time constant is polished continuously
   over its search range and a reading at the range's edge is rejected.
-* ``torque_bias`` / ``constant_force``: a centre-of-mass offset, a steady wind.
+* ``torque_bias`` / ``constant_force``: a centre-of-mass offset, a constant force (a steady
+  wind on a linear drag, a tether).
+* ``wind``: a steady wind ``w`` seen through the rotor drag on the airspeed. On ground speed
+  the drag ``-k sum(omega) (v - w)_perp`` is the rotor drag plus ``k sum(omega) w_perp``, a
+  force that is neither a drag nor constant, so neither ``rotor_drag`` nor
+  ``constant_force`` alone explains a flight in wind. Its columns are the latter per unit
+  of ``k w_x / m`` and ``k w_y / m``; with ``rotor_drag`` in the model it reads the wind
+  itself. A constant force with a linear drag reads as a wind too (``constant_force`` uses
+  ``linear_drag``).
 """
 
 from __future__ import annotations
@@ -279,12 +287,67 @@ def _torque_read(coefs, nominal, setting):
     return out
 
 
-def _force_read(coefs, nominal, setting):
+def _ratio(num, den):
+    """``num / den`` of two ``(value, std)`` readings, with the first-order std."""
+    (a, sa), (b, sb) = num, den
+    if not (np.isfinite(a) and np.isfinite(b)) or b == 0:
+        return np.nan, np.nan
+    r = a / b
+    sa = sa if np.isfinite(sa) else 0.0
+    sb = sb if np.isfinite(sb) else 0.0
+    return float(r), float(abs(r) * np.hypot(sa / a if a else 0.0, sb / b) if a else sa / abs(b))
+
+
+def _force_read(coefs, nominal, setting, *, others):
     m = nominal.mass
     out = {}
     for i, eq in enumerate((7, 8)):
         v, s = _get(coefs, "1", eq)
         out[f"F_{'xy'[i]}"] = (v * m, s * m, "N")
+        if "linear_drag" in others:
+            # a = k (w - v): the force per unit mass over the drag rate is the wind.
+            k, sk, _ = others["linear_drag"][f"k_{'xy'[i]}"]
+            out[f"w_{'xy'[i]} (if wind on linear drag)"] = (*_ratio((v, s), (k, sk)), "m/s")
+    return out
+
+
+# --- wind through the rotor drag ---------------------------------------------------------------
+
+
+def _wind_terms(x, beta, aux):
+    # k sum(u) (w - n (n . w)) per unit of k w_x / m and k w_y / m: sum(u) (e_x - n n_x), ...
+    n = _directions(x) * jnp.array([1.0, -1.0, 1.0])
+    ex = jnp.array([1.0, 0.0, 0.0]) - n * n[0]
+    ey = jnp.array([0.0, 1.0, 0.0]) - n * n[1]
+    return aux[0] * jnp.concatenate([ex, ey])
+
+
+_WIND_NAMES = tuple(f"sum(u) e_{a},perp [{c}]" for a in "xy" for c in "xyz")
+
+
+def _wind_read(coefs, nominal, setting, *, others):
+    # Each of eqs 7-9 reads the same k w / m (the rotor plane spreads the wind's force over
+    # the three axes); their inverse-variance mean, times the mass, is k w in kg m/(s rad).
+    m = nominal.mass
+    out = {}
+    for a in "xy":
+        kw = _combine(
+            [
+                _get(coefs, f"sum(u) e_{a},perp [{c}]", eq)
+                for c, eq in zip("xyz", (7, 8, 9), strict=True)
+            ]
+        )
+        out[f"k_rd w_{a}"] = (kw[0] * m, kw[1] * m, "kg m/(s rad)")
+    if "rotor_drag" in others:
+        k = others["rotor_drag"]["k_rd"][:2]
+        for a in "xy":
+            out[f"w_{a}"] = (*_ratio(out[f"k_rd w_{a}"][:2], k), "m/s")
+        wx, wy = out["w_x"][0], out["w_y"][0]
+        speed = float(np.hypot(wx, wy))
+        s_speed = (
+            float(np.hypot(wx * out["w_x"][1], wy * out["w_y"][1]) / speed) if speed > 0 else np.nan
+        )
+        out["|w|"] = (speed, s_speed, "m/s")
     return out
 
 
@@ -487,10 +550,28 @@ constant_force = Effect(
     equations=((7, 8),),
     terms=_one,
     description=(
-        "constant horizontal force (steady wind) in eqs 7-8; its z part is not separable "
-        "from gravity, which the nominal refit already estimates"
+        "constant horizontal force (a steady wind on a linear drag, a tether) in eqs 7-8; its z "
+        "part is not separable from gravity, which the nominal refit already estimates"
     ),
     interpret=_force_read,
+    uses=("linear_drag",),
+)
+
+wind = Effect(
+    name="wind",
+    term_names=_WIND_NAMES,
+    equations=((7,), (8,), (9,), (7,), (8,), (9,)),
+    terms=_wind_terms,
+    n_aux=1,
+    aux=_sum_speed_aux,
+    needs_rotor_speeds=True,
+    description=(
+        "steady horizontal wind w seen through the rotor drag on the airspeed: force "
+        "k sum(u) (w - n (n . w)) in the rotor plane; read as w with rotor_drag in the model"
+    ),
+    interpret=_wind_read,
+    plausible=_range("wind", "w_x", "w_y"),
+    uses=("rotor_drag",),
 )
 
 #: The built-in catalogue, in report order.
@@ -505,4 +586,5 @@ BUILTIN_EFFECTS = (
     motor_lag,
     torque_bias,
     constant_force,
+    wind,
 )

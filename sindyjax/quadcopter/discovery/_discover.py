@@ -18,7 +18,10 @@ The workflow of :func:`discover` (each step in its own module):
    rules; candidates with an implausible reading, a setting at its search range's edge or a
    non-causal filter are ``rejected`` with the reason, and the residual they would absorb
    stays ``unexplained``. A lag time constant is polished continuously with a
-   profile-likelihood interval (:mod:`._profile`).
+   profile-likelihood interval (:mod:`._profile`). Where the force equations then keep a
+   slowly varying force (most of its energy below 2 Hz: gusts), a smooth force below 1 Hz is
+   partialled out of every row as a nuisance and the selection runs again, so that it
+   neither hides a drag nor is read into one; those equations stay ``unexplained``.
 3. **Add** (:mod:`._physical`): the chosen effects' terms augment the library and the mask;
    least squares refits the whole model, with HAC standard errors, physical readings,
    vehicle constants and the coefficient pairs the flight cannot separate.
@@ -54,7 +57,7 @@ from ._physical import (
     model_of,
     offsets,
     physical_summary,
-    reading,
+    readings,
     vehicle_constants,
 )
 from ._regimes import regimes
@@ -72,6 +75,7 @@ def _group(effect: Effect) -> Group:
         settings=effect.settings,
         setting_bounds=effect.setting_bounds,
         setting_name=effect.setting_name or "setting",
+        uses=effect.uses,
     )
 
 
@@ -103,6 +107,7 @@ def _testable(pool, flight, validate, rotor_radius):
 def _named_with_coefficients(named, effects, xi, se, spec):
     """Named evidence with the final refit's coefficients and physical readings."""
     offs, out = offsets(effects), []
+    phys = readings(effects, spec, xi, se, {ev.name: ev.setting_interval for ev in named})
     for ev in named:
         e = next(x for x in effects if x.name == ev.name)
         coefs = {}
@@ -110,8 +115,7 @@ def _named_with_coefficients(named, effects, xi, se, spec):
             for eq in q:
                 o = offs[e.name] + i
                 coefs[f"{tn} (eq {eq})"] = (float(xi[o, eq - 1]), float(se[o, eq - 1]))
-        phys = reading(e, xi, se, offs[e.name], spec[e.name], ev.setting_interval)
-        out.append(dataclasses.replace(ev, coefficients=coefs, physical=phys))
+        out.append(dataclasses.replace(ev, coefficients=coefs, physical=phys[e.name]))
     return tuple(out)
 
 
@@ -172,7 +176,7 @@ def _locations(prob, flight, equations, sel):
     return location, smooths
 
 
-def _notes(sel, prob) -> tuple[str, ...]:
+def _notes(sel, prob, slow=None) -> tuple[str, ...]:
     notes = []
     for ev in sel.rejected:
         if "not causal" in ev.reason:
@@ -194,7 +198,42 @@ def _notes(sel, prob) -> tuple[str, ...]:
             "rows built from the states: an artefact of how dx was computed (differentiator "
             "error, quantisation, timing), not counted as a discrepancy."
         )
+    if slow:
+        eqs = sorted(slow["shares"])
+        shares = ", ".join(f"eq {j}: {100 * slow['shares'][j]:.0f}%" for j in eqs)
+        notes.append(
+            f"eqs {eqs} keep a slowly varying force that no catalogued effect describes "
+            f"({shares} of the residual energy below {_SLOW_HZ:g} Hz after the effects named "
+            "first): the signature of a wind that varies in time (gusts) on the drag, or of a "
+            "force outside the model. It stays unexplained; the effects were selected and "
+            f"read again with a smooth force below {_NUISANCE_HZ:g} Hz ({slow['functions']} "
+            "functions) partialled out of every equation as a nuisance, so that it neither "
+            "hides them nor is read into them."
+        )
     return tuple(notes)
+
+
+#: Below this frequency a force residual counts as slowly varying (gusts, not noise).
+_SLOW_HZ = 2.0
+#: The nuisance partialled out when a slowly varying force is found: cosines up to this.
+_NUISANCE_HZ = 1.0
+
+
+def _slow_force(sel, prob) -> dict[int, float]:
+    """``{eq: share}`` of the unexplained force equations (7-9) whose residual after the
+    named effects has at least half its energy below ``_SLOW_HZ`` (white noise: ~2-4%)."""
+    out = {}
+    dt = float(np.median(np.diff(prob.t_rows)))
+    for eq in unexplained_equations(sel, 12):
+        if eq not in (7, 8, 9):
+            continue
+        r = sel.resid_after[:, eq - 1]
+        power = np.abs(np.fft.rfft(r - r.mean())) ** 2
+        freq = np.fft.rfftfreq(r.size, dt)
+        share = float(power[freq <= _SLOW_HZ].sum() / max(power.sum(), 1e-300))
+        if share >= 0.5:
+            out[eq] = share
+    return out
 
 
 def _check_options(horizon, rotor_radius, burn_in):
@@ -236,6 +275,7 @@ def discover(
     rotor_radius: float = 0.033,
     max_effects: int = 4,
     burn_in: float = 0.1,
+    pairs: bool = False,
 ) -> DiscoveryReport:
     """Find where the paper's model and a flight disagree, name the missing effect, add it.
 
@@ -272,6 +312,11 @@ def discover(
         max_effects: at most this many effects are named.
         burn_in: seconds at the start of each flight left out of every regression and of the
             gap (the rotors' state at switch-on is unknown).
+        pairs: when no single candidate passes, also try pairs sharing an equation (effects
+            that only explain together), at the family-wise level ``alpha / pairs searched``.
+            Off by default: the catalogue's candidates are validated one at a time, and a wind
+            on the rotor drag, the case of two effects that only explain together, is its own
+            candidate (``wind``).
 
     Returns:
         A :class:`DiscoveryReport`.
@@ -302,19 +347,23 @@ def discover(
         confirm_resolution=confirm_resolution,
         min_explainable=min_explainable,
         min_size=min_size,
+        pairs=pairs,
     )
     prob, rules, processing = _states_decide(
         prob, flight, testable, rules, options_rows=(rotor_radius, burn_in)
     )
-    sel = forward_select(
-        prob,
-        [_group(e) for e in testable],
-        rules,
-        lambda ev, spec: judge_candidate(prob, testable, ev, spec),
-    )
+    groups = [_group(e) for e in testable]
+    judge = lambda ev, spec: judge_candidate(prob, testable, ev, spec)  # noqa: E731
+    sel = forward_select(prob, groups, rules, judge)
+    slow = _slow_force(sel, prob)
+    if slow:
+        # A slowly varying force (gusts) hides real effects next to it and can be read into
+        # a wrong one: select again with it partialled out as a nuisance.
+        slow = {"shares": slow, "functions": prob.remove_slow(_NUISANCE_HZ)}
+        sel = forward_select(prob, groups, rules, judge)
     options = (rotor_radius, use_derivatives, burn_in, horizon)
     processing = ([resampled] if resampled else []) + processing
-    return _report(prob, sel, testable, not_testable, validate, rules, options, processing)
+    return _report(prob, sel, testable, not_testable, validate, rules, options, processing, slow)
 
 
 def _states_decide(prob, flight, testable, rules, options_rows):
@@ -365,7 +414,7 @@ def _states_decide(prob, flight, testable, rules, options_rows):
     return prob, rules, processing
 
 
-def _report(prob, sel, testable, not_testable, validate, rules, options, processing=()):
+def _report(prob, sel, testable, not_testable, validate, rules, options, processing=(), slow=None):
     """Steps 3-4: refit, readings, identifiability, gaps, location; the report."""
     spec = sel.spec
     xi_nom, se_nom, _ = final_fit(prob, {}, testable)
@@ -407,8 +456,10 @@ def _report(prob, sel, testable, not_testable, validate, rules, options, process
         tested=tested,
         rejected=tuple(r for r in sel.rejected if r.name not in named_names),
         not_testable=not_testable,
-        unexplained=unexplained_equations(sel, 12),
-        notes=_notes(sel, prob),
+        unexplained=sorted(
+            set(unexplained_equations(sel, 12)) | set((slow or {}).get("shares", ()))
+        ),
+        notes=_notes(sel, prob, slow),
         identifiability=idents,
         physical=physical,
         gap_before=float(gaps[0]),

@@ -24,7 +24,13 @@ import numpy as np
 
 from ..._host import to_device
 from ...data import RegressionRows
-from ...discrepancy import call_interpret, hac_covariance, lstsq_fit
+from ...discrepancy import (
+    call_interpret,
+    hac_covariance,
+    implausible_with,
+    lstsq_fit,
+    reading_order,
+)
 from ...identification import STLSQ, Library
 from ...identification._stlsq import support_width
 from ...model import SINDyModel, fit
@@ -226,12 +232,14 @@ def offsets(effects) -> dict:
     return out
 
 
-def reading(effect, xi, se, offset, setting, interval):
-    """An effect's physical reading in a fitted model (the lag's tau from its interval)."""
+def reading(effect, xi, se, offset, setting, interval, others=None):
+    """An effect's physical reading in a fitted model (the lag's tau from its interval);
+    ``others``: the readings of the effects it uses, when they are in the model."""
     if effect.interpret is None:
         return {}
     coefs = effect_coefficients(effect, offset, xi, se)
-    out = dict(call_interpret(effect, coefs, vehicle_constants(xi, se), setting))
+    nominal = vehicle_constants(xi, se)
+    out = dict(call_interpret(effect, coefs, nominal, setting, others=others))
     if interval is not None and "tau" in out:
         lo, hi = interval
         out["tau"] = (1e3 * setting, 1e3 * (hi - lo) / 3.92, "ms")
@@ -281,14 +289,25 @@ def _causality(prob, effect, spec, setting) -> str:
     return ""
 
 
+def readings(effects, spec, xi, se, intervals=None) -> dict:
+    """``{name: reading}`` of the effects in ``spec`` (at their settings) in the fit
+    ``(xi, se)``, each after the effects whose readings it uses; ``intervals``: the
+    settings' 95% intervals by name."""
+    offs, out, intervals = offsets(effects), {}, intervals or {}
+    for e in reading_order([e for e in effects if e.name in spec]):
+        out[e.name] = reading(e, xi, se, offs[e.name], spec[e.name], intervals.get(e.name), out)
+    return out
+
+
 def judge_candidate(prob, effects, ev, spec):
     """Physical reading of a candidate in its trial model and why it is not physical."""
     effect = next(e for e in effects if e.name == ev.name)
     setting = ev.setting if ev.setting is not None else effect.settings[0]
     trial = dict(spec, **{effect.name: setting})
     xi, se, _ = final_fit(prob, trial, effects)
-    phys = reading(effect, xi, se, offsets(effects)[effect.name], setting, ev.setting_interval)
-    why = effect.implausible(phys)
+    every = readings(effects, trial, xi, se, {effect.name: ev.setting_interval})
+    phys = every[effect.name]
+    why = implausible_with(effects, effect.name, spec, every)
     if not why and ev.setting is not None and effect.aux is not None:
         why = _causality(prob, effect, spec, setting)
     return phys, why

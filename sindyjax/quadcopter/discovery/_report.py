@@ -248,6 +248,7 @@ class DiscoveryReport:
                 f"{100 * e.explainable_gain:.0f}% of the explainable, "
                 f"{100 * e.size:.2g}% of the signal)"
             )
+            lines += e.together_lines()
             lines += e.reading_lines()
             if e.caveat:
                 lines.append(f"  Caveat: {e.caveat}.")

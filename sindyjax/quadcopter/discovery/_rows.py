@@ -206,12 +206,43 @@ class FlightRows:
         self.folds = cv_folds(self.rows)
         self.scale = np.sqrt(np.mean(self.b**2, axis=0))
         self.mask = paper_mask()
+        self.slow = None  # orthonormal slowly varying functions partialled out (remove_slow)
         # The single-setting effects' columns on every sample, unchecked, by block key.
         ends = np.cumsum([16] + [len(e.term_names) for e in fixed])
         self._joint = {
             (e.name, e.settings[0]): a[:, i:j]
             for e, i, j in zip(fixed, ends[:-1], ends[1:], strict=True)
         }
+
+    def remove_slow(self, cutoff_hz: float) -> int:
+        """Partial a slowly varying disturbance out of every row; returns its dimension.
+
+        The zero-mean cosines of the row times up to ``cutoff_hz`` (a smooth force of unknown
+        shape: gusts on a drag, a drifting offset) are projected out of the targets and of
+        every column. By Frisch-Waugh-Lovell the coefficients, residuals and covariances are
+        those of the model with the disturbance as a nuisance term in every equation. Constant
+        columns stay, so a steady force is still read; what an effect's columns share with
+        the disturbance's band is given up (a drag is then read from the velocity's faster
+        part). Cosines times the wind's columns (a time-varying wind through the rotor drag)
+        were tried too: 7x the dimension, and the rotor drag, whose slow part they contain,
+        was no longer named at all.
+        """
+        t = self.t_rows
+        span = float(t[-1] - t[0])
+        k = int(min(np.ceil(2.0 * cutoff_hz * span), self.rows // 10, 400))
+        if k < 1:
+            return 0
+        phase = np.pi * (t - t[0]) / span
+        basis = np.cos(phase[:, None] * np.arange(1, k + 1)[None])
+        self.slow, _ = np.linalg.qr(basis - basis.mean(axis=0))
+        self.paper, self.b = self._project(self.paper), self._project(self.b)
+        self._blocks = {key: self._project(v) for key, v in self._blocks.items()}
+        return int(self.slow.shape[1])
+
+    def _project(self, a: np.ndarray) -> np.ndarray:
+        if self.slow is None:
+            return a
+        return a - self.slow @ (self.slow.T @ a)
 
     def _regress(self, features, aux):
         """Columns ``features(x, z)`` and targets on every sample, ``z = [beta, *aux]``."""
@@ -252,7 +283,7 @@ class FlightRows:
             )
         if not np.all(np.isfinite(a)):
             raise ValueError(f"effect {effect.name!r}: its terms are NaN or inf on this log.")
-        return a
+        return self._project(a)
 
     def block(self, effect: Effect, setting) -> np.ndarray:
         """The effect's columns at ``setting`` (cached)."""
