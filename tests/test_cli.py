@@ -52,5 +52,5 @@ def test_simulate_writes_a_log_in_the_schema(tmp_path):
 def test_bad_arguments_exit_with_a_clear_error(tmp_path, capsys):
     assert main(["reproduce", "--noise", "-1", "--no-figures"]) == 2
     assert "--noise must be a non-negative number" in capsys.readouterr().err
-    assert main(["simulate", "--out", str(tmp_path / "x.csv"), "--effect", "wind=1"]) == 2
-    assert "unknown effect 'wind'" in capsys.readouterr().err
+    assert main(["simulate", "--out", str(tmp_path / "x.csv"), "--effect", "gusts=1"]) == 2
+    assert "unknown effect 'gusts'" in capsys.readouterr().err
