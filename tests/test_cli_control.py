@@ -78,6 +78,7 @@ def test_control_with_weights_classical_and_estimated_derivatives(logs):
     assert est["controllable"] and est["closed_loop"]["stable"] and est["closed_loop"]["settled"]
 
 
+@pytest.mark.slow
 def test_control_reports_a_flight_too_short_to_settle(logs, capsys):
     """The paper's weights need about 45 s to settle: 20 s ends converging, not settled."""
     out = logs / "short.json"
@@ -106,6 +107,7 @@ def test_control_bad_input_exits_with_code_2(logs, capsys):
     assert exc.value.code == 2 and "magic" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_control_flies_the_identified_vehicle_not_the_rolling_spider(logs, capsys):
     """A Mambo log (63 g): the closed loop is flown on the vehicle read from the fit."""
     p = sj.quadcopter.mambo()

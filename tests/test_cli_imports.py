@@ -19,6 +19,7 @@ import pytest
 HEAVY = ("diffrax", "scipy.optimize", "sindyjax.identification", "sindyjax.model")
 
 
+@pytest.mark.slow
 def test_simulate_imports_only_its_path(tmp_path):
     out = tmp_path / "s.csv"
     code = f"""
@@ -54,6 +55,7 @@ def _console(argv, tmp_path):
     )  # fmt: skip
 
 
+@pytest.mark.slow
 def test_console_fast_exit_keeps_exit_codes_outputs_and_atexit(tmp_path):
     """``console()`` ends the process with ``os._exit`` after the command: the exit code
     must still be the command's, everything printed must arrive (also into a pipe, which
@@ -137,6 +139,7 @@ def test_a_warm_discover_lowers_no_eager_programs_and_then_nothing(tmp_path):
     assert discover("warm2") == (report, [])
 
 
+@pytest.mark.slow
 def test_console_loads_lapack_without_scipy_linalg_and_restores_the_collector(tmp_path):
     """The console script's own process loads SciPy's LAPACK modules without the rest of
     ``scipy.linalg`` and keeps the garbage collector off only while importing: the fit (QR and

@@ -176,6 +176,7 @@ def test_lyapunov_matches_scipy():
     np.testing.assert_allclose(X, sla.solve_continuous_lyapunov(a.T, -c), rtol=1e-10)
 
 
+@pytest.mark.slow
 def test_gradient_of_closed_loop_cost_wrt_identified_coefficients_matches_fd():
     """d/dXi of trace(P) through trim (implicit), linearize (jacfwd) and the CARE (custom VJP)."""
     Q, R = jnp.eye(12), 1e6 * jnp.eye(4)
@@ -198,6 +199,7 @@ def test_gradient_of_closed_loop_cost_wrt_identified_coefficients_matches_fd():
     assert abs(float(g[0, 8])) > 0  # the trim really carries gradient
 
 
+@pytest.mark.slow
 def test_care_gradient_wrt_q_and_r_matches_fd(paper_pair):
     _, A, B = paper_pair
 
@@ -308,6 +310,7 @@ def test_state_scale_undoes_a_change_of_state_units(paper_pair):
     assert sj.is_controllable(A_deg, B_deg)
 
 
+@pytest.mark.slow
 def test_design_status_names_the_most_severe_failure():
     """Three models with a known defect: a constant in a kinematic equation (no equilibrium at
     hover, but the linearisation and its LQR exist), a roll axis without input (a double

@@ -142,6 +142,7 @@ def test_detection_boundary_over_seeds(suite):
     assert not failures, failures
 
 
+@pytest.mark.slow
 def test_nothing_hidden_nothing_named(suite):
     flights, _ = suite
     reps = [sj.discover(flights[("null", s)]) for s in range(N_NULL)]
@@ -230,6 +231,7 @@ def test_disturbance_outside_catalogue_is_unexplained():
     assert any("not on the held-input integral rows" in n for n in art.notes), art.notes
 
 
+@pytest.mark.slow
 def test_without_rotor_speeds_gyroscopic_not_testable(suite):
     flights, _ = suite
     # 10x the detectable magnitude: without u only the generic whiteness test can see it.
@@ -304,6 +306,7 @@ def test_report_json_and_cli(suite, tmp_path):
     assert main(["discover", "--data", str(tmp_path / "train.csv"), "--effects", "gusts"]) == 2
 
 
+@pytest.mark.slow
 def test_registered_effect_is_selectable(suite):
     flights, clean = suite
     vertical = sj.discrepancy.Effect(

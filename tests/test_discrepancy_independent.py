@@ -105,7 +105,10 @@ def test_out_of_catalogue_moment_flags_the_biased_reading():
     assert "Caveat: reading possibly biased" in rep.summary()
 
 
-@pytest.mark.parametrize("noise", [1e-3, 1e-2, 3e-2])
+@pytest.mark.parametrize(
+    "noise",
+    [1e-3, pytest.param(1e-2, marks=pytest.mark.slow), pytest.param(3e-2, marks=pytest.mark.slow)],
+)
 def test_out_of_catalogue_effect_stays_unexplained(noise):
     """Item 3: rotor drag (catalogued) next to a gusting roll torque (not catalogued).
 

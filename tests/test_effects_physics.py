@@ -132,6 +132,7 @@ def test_rate_damping_and_euler_kinematics():
     np.testing.assert_allclose(full[3:6], [psi_d, theta_d, phi_d], rtol=1e-12)
 
 
+@pytest.mark.slow
 def test_motor_lag_step_response():
     """Produced rotor speed after a command step: w(t) = u1 + (u0 - u1) exp(-t / tau)."""
     tau = 0.03

@@ -70,6 +70,7 @@ def test_central_differences_on_the_same_log_miss_the_target(logs):
     assert sj.coefficient_errors(res["xi"], XI)["max_relative"] > 0.2
 
 
+@pytest.mark.slow
 def test_auto_uses_logged_derivatives_and_options_pass_through(logs):
     rc, res = _fit(["--data", logs["with_dx"]], logs["dir"] / "given.json")
     assert rc == 0 and res["derivative"] == "given"

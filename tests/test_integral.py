@@ -82,6 +82,7 @@ def _residual(flight, rule, t_max):
     return float(jnp.linalg.norm(res) / jnp.linalg.norm(b[keep]))
 
 
+@pytest.mark.slow
 def test_discretisation_error_is_second_order_in_the_sample_period():
     """Halving the sample period (multisine excitation sampled and held) divides the one-step
     residual over the same 0.5 s by ~4 for both rules: the rows are exact to O(h^2)."""

@@ -49,6 +49,7 @@ def test_simulate_reproduces_the_plant_under_held_inputs():
     assert model.score(f.x, f.beta, f.dx) == pytest.approx(float(np.mean(r2)), abs=1e-15)
 
 
+@pytest.mark.slow
 def test_model_is_a_differentiable_pytree():
     f = qc.simulate(jax.random.key(0), None, qc.FlightConfig(n_samples=41))
     model = sj.paper_model(qc.true_xi())

@@ -45,7 +45,9 @@ def _rel(a, b):
     return abs(a - b) / abs(b)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize(
+    "seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)]
+)
 @pytest.mark.parametrize("noise", [0.0, 0.01])
 def test_command_level_thrust_map(seed, noise):
     """Normalised commands in: K/m, the curve factor, the hover command, the mixer and the
@@ -67,6 +69,7 @@ def test_command_level_thrust_map(seed, noise):
     assert not any("mass and the thrust" in n for n in fitted.notes)
 
 
+@pytest.mark.slow
 def test_standard_errors_cover_the_truth():
     """Over seeds at 1% noise, K/m and f lie within 3 standard errors of the plant's values."""
     for seed in range(3):

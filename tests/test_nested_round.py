@@ -89,7 +89,14 @@ _TRACED_PATH = jax.jit(jax.vmap(sj.stlsq, (None, None, 0)))
 @pytest.mark.parametrize(
     "seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)]
 )
-@pytest.mark.parametrize(("cond", "rtol"), [(2.0, 1e-10), (30.0, 1e-9), (3e4, 1e-8)])
+@pytest.mark.parametrize(
+    ("cond", "rtol"),
+    [
+        (2.0, 1e-10),
+        pytest.param(30.0, 1e-9, marks=pytest.mark.slow),
+        pytest.param(3e4, 1e-8, marks=pytest.mark.slow),
+    ],
+)
 def test_threshold_paths_match_pysindy(cond, rtol, seed):
     theta = _library(cond, seed=seed)
     dx = _sparse_problem(theta, seed=seed)
@@ -178,6 +185,7 @@ def test_masked_ridge_noisy_paths_equal_single_fits():
                 _assert_path(user, ref, 1e-10, lams)
 
 
+@pytest.mark.slow
 def test_gradient_through_a_vmapped_path_equals_single_fits():
     theta = _library(2.0, seed=6)
     dx = jnp.asarray(_sparse_problem(theta, seed=6))

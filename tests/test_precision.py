@@ -121,6 +121,7 @@ def test_the_command_line_sets_one_blas_thread_before_numpy_loads(user):
     assert out.stdout.split() == [user or "1", "False", "False"]
 
 
+@pytest.mark.slow
 def test_fit_identifies_in_float64_in_a_float32_program(runs):
     x32, x64 = runs
     a, b = np.asarray(x32["xi"]), np.asarray(x64["xi"])
@@ -133,6 +134,7 @@ def test_fit_identifies_in_float64_in_a_float32_program(runs):
     assert x32["dtype_after_fit"] == "float32"  # nothing leaked into the float32 program
 
 
+@pytest.mark.slow
 def test_precision_context_runs_a_block_in_either_precision(runs):
     x32, x64 = runs
     for run in runs:

@@ -225,6 +225,7 @@ def test_bad_inputs_raise_clear_errors(clean_flights):
         refine(flight, XT, MASK)
 
 
+@pytest.mark.slow
 def test_stlsq_start_is_a_deprecated_wrapper_of_fit(clean_flights):
     from sindyjax.model._refine import stlsq_start
 

@@ -43,7 +43,9 @@ def _lorenz_problem():
     return theta, dx, xi
 
 
-@pytest.mark.parametrize("criterion", ["aic", "aicc", "bic", "cv"])
+@pytest.mark.parametrize(
+    "criterion", [pytest.param("aic", marks=pytest.mark.slow), "aicc", "bic", "cv"]
+)
 def test_selection_picks_true_lorenz_support_noise_free(criterion):
     theta, dx, xi_true = _lorenz_problem()
     sel = sj.select_threshold(theta, dx, THRESHOLDS, criterion=criterion)

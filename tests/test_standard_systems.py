@@ -54,6 +54,7 @@ def test_noise_free_published_coefficients(name, threshold):
     assert _max_rel(model.xi, truth) < 2e-3
 
 
+@pytest.mark.slow
 def test_forced_damped_pendulum_with_held_input():
     t, x, u, _ = simulate_pendulum()
     lib = _pendulum_library()

@@ -28,7 +28,7 @@ def _rel(a, b):
     return float(np.linalg.norm(np.asarray(a) - np.asarray(b)) / np.linalg.norm(np.asarray(b)))
 
 
-@pytest.mark.parametrize("masked", [False, True])
+@pytest.mark.parametrize("masked", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_exact_recovery_noise_free(masked):
     theta, dx, _ = _paper_problem()
     xi_true = np.asarray(qc.true_xi())
@@ -86,6 +86,7 @@ def test_parity_with_pysindy_stlsq(options):
     assert_same_fits(got, ref, options["threshold"] if plain else None, rtol=1e-8)
 
 
+@pytest.mark.slow
 @settings(max_examples=25, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), lam=st.floats(0.0, 1.0))
 def test_masked_never_activates_outside_mask(seed, lam):
@@ -251,7 +252,7 @@ def _rank_deficient_fixtures():
     [
         pytest.param(0.0, 0.0, marks=pytest.mark.slow),
         (0.05, 0.0),
-        (0.3, 0.0),
+        pytest.param(0.3, 0.0, marks=pytest.mark.slow),
         pytest.param(0.3, 1e-3, marks=pytest.mark.slow),
     ],
 )

@@ -164,6 +164,7 @@ def test_bad_input_raises_clear_errors():
         sj.sweep_theta(theta, dx, np.ones((2, 2)))
 
 
+@pytest.mark.slow
 def test_user_jit_of_vmap_of_stlsq_over_theta_masks_thresholds_and_its_grad():
     """A user's own nested vmap (batched theta too) equals single fits; grad under vmap works."""
     rng = np.random.default_rng(2)
