@@ -93,6 +93,7 @@ RUNS: dict[str, tuple[list[str], list[str], str | None]] = {
         ["discrepancy_wind.json"],
         None,
     ),
+    "design": (["bench_design.py", "--seeds", "3"], ["design.json"], None),
     "motors": (["bench_motors.py"], ["motors.json"], None),
     "openblas_threads": (["bench_openblas.py", "--repeats", "3"], ["openblas_threads.json"], None),
     "cli": (["bench_cli.py"], ["cli.json"], None),

@@ -62,6 +62,8 @@ _EXPORTS = {
     "DiscoveryReport": "quadcopter.discovery",
     "Effect": "discrepancy",
     "discover": "_discover",
+    "design_experiment": "quadcopter.discovery",
+    "ExperimentPlan": "quadcopter.discovery",
     "register_effect": "quadcopter.discovery",
     "STLSQ": "identification",
     "EnsembleResult": "identification",

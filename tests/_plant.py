@@ -17,10 +17,17 @@ Both drags act on the airspeed ``v_air = v - w(t)``: a steady horizontal wind pl
 gusts (a sum of sines between 0.05 and 0.5 Hz per horizontal axis, random phases), zero by
 default.
 
+A flight can instead follow a waypoint plan (rows ``t, x, y, z, yaw``, NED, each held until
+the next row's time) through the plant's own position controller: a critically damped
+second-order reference filter with a chosen settling time and a speed limit (a loose
+autopilot, not sindyjax's controller). Optionally a ground effect multiplies the
+thrust by ``1 + g_e (1 / (1 - (R / 4 h)^2) - 1)`` at height ``h`` above ``z = 0`` (rotor radius
+``R``; Cheeseman & Bennett 1955 for ``g_e = 1``).
+
 The logged state uses the paper's convention (NED position, ZYX Euler angles psi, theta, phi
 extracted from R, inertial velocity, body rates); ``beta`` is the commanded collective force
-(negative, NED) and body torques, ``u`` the commanded rotor speeds. The vehicle flies 1.6-2.4 m
-above the ground, never near it.
+(negative, NED) and body torques, ``u`` the commanded rotor speeds. Without a plan the vehicle
+flies 1.6-2.4 m above the ground, never near it.
 """
 
 from __future__ import annotations
@@ -71,8 +78,11 @@ def _rot_zyx(psi, theta, phi):
 
 
 def _rhs(state, w, aero):
-    _, v, rot, om = state
+    p, v, rot, om = state
     thrust, *torque = _MIX @ (w**2)
+    if aero.get("ground", 0.0):
+        ratio = aero["radius"] / (4.0 * max(-p[2], 0.5 * aero["radius"]))
+        thrust = thrust * (1.0 + aero["ground"] * (1.0 / (1.0 - ratio**2) - 1.0))
     v = v - aero["wind"]  # the aerodynamics see the airspeed
     v_b = rot.T @ v
     f_b = np.array([0.0, 0.0, -thrust]) - aero["rotor_drag"] * w.sum() * v_b * [1, 1, 0]
@@ -109,9 +119,34 @@ def _reference(t):
     return pos, vel, 0.6 * np.sin(0.3 * t)
 
 
-def _control(t, state, excite):
+class _Autopilot:
+    """The plant's own waypoint follower: a critically damped reference filter with a speed
+    limit (2% settling time ``settle`` s for a small step) and a first-order heading filter."""
+
+    def __init__(self, plan, settle, max_speed):
+        self.plan = np.asarray(plan, float)
+        self.omega = 5.83 / settle
+        self.max_speed = max_speed
+        self.pos = self.plan[0, 1:4].copy()
+        self.vel = np.zeros(3)
+        self.psi = self.plan[0, 4]
+
+    def __call__(self, t):
+        row = self.plan[max(np.searchsorted(self.plan[:, 0], t, side="right") - 1, 0)]
+        pos, vel, psi = self.pos.copy(), self.vel.copy(), self.psi
+        acc = self.omega**2 * (row[1:4] - self.pos) - 2.0 * self.omega * self.vel
+        self.vel = self.vel + DT * acc
+        speed = np.linalg.norm(self.vel)
+        if speed > self.max_speed:
+            self.vel *= self.max_speed / speed
+        self.pos = self.pos + DT * self.vel
+        self.psi = self.psi + DT * 0.5 * self.omega * np.angle(np.exp(1j * (row[4] - self.psi)))
+        return pos, vel, psi
+
+
+def _control(t, state, excite, reference=_reference):
     p, v, rot, om = state
-    pos_r, vel_r, psi_r = _reference(t)
+    pos_r, vel_r, psi_r = reference(t)
     a = 3.0 * (pos_r - p) + 3.0 * (vel_r - v)
     psi, theta, phi = _euler_zyx(rot)
     c, s = np.cos(psi), np.sin(psi)
@@ -137,6 +172,11 @@ def fly(
     wind=(0.0, 0.0),
     wind_gust: float = 0.0,
     record: dict | None = None,
+    plan=None,
+    settle: float = 2.0,
+    max_speed: float = 1.5,
+    ground_effect: float = 0.0,
+    rotor_radius: float = 0.06,
 ):
     """One flight: ``(t, x (n, 12), beta (n, 4), u (n, 4))`` in the paper's convention.
 
@@ -146,6 +186,10 @@ def fly(
     ``wind``: the steady horizontal wind ``(w_north, w_east)`` in m/s; ``wind_gust``: RMS of the
     gusts on each horizontal axis in m/s (five sines from 0.05 to 0.5 Hz, random phases).
     ``record``: a dict that receives the wind at every sample (``record["wind"]``, (n, 2)).
+    ``plan``: waypoint rows ``(t, x, y, z, yaw)`` followed by the plant's autopilot with
+    settling time ``settle`` s and speed limit ``max_speed`` m/s (the flight starts at rest at
+    the first waypoint). ``ground_effect``: ``g_e`` of the thrust factor, rotor radius
+    ``rotor_radius`` m.
     """
     rng = np.random.default_rng(seed)
     aero = {
@@ -153,6 +197,8 @@ def fly(
         "rate_damping": RATE_DAMPING if damping is None else np.asarray(damping),
         "flapping": flapping,
         "airframe_drag": airframe_drag,
+        "ground": ground_effect,
+        "radius": rotor_radius,
     }
     t = np.arange(n) * DT
     freqs = np.geomspace(0.3, 6.0, 7)
@@ -165,11 +211,15 @@ def fly(
     winds = np.asarray(wind, float)[None] + gusts.sum(axis=-1)
     if record is not None:
         record["wind"] = winds
-    pos0, vel0, psi0 = _reference(0.0)
+    reference = _reference if plan is None else _Autopilot(plan, settle, max_speed)
+    if plan is None:
+        pos0, vel0, psi0 = _reference(0.0)
+    else:
+        pos0, vel0, psi0 = reference.pos.copy(), np.zeros(3), reference.psi
     state = (pos0, vel0, _rot_zyx(psi0, 0.0, 0.0), np.zeros(3))
     xs, betas, us = [], [], []
     for k in range(n):
-        w = _control(t[k], state, excite[k])
+        w = _control(t[k], state, excite[k], reference)
         thrust, *torque = _MIX @ (w**2)
         xs.append(np.concatenate([state[0], _euler_zyx(state[2]), state[1], state[3]]))
         betas.append(np.array([-thrust, *torque]))

@@ -102,6 +102,12 @@ def _cases(d):
         (["reproduce", "--out", str(d / "a_file")], 2, "a_file: exists and is not a folder"),
         (["discover", "--data", ok, "--effects", "bogus"], 2, "unknown effect(s) bogus; known:"),
         (["discover", "--data", ok, "--alpha", "2"], 2, "--alpha is a significance level"),
+        (["design", "--data", ok, "--report", str(d / "nope.json"), "--out", str(d / "p.csv")],
+         2, "nope.json: no such file; write it with `sindyjax discover"),
+        (["design", "--data", ok, "--report", ok, "--out", str(d / "p.csv"), "--box", "2", "-1",
+          "3"], 2, "--box X Y ZMAX must be positive metres"),
+        (["design", "--data", ok, "--report", ok, "--out", str(d / "p.csv"), "--waypoints", "1"],
+         2, "--waypoints must be at least 2"),
     ]  # fmt: skip
 
 

@@ -30,6 +30,7 @@ COMMANDS = {
     "fit": "fit the paper's structure to flight logs",
     "control": "identify, trim, linearise, design an LQR and fly the identified vehicle",
     "discover": "find, name and add effects missing from the model",
+    "design": "plan the next flight that answers what a discover report left open",
 }
 
 #: command -> (attribute, kind) of every path it writes; validated before any work.
@@ -39,6 +40,7 @@ OUTPUTS = {
     "fit": (("json", "file"),),
     "control": (("json", "file"),),
     "discover": (("json", "file"),),
+    "design": (("out", "file"), ("figure", "file"), ("json", "file")),
 }
 
 #: command -> attributes holding input logs (a path or a list of paths).
@@ -46,6 +48,7 @@ INPUTS = {
     "fit": ("data", "validate"),
     "control": ("data",),
     "discover": ("data", "validate"),
+    "design": ("data",),
 }
 
 #: effect -> (values, unit, lower, upper): a copy of :data:`sindyjax.quadcopter.EFFECT_NAMES`
@@ -449,6 +452,44 @@ def _add_discover(p: argparse.ArgumentParser) -> None:
     _common(p)
 
 
+def _add_design(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", required=True, help="the flight the report was made from")
+    p.add_argument("--report", required=True, help="the report of `sindyjax discover --json` on it")
+    p.add_argument(
+        "--out", required=True, help="write the plan here (CSV: t,x_ref,y_ref,z_ref,yaw_ref)"
+    )
+    p.add_argument(
+        "--figure", default=None, help="figure of the planned path (default: OUT with .png)"
+    )
+    p.add_argument("--json", default=None, help="write the plan and its statistics as JSON")
+    p.add_argument("--duration", type=float, default=20.0, help="plan length in s")
+    p.add_argument(
+        "--box",
+        type=float,
+        nargs=3,
+        default=(2.0, 2.0, 3.0),
+        metavar=("X", "Y", "ZMAX"),
+        help="stay within |x| <= X, |y| <= Y (m) and below height ZMAX (m)",
+    )
+    p.add_argument("--waypoints", type=int, default=None, help="waypoints (default: one per 3 s)")
+    p.add_argument("--max-speed", type=float, default=1.5, help="speed limit in m/s")
+    p.add_argument("--max-tilt", type=float, default=0.35, help="tilt limit in rad")
+    p.add_argument(
+        "--min-height",
+        type=float,
+        default=None,
+        help="ground clearance in m (default 1.5 rotor radii)",
+    )
+    p.add_argument(
+        "--questions",
+        default=None,
+        help="comma-separated kinds to answer: ground_effect, separate, mass, inertia "
+        "(default: every open one)",
+    )
+    p.add_argument("--steps", type=int, default=40, help="gradient steps of the design")
+    _common(p)
+
+
 def _nonneg(args, *names: str) -> None:
     for name in names:
         v = getattr(args, name)
@@ -518,6 +559,16 @@ def check_arguments(command: str, args) -> None:
         _nonneg(args, "noise", "state_noise", "threshold")
         if args.flights < 1:
             raise ArgumentError(f"--flights must be at least 1; got {args.flights}.")
+    elif command == "design":
+        _positive(args, "duration", "max_speed", "max_tilt")
+        if not all(math.isfinite(b) and b > 0 for b in args.box):
+            raise ArgumentError(f"--box X Y ZMAX must be positive metres; got {args.box}.")
+        if args.min_height is not None:
+            _positive(args, "min_height")
+        if args.waypoints is not None and args.waypoints < 2:
+            raise ArgumentError(f"--waypoints must be at least 2; got {args.waypoints}.")
+        if args.steps < 0:
+            raise ArgumentError(f"--steps must be non-negative; got {args.steps}.")
     elif command == "discover":
         _positive(args, "alpha", "horizon", "rotor_radius")
         if not args.alpha < 1:
@@ -530,6 +581,7 @@ _ADDERS = {
     "fit": _add_fit,
     "control": _add_control,
     "discover": _add_discover,
+    "design": _add_design,
 }
 
 

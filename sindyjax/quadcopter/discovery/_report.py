@@ -204,6 +204,7 @@ class DiscoveryReport:
                 "gravity": self.nominal.gravity,
             },
             "mode": self.mode,
+            "rotor_radius": float(self._rotor_radius),
         }
 
     def _verdict_lines(self) -> list[str]:
