@@ -97,8 +97,12 @@ class ExperimentPlan:
             key = q.kind if q.kind != "inertia" else f"inertia_{'xyz'[q.axis]}"
             p, f, rnd = self._key_stats(key)
             mark = "yes" if self.answered.get(key) else "NOT predicted to be answered"
+
+            def median(stat, rnd=rnd):
+                return float(np.median([r[stat] for r in rnd])) if rnd else math.nan
+
             if q.kind == "ground_effect":
-                med = float(np.median([r["g_e_std"] for r in rnd])) if rnd else math.nan
+                med = median("g_e_std")
                 text = (
                     f"{q.text}: {_fmt(p['time_near_ground'], True)} of the time within 3 rotor "
                     f"radii ({3 * self.rotor_radius:.3g} m); predicted standard error of g_e "
@@ -108,13 +112,13 @@ class ExperimentPlan:
                     f"random plans: {_fmt(med)})"
                 )
             elif q.kind == "separate":
-                med = float(np.median([r["p"] for r in rnd])) if rnd else math.nan
+                med = median("p")
                 text = (
                     f"{q.text}: predicted Wald {p['wald']:.3g} on {p['dof']} dof, p = "
                     f"{p['p']:.2g} (first flight p = {f['p']:.2g}; random plans: {med:.2g})"
                 )
             elif q.kind == "mass":
-                med = float(np.median([r["mass_relative_std"] for r in rnd])) if rnd else math.nan
+                med = median("mass_relative_std")
                 text = (
                     f"{q.text}: predicted relative standard error of the mass "
                     f"{_fmt(p['mass_relative_std'], True)}, correlation of 1/m and g "
@@ -122,9 +126,7 @@ class ExperimentPlan:
                     f" {f['correlation']:+.3f}; random plans: {_fmt(med, True)})"
                 )
             else:
-                med = (
-                    float(np.median([r["inertia_relative_std"] for r in rnd])) if rnd else math.nan
-                )
+                med = median("inertia_relative_std")
                 text = (
                     f"{q.text}: predicted relative standard error "
                     f"{_fmt(p['inertia_relative_std'], True)} (first flight "
