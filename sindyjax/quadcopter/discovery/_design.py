@@ -78,7 +78,8 @@ class Question:
         text: what answering it means, in words.
         spec: extra effects (name -> setting) the target needs in the model.
         targets: ``{equation (0-based): [labels]}`` of the columns to learn.
-        weights: ``{equation: coefficients}`` of a separation's named effect (expected Wald).
+        weights: per equation, a separation's named-effect coefficients (its expected Wald),
+            or the ground question's ``(label, coefficient)`` of the named effects' fit there.
         axis: the inertia axis (0-2) of an ``"inertia"`` question.
     """
 
@@ -637,7 +638,7 @@ def _first_flight_noise(flight, report, named, effects, radius, factor):
     """Residual autocovariances of the report's model on the first flight, per equation, at
     the logged rate ``(12, LAGS + 1)`` and at the design rate (rows aggregated ``factor`` at
     a time: summed integral rows, averaged derivative rows), and its refit coefficients (to
-    check the report is of this vehicle)."""
+    check the report is of this vehicle), and the rows themselves."""
     rows = FlightRows(flight, tuple(effects.values()), radius, report["mode"] == "derivatives")
     logged, design, coef = np.zeros((12, LAGS + 1)), np.zeros((12, LAGS + 1)), {}
     for j in range(12):
@@ -652,7 +653,7 @@ def _first_flight_noise(flight, report, named, effects, radius, factor):
         design[j, : g.shape[0]] = g
         for lab, val in zip(labels, c, strict=True):
             coef[(lab, j)] = float(val)
-    return logged, design, coef
+    return logged, design, coef, rows
 
 
 def _check_vehicle(report, coef):
@@ -802,7 +803,9 @@ def design_experiment(
     dt = float(np.median(np.diff(np.asarray(flight.t))))
     dt_design = max(0.04, dt)
     factor = max(int(round(dt_design / dt)), 1)
-    gamma, gamma_design, coef = _first_flight_noise(flight, report, named, effects, radius, factor)
+    gamma, gamma_design, coef, rows1 = _first_flight_noise(
+        flight, report, named, effects, radius, factor
+    )
     _check_vehicle(report, coef)
     v = _vehicle(report, flight, radius)
     # Waypoints a quarter second at the speed limit inside the box's walls and ceiling: a
@@ -820,7 +823,6 @@ def design_experiment(
     jeffects = {n: e for n, e in effects.items() if n in _AUX or e.aux is None}
     # The named effects' signal that the vehicle's own disturbances put in any flight
     # (rows of the first flight, at the logged and at the design rate).
-    rows1 = FlightRows(flight, tuple(effects.values()), radius, report["mode"] == "derivatives")
     base, base_design = {}, {}
     for q in qs:
         if q.kind == "ground_effect":
