@@ -26,6 +26,8 @@ import math
 
 import numpy as np
 
+from ._stats import lstsq_rss
+
 __all__ = [
     "SMOOTHING_WINDOWS",
     "centred_mean",
@@ -58,10 +60,7 @@ def centred_mean(a: np.ndarray, window: int) -> np.ndarray:
 
 def _loglik(a: np.ndarray, b: np.ndarray, trim: int) -> float:
     a, b = a[trim : a.shape[0] - trim], b[trim : b.shape[0] - trim]
-    scale = np.sqrt(np.mean(a**2, axis=0))
-    scale = np.where(scale > 0, scale, 1.0)
-    coef, *_ = np.linalg.lstsq(a / scale, b, rcond=None)
-    rss = np.sum((b - (a / scale) @ coef) ** 2, axis=0)
+    rss = lstsq_rss(a, b)
     rss = np.maximum(rss, 1e-300)
     return float(-0.5 * b.shape[0] * np.sum(np.log(rss / b.shape[0])))
 

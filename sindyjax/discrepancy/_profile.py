@@ -17,9 +17,16 @@ import math
 
 import numpy as np
 
+from ..identification._hac import _scale
 from ._stats import chi2_ppf, lstsq_fit
 
-__all__ = ["bounded_brent", "equation_rss", "polish_setting", "profile_interval"]
+__all__ = [
+    "SettingProfile",
+    "bounded_brent",
+    "equation_rss",
+    "polish_setting",
+    "profile_interval",
+]
 
 
 def equation_rss(prob, spec: dict, eqs, override=None) -> np.ndarray:
@@ -31,21 +38,92 @@ def equation_rss(prob, spec: dict, eqs, override=None) -> np.ndarray:
     return np.asarray(out)
 
 
-def _total(prob, name, spec, eqs, log_s):
-    return float(equation_rss(prob, dict(spec, **{name: float(math.exp(log_s))}), eqs).sum())
+class SettingProfile:
+    """``RSS_j(s)`` of each equation in ``eqs`` for the model ``spec`` plus the effect
+    ``name`` at setting ``s``, with the columns of ``spec`` projected out once.
+
+    For each equation an orthonormal basis ``U`` of the model's columns (NumPy's
+    least-squares rank rule) and the target's residual ``r`` off it are computed once; at a
+    setting the effect's columns ``E`` enter as ``E - U U^T E``, so that a setting costs its
+    own columns' work instead of a least-squares solve of the whole design (the same RSS to
+    round-off: the residual is recomputed, and the RSS is stationary in the coefficients).
+    Rows that compute a setting's columns on demand (``setting_block(name, s)``) are asked
+    without caching them: a search visits a hundred settings, a long log's columns are large.
+    """
+
+    def __init__(self, prob, name: str, spec: dict, eqs):
+        self.prob, self.name, self.spec, self.eqs = prob, name, dict(spec), list(eqs)
+        self._base = []
+        for j in self.eqs:
+            u = _basis(prob.design(j, self.spec)[0])
+            b = prob.b[:, j]
+            self._base.append((u, b - u @ (u.T @ b)))
+        self._terms = {}
+
+    def __call__(self, setting: float) -> np.ndarray:
+        trial = dict(self.spec, **{self.name: float(setting)})
+        block = getattr(self.prob, "setting_block", None)
+        override = None if block is None else {self.name: block(self.name, float(setting))}
+        out = []
+        for n, (j, (u, r)) in enumerate(zip(self.eqs, self._base, strict=True)):
+            if override is not None and n in self._terms:
+                e = override[self.name][:, self._terms[n]]
+            else:
+                a, labels = self.prob.design(j, trial, override)
+                own = [lab[0] == self.name for lab in labels]
+                e = a[:, own]
+                if override is not None:
+                    # The effect's term index of each of its columns in this equation: the
+                    # next settings take them straight from the block.
+                    self._terms[n] = [lab[1] for lab in labels if lab[0] == self.name]
+            out.append(_projected_rss(u, r, e))
+        return np.asarray(out)
+
+    def total(self, log_s: float) -> float:
+        """``sum_j RSS_j`` at ``s = exp(log_s)``."""
+        return float(self(float(math.exp(log_s))).sum())
 
 
-def polish_setting(prob, effect, spec: dict, eqs) -> float:
+def _basis(a: np.ndarray) -> np.ndarray:
+    """Orthonormal basis of the column space of ``a`` (``numpy.linalg.lstsq``'s rank rule:
+    singular values above ``eps max(a.shape)`` of the largest, columns scaled)."""
+    if a.shape[1] == 0:
+        return np.zeros((a.shape[0], 0))
+    u, sv, _ = np.linalg.svd(a / _scale(a), full_matrices=False)
+    return u[:, sv > sv[0] * np.finfo(float).eps * max(a.shape)]
+
+
+def _projected_rss(u: np.ndarray, r: np.ndarray, e: np.ndarray) -> float:
+    """``min_c ||r - (E - U U^T E) c||^2``: what the columns ``E`` add to the basis ``U``.
+
+    Directions of ``E`` inside the basis (left below ``1e-8`` of their norm) or repeated
+    within ``E`` add nothing, as in a rank-revealing solve of the whole design.
+    """
+    if e.shape[1] == 0:
+        return float(r @ r)
+    ep = e - u @ (u.T @ e)
+    norm = np.sqrt(np.sum(e * e, axis=0))
+    ep = ep / np.where(norm > 0, norm, 1.0)
+    w, v = np.linalg.eigh(ep.T @ ep)
+    keep = w > max(float(w[-1]) * 1e-12, 1e-16)
+    if np.any(keep):
+        v = v[:, keep]
+        r = r - ep @ (v @ ((v.T @ (ep.T @ r)) / w[keep]))
+    return float(r @ r)
+
+
+def polish_setting(prob, effect, spec: dict, eqs, profile: SettingProfile | None = None) -> float:
     """The setting minimising the profile RSS inside ``effect.setting_bounds``."""
+    profile = profile or SettingProfile(prob, effect.name, spec, eqs)
     lo, hi = effect.setting_bounds
     seeds = [float(s) for s in effect.settings if lo <= float(s) <= hi]
     if len(seeds) < 3:
         seeds = list(np.geomspace(lo, hi, 15))
     logs = np.log(np.asarray(seeds))
-    rss = [_total(prob, effect.name, spec, eqs, v) for v in logs]
+    rss = [profile.total(v) for v in logs]
     i = int(np.argmin(rss))
     a, b = logs[max(i - 1, 0)], logs[min(i + 1, len(logs) - 1)]
-    x, fx = bounded_brent(lambda v: _total(prob, effect.name, spec, eqs, v), a, b, xatol=1e-3)
+    x, fx = bounded_brent(profile.total, a, b, xatol=1e-3)
     if np.isfinite(fx) and fx <= rss[i]:
         return float(math.exp(x))
     return float(seeds[i])
@@ -124,9 +202,13 @@ def bounded_brent(f, lo: float, hi: float, xatol: float = 1e-5, maxiter: int = 5
     return float(xf), float(fx)
 
 
-def _bisect(f, inside: float, outside: float, iterations: int = 25) -> float:
-    """Crossing of ``f`` between ``inside`` (f < 0) and ``outside`` (f > 0); never raises."""
-    for _ in range(iterations):
+def _bisect(f, inside: float, outside: float, xtol: float = 1e-4) -> float:
+    """Crossing of ``f`` between ``inside`` (f < 0) and ``outside`` (f > 0) to ``xtol`` (in
+    ``log s``: a relative 1e-4 of the interval's end, finer than its three printed digits);
+    never raises."""
+    for _ in range(60):
+        if not abs(outside - inside) > xtol:
+            break
         mid = 0.5 * (inside + outside)
         if f(mid) > 0:
             outside = mid
@@ -135,21 +217,23 @@ def _bisect(f, inside: float, outside: float, iterations: int = 25) -> float:
     return 0.5 * (inside + outside)
 
 
-def profile_interval(prob, effect, spec: dict, eqs, setting: float) -> tuple[float, float]:
+def profile_interval(
+    prob, effect, spec: dict, eqs, setting: float, profile: SettingProfile | None = None
+) -> tuple[float, float]:
     """95% profile-likelihood interval of a positive setting, within its search bounds.
 
     The residual variance of each equation at the optimum is floored at ``(1e-12 x RMS
     target)^2`` so that a noise-free log gives a narrow interval, not a division by zero.
     """
+    profile = profile or SettingProfile(prob, effect.name, spec, eqs)
     lo, hi = effect.setting_bounds
-    trial = dict(spec, **{effect.name: setting})
-    rss_star = equation_rss(prob, trial, eqs)
+    rss_star = profile(setting)
     floor = (1e-12 * np.maximum(prob.scale[list(eqs)], 1e-300)) ** 2
     sig2 = np.maximum(rss_star / max(prob.rows - 1, 1), floor)
     chi2_95 = chi2_ppf(0.95)
 
     def deviance(v):
-        rss = equation_rss(prob, dict(spec, **{effect.name: float(math.exp(v))}), eqs)
+        rss = profile(float(math.exp(v)))
         d = float(np.sum((rss - rss_star) / sig2))
         return d - chi2_95 if np.isfinite(d) else math.inf
 

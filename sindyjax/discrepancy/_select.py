@@ -68,7 +68,7 @@ from collections.abc import Callable
 import numpy as np
 
 from ._evidence import EffectEvidence
-from ._profile import equation_rss, polish_setting, profile_interval
+from ._profile import SettingProfile, equation_rss, polish_setting, profile_interval
 from ._stats import (
     blocked_cv_residual,
     blocked_cv_rss,
@@ -220,8 +220,9 @@ def _setting(prob, group, spec, eqs):
     """Polished setting, its interval and why it is not identified ("" when it is)."""
     if not group.has_setting:
         return group.settings[0], None, ""
-    s = polish_setting(prob, group, spec, eqs)
-    lo_hi = profile_interval(prob, group, spec, eqs, s)
+    profile = SettingProfile(prob, group.name, spec, eqs)
+    s = polish_setting(prob, group, spec, eqs, profile)
+    lo_hi = profile_interval(prob, group, spec, eqs, s, profile)
     lo, hi = group.setting_bounds
     what = group.setting_name or "setting"
     if s <= lo * 1.02 or s >= hi / 1.02:

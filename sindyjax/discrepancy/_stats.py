@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import statistics
+import weakref
 
 import numpy as np
 
@@ -27,6 +28,7 @@ __all__ = [
     "chi2_sf",
     "chi2_ppf",
     "lstsq_fit",
+    "lstsq_rss",
     "hac_covariance",
     "wald_test",
     "whiteness_test",
@@ -75,14 +77,91 @@ def chi2_ppf(p: float, dof: int = 1) -> float:
     return statistics.NormalDist().inv_cdf(0.5 * (1.0 - float(p))) ** 2
 
 
+#: Rows from which least squares runs on the Gram matrix (:func:`_gram_solve`): below, the
+#: SVD solve costs little; above, it is 2-3x the cost of the Gram matrix (200,000 rows x 8
+#: columns: 40 ms against 13 ms, measured).
+TALL_ROWS = 20_000
+#: Largest condition number of the scaled Gram matrix solved through it (``cond(a)^2``): the
+#: normal equations with one step of refinement on the exact residual then carry an error of
+#: about ``(cond(a)^2 eps)^2``. Worse-conditioned or rank-deficient problems take the SVD.
+_GRAM_COND = 1e8
+
+
+def _gram_solve(g: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:
+    """``g^-1 rhs`` for a symmetric positive definite ``g`` given with its diagonal scaling
+    undone, or ``None`` where ``g`` is singular or worse conditioned than ``_GRAM_COND``."""
+    d = np.sqrt(np.diag(g))
+    if not np.all(d > 0) or not np.all(np.isfinite(g)):
+        return None
+    w, v = np.linalg.eigh(g / np.outer(d, d))
+    if not w[0] > w[-1] / _GRAM_COND:
+        return None
+    return (v @ ((v.T @ (rhs / d[:, None])) / w[:, None])) / d[:, None]
+
+
+def _tall_lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray | None:
+    """Coefficients of ``min ||a c - b||`` (``b`` one target or several columns) through the
+    Gram matrix with one step of iterative refinement, or ``None`` (ill-conditioned)."""
+    g = a.T @ a
+    b2 = b.reshape(b.shape[0], -1)
+    c = _gram_solve(g, a.T @ b2)
+    if c is None:
+        return None
+    c = c + _gram_solve(g, a.T @ (b2 - a @ c))
+    return c.reshape((a.shape[1],) + b.shape[1:])
+
+
+def lstsq_rss(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Residual sum of squares of each target column of ``b (m, n)`` on the columns of ``a``.
+
+    NumPy's SVD solve with its rank rule, except on tall problems whose scaled Gram matrix
+    has a gap in its spectrum (every eigenvalue either above ``1e-8`` of the largest or below
+    ``1e-14``: columns that are exact combinations of others, as a saturated model's are, and
+    well-determined ones). There the dependent directions are dropped and the rest solved on
+    the Gram matrix with refinement on the exact residual; with an eigenvalue between the two
+    the SVD decides. A direction below ``1e-7`` of the largest singular value but above the
+    SVD's cut (``eps m``) is dropped where the SVD fits it with a huge coefficient: the RSS
+    then differs by about ``1 / m`` of itself (tested). Used where only the RSS is needed
+    (the smoothing's likelihood).
+    """
+    b2 = b.reshape(b.shape[0], -1)
+    if a.shape[0] >= TALL_ROWS and a.shape[1] > 0:
+        g = a.T @ a
+        d = np.sqrt(np.diag(g))
+        d = np.where(d > 0, d, 1.0)
+        w, v = np.linalg.eigh(g / np.outer(d, d))
+        lam = w / max(float(w[-1]), 1e-300)
+        if np.all(np.isfinite(lam)) and not np.any((lam > 1e-14) & (lam <= 1e-8)):
+            v = v[:, lam > 1e-8] / d[:, None]
+            inv = 1.0 / w[lam > 1e-8]
+            c = np.zeros((a.shape[1], b2.shape[1]))
+            r = b2
+            for _ in range(3):
+                c = c + v @ (inv[:, None] * (v.T @ (a.T @ r)))
+                r = b2 - a @ c
+            return np.sum(r * r, axis=0).reshape(b.shape[1:])
+    s = _scale(a)
+    c, *_ = np.linalg.lstsq(a / s, b2, rcond=None)
+    r = b2 - (a / s) @ c
+    return np.sum(r * r, axis=0).reshape(b.shape[1:])
+
+
 def lstsq_fit(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
     """Least squares ``min ||a c - b||`` with scaled columns.
+
+    Tall well-conditioned problems (``TALL_ROWS`` rows or more) are solved on the Gram matrix
+    with a refinement step (the same solution to round-off, 2-3x faster on long logs); the
+    others, and any rank-deficient one, by NumPy's SVD solve with its rank rule.
 
     Returns:
         ``(coef (k,), residual (m,), rank)``.
     """
     if a.shape[1] == 0:
         return np.zeros(0), b.copy(), 0
+    if a.shape[0] >= TALL_ROWS:
+        c = _tall_lstsq(a, b)
+        if c is not None:
+            return c, b - a @ c, int(a.shape[1])
     s = _scale(a)
     c, _, rank, _ = np.linalg.lstsq(a / s, b, rcond=None)
     c = c / s
@@ -208,13 +287,131 @@ def cv_folds(m: int, n_folds: int = 5, block: int = 20) -> np.ndarray:
 
 
 def blocked_cv_residual(a: np.ndarray, b: np.ndarray, folds: np.ndarray) -> np.ndarray:
-    """Held-out residual of every row: fit on all folds but its own, predict it."""
+    """Held-out residual of every row: fit on all folds but its own, predict it.
+
+    On tall problems (``TALL_ROWS`` rows or more) every fold's fit comes from one pass over
+    the rows: the training Gram matrix is the total less the fold's, and one refinement step
+    on the exact training residual follows; a fold whose training rows are ill-conditioned is
+    fitted by :func:`lstsq_fit`.
+    """
+    labels = _labels(folds)
+    if a.shape[0] >= TALL_ROWS and a.shape[1] > 0 and labels.size > 1:
+        return _tall_cv_residual(a, b, folds, labels)
     r = np.empty_like(b, dtype=float)
-    for f in np.unique(folds):
+    for f in labels:
         test = folds == f
         c, _, _ = lstsq_fit(a[~test], b[~test])
         r[test] = b[test] - a[test] @ c
     return r
+
+
+def _labels(folds: np.ndarray) -> np.ndarray:
+    """The distinct fold labels, sorted (counting, not sorting, for non-negative integers)."""
+    if folds.dtype.kind in "iu" and folds.size and folds.min() >= 0:
+        return np.flatnonzero(np.bincount(folds))
+    return np.unique(folds)
+
+
+_LAYOUT: list = []  # [(weakref to a folds array, its layout)]: the rows' own folds, checked once
+
+
+def _cyclic_layout(folds: np.ndarray, n_folds: int):
+    """``(block, n_folds)`` when ``folds`` is :func:`cv_folds`' layout (blocks of ``block``
+    rows assigned cyclically), else ``None``."""
+    if _LAYOUT and _LAYOUT[0][0]() is folds:
+        return _LAYOUT[0][1]
+    change = np.flatnonzero(folds != folds[0])
+    block = int(change[0]) if change.size else folds.size
+    expected = (np.arange(folds.size) // max(block, 1)) % n_folds
+    layout = (block, n_folds) if np.array_equal(folds, expected) else None
+    _LAYOUT[:] = [(weakref.ref(folds), layout)]
+    return layout
+
+
+def _fold_access(folds, labels):
+    """``(take(x, n), put(out, n, v))``: the rows of fold ``n`` as one array, and their
+    values written back. For :func:`cv_folds`' layout through strided views (one copy per
+    fold, no index arrays: on a long log the copies are what the folds cost)."""
+    m = folds.shape[0]
+    layout = (
+        _cyclic_layout(folds, labels.size)
+        if np.array_equal(labels, np.arange(labels.size))
+        else None
+    )
+    if layout is None:
+        rows = [np.flatnonzero(folds == f) for f in labels]
+
+        def take(x, n):
+            return x[rows[n]]
+
+        def put(out, n, v):
+            out[rows[n]] = v
+
+        return take, put
+    block, n_folds = layout
+    period = block * n_folds
+    m0 = m // period * period
+    periods = m0 // period
+
+    def _tail(n):
+        return min(m0 + n * block, m), min(m0 + (n + 1) * block, m)
+
+    def take(x, n):
+        shape = x.shape[1:]
+        lo, hi = _tail(n)
+        out = np.empty((periods * block + hi - lo,) + shape)
+        out[: periods * block].reshape((periods, block) + shape)[:] = x[:m0].reshape(
+            (periods, n_folds, block) + shape
+        )[:, n]
+        out[periods * block :] = x[lo:hi]
+        return out
+
+    def put(out, n, v):
+        lo, hi = _tail(n)
+        out[:m0].reshape(periods, n_folds, block)[:, n] = v[: periods * block].reshape(
+            periods, block
+        )
+        out[lo:hi] = v[periods * block :]
+
+    return take, put
+
+
+def _tall_cv_residual(a, b, folds, labels):
+    k = a.shape[1]
+    take, put = _fold_access(folds, labels)
+    parts = [(take(a, n), take(b, n)) for n in range(labels.size)]
+    grams = []
+    for af, bf in parts:
+        g = np.empty((k + 1, k + 1))
+        g[:k, :k], g[:k, k] = af.T @ af, af.T @ bf
+        g[k, :k], g[k, k] = g[:k, k], bf @ bf
+        grams.append(g)
+    total = sum(grams)
+    coefs = np.zeros((k, labels.size))
+    ill = []
+    for n, g in enumerate(grams):
+        t = total - g
+        c = _gram_solve(t[:k, :k], t[:k, k:])
+        if c is None:
+            ill.append(n)
+        else:
+            coefs[:, n] = c[:, 0]
+    if len(ill) < labels.size:
+        # Refinement on the exact training residual: its correlations with the columns are
+        # those over every row less the fold's own.
+        corr = a.T @ (b[:, None] - a @ coefs)
+        for n, (af, bf) in enumerate(parts):
+            if n not in ill:
+                t = total[:k, :k] - grams[n][:k, :k]
+                delta = corr[:, n] - af.T @ (bf - af @ coefs[:, n])
+                coefs[:, n] += _gram_solve(t, delta[:, None])[:, 0]
+    for n in ill:
+        train = folds != labels[n]
+        coefs[:, n] = lstsq_fit(a[train], b[train])[0]
+    out = np.empty(b.shape[0])
+    for n, (af, bf) in enumerate(parts):
+        put(out, n, bf - af @ coefs[:, n])
+    return out
 
 
 def blocked_cv_rss(a: np.ndarray, b: np.ndarray, folds: np.ndarray) -> float:

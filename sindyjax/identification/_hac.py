@@ -22,6 +22,11 @@ def _scale(a: np.ndarray) -> np.ndarray:
     return np.where(s > 0, s, 1.0)
 
 
+#: Rows from which the Bartlett sum is taken through moving sums (one product of the scores
+#: instead of one per lag; the same matrix, to round-off: ``tests/test_long_logs.py``).
+_MOVING_SUM_ROWS = 20_000
+
+
 def hac_covariance(a: np.ndarray, resid: np.ndarray, lags: int | None = None) -> np.ndarray:
     """Newey-West covariance of the least-squares coefficients of ``a`` given its residual.
 
@@ -34,11 +39,23 @@ def hac_covariance(a: np.ndarray, resid: np.ndarray, lags: int | None = None) ->
     s = _scale(a)
     an = a / s
     g = an * resid[:, None]
-    meat = g.T @ g
-    for lag in range(1, lags + 1):
-        w = 1.0 - lag / (lags + 1.0)
-        gl = g[lag:].T @ g[:-lag]
-        meat += w * (gl + gl.T)
     bread = np.linalg.pinv(an.T @ an)
+    if lags < 1:
+        return bread @ (g.T @ g) @ bread / np.outer(s, s)
+    if m >= _MOVING_SUM_ROWS:
+        # Bartlett's weights are the overlaps of two windows of L + 1 rows: with the moving
+        # sums h_t = g_t + ... + g_{t-L} (g zero outside the log), sum_t h_t h_t^T counts the
+        # product g_t g_s^T (L + 1 - |t - s|) times, so S = h^T h / (L + 1) exactly: one
+        # product instead of L + 1 (a one-hour log's 21 lags).
+        c = np.cumsum(np.concatenate([np.zeros((1, k)), g, np.zeros((lags, k))]), axis=0)
+        h = c[lags + 1 :] - c[: -lags - 1]
+        h = np.concatenate([c[1 : lags + 1], h])
+        meat = (h.T @ h) / (lags + 1.0)
+    else:
+        meat = g.T @ g
+        for lag in range(1, lags + 1):
+            w = 1.0 - lag / (lags + 1.0)
+            gl = g[lag:].T @ g[:-lag]
+            meat += w * (gl + gl.T)
     v = bread @ meat @ bread
     return v / np.outer(s, s)

@@ -38,6 +38,8 @@ Physics and sources:
 
 from __future__ import annotations
 
+import weakref
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -167,10 +169,12 @@ def _uniform_lag(d: np.ndarray, a: float) -> np.ndarray:
     y = np.zeros_like(d, dtype=float)
     y[1:] = (1.0 - a) * d[:-1]
     shift, power = 1, a
-    while shift < y.shape[0]:
-        nxt = y.copy()
-        nxt[shift:] += power * y[:-shift]
-        y, shift, power = nxt, 2 * shift, power * power
+    # The terms not yet summed weigh at most ``power`` times the largest |d| in all: below
+    # 1e-17 they are under the round-off of the sum, and the passes stop (a long log at a fast
+    # lag needs 8 passes, not log2 of its length).
+    while shift < y.shape[0] and power > 1e-17:
+        y[shift:] += power * y[:-shift]  # the right side is evaluated first: old values
+        shift, power = 2 * shift, power * power
     return y
 
 
@@ -203,8 +207,8 @@ def _lag_aux(sig: Signals, tau):
     if sig.u is not None:
         # Rotor speeds lag; beta is quadratic in them. The mixer is read off the log itself
         # (beta = M u^2 holds exactly for commanded values), so no vehicle constant is assumed.
-        mix, *_ = np.linalg.lstsq(sig.u**2, sig.beta, rcond=None)
-        w = _lag_filter(sig.u, sig.t, tau, start=np.median(sig.u, axis=0))
+        mix, start = _mixer(sig)
+        w = _lag_filter(sig.u, sig.t, tau, start=start)
         if sig.interval_average:
             e1, e2 = _decay_means(sig.t, tau)
             d = w - sig.u
@@ -217,6 +221,23 @@ def _lag_aux(sig: Signals, tau):
             e1, _ = _decay_means(sig.t, tau)
             produced = sig.beta + (produced - sig.beta) * e1[:, None]
     return produced - sig.beta
+
+
+_MIXERS: dict[int, tuple] = {}
+
+
+def _mixer(sig: Signals) -> tuple[np.ndarray, np.ndarray]:
+    """The mixer ``M`` of ``beta = u^2 M`` read off the log (least squares) and the median
+    rotor speeds, computed once per logged signals: a setting search asks at every time
+    constant."""
+    hit = _MIXERS.get(id(sig.u))
+    if hit is not None and hit[0]() is sig.u and hit[1]() is sig.beta:
+        return hit[2]
+    mix, *_ = np.linalg.lstsq(sig.u**2, sig.beta, rcond=None)
+    _MIXERS.clear()
+    out = (mix, np.median(sig.u, axis=0))
+    _MIXERS[id(sig.u)] = (weakref.ref(sig.u), weakref.ref(sig.beta), out)
+    return out
 
 
 def _decay_means(t, tau):

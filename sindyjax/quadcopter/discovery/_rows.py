@@ -296,6 +296,17 @@ class FlightRows:
                 self._blocks[key] = self._checked(effect, joint)
         return self._blocks[key]
 
+    def setting_block(self, name: str, setting) -> np.ndarray:
+        """The columns of effect ``name`` at ``setting``, not cached (a setting search)."""
+        key = (name, setting)
+        if key in self._blocks:
+            return self._blocks[key]
+        effect = self._effect(name)
+        joint = self._joint.get(key)
+        if joint is not None:
+            return self._checked(effect, joint)
+        return self.columns(effect, self.aux(effect, setting))
+
     def _effect(self, name):
         return next(e for e in self.effects if e.name == name)
 
