@@ -164,3 +164,36 @@ def test_residual_sums_of_rank_deficient_designs_equal_the_svd_solves():
             np.testing.assert_array_equal(_stats.lstsq_rss(near, bs), ref)
         else:  # a direction at 1e-9: dropped, where the SVD fits it with a 1e9 coefficient
             np.testing.assert_allclose(_stats.lstsq_rss(near, bs), ref, rtol=10.0 / M)
+
+
+@pytest.mark.parametrize("use_derivatives,smoothing", [(False, "auto"), (True, "auto"), (False, 5)])
+def test_setting_columns_composed_per_signal_equal_the_direct_columns(use_derivatives, smoothing):
+    """The motor lag's columns at a time constant, composed from one column set per signal
+    channel, against its terms run over the log at that time constant (derivative rows,
+    integral rows, integral rows under a 5-sample smoother)."""
+    t, x, beta, u = fly(6, n=1201)
+    dx = np.gradient(x, t, axis=0)
+    lag = get_effect("motor_lag")
+    prob = FlightRows(
+        sj.Flight(t, x, beta, u=u, dx=dx), (lag,), 0.06, use_derivatives, 0.1, smoothing
+    )
+    for tau in (0.01, 0.03, 0.15):
+        direct = prob.columns(lag, prob.aux(lag, tau))
+        scale = np.max(np.abs(direct))
+        np.testing.assert_allclose(
+            prob.setting_block(lag.name, tau), direct, rtol=0, atol=1e-10 * scale
+        )
+    assert prob._linear_checked[lag.name]
+
+
+@pytest.mark.parametrize("a", [0.0, 0.3, 0.97, 0.9995])
+def test_the_long_lag_recursion_equals_the_scan(a):
+    """A long log's first-order lag (scipy's ``lfilter``) against the log-depth scan that
+    short logs use, on either side of the switch."""
+    from sindyjax.quadcopter.discovery import _builtin
+
+    n = _builtin._LFILTER_ROWS
+    d = np.random.default_rng(4).standard_normal((n + 7, 3)).cumsum(axis=0)
+    long = _builtin._uniform_lag(d, a)  # lfilter
+    short = _builtin._uniform_lag(d[: n - 1], a)  # the scan, on the same samples' prefix
+    np.testing.assert_allclose(long[: n - 1], short, rtol=0, atol=1e-9 * np.abs(d).max())

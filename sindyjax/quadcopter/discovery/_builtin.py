@@ -157,6 +157,12 @@ def _ground_read(coefs, nominal, setting):
 # --- motor lag -------------------------------------------------------------------------------
 
 
+#: From this many samples the recursion runs in ``scipy.signal.lfilter`` (one pass in C: a
+#: one-hour log's lag at a slow time constant takes 12 scan passes, 0.1 s, for each of the
+#: hundred time constants a search visits).
+_LFILTER_ROWS = 50_000
+
+
 def _uniform_lag(d: np.ndarray, a: float) -> np.ndarray:
     """``y_0 = 0, y_k = a y_{k-1} + (1 - a) d_{k-1}`` along axis 0, for ``0 <= a < 1``.
 
@@ -166,6 +172,10 @@ def _uniform_lag(d: np.ndarray, a: float) -> np.ndarray:
     grows. (Not ``lfilter``: ``scipy.signal`` costs about 0.7 s to import, on every
     ``sindyjax discover`` run, for this one recursion.)
     """
+    if d.shape[0] >= _LFILTER_ROWS:
+        from scipy.signal import lfilter  # a long log: its import is paid many times over
+
+        return lfilter([0.0, 1.0 - a], [1.0, -a], d, axis=0)
     y = np.zeros_like(d, dtype=float)
     y[1:] = (1.0 - a) * d[:-1]
     shift, power = 1, a

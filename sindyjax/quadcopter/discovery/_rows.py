@@ -174,6 +174,7 @@ class FlightRows:
         # On the device once: no transfer, and no "stage" program, per regression.
         self._t, self._x = to_device(self.signals.t), to_device(self.signals.x)
         self._blocks = {}
+        self._bases, self._linear_checked = {}, {}  # per-signal columns of a setting search
         fixed = tuple(e for e in self.effects if len(e.settings) == 1)
         self.smoothing, self.smoothing_gain = 1, 0.0
         a, b = self._regress(_joint_features(fixed), [self.aux(e, e.settings[0]) for e in fixed])
@@ -297,7 +298,14 @@ class FlightRows:
         return self._blocks[key]
 
     def setting_block(self, name: str, setting) -> np.ndarray:
-        """The columns of effect ``name`` at ``setting``, not cached (a setting search)."""
+        """The columns of effect ``name`` at ``setting``, not cached (a setting search).
+
+        Where the effect's columns are linear in its auxiliary signals (a lag's produced
+        minus commanded input times functions of the state), they are composed from one
+        column set per auxiliary channel, computed once: a setting then costs its signals,
+        not a pass of the effect's terms over the log. Linearity is checked against the
+        direct columns at the first setting asked for.
+        """
         key = (name, setting)
         if key in self._blocks:
             return self._blocks[key]
@@ -305,7 +313,42 @@ class FlightRows:
         joint = self._joint.get(key)
         if joint is not None:
             return self._checked(effect, joint)
-        return self.columns(effect, self.aux(effect, setting))
+        aux = self.aux(effect, setting)
+        basis = self._aux_basis(effect)
+        if basis is None:
+            return self.columns(effect, aux)
+        z = centred_mean(np.concatenate([self.signals.beta, aux], axis=1), self.smoothing)
+        z = z[: basis[0].shape[0], 4:]
+        a = basis[0].copy()
+        for k, (cols, part) in enumerate(basis[1:]):
+            a[:, cols] += z[:, k : k + 1] * part
+        if not self._linear_checked.get(name):
+            direct = self._regress(_term_features(effect.terms), [aux])[0]
+            scale = max(float(np.max(np.abs(direct), initial=0.0)), 1e-300)
+            if not np.max(np.abs(a - direct), initial=0.0) <= 1e-9 * scale:
+                self._bases[name] = None  # not linear in its signals: the direct columns
+                return self._checked(effect, direct)
+            self._linear_checked[name] = True
+        return self._checked(effect, a)
+
+    def _aux_basis(self, effect: Effect):
+        """``[A(0), (cols_1, A(e_1) - A(0) on cols_1), ...]``: the effect's unchecked columns
+        with its auxiliary signals zero, and for each channel the columns it enters with what
+        a unit signal adds to them (``None`` without signals)."""
+        if effect.name not in self._bases:
+            if not effect.n_aux:
+                self._bases[effect.name] = None
+            else:
+                m, k = self.signals.t.shape[0], effect.n_aux
+                feats = _term_features(effect.terms)
+                zero = self._regress(feats, [np.zeros((m, k))])[0]
+                parts = []
+                for i in range(k):
+                    unit = self._regress(feats, [np.eye(k)[[i] * m]])[0] - zero
+                    cols = np.flatnonzero(np.any(unit != 0, axis=0))
+                    parts.append((cols, unit[:, cols]))
+                self._bases[effect.name] = [zero, *parts]
+        return self._bases[effect.name]
 
     def _effect(self, name):
         return next(e for e in self.effects if e.name == name)
