@@ -3,10 +3,10 @@
 Flights of the built-in simulator at 200 Hz (5 ms) with a hidden linear drag of 0.2 1/s and
 0.1% state noise, from 10^4 samples (50 s) to 10^6 (83 min; the hour is 720,001). Each length
 is one fresh ``sindyjax discover --data LOG.npz --json`` process: its wall time (imports and
-compilation included), its peak resident memory, what it named and the drag it read. With
-``--baseline REV`` the same logs also run on the package as it was at the git revision REV
-(a temporary worktree first on ``PYTHONPATH``), alternating, so the two columns are measured
-on the same machine in the same state.
+compilation included; a warm-up run on a short log comes first), its peak resident memory,
+what it named and the drag it read. With ``--baseline REV`` the same logs also run on the
+package as it was at the git revision REV (a temporary worktree first on ``PYTHONPATH``),
+alternating, so the two columns are measured on the same machine in the same state.
 
     python benchmarks/bench_long_log.py [--samples 10001 100001 ...] [--baseline REV]
 """
@@ -75,6 +75,7 @@ def _discover(log: Path, report: Path, pythonpath: str | None) -> dict:
         text=True,
         env=env,
         check=False,
+        cwd=log.parent,  # not the repository: its sindyjax would shadow the baseline's
     )
     wall = time.perf_counter() - t0
     if out.returncode != 0:
@@ -115,6 +116,13 @@ def main(argv=None) -> int:
                 capture_output=True,
             )
         try:
+            # One run of each package first, so that neither is timed on an empty
+            # compilation cache (each length still compiles its own programs).
+            warm = tmp / "warm.npz"
+            _simulate(warm, 2001)
+            _discover(warm, tmp / "warm.json", None)
+            if old is not None:
+                _discover(warm, tmp / "warm.json", str(old))
             for n in args.samples:
                 log = tmp / f"log{n}.npz"
                 _simulate(log, n)

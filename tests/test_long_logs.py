@@ -166,7 +166,14 @@ def test_residual_sums_of_rank_deficient_designs_equal_the_svd_solves():
             np.testing.assert_allclose(_stats.lstsq_rss(near, bs), ref, rtol=10.0 / M)
 
 
-@pytest.mark.parametrize("use_derivatives,smoothing", [(False, "auto"), (True, "auto"), (False, 5)])
+@pytest.mark.parametrize(
+    "use_derivatives,smoothing",
+    [
+        (False, "auto"),
+        pytest.param(True, "auto", marks=pytest.mark.slow),
+        pytest.param(False, 5, marks=pytest.mark.slow),
+    ],
+)
 def test_setting_columns_composed_per_signal_equal_the_direct_columns(use_derivatives, smoothing):
     """The motor lag's columns at a time constant, composed from one column set per signal
     channel, against its terms run over the log at that time constant (derivative rows,
