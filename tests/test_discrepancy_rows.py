@@ -1,5 +1,5 @@
 """find_and_name (given rows) runs discover's engine, integral-row confirmation included, and
-discover's fits go through sj.fit.
+discover's final fit is least squares per equation on its template.
 
 The rows are built from simulated flights (FlightRows gives the paper's columns and one
 catalogued effect's columns); the confirmation rows are the held-input integral rows of the
@@ -7,6 +7,8 @@ same states. A differentiator's coloured error is in the Savitzky-Golay dx but n
 states: without confirmation the dx rows are flagged, with it they are not, while a real
 linear drag is flagged and named either way.
 """
+
+from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
@@ -16,7 +18,7 @@ from _nulls import pipeline
 
 import sindyjax as sj
 from sindyjax.quadcopter.discovery import get_effect
-from sindyjax.quadcopter.discovery._physical import fit_rows
+from sindyjax.quadcopter.discovery._physical import final_fit
 from sindyjax.quadcopter.discovery._rows import FlightRows
 
 Q = sj.quadcopter
@@ -75,24 +77,46 @@ def test_confirm_rows_must_match(logs):
         sj.discrepancy.find_and_name(theta, b, Q.paper_mask(), cands, confirm=(theta, b))
 
 
-def test_fits_go_through_sj_fit_and_match_lstsq():
-    """fit_rows (sj.fit, masked STLSQ at threshold 0) against NumPy least squares per
-    equation, on columns scaled 1e-3 .. 1e5 as the effect columns are."""
+@pytest.mark.parametrize("n", [400, 25_000])  # the SVD solve; the normal equations
+def test_final_fit_is_least_squares_per_equation_on_its_template(n):
+    """final_fit against NumPy's least squares per equation on the allowed columns, scaled
+    1e-3 .. 1e5 as the effect columns are, and against sj.fit (masked STLSQ at threshold 0)
+    on the whole design."""
     rng = np.random.default_rng(0)
-    theta = rng.normal(size=(400, 16 + len(DRAG.term_names)))
-    theta *= np.logspace(-3, 5, theta.shape[1])
-    mask = rng.random((theta.shape[1], 12)) < 0.5
-    mask[0] = True
-    b = theta @ (rng.normal(size=mask.shape) * mask) + 1e-3 * rng.normal(size=(400, 12))
-    xi = fit_rows(theta, b, mask, (DRAG,), {"linear_drag": None})
+    k = len(DRAG.term_names)
+    paper = rng.normal(size=(n, 16)) * np.logspace(-3, 2, 16)
+    block = rng.normal(size=(n, k)) * 1e5
+    mask = Q.paper_mask()
+    emask = np.zeros((k, 12), bool)
+    for i, q in enumerate(DRAG.equations):
+        emask[i, [v - 1 for v in q]] = True
+    full_mask = np.concatenate([mask, emask])
+    theta = np.concatenate([paper, block], axis=1)
+    b = theta @ (rng.normal(size=full_mask.shape) * full_mask) + 1e-3 * rng.normal(size=(n, 12))
+    prob = SimpleNamespace(paper=paper, mask=mask, b=b, block=lambda e, s: block)
+    xi, se, corr = final_fit(prob, {"linear_drag": None}, (DRAG,))
     for j in range(12):
-        cols = np.flatnonzero(mask[:, j])
+        cols = np.flatnonzero(full_mask[:, j])
         a = theta[:, cols]
         sc = np.linalg.norm(a, axis=0)  # NumPy's SVD least squares on unit columns
         ref = np.linalg.lstsq(a / sc, b[:, j], rcond=None)[0] / sc
-        # Measured: 1.6e-6 relative at worst here (columns 1e8 apart), 6e-13 on a flight.
-        np.testing.assert_allclose(xi[cols, j], ref, rtol=1e-5, atol=1e-12)
-        assert np.all(xi[~mask[:, j], j] == 0)
+        np.testing.assert_allclose(xi[cols, j], ref, rtol=1e-6, atol=1e-14)
+        assert np.all(xi[~full_mask[:, j], j] == 0) and np.all(np.isnan(se[~full_mask[:, j], j]))
+        assert np.all(se[cols, j] > 0) and list(corr[j][0]) == list(cols)
+    lib = sj.Library(lambda x, z: x, tuple(f"c{i}" for i in range(theta.shape[1])))
+    model = sj.fit(
+        sj.RegressionRows(jnp.asarray(theta), jnp.asarray(b)),
+        lib,
+        sj.STLSQ(0.0, normalize_columns=True),
+        mask=full_mask,
+    )
+    # Measured: 1.6e-6 relative at worst (columns 1e8 apart) on 400 rows.
+    np.testing.assert_allclose(xi, np.asarray(model.xi), rtol=1e-5, atol=1e-12)
+    # Without the effect the same equations are fitted on the template alone.
+    xi0, _, _ = final_fit(prob, {}, (DRAG,))
+    assert np.all(xi0[16:] == 0)
+    ref0 = np.linalg.lstsq(paper[:, mask[:, 6]], b[:, 6], rcond=None)[0]
+    np.testing.assert_allclose(xi0[:16][mask[:, 6], 6], ref0, rtol=1e-6)
 
 
 @pytest.mark.parametrize(

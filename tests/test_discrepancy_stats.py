@@ -1,5 +1,7 @@
 """Unit checks of the discrepancy statistics against closed forms and NumPy references."""
 
+import math
+
 import numpy as np
 import pytest
 from scipy import stats
@@ -212,3 +214,50 @@ def test_bounded_brent_takes_scipys_steps(f, lo, hi, xatol):
     ref = minimize_scalar(f, bounds=(lo, hi), method="bounded", options={"xatol": xatol})
     assert x == float(ref.x) and fx == float(ref.fun)
     assert len(calls) == ref.nfev
+
+
+@pytest.mark.parametrize(
+    ("f", "a", "b"),
+    [
+        (lambda v: np.sqrt(4.0 * (v - 0.1) ** 2 + 1e-3) - 1.96, 0.1, 7.0),  # a deviance's root
+        (lambda v: np.exp(3 * v) - 2.0, -1.0, 2.5),  # steep beyond the crossing
+        (lambda v: np.tanh(v - 0.4), -6.0, 6.0),  # flat at both ends
+        (lambda v: 1e-3 - v**3, 0.0, 2.0),  # inside above outside
+        (lambda v: (v - 1.0) * (1 + 50 * (v - 1.0) ** 2), -3.0, 4.0),
+    ],
+)
+def test_brent_root_takes_scipys_steps(f, a, b):
+    """The profile interval's root finder is SciPy's brentq, ported: the same root and the
+    same number of evaluations, and the root within the tolerance."""
+    from scipy.optimize import brentq
+
+    from sindyjax.discrepancy._profile import brent_root
+
+    inside, outside = (a, b) if f(a) < 0 else (b, a)
+    calls = []
+
+    def counted(v):
+        calls.append(v)
+        return f(v)
+
+    x = brent_root(counted, inside, outside, xtol=1e-4)
+    ref, info = brentq(
+        f, inside, outside, xtol=1e-4, rtol=4 * np.finfo(float).eps, full_output=True
+    )
+    assert x == pytest.approx(ref, abs=1e-12) and len(calls) == info.function_calls
+    assert abs(f(x)) <= abs(f(x + 1e-4)) + abs(f(x - 1e-4))
+
+
+def test_brent_root_bisects_past_non_finite_values():
+    """Deviances that are not finite (a setting whose columns overflow) count as beyond the
+    crossing: the root is still found, to the tolerance."""
+    from sindyjax.discrepancy._profile import brent_root
+
+    def f(v):
+        return math.inf if v > 1.5 else v - 0.75
+
+    x = brent_root(f, 0.0, 4.0, xtol=1e-6)
+    assert abs(x - 0.75) < 1e-6
+    assert brent_root(lambda v: math.nan if v > 1 else v - 0.5, 0.0, 3.0) == pytest.approx(
+        0.5, abs=1e-4
+    )

@@ -124,6 +124,27 @@ def test_the_setting_profile_equals_a_solve_of_every_design(flight_rows, spec):
         )
 
 
+@pytest.mark.parametrize("spec", [{}, {"rotor_drag": None, "rate_damping": None}])
+def test_the_profile_from_moments_equals_the_explicit_projection(flight_rows, spec):
+    """Every time constant of the lag's grid (0.2 ms to 0.5 s: columns from well apart to
+    nearly inside the model's, where the moments give way to the explicit projection): the
+    RSS from the block's moments equals the explicit projection of each equation."""
+    from sindyjax.discrepancy._profile import _projected_rss
+
+    prob, lag = flight_rows, get_effect("motor_lag")
+    eqs = [q - 1 for q in lag.effect_equations]
+    profile = SettingProfile(prob, lag.name, spec, eqs)
+    profile(lag.settings[0])  # the first call reads which block columns each equation has
+    for tau in lag.settings:
+        block = prob.setting_block(lag.name, tau)
+        got = profile(tau)
+        ref = [
+            _projected_rss(u, r, block[:, profile._terms[n]])
+            for n, (u, r) in enumerate(profile._base)
+        ]
+        np.testing.assert_allclose(got, ref, rtol=1e-9)
+
+
 @pytest.mark.parametrize("lags", [None, 1, 7])
 def test_hac_covariance_by_moving_sums_equals_the_sum_over_lags(lags):
     """Newey-West's Bartlett sum, ``G_0 + sum_l (1 - l / (L + 1)) (G_l + G_l^T)``, written out
@@ -193,14 +214,43 @@ def test_setting_columns_composed_per_signal_equal_the_direct_columns(use_deriva
     assert prob._linear_checked[lag.name]
 
 
-@pytest.mark.parametrize("a", [0.0, 0.3, 0.97, 0.9995])
-def test_the_long_lag_recursion_equals_the_scan(a):
-    """A long log's first-order lag (scipy's ``lfilter``) against the log-depth scan that
-    short logs use, on either side of the switch."""
+@pytest.mark.parametrize("tau", [1e-4, 0.004, 0.15, 10.0])  # a = 0 .. 0.9995 at 5 ms
+@pytest.mark.parametrize("start", [None, "median"])
+def test_the_long_lag_recursion_equals_the_scan(tau, start):
+    """A long log's first-order lag (scipy's ``lfilter`` on the raw commands, started from
+    ``w_1``) against the log-depth scan of the deviations that short logs use, on either
+    side of the switch, with and without a given start."""
     from sindyjax.quadcopter.discovery import _builtin
 
     n = _builtin._LFILTER_ROWS
-    d = np.random.default_rng(4).standard_normal((n + 7, 3)).cumsum(axis=0)
-    long = _builtin._uniform_lag(d, a)  # lfilter
-    short = _builtin._uniform_lag(d[: n - 1], a)  # the scan, on the same samples' prefix
-    np.testing.assert_allclose(long[: n - 1], short, rtol=0, atol=1e-9 * np.abs(d).max())
+    t = 0.005 * np.arange(n + 7)
+    cmd = 500.0 + np.random.default_rng(4).standard_normal((n + 7, 3)).cumsum(axis=0)
+    w0 = None if start is None else np.median(cmd, axis=0)
+    long = _builtin._lag_filter(cmd, t, tau, start=w0)  # lfilter
+    short = _builtin._lag_filter(cmd[: n - 1], t[: n - 1], tau, start=w0)  # the scan
+    np.testing.assert_allclose(long[: n - 1], short, rtol=1e-12, atol=0)
+    c0 = cmd[0] if w0 is None else w0
+    np.testing.assert_array_equal(long[:2], np.stack([c0, c0]))
+    a = np.exp(-0.005 / tau)
+    np.testing.assert_allclose(long[-1], a * long[-2] + (1 - a) * cmd[-2], rtol=1e-14)
+
+
+@pytest.mark.parametrize("window", [3, 7, 13])
+def test_centred_mean_equals_the_mean_of_each_window(window):
+    """The smoother applied to every column on long logs: each row the mean of its window
+    (fewer samples at the ends), to round-off also on a column with a large offset (rotor
+    speeds squared are ~1e5), where a running sum over 10^5 rows would cancel digits."""
+    from sindyjax.discrepancy._processing import centred_mean
+
+    rng = np.random.default_rng(window)
+    a = rng.normal(size=(100_000, 3)) + np.array([0.0, 1e5, -3e3])
+    got = centred_mean(a, window)
+    h = window // 2
+    idx = np.r_[0 : 2 * h + 2, 50_000:50_010, a.shape[0] - 2 * h - 2 : a.shape[0]]
+    for i in idx:
+        ref = a[max(i - h, 0) : i + h + 1].mean(axis=0)
+        np.testing.assert_allclose(got[i], ref, rtol=1e-15, atol=1e-15 * 1e5)
+    inner = np.mean([a[k : a.shape[0] - 2 * h + k] for k in range(window)], axis=0)
+    np.testing.assert_allclose(got[h:-h], inner, rtol=1e-14, atol=1e-9)
+    assert centred_mean(a[:2], window).shape == (2, 3)
+    np.testing.assert_allclose(centred_mean(a[:2], window), np.tile(a[:2].mean(0), (2, 1)))

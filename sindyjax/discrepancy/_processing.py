@@ -50,12 +50,20 @@ def centred_mean(a: np.ndarray, window: int) -> np.ndarray:
     if window <= 1:
         return a
     a = np.asarray(a, float)
-    c = np.cumsum(np.concatenate([np.zeros((1,) + a.shape[1:]), a], axis=0), axis=0)
-    h = window // 2
-    r = a.shape[0]
-    lo = np.clip(np.arange(r) - h, 0, r)
-    hi = np.clip(np.arange(r) + h + 1, 0, r)
-    return (c[hi] - c[lo]) / (hi - lo).reshape((-1,) + (1,) * (a.ndim - 1))
+    r, h = a.shape[0], window // 2
+    out = np.empty_like(a)
+    if r > 2 * h:  # the full windows: one pass per offset (no running sum to cancel)
+        inner = out[h : r - h]
+        np.copyto(inner, a[: r - 2 * h])
+        for k in range(1, window):
+            inner += a[k : r - 2 * h + k]
+        inner /= window
+        ends = list(range(h)) + list(range(r - h, r))
+    else:
+        ends = range(r)
+    for i in ends:
+        out[i] = a[max(i - h, 0) : i + h + 1].mean(axis=0)
+    return out
 
 
 def _loglik(a: np.ndarray, b: np.ndarray, trim: int) -> float:

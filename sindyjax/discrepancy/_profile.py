@@ -7,7 +7,7 @@ the profile on the effect's seed grid inside its ``setting_bounds``, then minimi
 continuously (bounded Brent in ``log s``) between the best seed's neighbours, so the reading
 is never a grid value. The 95% interval is where the profile deviance
 ``sum_j (RSS_j(s) - RSS_j(s*)) / sigma_j^2`` stays below the chi-square(1) quantile 3.84,
-found by bisection in ``log s``; it never raises (a flat profile returns the search bound,
+found by Brent's root method in ``log s``; it never raises (a flat profile returns the search bound,
 which the selection then reports as "not identified").
 """
 
@@ -23,6 +23,7 @@ from ._stats import chi2_ppf, lstsq_fit
 __all__ = [
     "SettingProfile",
     "bounded_brent",
+    "brent_root",
     "equation_rss",
     "polish_setting",
     "profile_interval",
@@ -53,17 +54,29 @@ class SettingProfile:
 
     def __init__(self, prob, name: str, spec: dict, eqs):
         self.prob, self.name, self.spec, self.eqs = prob, name, dict(spec), list(eqs)
-        self._base = []
+        bases, resid = [], []
         for j in self.eqs:
             u = _basis(prob.design(j, self.spec)[0])
             b = prob.b[:, j]
-            self._base.append((u, b - u @ (u.T @ b)))
+            bases.append(u)
+            resid.append(b - u @ (u.T @ b))
+        # Every equation's basis side by side (and their residuals): a setting's moments
+        # against all of them are then one product each (see _moment_rss).
+        ends = np.cumsum([0] + [u.shape[1] for u in bases])
+        self._u = np.concatenate(bases, axis=1) if bases else np.zeros((prob.rows, 0))
+        self._r = np.stack(resid, axis=1) if resid else np.zeros((prob.rows, 0))
+        self._cols = [slice(int(a), int(b)) for a, b in zip(ends[:-1], ends[1:], strict=True)]
+        self._base = [(self._u[:, c], self._r[:, n]) for n, c in enumerate(self._cols)]
+        self._rr = np.sum(self._r * self._r, axis=0)
+        self._ur = self._u.T @ self._r  # zero but for round-off, which E^T r must lose too
         self._terms = {}
 
     def __call__(self, setting: float) -> np.ndarray:
         trial = dict(self.spec, **{self.name: float(setting)})
         block = getattr(self.prob, "setting_block", None)
         override = None if block is None else {self.name: block(self.name, float(setting))}
+        if override is not None and len(self._terms) == len(self.eqs):
+            return self._moment_rss(override[self.name])
         out = []
         for n, (j, (u, r)) in enumerate(zip(self.eqs, self._base, strict=True)):
             if override is not None and n in self._terms:
@@ -78,6 +91,35 @@ class SettingProfile:
                     self._terms[n] = [lab[1] for lab in labels if lab[0] == self.name]
             out.append(_projected_rss(u, r, e))
         return np.asarray(out)
+
+    def _moment_rss(self, block: np.ndarray) -> np.ndarray:
+        """Every equation's RSS from the block's moments: ``B^T B``, ``U^T B`` and ``R^T B``
+        (three products over the rows instead of a projection per equation). The projected
+        Gram matrix ``E^T E - (U^T E)^T (U^T E)`` of unit columns is exact to round-off where
+        its eigenvalues are not small; an equation with an eigenvalue below ``1e-4`` (a
+        column within 1% of the basis, where the subtraction would cancel digits), or whose
+        setting explains more than 99.9999% of the residual (``r^T r - q^T G^-1 q`` would
+        cancel digits), is solved by the explicit projection instead."""
+        bb, ub, rb = block.T @ block, self._u.T @ block, self._r.T @ block
+        out = np.empty(len(self.eqs))
+        for n, cols in enumerate(self._cols):
+            t = self._terms[n]
+            if not t:
+                out[n] = self._rr[n]
+                continue
+            norm = np.sqrt(np.diag(bb)[t])
+            norm = np.where(norm > 0, norm, 1.0)
+            c = ub[cols][:, t] / norm
+            g = bb[np.ix_(t, t)] / np.outer(norm, norm) - c.T @ c
+            q = (rb[n, t] - ub[cols][:, t].T @ self._ur[cols, n]) / norm
+            w, v = np.linalg.eigh(0.5 * (g + g.T))
+            keep = w > max(float(w[-1]) * 1e-12, 1e-16)
+            rss = self._rr[n] - float(np.sum((v[:, keep].T @ q) ** 2 / w[keep]))
+            if np.any(keep & (w < 1e-4)) or not rss >= 1e-6 * self._rr[n]:
+                u, r = self._base[n]
+                rss = _projected_rss(u, r, block[:, t])
+            out[n] = rss
+        return out
 
     def total(self, log_s: float) -> float:
         """``sum_j RSS_j`` at ``s = exp(log_s)``."""
@@ -202,19 +244,57 @@ def bounded_brent(f, lo: float, hi: float, xatol: float = 1e-5, maxiter: int = 5
     return float(xf), float(fx)
 
 
-def _bisect(f, inside: float, outside: float, xtol: float = 1e-4) -> float:
-    """Crossing of ``f`` between ``inside`` (f < 0) and ``outside`` (f > 0) to ``xtol`` (in
-    ``log s``: a relative 1e-4 of the interval's end, finer than its three printed digits);
-    never raises."""
-    for _ in range(60):
-        if not abs(outside - inside) > xtol:
-            break
-        mid = 0.5 * (inside + outside)
-        if f(mid) > 0:
-            outside = mid
+def brent_root(f, inside: float, outside: float, xtol: float = 1e-4, maxiter: int = 100) -> float:
+    """A zero of ``f`` bracketed by ``inside`` (f < 0) and ``outside`` (f > 0), to ``xtol``.
+
+    Brent's method (inverse quadratic and secant steps inside a shrinking bracket, bisection
+    when they do not shrink it fast enough): the iterates of ``scipy.optimize.brentq(f,
+    inside, outside, xtol=xtol, rtol=0)`` (SciPy's ``brentq.c``, BSD licence, ported step for
+    step; the tests compare the two). A non-finite value counts as positive and is bisected
+    past. Never raises.
+    """
+
+    def g(x):
+        v = float(f(x))
+        return v if math.isfinite(v) else math.inf
+
+    xpre, xcur = float(inside), float(outside)
+    fpre, fcur = g(xpre), g(xcur)
+    xblk = fblk = spre = scur = 0.0
+    if fpre == 0:
+        return xpre
+    if fcur == 0:
+        return xcur
+    for _ in range(maxiter):
+        if fpre != 0 and fcur != 0 and (math.copysign(1, fpre) != math.copysign(1, fcur)):
+            xblk, fblk = xpre, fpre
+            spre = scur = xcur - xpre
+        if abs(fblk) < abs(fcur):
+            xpre, xcur, xblk = xcur, xblk, xcur
+            fpre, fcur, fblk = fcur, fblk, fcur
+        delta = 0.5 * xtol
+        sbis = 0.5 * (xblk - xcur)
+        if fcur == 0 or abs(sbis) < delta:
+            return xcur
+        if abs(spre) > delta and abs(fcur) < abs(fpre) and math.isfinite(fpre):
+            if xpre == xblk:  # secant
+                stry = -fcur * (xcur - xpre) / (fcur - fpre)
+            elif math.isfinite(fblk):  # inverse quadratic interpolation
+                dpre = (fpre - fcur) / (xpre - xcur)
+                dblk = (fblk - fcur) / (xblk - xcur)
+                stry = -fcur * (fblk * dblk - fpre * dpre) / (dblk * dpre * (fblk - fpre))
+            else:
+                stry = math.inf
+            if 2 * abs(stry) < min(abs(spre), 3 * abs(sbis) - delta):
+                spre, scur = scur, stry
+            else:
+                spre = scur = sbis
         else:
-            inside = mid
-    return 0.5 * (inside + outside)
+            spre = scur = sbis
+        xpre, fpre = xcur, fcur
+        xcur += scur if abs(scur) > delta else math.copysign(delta, sbis)
+        fcur = g(xcur)
+    return xcur
 
 
 def profile_interval(
@@ -237,11 +317,17 @@ def profile_interval(
         d = float(np.sum((rss - rss_star) / sig2))
         return d - chi2_95 if np.isfinite(d) else math.inf
 
+    def root_scale(v):
+        # sqrt(deviance) - sqrt(chi2): about linear in log s where the profile is about
+        # quadratic, so the secant steps land close to the crossing in a few evaluations.
+        d = deviance(v) + chi2_95
+        return math.sqrt(max(d, 0.0)) - math.sqrt(chi2_95) if math.isfinite(d) else math.inf
+
     v0 = math.log(setting)
     ends = []
     for edge in (math.log(lo), math.log(hi)):
         if edge == v0 or deviance(edge) <= 0:
             ends.append(math.exp(edge))
         else:
-            ends.append(math.exp(_bisect(deviance, v0, edge)))
+            ends.append(math.exp(brent_root(root_scale, v0, edge)))
     return ends[0], ends[1]

@@ -199,10 +199,11 @@ def _find(prob, spec: dict, rules: Rules, null: str):
 
 
 class _CV:
-    """Blocked-CV residual sums of each equation, cached by model."""
+    """Blocked-CV residual sums of each equation, cached by model; and the in-sample ones
+    (:meth:`rss`), which every candidate of a step compares against."""
 
     def __init__(self, prob):
-        self.prob, self._cache = prob, {}
+        self.prob, self._cache, self._rss = prob, {}, {}
 
     def __call__(self, spec: dict, j: int) -> float:
         key = (tuple(sorted(spec.items(), key=lambda kv: kv[0])), j)
@@ -210,6 +211,14 @@ class _CV:
             a, _ = self.prob.design(j, spec)
             self._cache[key] = blocked_cv_rss(a, self.prob.b[:, j], self.prob.folds)
         return self._cache[key]
+
+    def rss(self, spec: dict, j: int) -> float:
+        """In-sample residual sum of squares of equation ``j`` for the model ``spec``."""
+        key = (tuple(sorted(spec.items(), key=lambda kv: kv[0])), j)
+        if key not in self._rss:
+            _, r, _ = lstsq_fit(self.prob.design(j, spec)[0], self.prob.b[:, j])
+            self._rss[key] = float(r @ r)
+        return self._rss[key]
 
 
 def _equations(prob, group: Group):
@@ -245,8 +254,7 @@ def _statistics(prob, names, spec, trial, eqs, cv):
         group_cols = np.array([lab[0] in names for lab in labels])
         w, k, _, _, r1 = wald_test(a1, prob.b[:, j], group_cols)
         w_total, k_total = w_total + w, k_total + k
-        _, r0, _ = lstsq_fit(prob.design(j, spec)[0], prob.b[:, j])
-        rss0[j], rss1[j] = float(r0 @ r0), float(r1 @ r1)
+        rss0[j], rss1[j] = cv.rss(spec, j), float(r1 @ r1)
         cv0, cv1 = cv0 + cv(spec, j), cv1 + cv(trial, j)
     return w_total, k_total, cv0, cv1, rss0, rss1
 

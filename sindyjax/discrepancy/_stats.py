@@ -136,7 +136,10 @@ def lstsq_rss(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             inv = 1.0 / w[lam > 1e-8]
             c = np.zeros((a.shape[1], b2.shape[1]))
             r = b2
-            for _ in range(3):
+            # The normal equations, then one refinement step on the exact residual: the
+            # kept spectrum has a condition number of at most 1e8, so the coefficients carry
+            # an error of about (1e8 eps)^2 after it, and the RSS (stationary in them) less.
+            for _ in range(2):
                 c = c + v @ (inv[:, None] * (v.T @ (a.T @ r)))
                 r = b2 - a @ c
             return np.sum(r * r, axis=0).reshape(b.shape[1:])

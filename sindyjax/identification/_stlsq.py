@@ -235,23 +235,6 @@ def _chol_solve_cols(cols, b):
 _PURE_XLA = contextvars.ContextVar("sindyjax_pure_xla", default=False)
 
 
-_MIN_SUPPORT = contextvars.ContextVar("sindyjax_min_support", default=1)
-
-
-@contextlib.contextmanager
-def support_width(k: int):
-    """Inside: compressed supports (:func:`support_index`) are at least ``k`` wide, so fits
-    whose masks allow different numbers of candidates share one compiled program (``sindyjax
-    discover``'s nominal fit, K = 2, and its trial fits, K = 3-4, were traced and lowered as
-    two programs: 0.6 s of a warm run). Not the default: the paper's masked sweep on K = 4
-    instead of 2 took 6.3-7.8 ms instead of 4.0-4.7 ms."""
-    token = _MIN_SUPPORT.set(max(1, int(k)))
-    try:
-        yield
-    finally:
-        _MIN_SUPPORT.reset(token)
-
-
 @contextlib.contextmanager
 def pure_xla(on: bool = True):
     """Trace the STLSQ solves without batched LAPACK calls (unrolled factorisations instead).
@@ -932,7 +915,7 @@ def support_index(masks: np.ndarray):
     k = max(1, int(masks.sum(-2).max()))
     if 2 * k > q:
         return None
-    k_pow2 = max(_MIN_SUPPORT.get(), 1 << (k - 1).bit_length())
+    k_pow2 = 1 << (k - 1).bit_length()
     k = k_pow2 if 2 * k_pow2 <= q else k
     order = np.argsort(~masks, axis=-2, kind="stable")[..., :k, :]
     valid = np.take_along_axis(masks, order, axis=-2)

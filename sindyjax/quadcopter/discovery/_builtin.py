@@ -157,9 +157,9 @@ def _ground_read(coefs, nominal, setting):
 # --- motor lag -------------------------------------------------------------------------------
 
 
-#: From this many samples the recursion runs in ``scipy.signal.lfilter`` (one pass in C: a
-#: one-hour log's lag at a slow time constant takes 12 scan passes, 0.1 s, for each of the
-#: hundred time constants a search visits).
+#: From this many samples the lag's recursion runs in ``scipy.signal.lfilter`` (one pass in C
+#: on the raw commands: a one-hour log's lag at a slow time constant takes 12 scan passes,
+#: 0.1 s, for each of the hundred time constants a search visits).
 _LFILTER_ROWS = 50_000
 
 
@@ -172,10 +172,6 @@ def _uniform_lag(d: np.ndarray, a: float) -> np.ndarray:
     grows. (Not ``lfilter``: ``scipy.signal`` costs about 0.7 s to import, on every
     ``sindyjax discover`` run, for this one recursion.)
     """
-    if d.shape[0] >= _LFILTER_ROWS:
-        from scipy.signal import lfilter  # a long log: its import is paid many times over
-
-        return lfilter([0.0, 1.0 - a], [1.0, -a], d, axis=0)
     y = np.zeros_like(d, dtype=float)
     y[1:] = (1.0 - a) * d[:-1]
     shift, power = 1, a
@@ -193,18 +189,29 @@ def _lag_filter(cmd: np.ndarray, t: np.ndarray, tau: float, start=None) -> np.nd
 
     At sample ``k`` the produced value has followed the command held on ``[t_{k-1}, t_k)``:
     ``w_k = a_k w_{k-1} + (1 - a_k) cmd_{k-1}``, ``a_k = exp(-(t_k - t_{k-1}) / tau)``,
-    started at ``w_0 = start`` (default ``cmd_0``).
+    started at ``w_0 = start`` (default ``cmd_0``; the held command on the first interval is
+    then ``start`` too).
     """
     h = np.diff(t)
-    if start is not None:
-        cmd = cmd.copy()
-        cmd[0] = start
-        return _lag_filter(cmd, t, tau)
-    c0 = cmd[0]
+    c0 = np.asarray(cmd[0] if start is None else start, float)
     if np.allclose(h, h[0], rtol=1e-9, atol=0):
         a = float(np.exp(-h[0] / tau))
-        return c0 + _uniform_lag(cmd - c0, a)
-    out = np.empty_like(cmd)
+        if cmd.shape[0] >= _LFILTER_ROWS:
+            from scipy.signal import lfilter  # a long log: its import is paid many times over
+
+            # w_0 = w_1 = c0, and from w_2 on the recursion on the raw commands, started
+            # from w_1 (no shifted copy of the log).
+            out = np.empty(cmd.shape, float)
+            out[:2] = c0
+            zi = (a * c0).reshape((1,) + cmd.shape[1:])
+            out[2:] = lfilter([1.0 - a], [1.0, -a], cmd[1:-1], axis=0, zi=zi)[0]
+            return out
+        d = cmd - c0
+        d[0] = 0.0
+        return c0 + _uniform_lag(d, a)
+    cmd = cmd.copy()
+    cmd[0] = c0
+    out = np.empty_like(cmd, dtype=float)
     out[0] = c0
     a = np.exp(-h / tau)
     for k in range(1, cmd.shape[0]):

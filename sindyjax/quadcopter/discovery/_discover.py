@@ -138,9 +138,21 @@ def _sim_inputs(prob, effects, spec):
 
 
 def _gaps(prob, effects, spec, xis, horizon):
-    z = _sim_inputs(prob, effects, spec)
+    # Only the effects some coefficient set uses are simulated: the others' rows are zero,
+    # and their features (and a lag's filter) would be evaluated at every RK4 stage of every
+    # window for nothing (on a long log, most of the simulation's time).
+    xis = [np.asarray(xi) for xi in xis]
+    offs, used, rows = offsets(effects), [], list(range(16))
+    for e in effects:
+        block = list(range(offs[e.name], offs[e.name] + len(e.term_names)))
+        if e.name in spec or any(np.any(xi[block] != 0) for xi in xis):
+            used.append(e)
+            rows += block
+    used = tuple(used)
+    z = _sim_inputs(prob, used, spec)
     fl = prob.flight
-    return simulation_gap(xis, effects, fl.x, z, fl.t, horizon, first=int(prob.keep[0]))
+    xis = [xi[rows] for xi in xis]
+    return simulation_gap(xis, used, fl.x, z, fl.t, horizon, first=int(prob.keep[0]))
 
 
 def _validation(validate, effects, spec, xis, options):

@@ -1,7 +1,7 @@
 """The augmented model: refit, physical readings, plausibility and identifiability.
 
-* :func:`final_fit`: masked least squares (masked STLSQ at threshold 0) of every equation on
-  the paper's template plus the named effects' terms, with HAC standard errors.
+* :func:`final_fit`: least squares (masked STLSQ at threshold 0) of every equation on the
+  paper's template plus the named effects' terms, with HAC standard errors.
 * :func:`vehicle_constants`: mass ``1/Xi(f10, eq 9)``, inertias ``1/Xi(f11, 10)``,
   ``1/Xi(f13, 11)``, ``1/Xi(f15, 12)`` and gravity ``Xi(f1, 9)``, with delta-method standard
   errors; a constant is "identified" when its relative standard error is below 2% and its
@@ -23,7 +23,6 @@ import math
 import numpy as np
 
 from ..._host import to_device
-from ...data import RegressionRows
 from ...discrepancy import (
     call_interpret,
     hac_covariance,
@@ -31,10 +30,9 @@ from ...discrepancy import (
     lstsq_fit,
     reading_order,
 )
-from ...identification import STLSQ, Library
-from ...identification._stlsq import support_width
-from ...model import SINDyModel, fit
-from .._library import PAPER_NAMES, STATE_NAMES, paper_mask
+from ...identification import Library
+from ...model import SINDyModel
+from .._library import PAPER_NAMES, STATE_NAMES
 from ._gap import full_features
 from ._rows import reversed_signals
 from ._signals import Nominal
@@ -45,59 +43,56 @@ __all__ = ["final_fit", "identifiability", "judge_candidate", "model_of", "vehic
 _INV_MASS, _INV_INERTIA, _GRAVITY = (9, 8), ((10, 9), (12, 10), (14, 11)), (0, 8)
 
 
-def _design(prob, spec: dict, effects: tuple):
-    blocks, masks = [prob.paper], [paper_mask()]
+def _equation_design(prob, spec: dict, effects: tuple, j: int, blocks: dict):
+    """Equation ``j``'s allowed columns (the paper's template, then the named effects' terms)
+    and their rows in the full catalogue coefficient matrix."""
+    cols = [prob.paper[:, prob.mask[:, j]]]
+    rows = list(np.flatnonzero(prob.mask[:, j]))
+    off = 16
     for e in effects:
-        k = len(e.term_names)
-        mk = np.zeros((k, 12), bool)
-        if e.name in spec:
-            blocks.append(prob.block(e, spec[e.name]))
-            for i, q in enumerate(e.equations):
-                mk[i, [v - 1 for v in q]] = True
-        else:
-            blocks.append(np.zeros((prob.rows, k)))
-        masks.append(mk)
-    return np.concatenate(blocks, axis=1), np.concatenate(masks, axis=0)
+        idx = [i for i, q in enumerate(e.equations) if j + 1 in q]
+        if e.name in spec and idx:
+            if e.name not in blocks:
+                blocks[e.name] = prob.block(e, spec[e.name])
+            cols.append(blocks[e.name][:, idx])
+            rows += [off + i for i in idx]
+        off += len(e.term_names)
+    return np.concatenate(cols, axis=1), np.asarray(rows, int)
 
 
 def final_fit(prob, spec: dict, effects: tuple):
     """Least squares of every equation on its template; HAC standard errors and correlations.
 
+    Each equation is fitted on its allowed columns only (the paper's template plus the named
+    effects' terms; masked STLSQ at threshold 0 is the same least squares), scaled, by
+    :func:`sindyjax.discrepancy.lstsq_fit`: on long logs the normal equations with a
+    refinement step, else (and for any rank-deficient design) the SVD's minimum-norm solution.
+
     Returns ``(xi, se, corr)``: coefficients and standard errors ``(q, 12)`` on the full
     catalogue features, and per equation the correlation matrix of its free coefficients
     (``{j: (rows, corr)}``).
     """
-    theta, mask = _design(prob, spec, effects)
-    xi = fit_rows(theta, prob.b, mask, effects, spec)
+    q = 16 + sum(len(e.term_names) for e in effects)
+    xi = np.zeros((q, 12))
     se = np.full_like(xi, np.nan)
-    corr = {}
+    corr, blocks = {}, {}
     for j in range(12):
-        rows = np.flatnonzero(mask[:, j])
-        a = theta[:, rows]
-        r = prob.b[:, j] - a @ xi[rows, j]
+        a, rows = _equation_design(prob, spec, effects, j, blocks)
+        coef, r, _ = lstsq_fit(a, prob.b[:, j])
+        xi[rows, j] = coef
         cov = hac_covariance(a, r)
-        sd = np.sqrt(np.clip(np.diag(cov), 0, None))
-        se[rows, j] = sd
+        se[rows, j] = np.sqrt(np.clip(np.diag(cov), 0, None))
         # Correlation of the estimates from the design alone (independent of the noise).
-        g = np.linalg.pinv((a / _col_scale(a)).T @ (a / _col_scale(a)))
+        s = a / _col_scale(a)
+        g = np.linalg.pinv(s.T @ s)
         d = np.sqrt(np.clip(np.diag(g), 1e-300, None))
         corr[j] = (rows, g / np.outer(d, d))
+    if not np.all(np.isfinite(xi)):
+        raise ValueError(
+            "the augmented model's least squares is not finite: the regression rows hold "
+            "NaN or inf; drop the non-finite samples from the log"
+        )
     return xi, se, corr
-
-
-def fit_rows(theta, b, mask, effects, spec) -> np.ndarray:
-    """Masked least squares through :func:`sindyjax.fit` (the package's one way to fit).
-
-    Masked STLSQ at threshold 0 on the rows ``b ~= theta Xi`` (least squares of every
-    equation on its allowed columns), with normalised columns: the effect columns (rotor
-    speed products ~ 1e5) and the paper's (~ 1) differ by orders of magnitude.
-    """
-    lib = Library(full_features(tuple(effects)), tuple(_column_names(effects, spec)))
-    rows = RegressionRows(to_device(theta), to_device(b))
-    # One compiled fit for the nominal template (2 candidates an equation) and the trials'.
-    with support_width(4):
-        model = fit(rows, lib, STLSQ(0.0, normalize_columns=True), mask=mask)
-    return np.asarray(model.xi, float)
 
 
 def _col_scale(a):

@@ -273,9 +273,10 @@ class FlightRows:
         a, _ = self._regress(_term_features(effect.terms), [aux])
         return self._checked(effect, a)
 
-    def _checked(self, effect: Effect, a: np.ndarray) -> np.ndarray:
-        """The kept rows of an effect's columns on every sample, checked."""
-        a = a[self.keep]
+    def _checked(self, effect: Effect, a: np.ndarray, kept: bool = False) -> np.ndarray:
+        """The kept rows of an effect's columns on every sample (``kept``: given on the kept
+        rows already), checked."""
+        a = a if kept else a[self.keep]
         k = len(effect.term_names)
         if a.shape != (self.rows, k):
             raise ValueError(
@@ -317,36 +318,40 @@ class FlightRows:
         basis = self._aux_basis(effect)
         if basis is None:
             return self.columns(effect, aux)
-        z = centred_mean(np.concatenate([self.signals.beta, aux], axis=1), self.smoothing)
-        z = z[: basis[0].shape[0], 4:]
+        z = centred_mean(aux, self.smoothing)  # a column-wise filter
+        k0, k1 = int(self.keep[0]), int(self.keep[-1]) + 1
+        z = z[k0:k1] if k1 - k0 == self.keep.size else z[self.keep]  # a view where it can
         a = basis[0].copy()
         for k, (cols, part) in enumerate(basis[1:]):
             a[:, cols] += z[:, k : k + 1] * part
         if not self._linear_checked.get(name):
-            direct = self._regress(_term_features(effect.terms), [aux])[0]
+            direct = self._regress(_term_features(effect.terms), [aux])[0][self.keep]
             scale = max(float(np.max(np.abs(direct), initial=0.0)), 1e-300)
             if not np.max(np.abs(a - direct), initial=0.0) <= 1e-9 * scale:
                 self._bases[name] = None  # not linear in its signals: the direct columns
-                return self._checked(effect, direct)
+                return self._checked(effect, direct, kept=True)
             self._linear_checked[name] = True
-        return self._checked(effect, a)
+        return self._checked(effect, a, kept=True)
 
     def _aux_basis(self, effect: Effect):
-        """``[A(0), (cols_1, A(e_1) - A(0) on cols_1), ...]``: the effect's unchecked columns
-        with its auxiliary signals zero, and for each channel the columns it enters with what
-        a unit signal adds to them (``None`` without signals)."""
+        """``[A(0), (cols_1, A(e_1) - A(0) on cols_1), ...]`` on the kept rows: the effect's
+        unchecked columns with its auxiliary signals zero, and for each channel the columns
+        it enters with what a unit signal adds to them (``None`` without signals)."""
         if effect.name not in self._bases:
             if not effect.n_aux:
                 self._bases[effect.name] = None
             else:
                 m, k = self.signals.t.shape[0], effect.n_aux
                 feats = _term_features(effect.terms)
-                zero = self._regress(feats, [np.zeros((m, k))])[0]
+                zero = self._regress(feats, [np.zeros((m, k))])[0][self.keep]
                 parts = []
                 for i in range(k):
-                    unit = self._regress(feats, [np.eye(k)[[i] * m]])[0] - zero
+                    unit = self._regress(feats, [np.eye(k)[[i] * m]])[0][self.keep] - zero
                     cols = np.flatnonzero(np.any(unit != 0, axis=0))
-                    parts.append((cols, unit[:, cols]))
+                    part = unit[:, cols]
+                    if cols.size and np.array_equal(cols, np.arange(cols[0], cols[-1] + 1)):
+                        cols = slice(int(cols[0]), int(cols[-1]) + 1)  # a view, not a gather
+                    parts.append((cols, part))
                 self._bases[effect.name] = [zero, *parts]
         return self._bases[effect.name]
 
