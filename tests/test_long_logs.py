@@ -17,6 +17,7 @@ import sindyjax as sj
 from sindyjax.discrepancy import _stats
 from sindyjax.discrepancy._profile import SettingProfile, equation_rss
 from sindyjax.quadcopter.discovery import get_effect
+from sindyjax.quadcopter.discovery._physical import final_fit
 from sindyjax.quadcopter.discovery._rows import FlightRows
 
 M = 30_000
@@ -100,8 +101,13 @@ def test_tall_cross_validation_equals_a_fit_per_fold(k):
 
 
 @pytest.fixture(scope="module")
-def flight_rows():
-    t, x, beta, u = fly(5, n=1501)
+def plant_flight():
+    return fly(5, n=1501)
+
+
+@pytest.fixture(scope="module")
+def flight_rows(plant_flight):
+    t, x, beta, u = plant_flight
     effects = tuple(get_effect(n) for n in ("motor_lag", "rotor_drag", "rate_damping"))
     return FlightRows(sj.Flight(t, x, beta, u=u), effects, 0.06, False, 0.1)
 
@@ -254,3 +260,54 @@ def test_centred_mean_equals_the_mean_of_each_window(window):
     np.testing.assert_allclose(got[h:-h], inner, rtol=1e-14, atol=1e-9)
     assert centred_mean(a[:2], window).shape == (2, 3)
     np.testing.assert_allclose(centred_mean(a[:2], window), np.tile(a[:2].mean(0), (2, 1)))
+
+
+@pytest.mark.parametrize(("span", "stride"), [(1, 1), (3, 2), (2, 7)])
+def test_long_flights_rows_piece_by_piece_equal_the_whole(monkeypatch, span, stride):
+    """The difference form of a flight longer than ``CHUNK_SAMPLES`` runs in pieces (one
+    program for every long flight): the same rows, bit for bit, as one call on the whole
+    flight (uneven steps, pieces that end mid-stride)."""
+    from sindyjax.data import _integral
+
+    rng = np.random.default_rng(span + 10 * stride)
+    m = 5003
+    t = 0.005 * np.arange(m) + 1e-4 * np.sin(np.arange(m))  # uneven steps
+    x = 0.01 * rng.standard_normal((m, 12)).cumsum(axis=0)
+    beta = rng.standard_normal((m, 4))
+    flight = sj.Flight(t, x, beta)
+    whole = sj.integral_regression(flight, sj.quadcopter.paper_theta, form="difference",
+                                   span=span, stride=stride)  # fmt: skip
+    monkeypatch.setattr(_integral, "CHUNK_SAMPLES", 1024)
+    pieces = sj.integral_regression(flight, sj.quadcopter.paper_theta, form="difference",
+                                    span=span, stride=stride)  # fmt: skip
+    for w, p in zip(whole, pieces, strict=True):
+        assert w.shape == p.shape
+        np.testing.assert_array_equal(np.asarray(w), np.asarray(p))
+
+
+def test_long_logs_features_and_simulated_windows_in_pieces_equal_one_call(
+    monkeypatch, plant_flight
+):
+    """A long log's pointwise columns (derivative rows) and its simulation gap's windows run
+    in pieces of fixed size, the last one padded: the same numbers as one call."""
+    from sindyjax.quadcopter.discovery import _gap, _rows
+
+    t, x, beta, u = plant_flight
+    effects = (get_effect("linear_drag"), get_effect("motor_lag"))
+    prob = FlightRows(sj.Flight(t, x, beta, u=u), effects, 0.06, False, 0.1)
+    aux = prob.aux(effects[1], 0.02)
+    z = np.concatenate([np.asarray(beta), aux], axis=1)
+    feats = _rows._joint_features(effects)
+    whole = np.asarray(feats(np.asarray(x), z))
+    monkeypatch.setattr(_rows, "CHUNK_SAMPLES", 400)
+    np.testing.assert_array_equal(_rows._pointwise(feats, np.asarray(x), z), whole)
+    xi, _, _ = final_fit(prob, {"linear_drag": None}, effects)
+    xis = [xi, 0.9 * xi]
+    args = (xis, effects, np.asarray(x), z, np.asarray(t))
+    one = _gap.simulation_gap(*args, first=17)
+    monkeypatch.setattr(_gap, "CHUNK_WINDOWS", 7)  # 29 windows: 4 full pieces and 1 over
+    pieces = _gap.simulation_gap(*args, first=17)
+    assert one[2].shape[1] == 29
+    for a, b in zip(one, pieces, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert np.all(np.isfinite(one[0])) and one[0][0] < one[0][1]  # the fit beats 0.9 x it

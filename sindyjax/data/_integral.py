@@ -183,17 +183,58 @@ def length_bucket(m: int) -> int:
     return 1024 * -(-m // 1024)
 
 
+#: Samples per call of the difference form's rows program on a longer flight: the flight is
+#: cut into pieces of this many samples (overlapping by the span), so that one compiled
+#: program serves every long flight, whatever its length, and a call's device memory stays
+#: bounded (a one-hour log at 200 Hz is 11 calls).
+CHUNK_SAMPLES = 1 << 16
+
+
+def pad_samples(t, x, beta, n: int):
+    """``(t, x, beta)`` continued to ``n`` samples: the last step repeated, state and input
+    held (host arrays)."""
+    pad = n - t.shape[0]
+    if pad <= 0:
+        return t, x, beta
+    step = t[-1] - t[-2]
+    return (
+        np.concatenate([t, t[-1] + step * np.arange(1, pad + 1)]),
+        np.concatenate([x, np.repeat(x[-1:], pad, 0)]),
+        np.concatenate([beta, np.repeat(beta[-1:], pad, 0)]),
+    )
+
+
+def _chunked_difference_rows(t, x, beta, features, span, stride, rule, nodes):
+    """The difference form's rows of a flight longer than :data:`CHUNK_SAMPLES`, piece by
+    piece: a row uses only its own ``span + 1`` samples, so the pieces' rows are the whole
+    flight's (each piece starts at a row's first sample)."""
+    m, n = t.shape[0], CHUNK_SAMPLES
+    per = (n - 1 - span) // stride + 1  # rows of a full piece
+    total = -(-(m - span) // stride)
+    parts_a, parts_b = [], []
+    for k in range(0, total, per):
+        lo = k * stride
+        piece = pad_samples(t[lo : lo + n], x[lo : lo + n], beta[lo : lo + n], n)
+        (a,), (b,) = _flight_rows(
+            *(to_device(v) for v in piece), to_device(np.asarray(n)), features, "difference",
+            None, span, stride, rule, nodes,
+        )  # fmt: skip
+        rows = min(per, total - k)
+        parts_a.append(np.asarray(a)[:rows])
+        parts_b.append(np.asarray(b)[:rows])
+    return [to_device(np.concatenate(parts_a))], [to_device(np.concatenate(parts_b))]
+
+
 def _padded_rows(t, x, beta, features, form, span, stride, rule, nodes):
     """:func:`_flight_rows` of one flight padded on the host to :func:`length_bucket` samples
     (the last sample continued at the last step: times increasing, state and input held), so
-    that one compiled program serves every length in the bucket; its real rows kept."""
+    that one compiled program serves every length in the bucket; its real rows kept. The
+    difference form of a flight longer than :data:`CHUNK_SAMPLES` runs piece by piece."""
     t, x, beta = (np.asarray(a) for a in (t, x, beta))
     m = t.shape[0]
-    pad = length_bucket(m) - m
-    step = t[-1] - t[-2]
-    t = np.concatenate([t, t[-1] + step * np.arange(1, pad + 1)])
-    x = np.concatenate([x, np.repeat(x[-1:], pad, 0)])
-    beta = np.concatenate([beta, np.repeat(beta[-1:], pad, 0)])
+    if form == "difference" and m > CHUNK_SAMPLES:
+        return _chunked_difference_rows(t, x, beta, features, span, stride, rule, nodes)
+    t, x, beta = pad_samples(t, x, beta, length_bucket(m))
     (a,), (b,) = _flight_rows(
         *(to_device(v) for v in (t, x, beta)), to_device(np.asarray(m)), features, form,
         None, span, stride, rule, nodes,

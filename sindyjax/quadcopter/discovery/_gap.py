@@ -18,6 +18,7 @@ import numpy as np
 
 from ... import _programs as programs
 from ..._host import to_device
+from ...data._integral import pad_samples
 from ...discrepancy import call_terms
 from .._library import paper_theta
 
@@ -109,6 +110,30 @@ def _window_simulator(effects: tuple, horizon: int, substeps: int):
     return run
 
 
+#: Windows per call of the simulator on a long log: its samples go in pieces holding this
+#: many windows (the last piece's windows repeated), so that one compiled program serves
+#: every long log and a call's device memory stays bounded.
+CHUNK_WINDOWS = 1024
+
+
+def _chunked_windows(run, xis, x, z, t, starts, h):
+    """``run`` over the windows ``starts`` in pieces of :data:`CHUNK_WINDOWS` windows, each
+    on its own samples (``(n - 1)(h - 1) + h`` of them, the log's end continued)."""
+    n = CHUNK_WINDOWS
+    span = (n - 1) * (h - 1) + h
+    sims, logged = [], []
+    for i in range(0, starts.size, n):
+        st = starts[i : i + n]
+        lo = int(st[0])
+        local = st - lo
+        local = np.concatenate([local, np.repeat(local[-1:], n - st.size)])
+        ts, xs, zs = pad_samples(t[lo : lo + span], x[lo : lo + span], z[lo : lo + span], span)
+        s, g = run(xis, *(to_device(a) for a in (xs, zs, ts)), local)
+        sims.append(np.asarray(s)[:, : st.size])
+        logged.append(np.asarray(g)[: st.size])
+    return np.concatenate(sims, axis=1), np.concatenate(logged, axis=0)
+
+
 def simulation_gap(
     xis: Sequence[np.ndarray],
     effects: tuple,
@@ -139,8 +164,12 @@ def simulation_gap(
     m = x.shape[0]
     starts = np.arange(first, m - h + 1, h - 1)
     run = _window_simulator(tuple(effects), h, substeps)
-    sims, logged = run(*(to_device(a) for a in (np.stack(xis), x, z, t)), starts)
-    sims, logged = np.asarray(sims), np.asarray(logged)
+    xis = to_device(np.stack(xis))
+    if starts.size <= CHUNK_WINDOWS:
+        sims, logged = run(xis, *(to_device(a) for a in (x, z, t)), starts)
+        sims, logged = np.asarray(sims), np.asarray(logged)
+    else:
+        sims, logged = _chunked_windows(run, xis, x, z, t, starts, h)
     scale = np.std(x, axis=0)
     scale = np.where(scale > 0, scale, 1.0)
     err = (sims - logged[None]) / scale

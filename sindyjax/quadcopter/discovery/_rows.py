@@ -18,6 +18,7 @@ import numpy as np
 from ... import _programs as programs
 from ..._host import to_device
 from ...data import Flight, integral_regression, load_flight
+from ...data._integral import CHUNK_SAMPLES
 from ...discrepancy import (
     Effect,
     call_terms,
@@ -134,6 +135,24 @@ def _term_features(terms):
     return programs.jit(effect_terms, key=terms)
 
 
+def _pointwise(features, x: np.ndarray, z: np.ndarray) -> np.ndarray:
+    """``features(x, z)`` of a long log in pieces of ``CHUNK_SAMPLES`` samples (the last one
+    padded): one compiled program for every long log, and a bounded device memory a call."""
+    m, n = x.shape[0], CHUNK_SAMPLES
+    out = None
+    for lo in range(0, m, n):
+        xs, zs = x[lo : lo + n], z[lo : lo + n]
+        rows = xs.shape[0]
+        if rows < n:
+            xs = np.concatenate([xs, np.repeat(xs[-1:], n - rows, 0)])
+            zs = np.concatenate([zs, np.repeat(zs[-1:], n - rows, 0)])
+        part = np.asarray(features(to_device(xs), to_device(zs)))[:rows]
+        if out is None:
+            out = np.empty((m,) + part.shape[1:])
+        out[lo : lo + rows] = part
+    return out
+
+
 class FlightRows:
     """Regression rows of one flight for the paper's library and every effect's terms.
 
@@ -248,10 +267,14 @@ class FlightRows:
     def _regress(self, features, aux):
         """Columns ``features(x, z)`` and targets on every sample, ``z = [beta, *aux]``."""
         z = np.concatenate([self.signals.beta, *aux], axis=1)
-        z = to_device(centred_mean(z, getattr(self, "smoothing", 1)))
+        z = centred_mean(z, getattr(self, "smoothing", 1))
         if self.mode == "derivatives":
-            return np.asarray(features(self._x, z)), np.asarray(self.flight.dx)
-        a, b = integral_regression(Flight(self._t, self._x, z), features, form="difference")
+            if z.shape[0] > CHUNK_SAMPLES:
+                return _pointwise(features, self.signals.x, z), np.asarray(self.flight.dx)
+            return np.asarray(features(self._x, to_device(z))), np.asarray(self.flight.dx)
+        a, b = integral_regression(
+            Flight(self._t, self._x, to_device(z)), features, form="difference"
+        )
         return np.asarray(a), np.asarray(b)
 
     def aux(self, effect: Effect, setting, for_simulation=False, signals=None):
