@@ -36,26 +36,44 @@ def hac_covariance(a: np.ndarray, resid: np.ndarray, lags: int | None = None) ->
     """
     m, k = a.shape
     lags = newey_west_lags(m) if lags is None else lags
+    if m >= _MOVING_SUM_ROWS and 1 <= lags < m:
+        return _moving_sum_hac(a, resid, lags)
     s = _scale(a)
     an = a / s
     g = an * resid[:, None]
     bread = np.linalg.pinv(an.T @ an)
     if lags < 1:
         return bread @ (g.T @ g) @ bread / np.outer(s, s)
-    if m >= _MOVING_SUM_ROWS:
-        # Bartlett's weights are the overlaps of two windows of L + 1 rows: with the moving
-        # sums h_t = g_t + ... + g_{t-L} (g zero outside the log), sum_t h_t h_t^T counts the
-        # product g_t g_s^T (L + 1 - |t - s|) times, so S = h^T h / (L + 1) exactly: one
-        # product instead of L + 1 (a one-hour log's 21 lags).
-        c = np.cumsum(np.concatenate([np.zeros((1, k)), g, np.zeros((lags, k))]), axis=0)
-        h = c[lags + 1 :] - c[: -lags - 1]
-        h = np.concatenate([c[1 : lags + 1], h])
-        meat = (h.T @ h) / (lags + 1.0)
-    else:
-        meat = g.T @ g
-        for lag in range(1, lags + 1):
-            w = 1.0 - lag / (lags + 1.0)
-            gl = g[lag:].T @ g[:-lag]
-            meat += w * (gl + gl.T)
+    meat = g.T @ g
+    for lag in range(1, lags + 1):
+        w = 1.0 - lag / (lags + 1.0)
+        gl = g[lag:].T @ g[:-lag]
+        meat += w * (gl + gl.T)
     v = bread @ meat @ bread
+    return v / np.outer(s, s)
+
+
+def _moving_sum_hac(a: np.ndarray, resid: np.ndarray, lags: int) -> np.ndarray:
+    """:func:`hac_covariance` of a long log through moving sums of the scores.
+
+    Bartlett's weights are the overlaps of two windows of ``L + 1`` rows: with the moving sums
+    ``h_t = g_t + ... + g_{t-L}`` (``g`` zero outside the log), ``sum_t h_t h_t^T`` counts the
+    product ``g_t g_s^T`` ``L + 1 - |t - s|`` times, so ``S = h^T h / (L + 1)`` exactly: one
+    product instead of ``L + 1`` (a one-hour log's 21 lags). The scores stay unscaled and the
+    column scaling is applied to the ``k x k`` matrices, and ``h`` is taken in its three parts
+    (the log's first ``L`` rows, the full windows, the last ``L``) from one running sum.
+    """
+    m, k = a.shape
+    gram = a.T @ a
+    s = np.sqrt(np.diag(gram) / m)
+    s = np.where(s > 0, s, 1.0)
+    bread = np.linalg.pinv(gram / np.outer(s, s))
+    c = np.empty((m + 1, k))
+    c[0] = 0.0
+    np.cumsum(a * resid[:, None], axis=0, out=c[1:])
+    head = c[1 : lags + 1]
+    body = c[lags + 1 :] - c[: m - lags]
+    tail = c[m] - c[m - lags : m]
+    meat = (head.T @ head + body.T @ body + tail.T @ tail) / (lags + 1.0)
+    v = bread @ (meat / np.outer(s, s)) @ bread
     return v / np.outer(s, s)
