@@ -107,7 +107,7 @@ def test_threshold_paths_match_pysindy(cond, rtol, seed):
     _assert_path(user, ref, rtol, lams)
     sweep = sj.sweep_theta(theta, dx, lams).xi[0, :, 0, 0]
     _assert_path(sweep, ref, rtol, lams)
-    if seed == 0:  # Theta an argument of the user's jit (traced: route chosen in the program)
+    if seed == 1:  # Theta an argument of the user's jit (traced: route chosen in the program)
         traced = _TRACED_PATH(th, jnp.asarray(dx), jnp.asarray(lams))
         _assert_path(traced, ref, rtol, lams)
 

@@ -7,8 +7,8 @@ the profile on the effect's seed grid inside its ``setting_bounds``, then minimi
 continuously (bounded Brent in ``log s``) between the best seed's neighbours, so the reading
 is never a grid value. The 95% interval is where the profile deviance
 ``sum_j (RSS_j(s) - RSS_j(s*)) / sigma_j^2`` stays below the chi-square(1) quantile 3.84,
-found by Brent's root method in ``log s``; it never raises (a flat profile returns the search bound,
-which the selection then reports as "not identified").
+found by Brent's root method in ``log s``; it never raises (a flat profile returns the search
+bound, which the selection then reports as "not identified").
 """
 
 from __future__ import annotations
