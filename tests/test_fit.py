@@ -190,8 +190,8 @@ def _correlated_problem():
     return th, th @ xi + 0.3 * rng.normal(size=(m, n))
 
 
-@pytest.mark.parametrize("max_iter", [1, 2, 20])
-@pytest.mark.parametrize("alpha", [0.0, 0.1])
+@pytest.mark.parametrize("max_iter", [1, 2, pytest.param(20, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("alpha", [pytest.param(0.0, marks=pytest.mark.slow), 0.1])
 def test_iteration_conventions_against_pysindy(max_iter, alpha):
     ps = pytest.importorskip("pysindy")
     th, dx = _correlated_problem()

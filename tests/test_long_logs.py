@@ -220,7 +220,15 @@ def test_setting_columns_composed_per_signal_equal_the_direct_columns(use_deriva
     assert prob._linear_checked[lag.name]
 
 
-@pytest.mark.parametrize("tau", [1e-4, 0.004, 0.15, 10.0])  # a = 0 .. 0.9995 at 5 ms
+@pytest.mark.parametrize(  # a = 0 .. 0.9995 at 5 ms
+    "tau",
+    [
+        pytest.param(1e-4, marks=pytest.mark.slow),
+        0.004,
+        0.15,
+        pytest.param(10.0, marks=pytest.mark.slow),
+    ],
+)
 @pytest.mark.parametrize("start", [None, "median"])
 def test_the_long_lag_recursion_equals_the_scan(tau, start):
     """A long log's first-order lag (scipy's ``lfilter`` on the raw commands, started from
@@ -241,7 +249,7 @@ def test_the_long_lag_recursion_equals_the_scan(tau, start):
     np.testing.assert_allclose(long[-1], a * long[-2] + (1 - a) * cmd[-2], rtol=1e-14)
 
 
-@pytest.mark.parametrize("window", [3, 7, 13])
+@pytest.mark.parametrize("window", [pytest.param(3, marks=pytest.mark.slow), 7, 13])
 def test_centred_mean_equals_the_mean_of_each_window(window):
     """The smoother applied to every column on long logs: each row the mean of its window
     (fewer samples at the ends), to round-off also on a column with a large offset (rotor
@@ -262,7 +270,14 @@ def test_centred_mean_equals_the_mean_of_each_window(window):
     np.testing.assert_allclose(centred_mean(a[:2], window), np.tile(a[:2].mean(0), (2, 1)))
 
 
-@pytest.mark.parametrize(("span", "stride"), [(1, 1), (3, 2), (2, 7)])
+@pytest.mark.parametrize(
+    ("span", "stride"),
+    [
+        pytest.param(3, 2, marks=pytest.mark.slow),
+        (1, 1),
+        pytest.param(2, 7, marks=pytest.mark.slow),
+    ],
+)
 def test_long_flights_rows_piece_by_piece_equal_the_whole(monkeypatch, span, stride):
     """The difference form of a flight longer than ``CHUNK_SAMPLES`` runs in pieces (one
     program for every long flight): the same rows, bit for bit, as one call on the whole

@@ -44,7 +44,8 @@ def _lorenz_problem():
 
 
 @pytest.mark.parametrize(
-    "criterion", [pytest.param("aic", marks=pytest.mark.slow), "aicc", "bic", "cv"]
+    "criterion",
+    [pytest.param(c, marks=pytest.mark.slow) for c in ("aic", "aicc", "bic")] + ["cv"],
 )
 def test_selection_picks_true_lorenz_support_noise_free(criterion):
     theta, dx, xi_true = _lorenz_problem()
