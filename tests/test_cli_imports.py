@@ -107,7 +107,7 @@ def test_a_warm_discover_lowers_no_eager_programs_and_then_nothing(tmp_path):
     env = dict(os.environ, SINDYJAX_CACHE_DIR=str(cache), JAX_LOG_COMPILES="1")
     log = tmp_path / "drag.csv"
     cmd = [sys.executable, "-m", "sindyjax.cli._main"]
-    sim = ["simulate", "--out", str(log), "--samples", "401", "--effect", "linear_drag=0.3"]
+    sim = ["simulate", "--out", str(log), "--samples", "801", "--effect", "linear_drag=0.3"]
     subprocess.run([*cmd, *sim, "--quiet"], check=True, env=env)
 
     def discover(name):

@@ -336,12 +336,21 @@ def test_bad_input_clear_errors(suite):
     fl = flights[("null", 0)]
     with pytest.raises(ValueError, match=r"x must be \(m, 12\)"):
         sj.discover(sj.Flight(fl.t, fl.x[:, :6], fl.beta))
-    with pytest.raises(ValueError, match="one flight"):
-        sj.discover(jax.tree.map(lambda a: jnp.stack([a, a]), fl))
+    with pytest.raises(ValueError, match=r"t of shape \(1, 1, 1001\)"):
+        sj.discover(jax.tree.map(lambda a: a[None, None], fl))
     with pytest.raises(ValueError, match="NaN"):
         sj.discover(sj.Flight(fl.t, fl.x.at[5, 3].set(jnp.nan), fl.beta, fl.u, fl.dx))
-    with pytest.raises(ValueError, match="at least 200"):
+    # Length is judged by duration, over one flight or several: 0.25 s, then 2 x 1.5 s.
+    with pytest.raises(ValueError, match=r"covers 0.25 s \(50 samples at 200 Hz\).*at least 4 s"):
         sj.discover(sj.Flight(fl.t[:50], fl.x[:50], fl.beta[:50]))
+    halves = [
+        sj.Flight(fl.t[k : k + 300], fl.x[k : k + 300], fl.beta[k : k + 300]) for k in (0, 500)
+    ]
+    with pytest.raises(ValueError, match=r"covers 3 s \(2 flights, 600 samples"):
+        sj.discover(halves)
+    slow = sj.Flight(fl.t[::2], fl.x[::2], fl.beta[::2])
+    with pytest.raises(ValueError, match="different rates"):
+        sj.discover([fl, slow])
     with pytest.raises(ValueError, match="strictly increasing"):
         sj.discover(sj.Flight(fl.t[::-1], fl.x, fl.beta))
     with pytest.raises(ValueError, match="unknown effect"):

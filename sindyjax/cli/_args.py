@@ -383,7 +383,14 @@ def _add_fit(p: argparse.ArgumentParser) -> None:
 
 
 def _add_control(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="flight log (.csv/.npz, the sindyjax schema)")
+    p.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        metavar="FLIGHT",
+        help="flight log(s) (.csv/.npz/.ulg); several flights of one vehicle are fitted "
+        "together, without differencing across their boundaries",
+    )
     p.add_argument(
         "--classical",
         action="store_true",
@@ -422,8 +429,21 @@ def _add_control(p: argparse.ArgumentParser) -> None:
 
 
 def _add_discover(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="training flight log (.csv/.npz)")
-    p.add_argument("--validate", default=None, help="held-out flight log (.csv/.npz)")
+    p.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        metavar="FLIGHT",
+        help="training flight log(s) (.csv/.npz/.ulg); several flights of one vehicle are "
+        "used together, rows built flight by flight (at least 4 s in all)",
+    )
+    p.add_argument(
+        "--validate",
+        default=None,
+        nargs="+",
+        metavar="FLIGHT",
+        help="held-out flight log(s) (.csv/.npz/.ulg)",
+    )
     p.add_argument("--json", default=None, help="write the report to this JSON file")
     p.add_argument(
         "--effects",

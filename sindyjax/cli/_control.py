@@ -152,7 +152,7 @@ def _design_report(args, fit: dict, phys: dict, design, Q, R) -> dict:
         "status": first_failed(fit["status"], status_name(design.status)),
         "fit_status": fit["status"],
         "design_status": status_name(design.status),
-        "data": args.data,
+        "data": args.data[0] if len(args.data) == 1 else list(args.data),
         "method": "classical" if args.classical else "masked",
         "derivative": fit["derivative"],
         "threshold": args.threshold,
@@ -206,16 +206,16 @@ def run(args: argparse.Namespace) -> int:
     Q = np.diag(weights(args.q, 12, "q"))
     with Progress(["read log", "fit", "design", "fly"], args.quiet, "sindyjax control") as bar:
         bar.next("read log")
-        flight = load_logs([args.data], args, args.derivative)[0]
+        flights = load_logs(args.data, args, args.derivative)
         motors = None
-        if motor_level([flight]):
+        if motor_level(flights):
             # Identify the motors first; the LQR is designed on the body forces of their map
             # and converted to motor commands at the trim.
-            motors = motor_fit([flight], args)
-            flight = motors.body_flight(flight)
+            motors = motor_fit(flights, args)
+            flights = [motors.body_flight(f) for f in flights]
         R = np.diag(weights(args.r or ("1" if motors is not None else "1e6"), 4, "r"))
         bar.next("fit")
-        fit = fit_logs([flight], args.derivative, args.threshold, args.classical)
+        fit = fit_logs(flights, args.derivative, args.threshold, args.classical)
         xi = np.asarray(fit["xi"])
         bar.next("design (trim, A, B, LQR)")
         params, phys = identified_vehicle(xi, None if motors is None else motors.vehicle())

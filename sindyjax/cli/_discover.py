@@ -3,6 +3,7 @@
 Example::
 
     sindyjax discover --data drag.csv --validate other.csv --json report.json
+    sindyjax discover --data flight1.csv flight2.csv flight3.csv --json report.json
 
 Reads flight logs in the project's CSV/NPZ schema (derivative and rotor-speed columns
 optional), runs :func:`sindyjax.discover`, prints the report's summary (what it named, what it
@@ -49,19 +50,19 @@ def run(args: argparse.Namespace) -> int:
     effects = _effects(args.effects)
     with Progress(["read logs", "discover"], args.quiet, "sindyjax discover") as bar:
         bar.next("read logs")
-        flight = load_logs([args.data], args)[0]
-        validate = load_logs([args.validate], args)[0] if args.validate else None
+        flights = load_logs(args.data, args)
+        validate = load_logs(args.validate, args) if args.validate else None
         motors = None
-        if motor_level([flight] + ([validate] if validate is not None else [])):
+        if motor_level(flights + (validate or [])):
             # Effects are found on the body forces of the identified map (motor lag then acts
             # on each motor's thrust); drag, damping, lag and ground effect read the same.
             bar.next("identify the thrust map")
-            motors = motor_fit([flight], args)
-            flight = motors.body_flight(flight)
-            validate = None if validate is None else motors.body_flight(validate)
+            motors = motor_fit(flights, args)
+            flights = [motors.body_flight(f) for f in flights]
+            validate = None if validate is None else [motors.body_flight(f) for f in validate]
         bar.next("find, name, add")
         report = discover(
-            flight,
+            flights,
             validate,
             effects=effects,
             use_derivatives=not args.no_derivatives,

@@ -66,15 +66,26 @@ def centred_mean(a: np.ndarray, window: int) -> np.ndarray:
     return out
 
 
-def _loglik(a: np.ndarray, b: np.ndarray, trim: int) -> float:
-    a, b = a[trim : a.shape[0] - trim], b[trim : b.shape[0] - trim]
+def _loglik(a: np.ndarray, b: np.ndarray, trim: int, segments=None, window: int = 1) -> float:
+    """Gaussian log-likelihood of the rows' least squares, ``a`` smoothed over ``window``
+    within each segment (consecutive row counts; default one), ``trim`` rows dropped at
+    both ends of every segment."""
+    if segments is None:
+        segments = (a.shape[0],)
+    ends = np.cumsum((0, *segments))
+    parts_a, parts_b = [], []
+    for lo, hi in zip(ends[:-1], ends[1:], strict=True):
+        if hi - lo > 2 * trim:
+            parts_a.append(centred_mean(a[lo:hi], window)[trim : hi - lo - trim])
+            parts_b.append(b[lo + trim : hi - trim])
+    a, b = (p[0] if len(p) == 1 else np.concatenate(p) for p in (parts_a, parts_b))
     rss = lstsq_rss(a, b)
     rss = np.maximum(rss, 1e-300)
     return float(-0.5 * b.shape[0] * np.sum(np.log(rss / b.shape[0])))
 
 
 def estimate_smoothing(
-    columns: np.ndarray, targets: np.ndarray, windows=SMOOTHING_WINDOWS
+    columns: np.ndarray, targets: np.ndarray, windows=SMOOTHING_WINDOWS, segments=None
 ) -> tuple[int, float]:
     """The width of a centred moving mean that the rows' left-hand side has seen.
 
@@ -82,6 +93,8 @@ def estimate_smoothing(
         columns: every candidate column of the saturated model ``(r, k)``, in time order.
         targets: the left-hand sides ``(r, n)`` (increments of the logged states).
         windows: odd widths to profile (1 = no smoothing).
+        segments: row counts of consecutive flights in the rows (default: one flight); the
+            mean never runs across two flights and each loses its own ends.
 
     Returns:
         ``(window, gain)``: the chosen width and the log-likelihood it gains over no
@@ -90,12 +103,12 @@ def estimate_smoothing(
         dropped).
     """
     trim = max(windows) // 2
-    base = _loglik(columns, targets, trim)
+    base = _loglik(columns, targets, trim, segments)
     best, gain = 1, 0.0
     for w in windows:
         if w <= 1:
             continue
-        g = _loglik(centred_mean(columns, w), targets, trim) - base
+        g = _loglik(columns, targets, trim, segments, w) - base
         if g > gain:
             best, gain = w, g
     if gain <= 2.0 * math.log(max(targets.shape[0], 2)):

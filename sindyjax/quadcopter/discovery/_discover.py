@@ -38,7 +38,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from ...data import Flight
+from ...data import Flight, FlightSet
 from ...discrepancy import (
     Group,
     Rules,
@@ -49,8 +49,9 @@ from ...discrepancy import (
 )
 from ...discrepancy._select import find
 from ._catalogue import Effect, catalogue, get_effect
-from ._gap import simulation_gap
+from ._gap import DYNAMIC_STATES, simulation_gap
 from ._physical import (
+    excited_states,
     final_fit,
     identifiability,
     judge_candidate,
@@ -58,11 +59,19 @@ from ._physical import (
     offsets,
     physical_summary,
     readings,
+    unexcited,
     vehicle_constants,
 )
 from ._regimes import regimes
 from ._report import DiscoveryReport
-from ._rows import FlightRows, as_flight, original_clock
+from ._rows import (
+    as_flights,
+    check_duration,
+    flight_duration,
+    flight_rows,
+    joined_flight,
+    original_clock,
+)
 from ._signals import Signals
 
 __all__ = ["discover", "simulation_gap"]
@@ -149,23 +158,57 @@ def _gaps(prob, effects, spec, xis, horizon):
             used.append(e)
             rows += block
     used = tuple(used)
-    z = _sim_inputs(prob, used, spec)
-    fl = prob.flight
     xis = [xi[rows] for xi in xis]
-    return simulation_gap(xis, used, fl.x, z, fl.t, horizon, first=int(prob.keep[0]))
+    parts = prob.parts
+    # A state the flight never moves (round-off) is left out of the gap: on its own scale
+    # the simulation's round-off would read as an error as large as the signal.
+    x_all = np.asarray(prob.flight.x)
+    states = [j for j in DYNAMIC_STATES if excited_states(x_all)[j]] or list(DYNAMIC_STATES)
+    scale = np.std(x_all, axis=0)
+    if len(parts) == 1:
+        z = _sim_inputs(prob, used, spec)
+        fl = prob.flight
+        first = int(prob.keep[0])
+        return simulation_gap(xis, used, fl.x, z, fl.t, horizon, first=first, states=states)
+    # Several flights: each simulated on its own, every state on the set's scale, pooled over
+    # all windows; the windows' starts on the set's joined clock.
+    err2, count, sims, logged, starts, offset = 0.0, 0, [], [], [], 0
+    for part in parts:
+        fl = part.flight
+        z = _sim_inputs(part, used, spec)
+        m, dt = fl.t.shape[0], float(np.median(np.diff(np.asarray(fl.t))))
+        h = max(2, int(round(horizon / dt)) + 1)
+        if m - int(part.keep[0]) >= h:
+            _, ps, s_, lg, st = simulation_gap(
+                xis, used, fl.x, z, fl.t, horizon, first=int(part.keep[0]), scale=scale
+            )
+            n = st.size * (h - 1)
+            err2, count = err2 + n * ps**2, count + n
+            sims.append(s_)
+            logged.append(lg)
+            starts.append(st + offset)
+        offset += m
+    if not count:
+        raise ValueError(
+            f"no flight is longer than the gap's horizon ({horizon:g} s) after the burn-in: "
+            "pass a shorter horizon."
+        )
+    per_state = np.sqrt(err2 / count)
+    gaps = np.sqrt(np.mean(per_state[:, states] ** 2, axis=1))
+    return gaps, per_state, np.concatenate(sims, 1), np.concatenate(logged), np.concatenate(starts)
 
 
 def _validation(validate, effects, spec, xis, options):
     """Gap and residuals on the held-out flight (``None`` without one)."""
     if validate is None:
         return None, None, {}
-    vprob = FlightRows(validate, effects, *options[:3])
+    vprob = flight_rows(validate, effects, *options[:3])
     vg, vps, vsims, vlogged, vstarts = _gaps(vprob, effects, spec, xis, options[3])
     traces = {
         "val_sims": vsims,
         "val_logged": vlogged,
         "val_starts": vstarts,
-        "val_t": np.asarray(validate.t),
+        "val_t": np.asarray(vprob.flight.t),
         "val_per_state": vps,
     }
     resid = {
@@ -235,17 +278,38 @@ def _slow_force(sel, prob) -> dict[int, float]:
     """``{eq: share}`` of the unexplained force equations (7-9) whose residual after the
     named effects has at least half its energy below ``_SLOW_HZ`` (white noise: ~2-4%)."""
     out = {}
-    dt = float(np.median(np.diff(prob.t_rows)))
+    ends = np.cumsum([0] + [p.rows for p in prob.parts])
     for eq in unexplained_equations(sel, 12):
         if eq not in (7, 8, 9):
             continue
-        r = sel.resid_after[:, eq - 1]
-        power = np.abs(np.fft.rfft(r - r.mean())) ** 2
-        freq = np.fft.rfftfreq(r.size, dt)
-        share = float(power[freq <= _SLOW_HZ].sum() / max(power.sum(), 1e-300))
+        low = total = 0.0
+        for lo, hi in zip(ends[:-1], ends[1:], strict=True):  # each flight's own spectrum
+            r, t = sel.resid_after[lo:hi, eq - 1], prob.t_rows[lo:hi]
+            if r.size < 2:
+                continue
+            power = np.abs(np.fft.rfft(r - r.mean())) ** 2
+            freq = np.fft.rfftfreq(r.size, float(np.median(np.diff(t))))
+            low, total = low + power[freq <= _SLOW_HZ].sum(), total + power.sum()
+        share = float(low / max(total, 1e-300))
         if share >= 0.5:
             out[eq] = share
     return out
+
+
+def _original_clocks(flights):
+    """Each flight on its states' original clock (:func:`original_clock`), and the
+    processing entries (one, naming the flights, when several were interpolated)."""
+    out, entries = [], []
+    for i, f in enumerate(flights):
+        f, entry = original_clock(f)
+        out.append(f)
+        if entry is not None:
+            entries.append((i, entry))
+    if len(flights) > 1 and entries:
+        first = dict(entries[0][1])
+        first["evidence"] = f"flights {[i for i, _ in entries]}: " + first["evidence"]
+        return out, [first]
+    return out, [e for _, e in entries]
 
 
 def _check_options(horizon, rotor_radius, burn_in):
@@ -270,8 +334,8 @@ def _pool(effects):
 
 
 def discover(
-    flight: Flight | str | os.PathLike,
-    validate: Flight | str | os.PathLike | None = None,
+    flight: Flight | FlightSet | Sequence[Flight | str | os.PathLike] | str | os.PathLike,
+    validate: Flight | FlightSet | Sequence[Flight | str | os.PathLike] | str | None = None,
     *,
     effects: Sequence[str | Effect] | None = None,
     use_derivatives: bool = True,
@@ -295,11 +359,15 @@ def discover(
     rather says "unexplained" than name an effect whose reading is not physical.
 
     Args:
-        flight: the training flight (a :class:`~sindyjax.Flight` or a log path). Derivatives
-            ``dx`` are used when present (and ``use_derivatives``); otherwise the held-input
-            integral form. Rotor speeds ``u`` are optional; effects that need them are then
-            reported as not testable.
-        validate: an optional held-out flight of the same vehicle: the gap before/after is
+        flight: the training flight (a :class:`~sindyjax.Flight` or a log path), or several
+            flights of one vehicle (a list, a batched flight or a
+            :class:`~sindyjax.FlightSet`): each flight's rows, filters, smoother, burn-in and
+            gap windows are its own, never across two flights; together they must cover
+            :data:`~._rows.MIN_DURATION` (4 s). Derivatives ``dx`` are used when every flight
+            has them (and ``use_derivatives``); otherwise the held-input integral form. Rotor
+            speeds ``u`` are optional; effects that need them are then reported as not
+            testable.
+        validate: optional held-out flight(s) of the same vehicle: the gap before/after is
             also measured there, with the models fitted on ``flight``.
         effects: the catalogue to select from (names or :class:`Effect`), default every
             registered effect (:func:`catalogue`).
@@ -334,17 +402,20 @@ def discover(
         A :class:`DiscoveryReport`.
 
     Raises:
-        ValueError: for a flight that is not one quadcopter flight (x (m, 12), beta (m, 4)),
-            has fewer than 200 samples, NaN/inf values or non-increasing times; an unknown
-            effect name; a validation flight missing signals the training flight has; bad
-            options.
+        ValueError: for a flight that is not a quadcopter flight (x (m, 12), beta (m, 4)),
+            has NaN/inf values or non-increasing times; flights covering less than 4 s
+            together, or sampled at different rates; an unknown effect name; a validation
+            flight missing signals the training flight has; bad options.
     """
-    flight, resampled = original_clock(as_flight(flight, "flight"))
+    flights, resampled = _original_clocks(as_flights(flight, "flight"))
+    check_duration(flights, "flight")
     if validate is not None:
-        validate, _ = original_clock(as_flight(validate, "validate"))
+        validate, _ = _original_clocks(as_flights(validate, "validate"))
     _check_options(horizon, rotor_radius, burn_in)
-    testable, not_testable = _testable(_pool(effects), flight, validate, rotor_radius)
-    prob = FlightRows(flight, testable, rotor_radius, use_derivatives, burn_in)
+    joined = joined_flight(flights)
+    probe_validate = None if validate is None else joined_flight(validate)
+    testable, not_testable = _testable(_pool(effects), joined, probe_validate, rotor_radius)
+    prob = flight_rows(flights, testable, rotor_radius, use_derivatives, burn_in)
     confirm_resolution = 1e-3 if resolution is None else resolution
     if resolution is None:
         resolution = 1e-4 if prob.mode == "derivatives" else 1e-3
@@ -362,7 +433,7 @@ def discover(
         pairs=pairs,
     )
     prob, rules, processing = _states_decide(
-        prob, flight, testable, rules, options_rows=(rotor_radius, burn_in)
+        prob, flights, testable, rules, options_rows=(rotor_radius, burn_in)
     )
     groups = [_group(e) for e in testable]
     judge = lambda ev, spec: judge_candidate(prob, testable, ev, spec)  # noqa: E731
@@ -374,11 +445,11 @@ def discover(
         slow = {"shares": slow, "functions": prob.remove_slow(_NUISANCE_HZ)}
         sel = forward_select(prob, groups, rules, judge)
     options = (rotor_radius, use_derivatives, burn_in, horizon)
-    processing = ([resampled] if resampled else []) + processing
+    processing = resampled + processing
     return _report(prob, sel, testable, not_testable, validate, rules, options, processing, slow)
 
 
-def _states_decide(prob, flight, testable, rules, options_rows):
+def _states_decide(prob, flights, testable, rules, options_rows):
     """The rows the selection runs on, and what the log's processing was found to be.
 
     Logged derivatives are confirmed on the held-input integral rows built from the states
@@ -394,7 +465,7 @@ def _states_decide(prob, flight, testable, rules, options_rows):
     if prob.mode == "derivatives":
         # Confirmation on the states: the held-input integral rows (derivative-free, so free of
         # the differentiator's coloured error) must flag an equation too (see _select.find).
-        prob.confirm = FlightRows(flight, testable, rotor_radius, False, burn_in)
+        prob.confirm = flight_rows(flights, testable, rotor_radius, False, burn_in)
         artefacts = derivative_artefacts(find(prob, {}, rules)[0])
         if artefacts:
             processing.append(
@@ -411,7 +482,7 @@ def _states_decide(prob, flight, testable, rules, options_rows):
             rules = dataclasses.replace(rules, resolution=rules.confirm_resolution)
     rows = getattr(prob, "confirm", None) or prob
     if rows.smoothing > 1:
-        ms = 1e3 * rows.smoothing * float(np.median(np.diff(flight.t)))
+        ms = 1e3 * rows.smoothing * float(np.median(np.diff(flights[0].t)))
         processing.append(
             {
                 "kind": "non-causal smoothing",
@@ -433,6 +504,7 @@ def _report(prob, sel, testable, not_testable, validate, rules, options, process
     xi_fin, se_fin, corr = final_fit(prob, spec, testable)
     named = _named_with_coefficients(sel.named, testable, xi_fin, se_fin, spec)
     idents = identifiability(corr, xi_fin, se_fin, testable, spec) + sel.inseparable
+    idents += unexcited(prob.b, prob.mask)
     final_constants = vehicle_constants(xi_fin, se_fin)
     physical = physical_summary(final_constants, idents, {e.name: e.physical for e in named})
     equations = sorted(
@@ -493,4 +565,22 @@ def _report(prob, sel, testable, not_testable, validate, rules, options, process
         _effects=testable,
         _rotor_radius=float(options[0]),
         processing=tuple(processing),
+        flights=_flights_info(prob),
     )
+
+
+def _flights_info(prob) -> tuple[dict, ...]:
+    """``{"samples", "duration_s", "start_s"}`` of each training flight (joined clock)."""
+    out, start = [], 0
+    t = np.asarray(prob.flight.t)
+    for part in prob.parts:
+        m = int(part.flight.t.shape[0])
+        out.append(
+            {
+                "samples": m,
+                "duration_s": flight_duration(part.flight),
+                "start_s": float(t[start]),
+            }
+        )
+        start += m
+    return tuple(out)

@@ -24,7 +24,7 @@ from .._library import paper_theta
 
 __all__ = ["full_features", "simulation_gap"]
 
-_DYNAMIC = tuple(range(6, 12))  # 0-based x7..x12
+DYNAMIC_STATES = tuple(range(6, 12))  # 0-based x7..x12
 
 
 def full_features(effects: tuple):
@@ -143,6 +143,8 @@ def simulation_gap(
     horizon: float = 0.25,
     substeps: int = 2,
     first: int = 0,
+    scale: np.ndarray | None = None,
+    states=DYNAMIC_STATES,
 ):
     """Short-horizon simulation error of several coefficient sets on one flight.
 
@@ -152,7 +154,9 @@ def simulation_gap(
         effects: the effects whose terms follow the paper's columns.
         x: logged states ``(m, 12)``; z: held inputs ``(m, p)`` (beta, then aux); t: ``(m,)``.
         horizon: window length in s; substeps: RK4 steps per sample interval; first: index
-            of the first window's start.
+            of the first window's start; scale: each state's normalisation ``(12,)``
+            (default: its standard deviation over this flight); states: the 0-based states
+            the gap averages (default x7..x12).
 
     Returns:
         ``(gaps (k,), per_state (k, 12), sims (k, w, H, 12), logged (w, H, 12), starts)``: the
@@ -170,10 +174,10 @@ def simulation_gap(
         sims, logged = np.asarray(sims), np.asarray(logged)
     else:
         sims, logged = _chunked_windows(run, xis, x, z, t, starts, h)
-    scale = np.std(x, axis=0)
+    scale = np.std(x, axis=0) if scale is None else np.asarray(scale, float)
     scale = np.where(scale > 0, scale, 1.0)
     err = (sims - logged[None]) / scale
     err = np.where(np.isfinite(err), err, 1e6)
     per_state = np.sqrt(np.mean(err[:, :, 1:, :] ** 2, axis=(1, 2)))
-    gaps = np.sqrt(np.mean(per_state[:, list(_DYNAMIC)] ** 2, axis=1))
+    gaps = np.sqrt(np.mean(per_state[:, list(states)] ** 2, axis=1))
     return gaps, per_state, sims, logged, starts

@@ -34,7 +34,6 @@ from ...identification import Library
 from ...model import SINDyModel
 from .._library import PAPER_NAMES, STATE_NAMES
 from ._gap import full_features
-from ._rows import reversed_signals
 from ._signals import Nominal
 
 __all__ = ["final_fit", "identifiability", "judge_candidate", "model_of", "vehicle_constants"]
@@ -176,6 +175,58 @@ def identifiability(
     return tuple(out)
 
 
+#: Equations whose left-hand sides share units (positions, angles, velocities, rates).
+_GROUPS = ((0, 1, 2), (3, 4, 5), (6, 7, 8), (9, 10, 11))
+#: Below this fraction of its group's largest variation an equation's left-hand side is
+#: round-off (a noise-free flight that never moves that state): nothing is measured there.
+EXCITATION = 1e-8
+
+
+def unexcited(b, mask) -> tuple[dict, ...]:
+    """Identifiability entries of the equations the flight does not excite.
+
+    An equation whose left-hand side (rows ``b (r, 12)``) varies by less than
+    :data:`EXCITATION` of the most varying one of its group carries round-off only: its
+    coefficients (say ``1 / I_xx`` on a flight that never rolls) fit the round-off, with
+    standard errors that look small. Each such equation gets an entry with every template
+    column of it (so the constants read there are not identified) and ``"excited": False``.
+    """
+    sd = np.std(np.asarray(b), axis=0)
+    names = ("x", "y", "z", "yaw", "pitch", "roll", "v_x", "v_y", "v_z", "p", "q", "r")
+    out = []
+    for group in _GROUPS:
+        top = max(group, key=lambda j: sd[j])
+        for j in group:
+            if sd[j] <= EXCITATION * sd[top] or sd[top] == 0:
+                cols = [int(i) for i in np.flatnonzero(np.asarray(mask)[:, j])]
+                out.append(
+                    {
+                        "equation": j + 1,
+                        "terms": [PAPER_NAMES[i] for i in cols],
+                        "columns": cols,
+                        "correlation": None,
+                        "excited": False,
+                        "why": f"the left-hand side of eq {j + 1} varies by "
+                        f"{sd[j]:.2g}, {sd[j] / max(sd[top], 1e-300):.2g} of eq {top + 1}'s "
+                        f"(round-off): the flight never moves {names[j]}, so its "
+                        "coefficients are not measured",
+                    }
+                )
+    return tuple(out)
+
+
+def excited_states(x) -> np.ndarray:
+    """Boolean ``(12,)``: the states that vary by more than :data:`EXCITATION` of the most
+    varying state of their group (the others are round-off on this flight)."""
+    sd = np.std(np.asarray(x), axis=0)
+    out = np.ones(12, bool)
+    for group in _GROUPS:
+        top = max(sd[j] for j in group)
+        for j in group:
+            out[j] = top > 0 and sd[j] > EXCITATION * top
+    return out
+
+
 def _confounded(idents, equation: int, column: int) -> bool:
     return any(i["equation"] == equation and column in i["columns"] for i in idents)
 
@@ -271,8 +322,7 @@ def _causality(prob, effect, spec, setting) -> str:
     smoothing artefact needs both about equally.
     """
     fwd_cols = prob.block(effect, setting)
-    aux = prob.aux(effect, setting, signals=reversed_signals(prob.signals))[::-1]
-    rev_cols = prob.columns(effect, np.ascontiguousarray(aux))
+    rev_cols = prob.reversed_block(effect, setting)
     inc_fwd, inc_rev = _increments(prob, effect, spec, fwd_cols, rev_cols)
     if inc_fwd > 0 and inc_rev >= 0.5 * inc_fwd:
         share = 100 * inc_rev / inc_fwd

@@ -42,7 +42,9 @@ class DiscoveryReport:
         notes: plain-language cautions (e.g. a derivative-smoothing artefact that looks like
             a motor lag).
         identifiability: ``[{"equation", "terms", "correlation", "why"}]`` coefficient pairs
-            this flight cannot separate.
+            this flight cannot separate, and ``{..., "excited": False}`` (``correlation``
+            ``None``, every template column in ``columns``) for each equation the flight does
+            not excite (its left-hand side is round-off).
         physical: ``{"mass", "inertia", "gravity", "effects"}``: the augmented model's
             vehicle constants and effect readings, each ``(value, std, unit)``, with an
             ``identified`` flag for the vehicle constants.
@@ -62,6 +64,9 @@ class DiscoveryReport:
         settings: ``{effect: setting}`` of the augmented model.
         rules: the decision rules and their numbers (:class:`~._select.Rules` as a dict).
         traces: arrays for the figures (time, residuals, smoothed residuals, simulations).
+        flights: one ``{"samples", "duration_s", "start_s"}`` per training flight; with
+            several, the times in ``traces`` and ``location`` are on their joined clock (each
+            flight starting one step after the previous one ends, at ``start_s``).
     """
 
     discrepancy: bool
@@ -93,6 +98,7 @@ class DiscoveryReport:
     _effects: tuple = dataclasses.field(repr=False, default=())
     _rotor_radius: float = dataclasses.field(repr=False, default=0.033)
     processing: tuple[dict, ...] = ()
+    flights: tuple[dict, ...] = ()
 
     @property
     def status(self) -> Status:
@@ -168,6 +174,7 @@ class DiscoveryReport:
             "not_testable": list(self.not_testable),
             "notes": list(self.notes),
             "processing": [dict(p) for p in self.processing],
+            "flights": [dict(f) for f in self.flights],
             "identifiability": list(self.identifiability),
             "physical": _physical_json(self.physical),
             "rules": dict(self.rules),
@@ -241,6 +248,12 @@ class DiscoveryReport:
         lines = [
             f"Processing: {p['kind']} ({p['evidence']}); {p['action']}." for p in self.processing
         ]
+        if len(self.flights) > 1:
+            total = sum(f["duration_s"] for f in self.flights)
+            lines.append(
+                f"Data: {len(self.flights)} flights, {total:.4g} s in all (rows built flight by "
+                "flight; times below on the flights' joined clock)."
+            )
         lines += self._verdict_lines()
         for e in self.effects:
             lines.append(
@@ -267,7 +280,8 @@ class DiscoveryReport:
             lines.append(f"Not testable: {nt['name']} ({nt['reason']}).")
         lines += [f"Note: {n}" for n in self.notes]
         for item in self.identifiability:
-            lines.append(f"Not separable (eq {item['equation']}): {item['why']}")
+            label = "Not separable" if item.get("excited", True) else "Not excited"
+            lines.append(f"{label} (eq {item['equation']}): {item['why']}")
         lines.append("Augmented model's vehicle constants:")
         lines += self._physical_lines()
         lines.append(f"Gap (training):   {self.gap_before:.4f} -> {self.gap_after:.4f}")

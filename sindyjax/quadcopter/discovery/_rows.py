@@ -32,7 +32,25 @@ from .._library import paper_mask
 from ._gap import features_key, full_features
 from ._signals import Signals
 
-__all__ = ["FlightRows", "as_flight", "original_clock", "reversed_signals"]
+__all__ = [
+    "MIN_DURATION",
+    "FlightRows",
+    "FlightSetRows",
+    "as_flight",
+    "as_flights",
+    "check_duration",
+    "flight_duration",
+    "flight_rows",
+    "joined_flight",
+    "original_clock",
+    "reversed_signals",
+]
+
+#: Least total flight time (s) the workflow accepts, over one flight or several. The slowly
+#: varying force check classifies the residual energy below 2 Hz (gusts against noise); at a
+#: spectral resolution of 1/T it needs at least 8 frequencies there, T >= 4 s. The nuisance
+#: it then partials out (below 1 Hz) has 2 T cosines: at T = 4 s, eight.
+MIN_DURATION = 4.0
 
 
 def _check_arrays(what, m, u, dx, arrays):
@@ -47,7 +65,7 @@ def _check_arrays(what, m, u, dx, arrays):
             )
 
 
-def as_flight(flight, what: str) -> Flight:
+def as_flight(flight, what: str, min_samples: int = 3) -> Flight:
     """One quadcopter flight as NumPy arrays, checked (one-line ``ValueError`` otherwise)."""
     if isinstance(flight, (str, os.PathLike)):
         flight = load_flight(flight)
@@ -68,10 +86,8 @@ def as_flight(flight, what: str) -> Flight:
             f"{what}: the discrepancy workflow is for the paper's quadcopter: x must be (m, 12) "
             f"and beta (m, 4) with m = {m}; got {x.shape} and {beta.shape}."
         )
-    if m < 200:
-        raise ValueError(
-            f"{what} has {m} samples; the statistical tests need at least 200 (1 s at 200 Hz)."
-        )
+    if m < min_samples:
+        raise ValueError(f"{what} has {m} samples; a flight needs at least {min_samples}.")
     if not np.all(np.diff(t) > 0):
         raise ValueError(f"{what}: sample times t must be strictly increasing.")
     u = None if flight.u is None else np.asarray(flight.u, float)
@@ -172,7 +188,14 @@ class FlightRows:
     """
 
     def __init__(
-        self, flight: Flight, effects, rotor_radius, use_derivatives, burn_in=0.0, smoothing="auto"
+        self,
+        flight: Flight,
+        effects,
+        rotor_radius,
+        use_derivatives,
+        burn_in=0.0,
+        smoothing="auto",
+        min_rows: int = 100,
     ):
         self.flight = flight
         self.mode = "derivatives" if (flight.dx is not None and use_derivatives) else "integral"
@@ -197,12 +220,15 @@ class FlightRows:
         fixed = tuple(e for e in self.effects if len(e.settings) == 1)
         self.smoothing, self.smoothing_gain = 1, 0.0
         a, b = self._regress(_joint_features(fixed), [self.aux(e, e.settings[0]) for e in fixed])
-        if smoothing == "auto" and self.mode == "integral":
+        if smoothing == "defer":
+            # A flight of a set: the set estimates one smoother on all its flights' rows.
+            self.raw = (a, b)
+        elif smoothing == "auto" and self.mode == "integral":
             # Non-causal smoothing of the states (see sindyjax.discrepancy._processing): the
             # saturated columns at hand (the paper's and every single-setting effect's).
             finite = np.all(np.isfinite(a), axis=0)
             self.smoothing, self.smoothing_gain = estimate_smoothing(a[:, finite], b)
-        elif smoothing != "auto":
+        elif smoothing not in ("auto", "defer"):
             self.smoothing = int(smoothing)
         if self.smoothing > 1:
             # Model the smoothing where it acts: the held inputs (and the effects' input-derived
@@ -215,10 +241,10 @@ class FlightRows:
         h = self.smoothing // 2
         idx = np.arange(t.shape[0])
         self.keep = np.flatnonzero((t >= t[0] + burn_in) & (idx >= h) & (idx < t.shape[0] - h))
-        if self.keep.size < 100:
+        if self.keep.size < min_rows:
             raise ValueError(
-                f"burn_in = {burn_in} s leaves {self.keep.size} regression rows; at least 100 "
-                "are needed."
+                f"burn_in = {burn_in} s leaves {self.keep.size} regression rows of a "
+                f"{t[-1] - t[0]:.3g} s flight; at least {min_rows} are needed."
             )
         self.paper, self.b = a[self.keep, :16], b[self.keep]
         self.t_rows = t[self.keep]
@@ -381,6 +407,17 @@ class FlightRows:
     def _effect(self, name):
         return next(e for e in self.effects if e.name == name)
 
+    def reversed_block(self, effect: Effect, setting) -> np.ndarray:
+        """The effect's columns with its auxiliary signals computed on the flight run
+        backwards in time (an anticipating filter; the causality check)."""
+        aux = self.aux(effect, setting, signals=reversed_signals(self.signals))[::-1]
+        return self.columns(effect, np.ascontiguousarray(aux))
+
+    @property
+    def parts(self) -> tuple:
+        """The single flights the rows come from (one here; see :class:`FlightSetRows`)."""
+        return (self,)
+
     def design(self, eq: int, spec: dict, override: dict | None = None):
         """Columns of equation ``eq`` (0-based) for a model ``{effect name: setting}``.
 
@@ -401,3 +438,189 @@ class FlightRows:
                 cols.append(block[:, idx])
                 labels += [(eff.name, i) for i in idx]
         return np.concatenate(cols, axis=1), labels
+
+
+def flight_duration(flight: Flight) -> float:
+    """The time a flight covers: its samples times its median step (s)."""
+    t = np.asarray(flight.t)
+    return float(t.shape[0] * np.median(np.diff(t)))
+
+
+def check_duration(flights, what: str) -> None:
+    """``ValueError`` unless the flights together cover :data:`MIN_DURATION` seconds."""
+    total = sum(flight_duration(f) for f in flights)
+    if total < MIN_DURATION:
+        t = np.asarray(flights[0].t)
+        rate = 1.0 / float(np.median(np.diff(t)))
+        many = f"{len(flights)} flights, " if len(flights) > 1 else ""
+        raise ValueError(
+            f"{what} covers {total:.3g} s ({many}{sum(f.t.shape[0] for f in flights)} samples "
+            f"at {rate:.4g} Hz); the workflow needs at least {MIN_DURATION:g} s of flight in "
+            "total, in one flight or several (its slowly varying force check resolves the "
+            "residual below 2 Hz): give a longer log or several flights of the same vehicle."
+        )
+
+
+def as_flights(data, what: str) -> list[Flight]:
+    """The single quadcopter flights of a flight, a batched flight, a list, a
+    :class:`~sindyjax.FlightSet` or log paths, each checked (:func:`as_flight`)."""
+    from ...data import FlightSet
+    from ...data._multi import flight_segments
+
+    if isinstance(data, (str, os.PathLike)):
+        data = [data]
+    if isinstance(data, FlightSet) or (isinstance(data, Flight) and np.ndim(data.t) == 2):
+        data = flight_segments(data)
+    if isinstance(data, Flight):
+        return [as_flight(data, what, min_samples=3)]
+    if not isinstance(data, (list, tuple)) or not data:
+        raise ValueError(
+            f"{what} must be a sindyjax.Flight, a list of flights, a FlightSet or log path(s); "
+            f"got {type(data).__name__}."
+        )
+    many = len(data) > 1
+    return [
+        as_flight(f, f"{what} {i}" if many else what, min_samples=3) for i, f in enumerate(data)
+    ]
+
+
+def joined_flight(flights) -> Flight:
+    """One flight for reporting: the flights one after the other on one clock (each shifted
+    to start one step after the previous one ends). Rows, filters and simulations never run
+    across the joins; only the report's time axis and the regime masks use it."""
+    if len(flights) == 1:
+        return flights[0]
+    ts, t0 = [], 0.0
+    for f in flights:
+        t = np.asarray(f.t)
+        dt = float(np.median(np.diff(t)))
+        ts.append(t - t[0] + t0)
+        t0 = ts[-1][-1] + dt
+
+    def cat(name):
+        parts = [getattr(f, name) for f in flights]
+        if any(p is None for p in parts):
+            return None
+        return np.concatenate([np.asarray(p) for p in parts])
+
+    return Flight(np.concatenate(ts), cat("x"), cat("beta"), cat("u"), cat("dx"))
+
+
+def flight_rows(flights, effects, rotor_radius, use_derivatives, burn_in=0.0):
+    """:class:`FlightRows` of one flight, :class:`FlightSetRows` of several."""
+    if len(flights) == 1:
+        return FlightRows(flights[0], effects, rotor_radius, use_derivatives, burn_in)
+    return FlightSetRows(flights, effects, rotor_radius, use_derivatives, burn_in)
+
+
+class FlightSetRows(FlightRows):
+    """Regression rows of several flights of one vehicle: each flight's rows, stacked.
+
+    Every flight's rows are built on its own (:class:`FlightRows`): no difference row, filter
+    (a lag's state), smoother or burn-in runs across two flights. A lag filter starts each
+    flight from its own commands. The smoother the states were found to have seen is
+    estimated once, on all flights' rows (:func:`sindyjax.discrepancy.estimate_smoothing`
+    with the flights as segments). Derivative rows are used when every flight logs ``dx``.
+    The report's time axis is the flights one after the other (:func:`joined_flight`).
+
+    Attributes (besides :class:`FlightRows`'): ``parts``, the flights' own rows;
+    ``segments``, the row count of each.
+    """
+
+    def __init__(self, flights, effects, rotor_radius, use_derivatives, burn_in=0.0):
+        steps = [float(np.median(np.diff(np.asarray(f.t)))) for f in flights]
+        if max(steps) > 1.01 * min(steps):
+            rates = ", ".join(f"{1 / s:.4g}" for s in steps)
+            raise ValueError(
+                f"the flights are sampled at different rates ({rates} Hz): resample them onto "
+                "one rate (the gap's windows and the smoother are in samples)."
+            )
+        use = use_derivatives and all(f.dx is not None for f in flights)
+        self.effects = tuple(effects)
+        self.mode = "derivatives" if use else "integral"
+        options = (self.effects, rotor_radius, use, burn_in)
+        parts = [FlightRows(f, *options, smoothing="defer", min_rows=2) for f in flights]
+        self.smoothing, self.smoothing_gain = 1, 0.0
+        if self.mode == "integral":
+            a = np.concatenate([p.raw[0] for p in parts])
+            b = np.concatenate([p.raw[1] for p in parts])
+            finite = np.all(np.isfinite(a), axis=0)
+            sizes = tuple(p.raw[1].shape[0] for p in parts)
+            self.smoothing, self.smoothing_gain = estimate_smoothing(
+                a[:, finite], b, segments=sizes
+            )
+        if self.smoothing > 1:
+            parts = [FlightRows(f, *options, smoothing=self.smoothing, min_rows=2) for f in flights]
+        for p in parts:
+            p.__dict__.pop("raw", None)
+        self._parts = tuple(parts)
+        self.flight = joined_flight(flights)
+        offsets = np.cumsum([0] + [f.t.shape[0] for f in flights])
+        self.keep = np.concatenate([p.keep + o for p, o in zip(parts, offsets, strict=False)])
+        self.t_rows = np.asarray(self.flight.t)[self.keep]
+        self.segments = tuple(p.rows for p in parts)
+        self.mask = paper_mask()
+        self.slow = None
+        self._restack()
+        if self.rows < 100:
+            raise ValueError(
+                f"burn_in = {burn_in} s leaves {self.rows} regression rows over "
+                f"{len(parts)} flights; at least 100 are needed."
+            )
+
+    def _restack(self):
+        self.paper = np.concatenate([p.paper for p in self._parts])
+        self.b = np.concatenate([p.b for p in self._parts])
+        self.rows, self.n_eq = self.b.shape
+        self.folds = cv_folds(self.rows)
+        self.scale = np.sqrt(np.mean(self.b**2, axis=0))
+        self._blocks = {}
+
+    @property
+    def parts(self) -> tuple:
+        """Each flight's own :class:`FlightRows`."""
+        return self._parts
+
+    @property
+    def signals(self):
+        raise AttributeError(
+            "a set of flights has no single signal record: use each of .parts' signals."
+        )
+
+    def remove_slow(self, cutoff_hz: float) -> int:
+        """Each flight's own slowly varying functions partialled out (a block-diagonal
+        nuisance: a gust does not continue from one flight into the next); returns the
+        total dimension."""
+        k = sum(p.remove_slow(cutoff_hz) for p in self._parts)
+        self._restack()
+        self.slow = k or None
+        return k
+
+    def _stack(self, method, effect, setting):
+        return np.concatenate([getattr(p, method)(effect, setting) for p in self._parts])
+
+    def block(self, effect: Effect, setting) -> np.ndarray:
+        """The effect's columns at ``setting`` on every flight's rows (cached)."""
+        key = (effect.name, setting)
+        if key not in self._blocks:
+            self._blocks[key] = self._stack("block", effect, setting)
+        return self._blocks[key]
+
+    def setting_block(self, name: str, setting) -> np.ndarray:
+        """The columns of effect ``name`` at ``setting``, not cached (a setting search)."""
+        key = (name, setting)
+        if key in self._blocks:
+            return self._blocks[key]
+        return self._stack("setting_block", name, setting)
+
+    def reversed_block(self, effect: Effect, setting) -> np.ndarray:
+        """Each flight's anticipating-filter columns (the causality check), stacked."""
+        return self._stack("reversed_block", effect, setting)
+
+    def aux(self, effect, setting, for_simulation=False, signals=None):
+        """Not defined on a set: a filter's signals are each flight's own (``.parts``)."""
+        raise AttributeError("aux signals are per flight: use each of .parts' aux.")
+
+    def columns(self, effect, aux):
+        """Not defined on a set: columns come from each flight's own signals (``.parts``)."""
+        raise AttributeError("columns are per flight: use each of .parts' columns.")
