@@ -9,8 +9,10 @@ import pytest
 
 import sindyjax as sj
 from sindyjax.datasets import (
+    CRAZYFLIE_MIXER_SIGNS_FRD,
     CRAZYFLIE_PUBLISHED,
     crazyflie,
+    crazyflie_flights,
     crazyflie_inertia_ratios,
     crazyflie_mixing_signs,
     crazyflie_rate_mask,
@@ -116,3 +118,64 @@ def test_implied_inertia_ratios_match_the_published_figures(fits):
     assert ratios["Izz/Ixx"]["published"] == pytest.approx(izz / ixx)
     assert ratios["Iyy/Ixx"]["identified"] == pytest.approx(1.0, rel=0.15)
     assert ratios["Izz/Ixx"]["identified"] == pytest.approx(izz / ixx, rel=0.1)
+
+
+@pytest.fixture(scope="module")
+def general(log):
+    """The log through the general motor-level path: its flights in the paper's frame,
+    normalised PWM commands, the rate equations only (no position or velocity logged)."""
+    train, test = log.split(0.3)
+    fit = sj.fit_motors(crazyflie_flights(log, train), "command", rates_only=True)
+    return fit, crazyflie_flights(log, test)
+
+
+def _held_out_r2(fit, flights):
+    g = [sj.Flight(f.t, f.x, np.asarray(fit.inputs(f)), None, None) for f in flights]
+    rows = sj.data.regression_rows(g, fit.model.library, "integral", form="difference", span=1)
+    a, b = np.asarray(rows.a), np.asarray(rows.b)[:, 9:]
+    return _r2(b, a @ np.asarray(fit.model.xi)[:, 9:])
+
+
+@pytest.mark.slow
+def test_general_motor_path_reads_the_crazyflie_layout_and_inertia_ratios(general, fits):
+    """``sj.fit_motors(..., rates_only=True)`` on the real log, against what is known of the
+    vehicle: the mixer has the Crazyflie's X-layout signs (in FRD), the inertia ratios from
+    the effectiveness are those published (measured Iyy/Ixx 1.10 against 1.0, Izz/Ixx 2.02
+    against 1.77), the gyroscopic ratios (Iyy-Izz)/Ixx and (Izz-Ixx)/Iyy cover the published
+    -0.765 and +0.765 within two standard errors, and so does the thrust curve's factor the
+    published thrust-stand curve; held out, eqs 10-12 explain what the
+    log's own one-step regression explains, less 0.06 at most (measured 0.63 / 0.63 / 0.21
+    against 0.66 / 0.68 / 0.26: the integral rows' chord quadrature against its forward
+    step). Without eq 9 it reads no thrust per mass, and says so."""
+    fit, test = general
+    assert fit.status == sj.Status.successful and fit.rates_only
+    signs = {
+        axis: [int(s) for s in np.sign(row)]
+        for axis, row in zip(("roll", "pitch", "yaw"), fit.mixer, strict=True)
+    }
+    assert signs == CRAZYFLIE_MIXER_SIGNS_FRD
+    roll, pitch, yaw = np.abs(fit.mixer).mean(axis=1)
+    ixx, iyy, izz = CRAZYFLIE_PUBLISHED["inertia_kg_m2"]
+    arm = CRAZYFLIE_PUBLISHED["arm_m"] / np.sqrt(2.0)
+    assert roll / pitch == pytest.approx(iyy / ixx, rel=0.15)
+    c = CRAZYFLIE_PUBLISHED["torque_per_thrust_m"]
+    assert c / arm * roll / yaw == pytest.approx(izz / ixx, rel=0.2)
+    for name, published in (
+        ("(Iyy-Izz)/Ixx", (iyy - izz) / ixx),
+        ("(Izz-Ixx)/Iyy", (izz - ixx) / iyy),
+    ):
+        r = fit.readings[name]
+        assert abs(r.value - published) < 2 * r.se, (name, r)
+    # The published thrust curve a pwm^2 + b pwm + c as PX4's (1 - f) c + f c^2 in c = pwm /
+    # 65535: f = 0.575 (a thrust stand); the flights read 0.40 +- 0.21 (measured).
+    qa, qb, _ = CRAZYFLIE_PUBLISHED["thrust_N_of_pwm"]
+    f_published = qa * 65535.0**2 / (qa * 65535.0**2 + qb * 65535.0)
+    f = fit.readings["curve_factor"]
+    assert abs(f.value - f_published) < 2 * f.se and f.se < 0.3, f
+    r2 = _held_out_r2(fit, test)
+    special = fits["masked"]["r2_test"]
+    assert np.all(r2 > special - 0.06) and r2[0] > 0.6 and r2[1] > 0.6, (r2, special)
+    assert "thrust_per_mass" not in fit.readings and "hover_input" not in fit.readings
+    assert any("rate equations 10-12 only" in n for n in fit.notes)
+    with pytest.raises(ValueError, match="rate equations only"):
+        fit.body_flight(test[0])

@@ -69,6 +69,30 @@ def test_command_level_thrust_map(seed, noise):
     assert not any("mass and the thrust" in n for n in fitted.notes)
 
 
+@pytest.mark.parametrize("noise", [0.0, 0.01])
+def test_rates_only_reads_the_mixer_curve_and_gyroscopic_ratios(noise):
+    """An attitude-and-rate log (position and velocity not logged, zero): the rate equations
+    alone give the plant's mixer, curve factor and inertia ratios, as the full log does, and
+    no thrust per unit mass (eq 9 is not fitted), with a note and no body map."""
+    d = _flight(0)
+    x = _noisy(d, noise, 0)
+    x[:, [0, 1, 2, 6, 7, 8]] = 0.0
+    fitted = sj.fit_motors(_commands(d, x), rates_only=True)
+    r = fitted.readings
+    assert fitted.status == sj.Status.successful and fitted.rates_only
+    assert abs(r["curve_factor"].value - mp.FACTOR) < 0.03
+    truth = mp.T_MAX * mp.GEOMETRY / I[:, None]
+    assert np.max(np.abs(fitted.mixer - truth) / np.abs(truth)) < 0.03
+    assert fitted.mixer_match == "quad_x"
+    for name, true in zip(("(Iyy-Izz)/Ixx", "(Izz-Ixx)/Iyy"), RATIOS, strict=False):
+        assert abs(r[name].value - true) < 0.1 * abs(true)
+    assert not {"thrust_per_mass", "hover_input", "k_thrust"} & set(r)
+    assert np.all(np.asarray(fitted.model.xi)[:, :9] == 0)
+    assert any("rate equations 10-12 only" in n for n in fitted.notes)
+    with pytest.raises(ValueError, match="rate equations only"):
+        fitted.body_flight(_commands(d, x))
+
+
 @pytest.mark.slow
 def test_standard_errors_cover_the_truth():
     """Over seeds at 1% noise, K/m and f lie within 3 standard errors of the plant's values."""
@@ -254,4 +278,28 @@ def test_cli_control_on_a_motor_log_flies_the_true_plant(tmp_path):
     x_ref = np.zeros(12)
     x_ref[2] = -1.0
     zs, tilts = _fly_true_plant(trim, k_motor, x_ref)
+    assert abs(zs[-1] - x_ref[2]) < 0.02 and tilts.max() < 0.05
+
+
+@pytest.mark.slow
+def test_cli_control_on_several_short_motor_logs(tmp_path):
+    """``sindyjax control --data a.csv b.csv c.csv``: three 2 s command logs fitted together
+    (rows flight by flight) give the trim at the plant's hover command and a motor-level gain
+    that holds the independent plant at the reference."""
+    paths = []
+    for seed in (5, 6, 7):
+        d = _flight(seed, n=401)
+        paths.append(str(tmp_path / f"cmd{seed}.csv"))
+        save_flight(paths[-1], _commands(d, _noisy(d, 0.001, seed)))
+    out = tmp_path / "control.json"
+    argv = ["control", "--data", *paths, "--mass", str(mp.MASS), "--duration", "20"]
+    assert main(argv + ["--json", str(out), "--quiet"]) == 0
+    report = json.loads(out.read_text())
+    assert report["status"] == "successful", report["closed_loop"]["verdict"]
+    assert report["data"] == paths
+    trim = np.asarray(report["trim_motor"])
+    assert np.max(np.abs(trim / mp.hover_command() - 1)) < 0.01
+    x_ref = np.zeros(12)
+    x_ref[2] = -1.0
+    zs, tilts = _fly_true_plant(trim, np.asarray(report["K_motor"]), x_ref)
     assert abs(zs[-1] - x_ref[2]) < 0.02 and tilts.max() < 0.05

@@ -29,11 +29,13 @@ import numpy as np
 from .._typing import Bool, Float, Int
 
 __all__ = [
+    "CRAZYFLIE_MIXER_SIGNS_FRD",
     "CRAZYFLIE_PUBLISHED",
     "PREVIOUS_COMMAND_CANDIDATES",
     "RATE_CANDIDATES",
     "CrazyflieLog",
     "crazyflie",
+    "crazyflie_flights",
     "crazyflie_inertia_ratios",
     "crazyflie_mixing_signs",
     "crazyflie_rate_mask",
@@ -258,3 +260,55 @@ def crazyflie_inertia_ratios(xi: Float[np.ndarray, "q 3"], dt: float = 0.04) -> 
         "(Izz-Ixx)/Iyy": {"identified": float(xi[9, 1] / dt), "published": (izz - ixx) / iyy},
         "(Ixx-Iyy)/Izz": {"identified": float(xi[10, 2] / dt), "published": (ixx - iyy) / izz},
     }
+
+
+#: The Crazyflie 2.0's X layout in the paper's body frame (FRD), motors M1 (front right), M2
+#: (back right), M3 (back left), M4 (front left): the sign of each motor's roll, pitch and
+#: yaw torque. (In the log's own FLU frame the pitch and yaw rows flip.)
+CRAZYFLIE_MIXER_SIGNS_FRD = {
+    "roll": [-1, -1, 1, 1],
+    "pitch": [1, -1, -1, 1],
+    "yaw": [1, -1, 1, -1],
+}
+
+
+def crazyflie_flights(log: CrazyflieLog | None = None, rows=None) -> list:
+    """The log's flights as :class:`~sindyjax.Flight` objects in the paper's convention.
+
+    Each flight of ``n`` rows becomes ``n + 1`` samples: the ``n`` logged states and the last
+    row's logged next state, so every row's step is one held-input interval (the same data
+    as :func:`crazyflie_rate_regression`). States in the paper's order and frame (NED/FRD,
+    from the log's FLU body frame: pitch, yaw and their rates change sign): ``x4`` yaw,
+    ``x5`` pitch, ``x6`` roll, ``x10..x12`` body rates; position and velocity are not logged
+    and are zero (fit with ``rates_only=True``). Motor commands are the PWM over its full
+    scale, ``pwm / 65535`` in ``0..1`` (``command_unit="normalised"``). Time is uniform at
+    the median logged step (40 ms): the ``timesteps`` column is not a reliable clock
+    (module docstring).
+
+    Args:
+        log: the :class:`CrazyflieLog` (default: :func:`crazyflie`).
+        rows: optional boolean row mask (e.g. from :meth:`CrazyflieLog.split`); whole
+            flights are kept or dropped by their first row.
+
+    Returns:
+        A list of flights (289 for the whole log).
+    """
+    from ..data import Flight
+
+    log = crazyflie() if log is None else log
+    keep = np.ones(log.n_rows, bool) if rows is None else np.asarray(rows, bool)
+    step = float(np.median(log.dt))
+    starts = list(log.flight_starts) + [log.n_rows]
+    flights = []
+    for a, b in zip(starts[:-1], starts[1:], strict=True):
+        if not keep[a]:
+            continue
+        euler = np.vstack([log.euler[a:b], log.euler_next[b - 1 : b]])
+        omega = np.vstack([log.omega[a:b], log.omega_next[b - 1 : b]])
+        x = np.zeros((b - a + 1, 12))
+        x[:, 3], x[:, 4], x[:, 5] = -euler[:, 2], -euler[:, 1], euler[:, 0]
+        x[:, 9], x[:, 10], x[:, 11] = omega[:, 0], -omega[:, 1], -omega[:, 2]
+        command = np.vstack([log.pwm[a:b], log.pwm[b - 1 : b]]) / 65535.0
+        t = step * np.arange(b - a + 1)
+        flights.append(Flight(t, x, None, command=command, command_unit="normalised"))
+    return flights

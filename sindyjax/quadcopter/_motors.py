@@ -23,12 +23,14 @@ determines is the thrust per unit mass ``K / m`` and the angular acceleration pe
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 
 import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from .._host import to_device
 from .._typing import Array, Float
 from ..data._flight import Flight
 from ..data._multi import FlightSet
@@ -36,8 +38,8 @@ from ..data._regression import RegressionRows, regression_rows
 from ..identification._hac import hac_covariance, newey_west_lags
 from ..identification._library import Library
 from ..identification._solver import STLSQ
-from ..model._fit import fit
-from ..model._model import SINDyModel
+from ..model._fit import _fit_info, _fit_status, fit
+from ..model._model import SINDyModel, r2_score
 from ._library import PAPER_NAMES, STATE_NAMES, _paper_features
 
 __all__ = [
@@ -288,6 +290,7 @@ class MotorFit:
     thrust_per_g: float
     notes: tuple[str, ...]
     _g_max: float = 1.0
+    rates_only: bool = False
 
     @property
     def status(self):
@@ -310,6 +313,12 @@ class MotorFit:
     @property
     def body_map(self) -> np.ndarray:
         """``(4, 4)`` matrix ``A`` with ``beta = A @ g`` (the units of :meth:`body_flight`)."""
+        if self.rates_only:
+            raise ValueError(
+                "this fit has the rate equations only (rates_only=True): without eq 9 there "
+                "is no thrust per unit mass, so no body map, body flight or vehicle; fit a "
+                "log with position and velocity for those."
+            )
         k = self.thrust_per_g * (1.0 if self.mass is None else self.mass)
         return np.vstack([-k * np.ones(4), self.mixer / self.torque_scale[:, None]])
 
@@ -380,12 +389,15 @@ class MotorFit:
         unit = self.curve.input_unit
         lines = [
             f"motor-level fit ({self.curve.kind} inputs, "
-            + (f"airframe {self.airframe})" if self.airframe else "mixer identified)"),
-            f"  thrust per unit mass K/m: {r['thrust_per_mass']}",
+            + (f"airframe {self.airframe}" if self.airframe else "mixer identified")
+            + (", rate equations only)" if self.rates_only else ")"),
         ]
+        if "thrust_per_mass" in r:
+            lines.append(f"  thrust per unit mass K/m: {r['thrust_per_mass']}")
         if self.curve.kind != "speed":
             lines.append(f"  thrust curve factor f (THR_MDL_FAC): {r['curve_factor']}")
-        lines.append(f"  hover input: {r['hover_input']}")
+        if "hover_input" in r:
+            lines.append(f"  hover input: {r['hover_input']}")
         if "k_thrust" in r:
             lines.append(f"  thrust coefficient (mass {self.mass:g} kg): {r['k_thrust']}")
         if "gravity" in r:
@@ -419,6 +431,7 @@ class MotorFit:
             "mixer": self.mixer.tolist(),
             "mixer_match": self.mixer_match,
             "mass": self.mass,
+            "rates_only": self.rates_only,
             "notes": list(self.notes),
         }
 
@@ -438,7 +451,8 @@ def _profile_criterion(a, b, mask) -> float:
     xi = _masked_lstsq(a, b, mask)
     res = b - a @ xi
     tss = np.sum((b - b.mean(0)) ** 2, axis=0)
-    eqs = slice(6, 12)
+    # The force and moment equations that are fitted (eqs 10-12 alone with rates_only).
+    eqs = [j for j in range(6, 12) if mask[:, j].any()]
     return float(np.sum(np.sum(res[:, eqs] ** 2, axis=0) / np.where(tss[eqs] > 0, tss[eqs], 1)))
 
 
@@ -511,6 +525,45 @@ def _match_airframe(mixer: np.ndarray) -> str | None:
     return None
 
 
+def _rates_fit(rows, library, threshold, mask):
+    """Masked STLSQ of eqs 10-12 alone, on the candidates they use (the unlogged states'
+    columns are zero and would make the whole library rank-deficient), as :func:`sindyjax.fit`
+    runs it. Returns the full ``(q, 12)`` coefficients and the fit's information (``R^2``
+    NaN for the equations not fitted; the status that of the rate equations' fit)."""
+    used = np.flatnonzero(np.any(mask[:, 9:], axis=1))
+    a, b = np.asarray(rows.a)[:, used], np.asarray(rows.b)[:, 9:]
+    solver = STLSQ(threshold)
+    sub = np.asarray(solver.fit(to_device(a), to_device(b), to_device(mask[used][:, 9:])))
+    r2 = r2_score(b, a @ sub, "raw_values")
+    xi = np.zeros(mask.shape)
+    xi[np.ix_(used, np.arange(9, 12))] = sub
+    info = _fit_info(rows, {}, solver, True, (math.nan,) * 9 + tuple(r2), (),
+                     _fit_status(a, solver, r2))  # fmt: skip
+    return xi, info
+
+
+def _thrust_notes(notes, readings, a, b, mask, k_m, lags) -> None:
+    """Notes on the thrust per unit mass: poorly determined, or acting upwards (z up)."""
+    r = readings["thrust_per_mass"]
+    if r.value > 0 and r.se > 0.1 * abs(r.value):
+        notes.append(
+            f"thrust_per_mass is poorly determined ({r.se / abs(r.value):.0%} relative error): "
+            "the collective thrust hardly varies in this log; fly climbs and descents."
+        )
+    # The sign of the thrust's effect on the vertical acceleration, with gravity free: more
+    # thrust accelerates a NED log's vz down (K/m > 0); z up flips it.
+    cols9 = np.flatnonzero(mask[:, 8])
+    a9 = a[:, cols9]
+    c9, *_ = np.linalg.lstsq(a9, b[:, 8], rcond=None)
+    se9 = np.sqrt(np.diag(hac_covariance(a9, np.asarray(b[:, 8]) - a9 @ c9, lags)))
+    slope, slope_se = c9[list(cols9).index(9)], se9[list(cols9).index(9)]
+    if slope < -3 * slope_se and k_m > 0:
+        notes.append(
+            "more thrust accelerates this log's vz up, not down: is z up (ENU)? The schema "
+            "is NED (z down)."
+        )
+
+
 def fit_motors(
     data,
     inputs: str | None = None,
@@ -524,6 +577,7 @@ def fit_motors(
     threshold: float = 1e-3,
     derivative: str = "integral",
     derivative_options: Mapping | None = None,
+    rates_only: bool = False,
 ) -> MotorFit:
     """Identify a quadcopter from what it logs: states and motor inputs, no body forces.
 
@@ -555,6 +609,11 @@ def fit_motors(
         derivative_options: its options (default ``{"form": "difference", "span": s}`` with
             ``s`` samples spanning about 20 ms: increments over short windows, whose errors
             are local; the cumulative form's whole-flight rows let one bad stretch bias all).
+        rates_only: fit the rate equations 10-12 only, for a log of attitude and body rates
+            without position or velocity (an IMU log; ``x1..x3`` and ``x7..x9`` are then
+            ignored, zero is fine). The mixer, the curve factor and the gyroscopic ratios are
+            read; the thrust per unit mass and the hover input need eq 9 and are not, so the
+            fit has no body map (:meth:`MotorFit.body_flight` refuses it).
 
     Returns:
         A :class:`MotorFit`.
@@ -595,6 +654,10 @@ def fit_motors(
         )  # fmt: skip
     library = motor_library(airframe, arm)
     mask = motor_mask(airframe)
+    if rates_only:
+        mask = mask.copy()
+        mask[:, :9] = False
+        gravity = 9.81  # eq 9 is not fitted; its constant stays the known one
     framed = airframe is not None
     gcols = _g_columns(framed)
     options = dict(derivative_options or {})
@@ -636,12 +699,15 @@ def fit_motors(
     a = a_lin.copy()
     a[:, gcols] = (1.0 - factor) * a_lin[:, gcols] + factor * a_sq[:, gcols]
     rows = RegressionRows(a, b, rows_sq.method, rows_sq.n_flights, rows_sq.n_samples)
-    model = fit(rows, library, STLSQ(threshold), mask=mask, state_names=None)
-    xi_fit = np.asarray(model.xi)
+    if rates_only:
+        xi_fit, info = _rates_fit(rows, library, threshold, mask)
+    else:
+        model = fit(rows, library, STLSQ(threshold), mask=mask, state_names=None)
+        xi_fit, info = np.asarray(model.xi), model.info
     xi = xi_fit.copy()
-    if gravity is not None:
+    if gravity is not None and not rates_only:
         xi[0, 8] = float(gravity)
-    model = SINDyModel(jnp.asarray(xi), library, STATE_NAMES, model.info)
+    model = SINDyModel(jnp.asarray(xi), library, STATE_NAMES, info)
     support = mask & (xi != 0)
     d_a = None
     if kind != "speed" and curve_factor is None:
@@ -656,58 +722,66 @@ def fit_motors(
         return float(xi[i, j]), float(np.sqrt(var.get((i, j), 0.0)))
 
     readings = {}
-    # Thrust per unit mass from eq 9, where the thrust acts at cos(theta) cos(phi) ~ 1: in
-    # eqs 7-8 it is scaled by the tilt and vanishes in level flight.
-    k_m, k_m_se = coef(9, 8)
-    scale = curve.high - curve.low
+    k_m = math.nan
     # Reported per physical input: per (rad/s)^2 for speeds, per motor at full command else.
-    per = scale**2 if kind == "speed" else 1.0
-    readings["thrust_per_mass"] = Reading(
-        k_m / per,
-        k_m_se / per,
-        "m/s^2 per (rad/s)^2 per motor" if kind == "speed" else "m/s^2 per motor at full command",
-    )
-    f_se = float(np.sqrt(cov[-1, -1])) if d_a is not None else 0.0
-    readings["curve_factor"] = Reading(factor, f_se, "")
-    if gravity is None:
-        gravity, gravity_se = coef(0, 8)
-        readings["gravity"] = Reading(gravity, gravity_se, "m/s^2")
+    per = (curve.high - curve.low) ** 2 if kind == "speed" else 1.0
+    if rates_only:
+        f_se = float(np.sqrt(cov[-1, -1])) if d_a is not None else 0.0
+        readings["curve_factor"] = Reading(factor, f_se, "")
+        notes.append(
+            "rate equations 10-12 only (no position or velocity logged): the mixer, the "
+            "curve factor and the gyroscopic ratios are read; the thrust per unit mass and "
+            "the hover input need eq 9 (the vertical velocity)."
+        )
     else:
-        gravity, gravity_se = float(gravity), 0.0
-    if k_m > 0:
-        g_h = gravity / (4.0 * k_m)
-        hover = float(curve.inverse(g_h))
-        # Delta method in (K/m, f) by central differences.
-        dk = 1e-6 * k_m
-        dh_dk = (float(curve.inverse(gravity / (4 * (k_m + dk))))
-                 - float(curve.inverse(gravity / (4 * (k_m - dk))))) / (2 * dk)  # fmt: skip
-        dh_df = 0.0
-        if d_a is not None:
-            df = 1e-6
-            hi_c = ThrustCurve(kind, min(factor + df, 1.0), curve.low, curve.high)
-            lo_c = ThrustCurve(kind, max(factor - df, 0.0), curve.low, curve.high)
-            dh_df = (float(hi_c.inverse(g_h)) - float(lo_c.inverse(g_h))) / (
-                min(factor + df, 1.0) - max(factor - df, 0.0)
+        # Thrust per unit mass from eq 9, where the thrust acts at cos(theta) cos(phi) ~ 1: in
+        # eqs 7-8 it is scaled by the tilt and vanishes in level flight.
+        k_m, k_m_se = coef(9, 8)
+        unit = {"speed": "m/s^2 per (rad/s)^2 per motor"}.get(
+            kind, "m/s^2 per motor at full command"
+        )
+        readings["thrust_per_mass"] = Reading(k_m / per, k_m_se / per, unit)
+        f_se = float(np.sqrt(cov[-1, -1])) if d_a is not None else 0.0
+        readings["curve_factor"] = Reading(factor, f_se, "")
+        if gravity is None:
+            gravity, gravity_se = coef(0, 8)
+            readings["gravity"] = Reading(gravity, gravity_se, "m/s^2")
+        else:
+            gravity, gravity_se = float(gravity), 0.0
+        if k_m > 0:
+            g_h = gravity / (4.0 * k_m)
+            hover = float(curve.inverse(g_h))
+            # Delta method in (K/m, f) by central differences.
+            dk = 1e-6 * k_m
+            dh_dk = (float(curve.inverse(gravity / (4 * (k_m + dk))))
+                     - float(curve.inverse(gravity / (4 * (k_m - dk))))) / (2 * dk)  # fmt: skip
+            dh_df = 0.0
+            if d_a is not None:
+                df = 1e-6
+                hi_c = ThrustCurve(kind, min(factor + df, 1.0), curve.low, curve.high)
+                lo_c = ThrustCurve(kind, max(factor - df, 0.0), curve.low, curve.high)
+                dh_df = (float(hi_c.inverse(g_h)) - float(lo_c.inverse(g_h))) / (
+                    min(factor + df, 1.0) - max(factor - df, 0.0)
+                )
+            hover_se = float(np.hypot(dh_dk * k_m_se, dh_df * f_se))
+            readings["hover_input"] = Reading(hover, hover_se, curve.input_unit)
+        else:
+            notes.append(
+                f"the thrust per unit mass reads {k_m:.3g} <= 0: motors do not push the vehicle "
+                "up in this log: is z up (ENU)? The schema is NED (z down). Else check the motor "
+                "columns and the PWM range."
             )
-        hover_se = float(np.hypot(dh_dk * k_m_se, dh_df * f_se))
-        readings["hover_input"] = Reading(hover, hover_se, curve.input_unit)
-    else:
-        notes.append(
-            f"the thrust per unit mass reads {k_m:.3g} <= 0: motors do not push the vehicle "
-            "up in this log: is z up (ENU)? The schema is NED (z down). Else check the motor "
-            "columns and the PWM range."
-        )
-        readings["hover_input"] = Reading(float("nan"), float("nan"), curve.input_unit)
-    if mass is not None:
-        if not float(mass) > 0:
-            raise ValueError(f"mass must be positive (kg); got {mass}.")
-        unit = "N/(rad/s)^2" if kind == "speed" else "N per motor at full command"
-        readings["k_thrust"] = Reading(k_m * mass / per, k_m_se * mass / per, unit)
-    else:
-        notes.append(
-            "one flight reads the thrust per unit mass only: the mass and the thrust "
-            "coefficient separate when the mass is known (pass mass=, --mass)."
-        )
+            readings["hover_input"] = Reading(float("nan"), float("nan"), curve.input_unit)
+        if mass is not None:
+            if not float(mass) > 0:
+                raise ValueError(f"mass must be positive (kg); got {mass}.")
+            unit = "N/(rad/s)^2" if kind == "speed" else "N per motor at full command"
+            readings["k_thrust"] = Reading(k_m * mass / per, k_m_se * mass / per, unit)
+        else:
+            notes.append(
+                "one flight reads the thrust per unit mass only: the mass and the thrust "
+                "coefficient separate when the mass is known (pass mass=, --mass)."
+            )
     # Mixer: angular acceleration per unit g of each motor.
     eff_unit = "rad/s^2 per (rad/s)^2" if kind == "speed" else "rad/s^2 at full command"
     if framed:
@@ -738,25 +812,8 @@ def fit_motors(
     ):
         v, s = coef(i, j)
         readings[name] = Reading(v, s, "")
-    for key in ("thrust_per_mass",):
-        r = readings[key]
-        if r.value > 0 and r.se > 0.1 * abs(r.value):
-            notes.append(
-                f"{key} is poorly determined ({r.se / abs(r.value):.0%} relative error): the "
-                "collective thrust hardly varies in this log; fly climbs and descents."
-            )
-    # The sign of the thrust's effect on the vertical acceleration, with gravity free: more
-    # thrust accelerates a NED log's vz down (K/m > 0); z up flips it.
-    cols9 = np.flatnonzero(motor_mask(airframe)[:, 8])
-    a9 = a[:, cols9]
-    c9, *_ = np.linalg.lstsq(a9, rows_sq.b[:, 8], rcond=None)
-    se9 = np.sqrt(np.diag(hac_covariance(a9, np.asarray(rows_sq.b[:, 8]) - a9 @ c9, lags)))
-    slope, slope_se = c9[list(cols9).index(9)], se9[list(cols9).index(9)]
-    if slope < -3 * slope_se and k_m > 0:
-        notes.append(
-            "more thrust accelerates this log's vz up, not down: is z up (ENU)? The schema "
-            "is NED (z down)."
-        )
+    if not rates_only:
+        _thrust_notes(notes, readings, a, rows_sq.b, motor_mask(airframe), k_m, lags)
     if "gravity" in readings and abs(gravity - 9.81) > max(0.5, 3 * gravity_se):
         notes.append(
             f"the constant of eq 9 reads {gravity:.3g} m/s^2, not 9.81: is z up (ENU) in "
@@ -776,5 +833,6 @@ def fit_motors(
         mass=None if mass is None else float(mass),
         thrust_per_g=k_m,
         notes=tuple(notes),
+        rates_only=bool(rates_only),
         _g_max=float(np.max(np.asarray(curve(allraw)))) if kind == "speed" else 1.0,
     )
