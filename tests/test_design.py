@@ -180,6 +180,11 @@ def test_cli_plan_separates_the_drags_and_identifies_the_mass(hover, hover_repor
     rep = sj.discover(flown, rotor_radius=RADIUS).to_dict()
     assert separated(rep)
     assert mass_identified(rep)
+    # The next step a user takes: the first flight and the new one together (rows flight by
+    # flight); what the new flight answers stays answered.
+    both = sj.discover([hover, flown], rotor_radius=RADIUS).to_dict()
+    assert len(both["flights"]) == 2
+    assert separated(both) and mass_identified(both)
 
 
 @pytest.mark.slow

@@ -151,6 +151,7 @@ def test_cli_discover_on_several_motor_logs(tmp_path, capsys):
         assert abs(named["linear_drag"]["physical"][axis]["value"] - 0.3) < 0.02
 
 
+@pytest.mark.slow
 def test_a_flight_that_never_rolls_does_not_read_its_roll_inertia(tmp_path, capsys):
     """A noise-free hover with no excitation: roll, pitch and their rates stay at round-off
     (1e-16). Least squares still returns I_xx and I_yy from the round-off (measured 8% and

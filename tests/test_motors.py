@@ -69,7 +69,7 @@ def test_command_level_thrust_map(seed, noise):
     assert not any("mass and the thrust" in n for n in fitted.notes)
 
 
-@pytest.mark.parametrize("noise", [0.0, 0.01])
+@pytest.mark.parametrize("noise", [pytest.param(0.0, marks=pytest.mark.slow), 0.01])
 def test_rates_only_reads_the_mixer_curve_and_gyroscopic_ratios(noise):
     """An attitude-and-rate log (position and velocity not logged, zero): the rate equations
     alone give the plant's mixer, curve factor and inertia ratios, as the full log does, and

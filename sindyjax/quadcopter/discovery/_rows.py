@@ -619,8 +619,8 @@ class FlightSetRows(FlightRows):
 
     def aux(self, effect, setting, for_simulation=False, signals=None):
         """Not defined on a set: a filter's signals are each flight's own (``.parts``)."""
-        raise AttributeError("aux signals are per flight: use each of .parts' aux.")
+        raise TypeError("aux signals are per flight: use each of .parts' aux.")
 
     def columns(self, effect, aux):
         """Not defined on a set: columns come from each flight's own signals (``.parts``)."""
-        raise AttributeError("columns are per flight: use each of .parts' columns.")
+        raise TypeError("columns are per flight: use each of .parts' columns.")
