@@ -17,8 +17,9 @@ import numpy as np
 
 from ... import _programs as programs
 from ..._host import to_device
-from ...data import Flight, integral_regression, load_flight
+from ...data import Flight, FlightSet, integral_regression, load_flight
 from ...data._integral import CHUNK_SAMPLES
+from ...data._multi import flight_segments
 from ...discrepancy import (
     Effect,
     call_terms,
@@ -464,9 +465,6 @@ def check_duration(flights, what: str) -> None:
 def as_flights(data, what: str) -> list[Flight]:
     """The single quadcopter flights of a flight, a batched flight, a list, a
     :class:`~sindyjax.FlightSet` or log paths, each checked (:func:`as_flight`)."""
-    from ...data import FlightSet
-    from ...data._multi import flight_segments
-
     if isinstance(data, (str, os.PathLike)):
         data = [data]
     if isinstance(data, FlightSet) or (isinstance(data, Flight) and np.ndim(data.t) == 2):
@@ -513,6 +511,17 @@ def flight_rows(flights, effects, rotor_radius, use_derivatives, burn_in=0.0):
     return FlightSetRows(flights, effects, rotor_radius, use_derivatives, burn_in)
 
 
+def _parts(flights, options, smoothing) -> list[FlightRows]:
+    """Each flight's own rows (at least 2 after its burn-in), the flight named on error."""
+    parts = []
+    for i, f in enumerate(flights):
+        try:
+            parts.append(FlightRows(f, *options, smoothing=smoothing, min_rows=2))
+        except ValueError as err:
+            raise ValueError(f"flight {i}: {err}") from None
+    return parts
+
+
 class FlightSetRows(FlightRows):
     """Regression rows of several flights of one vehicle: each flight's rows, stacked.
 
@@ -539,7 +548,7 @@ class FlightSetRows(FlightRows):
         self.effects = tuple(effects)
         self.mode = "derivatives" if use else "integral"
         options = (self.effects, rotor_radius, use, burn_in)
-        parts = [FlightRows(f, *options, smoothing="defer", min_rows=2) for f in flights]
+        parts = _parts(flights, options, "defer")
         self.smoothing, self.smoothing_gain = 1, 0.0
         if self.mode == "integral":
             a = np.concatenate([p.raw[0] for p in parts])
@@ -550,7 +559,7 @@ class FlightSetRows(FlightRows):
                 a[:, finite], b, segments=sizes
             )
         if self.smoothing > 1:
-            parts = [FlightRows(f, *options, smoothing=self.smoothing, min_rows=2) for f in flights]
+            parts = _parts(flights, options, self.smoothing)
         for p in parts:
             p.__dict__.pop("raw", None)
         self._parts = tuple(parts)
