@@ -78,6 +78,7 @@ def _zoh_spectral_radius(A, B, K, dt=0.005):
     return np.abs(np.linalg.eigvals(E[:n, :n] - E[:n, n:] @ K)).max()
 
 
+@pytest.mark.slow
 def test_sampling_at_200_hz_limits_how_cheap_the_input_can_be():
     """A continuous LQR with R = 1e3 has a roll pole at -461 rad/s: 2.3 per 5 ms sample, beyond
     what a zero-order hold tolerates; the simulator must show the same verdict as the exact
@@ -91,6 +92,7 @@ def test_sampling_at_200_hz_limits_how_cheap_the_input_can_be():
         assert bool(result.settled) == expect_stable
 
 
+@pytest.mark.slow
 def test_batched_design_equals_single_designs(masked_design, true_design):
     xi, design = masked_design
     batch = sj.design_lqr(jnp.stack([xi, sj.quadcopter.true_xi()]))

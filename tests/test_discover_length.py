@@ -45,11 +45,13 @@ def _joined(flights):
     return sj.Flight(jnp.asarray(t), cat("x"), cat("beta"), cat("u"), None)
 
 
+@pytest.mark.slow
 def test_short_flights_together_name_the_true_effects(short):
     """Each 1.5 s flight alone is refused (by duration, not by a sample count); the five
     together name the plant's effects with readings within 1% (measured 0.1%) and its mass
-    within 0.5%. The same flights joined into one name quadratic drag, which the plant does
-    not have, and read the mass 4% low (measured)."""
+    within 0.5%; a flight too short for any row is named. The same flights joined into one
+    name quadratic drag, which the plant does not have, and read the mass 4% low
+    (measured)."""
     with pytest.raises(ValueError, match=r"covers 1.51 s \(301 samples at 200 Hz\)"):
         sj.discover(short[0])
     rep = sj.discover(sj.concatenate_flights(short))
@@ -65,16 +67,19 @@ def test_short_flights_together_name_the_true_effects(short):
     assert [f["samples"] for f in js["flights"]] == [301] * 5
     assert js["flights"][1]["start_s"] == pytest.approx(1.505)
     assert "Data: 5 flights, 7.525 s in all" in rep.summary()
+    tiny = sj.Flight(short[0].t[:10], short[0].x[:10], short[0].beta[:10], short[0].u[:10])
+    with pytest.raises(ValueError, match=r"flight 5: burn_in = 0.1 s leaves 0 regression rows"):
+        sj.discover([*short, tiny])
     joined = sj.discover(_joined(short))
     assert set(joined.named) != TRUE, joined.summary()
     mass = joined.to_dict()["physical"]["mass"]["value"]
     assert abs(mass - MASS) > 0.02 * MASS
 
 
-def test_set_rows_never_difference_across_flights(short):
+def test_set_rows_never_difference_across_flights():
     """The integral rows of a set are each flight's own increments ``x[k+1] - x[k]`` (NumPy),
     after each flight's burn-in: none spans two flights."""
-    flights = as_flights(short[:3], "flight")
+    flights = as_flights([_log(*fly(s, n=81), 1e-3, s) for s in range(3)], "flight")
     rows = flight_rows(flights, catalogue(), 0.033, False, 0.1)
     want = []
     for f in flights:

@@ -348,9 +348,6 @@ def test_bad_input_clear_errors(suite):
     ]
     with pytest.raises(ValueError, match=r"covers 3 s \(2 flights, 600 samples"):
         sj.discover(halves)
-    tiny = sj.Flight(fl.t[:10], fl.x[:10], fl.beta[:10])
-    with pytest.raises(ValueError, match=r"flight 1: burn_in = 0.1 s leaves 0 regression rows"):
-        sj.discover([fl, tiny])
     slow = sj.Flight(fl.t[::2], fl.x[::2], fl.beta[::2])
     with pytest.raises(ValueError, match="different rates"):
         sj.discover([fl, slow])

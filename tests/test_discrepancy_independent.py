@@ -58,6 +58,7 @@ def noisy():
     return sj.discover(_log(*fly(0), 3e-2, 1))
 
 
+@pytest.mark.slow
 def test_real_effects_named_at_3_percent_noise(noisy):
     """Item 3 at 3%: named on the signal scale of the practical-significance rule (they remove
     < 1% of the held-out error, noise dominates, but 5-10% of the signal RMS)."""
