@@ -2,6 +2,7 @@
 
 import gzip
 import hashlib
+import json
 from importlib import resources
 
 import numpy as np
@@ -179,3 +180,30 @@ def test_general_motor_path_reads_the_crazyflie_layout_and_inertia_ratios(genera
     assert any("rate equations 10-12 only" in n for n in fit.notes)
     with pytest.raises(ValueError, match="rate equations only"):
         fit.body_flight(test[0])
+
+
+@pytest.mark.slow
+def test_cli_rates_only_on_the_crazyflie_flights_as_csv(log, general, tmp_path):
+    """The training flights written as IMU-style CSVs (attitude, body rates and normalised
+    PWM; no position or velocity columns) through ``sindyjax fit --rates-only``: the map
+    the Python path reads."""
+    from sindyjax.cli._main import main
+
+    train, _ = log.split(0.3)
+    paths = []
+    for k, f in enumerate(crazyflie_flights(log, train)):
+        x, cmd = np.asarray(f.x), np.asarray(f.command)
+        cols = [np.asarray(f.t)] + [x[:, i] for i in (3, 4, 5, 9, 10, 11)] + list(cmd.T)
+        path = tmp_path / f"cf{k:03d}.csv"
+        header = "t,x4,x5,x6,x10,x11,x12,cmd1,cmd2,cmd3,cmd4"
+        np.savetxt(path, np.column_stack(cols), delimiter=",", header=header, comments="",
+                   fmt="%.17g")  # fmt: skip
+        paths.append(str(path))
+    out = tmp_path / "cf.json"
+    argv = ["fit", "--data", *paths, "--rates-only", "--json", str(out), "--quiet"]
+    assert main(argv) == 0
+    got = json.loads(out.read_text())["motor_map"]
+    fit, _ = general
+    assert got["mixer_match"] == fit.mixer_match
+    for key, want in fit.readings.items():
+        assert got["readings"][key]["value"] == pytest.approx(want.value, rel=1e-9, abs=1e-12)

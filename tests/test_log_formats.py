@@ -110,3 +110,77 @@ def test_mapping_errors(flight, tmp_path):
         sj.load_flight(tmp_path / "enu.csv", columns={**MAP, "pos": "px"})
     with pytest.raises(ValueError, match="frame must be one of"):
         sj.load_flight(tmp_path / "enu.csv", columns=MAP, frame="nwu")
+
+
+def _imu_export(d):
+    """An attitude-and-rate export in ENU/FLU: quaternion, rates in deg/s, no position or
+    velocity (what a flight controller's IMU log gives)."""
+    p, q = np.array([[0.0, 1, 0], [1, 0, 0], [0, 0, -1]]), np.diag([1.0, -1, -1])
+    r_ned = Rotation.from_euler("ZYX", d["x"][:, 3:6]).as_matrix()
+    quat = Rotation.from_matrix(p @ r_ned @ q).as_quat()  # R_enu_flu, (x, y, z, w)
+    flu = d["x"][:, 9:12] * np.array([1.0, -1.0, -1.0])
+    cols = {"time": d["t"], "q0": quat[:, 3], "q1": quat[:, 0], "q2": quat[:, 1],
+            "q3": quat[:, 2], "wx": np.degrees(flu[:, 0]), "wy": np.degrees(flu[:, 1]),
+            "wz": np.degrees(flu[:, 2])}  # fmt: skip
+    cols.update({f"m{i}": d["cmd"][:, i] for i in range(4)})
+    return cols
+
+
+IMU_MAP = ("t=time,qw=q0,qx=q1,qy=q2,qz=q3,x10=wx,x11=wy,x12=wz,cmd1=m0,cmd2=m1,cmd3=m2,"
+           "cmd4=m3")  # fmt: skip
+
+
+def test_cli_rates_only_on_an_imu_export(flight, tmp_path, capsys):
+    """``sindyjax fit --rates-only`` on an ENU/FLU export of attitude (quaternion), rates in
+    deg/s and commands, with no position or velocity: the rate equations' map of the NED
+    flight read in Python (to 1e-6), which is the plant's (mixer and curve factor within 3%,
+    inertia ratios within 10%); without the flag the missing position names it."""
+    _write(tmp_path / "imu.csv", _imu_export(flight))
+    out = tmp_path / "imu.json"
+    args = ["fit", "--data", str(tmp_path / "imu.csv"), "--frame", "enu", "--angles", "deg",
+            "--columns", IMU_MAP]  # fmt: skip
+    assert main([*args, "--rates-only", "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "rate equations only" in printed and "(x1)'" not in printed
+    report = json.loads(out.read_text())
+    got = report["motor_map"]
+    assert got["rates_only"] and report["r2"][:9] == [None] * 9
+    x = flight["x"].copy()
+    x[:, [0, 1, 2, 6, 7, 8]] = 0.0
+    ref = sj.fit_motors(
+        sj.Flight(flight["t"], x, None, command=flight["cmd"], command_unit="normalised"),
+        rates_only=True,
+    )
+    for key, want in ref.readings.items():
+        assert abs(got["readings"][key]["value"] - want.value) <= 1e-6 * abs(want.value) + 1e-9
+    assert abs(got["readings"]["curve_factor"]["value"] - mp.FACTOR) < 0.03
+    truth = mp.T_MAX * mp.GEOMETRY / mp.INERTIA[:, None]
+    assert np.max(np.abs(np.asarray(got["mixer"]) - truth) / np.abs(truth)) < 0.03
+    i = mp.INERTIA
+    ratio = got["readings"]["(Izz-Ixx)/Iyy"]["value"]
+    assert abs(ratio - (i[2] - i[0]) / i[1]) < 0.1 * abs((i[2] - i[0]) / i[1])
+    # Without --rates-only: refused, with the flag named, and nothing written.
+    assert main([*args, "--json", str(tmp_path / "no.json")]) == 2
+    assert "--rates-only" in capsys.readouterr().err
+    assert not (tmp_path / "no.json").exists()
+
+
+def test_rates_only_reading_errors(flight, tmp_path):
+    """A rates-only log still needs its rates and whole state groups; beta logs are fitted in
+    full."""
+    cols = {"t": flight["t"], "x7": flight["x"][:, 6], "x8": flight["x"][:, 7]}
+    cols.update({f"x{i}": flight["x"][:, i - 1] for i in (10, 11, 12)})
+    cols.update({f"cmd{i + 1}": flight["cmd"][:, i] for i in range(4)})
+    _write(tmp_path / "part.csv", cols)
+    with pytest.raises(ValueError, match=r"velocities \['x9'\] are missing"):
+        sj.load_flight(tmp_path / "part.csv", rates_only=True)
+    del cols["x7"], cols["x8"], cols["x12"]
+    _write(tmp_path / "norate.csv", cols)
+    with pytest.raises(ValueError, match="'x12' is missing.*body rates x10..x12"):
+        sj.load_flight(tmp_path / "norate.csv", rates_only=True)
+    cols = {"t": flight["t"], **{f"x{i}": flight["x"][:, i - 1] for i in range(1, 13)}}
+    cols.update({"beta1": -np.ones_like(flight["t"]), "beta2": 0 * flight["t"],
+                 "beta3": 0 * flight["t"], "beta4": 0 * flight["t"]})  # fmt: skip
+    _write(tmp_path / "beta.csv", cols)
+    with pytest.raises(ValueError, match="fitted in full"):
+        sj.load_flight(tmp_path / "beta.csv", rates_only=True)

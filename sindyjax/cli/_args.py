@@ -379,6 +379,13 @@ def _add_fit(p: argparse.ArgumentParser) -> None:
         metavar="OTHER",
         help="held-out flight log for the refinement's validation errors (with --refine)",
     )
+    p.add_argument(
+        "--rates-only",
+        action="store_true",
+        help="a motor-level log of attitude and body rates without position or velocity (an "
+        "IMU log; t, x10..x12 and the motor columns required): fit the rate equations 10-12 "
+        "alone (mixer, curve factor, inertia ratios; no thrust per unit mass)",
+    )
     _common(p)
 
 

@@ -120,6 +120,7 @@ def motor_fit(flights: list[Flight], args):
         mass=args.mass,
         pwm_range=tuple(args.pwm_range),
         threshold=getattr(args, "threshold", 1e-3),
+        rates_only=getattr(args, "rates_only", False),
     )
 
 
@@ -186,6 +187,7 @@ def load_logs(paths: list[str], args, method: str = "auto") -> list[Flight]:
             angles=args.angles,
             columns=columns,
             frame=getattr(args, "frame", "ned"),
+            rates_only=getattr(args, "rates_only", False),
         )
         _check_units(path, flight, args.time_unit)
         if args.uniform_time:

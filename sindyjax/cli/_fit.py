@@ -229,8 +229,13 @@ def _run_motor(args: argparse.Namespace, flights) -> int:
         print(fitted.summary())
         if px4 is not None:
             print(f"  PX4's own hover_thrust_estimate over the same stretch: {px4:.4g}")
-        print("STLSQ model (inputs g1..g4: each motor's thrust curve):")
-        for line in report["equations"]:
+        lines = report["equations"]
+        if fitted.rates_only:  # eqs 1-9 are not fitted: print the rate equations alone
+            print("STLSQ model, rate equations 10-12 (inputs g1..g4: each motor's thrust curve):")
+            lines = lines[9:]
+        else:
+            print("STLSQ model (inputs g1..g4: each motor's thrust curve):")
+        for line in lines:
             print(line)
         if args.json:
             print(f"wrote {args.json}")
@@ -246,6 +251,11 @@ def run(args: argparse.Namespace) -> int:
         flights = load_logs(args.data, args, args.derivative)
         validate = load_logs([args.validate], args)[0] if args.validate else None
         bar.next("fit")
+        if args.rates_only and not motor_level(flights):
+            raise CliError(
+                "--rates-only fits a motor-level log (u, cmd or pwm columns, no beta); a log "
+                "with beta1..beta4 is fitted in full: drop --rates-only."
+            )
         if motor_level(flights):
             if args.classical or args.refine or options or args.derivative != "auto":
                 raise CliError(

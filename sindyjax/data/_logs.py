@@ -6,6 +6,12 @@ motor group: ``u1``..``u4`` (rotor speeds, rad/s), ``cmd1``..``cmd4`` (normalise
 commands 0..1) or ``pwm1``..``pwm4`` (PWM, us). Optional ``dx1``..``dx12`` (measured
 derivatives). Any column order; extra columns are ignored. SI units, radians, NED axes (z
 down), ``beta1`` the body-z force (negative when thrusting up, hover ``-m g``).
+
+An attitude-and-rate log (an IMU or flight-controller log without position and velocity) is
+read with ``rates_only=True``: then only ``t``, the body rates ``x10``..``x12`` and a motor
+group are required, and positions ``x1``..``x3``, attitude ``x4``..``x6`` (or ``qw``..``qz``)
+and velocities ``x7``..``x9`` that are not logged are zero. Such a flight is for the rate
+equations alone (:func:`sindyjax.fit_motors` with ``rates_only=True``).
 """
 
 from __future__ import annotations
@@ -56,6 +62,9 @@ QUAT_COLS = ("qw", "qx", "qy", "qz")
 #: motion-capture exports).
 FRAMES = ("ned", "enu")
 REQUIRED_COLUMNS = ("t",) + STATE_COLS + BETA_COLS
+#: the state groups a rates-only log may leave out (each whole or not at all).
+POSITION_COLS, EULER_COLS, VELOCITY_COLS = STATE_COLS[:3], STATE_COLS[3:6], STATE_COLS[6:9]
+RATE_COLS = STATE_COLS[9:]
 #: a log without beta needs one of these motor groups.
 MOTOR_COLUMNS = U_COLS + CMD_COLS + PWM_COLS
 OPTIONAL_COLUMNS = U_COLS + CMD_COLS + PWM_COLS + DX_COLS + QUAT_COLS
@@ -390,8 +399,10 @@ def _attitude_and_axes(path, cols: dict[str, np.ndarray], frame: str) -> None:
                 "a unit quaternion (w, x, y, z) is expected (is w last? map it with columns)."
             )
         rot = _rotation_quaternion(q)
-    elif frame == "enu":
+    elif frame == "enu" and "x4" in cols:
         rot = _rotation_zyx(cols["x4"], cols["x5"], cols["x6"])
+    elif frame == "enu":
+        rot = None  # a rates-only log without attitude: rates and inputs are converted
     else:
         return
     if frame == "enu":
@@ -401,16 +412,52 @@ def _attitude_and_axes(path, cols: dict[str, np.ndarray], frame: str) -> None:
                 "dx1..dx12 (the integral form needs none)."
             )
         for a, b in ((0, 3), (6, 9)):
+            if f"x{a + 1}" not in cols:
+                continue
             v = np.column_stack([cols[f"x{i}"] for i in range(a + 1, b + 1)]) @ _ENU_TO_NED.T
             for j in range(3):
                 cols[f"x{a + j + 1}"] = v[:, j]
-        rot = _ENU_TO_NED @ rot @ _FLU_TO_FRD
+        rot = None if rot is None else _ENU_TO_NED @ rot @ _FLU_TO_FRD
         rates = np.column_stack([cols[c] for c in ("x10", "x11", "x12")]) @ _FLU_TO_FRD
         cols["x10"], cols["x11"], cols["x12"] = rates.T
         if "beta1" in cols:
             cols["beta1"] = -cols["beta1"]
             cols["beta3"], cols["beta4"] = -cols["beta3"], -cols["beta4"]
-    cols["x4"], cols["x5"], cols["x6"] = _euler_of(rot).T
+    if rot is not None:
+        cols["x4"], cols["x5"], cols["x6"] = _euler_of(rot).T
+
+
+def _unlogged_states(path, cols: dict[str, np.ndarray], quaternion: bool) -> tuple[str, ...]:
+    """The state columns a rates-only log does not give (filled with zeros after reading)."""
+    if "beta1" in cols:
+        raise ValueError(
+            f"{path}: rates_only reads a motor-level log (u, cmd or pwm columns); a log with "
+            "beta1..beta4 is fitted in full (drop rates_only / --rates-only)."
+        )
+    for name in RATE_COLS:
+        if name not in cols:
+            raise ValueError(
+                f"{path}: required column {name!r} is missing{_suggest(name, list(cols))}: "
+                "a rates-only log needs t, the body rates x10..x12 and the motor inputs."
+            )
+    unlogged = []
+    for group, what in (
+        (POSITION_COLS, "positions"),
+        (EULER_COLS, "angles"),
+        (VELOCITY_COLS, "velocities"),
+    ):
+        have = [c for c in group if c in cols]
+        if group is EULER_COLS and quaternion:
+            continue
+        if have and len(have) != len(group):
+            lacking = [c for c in group if c not in cols]
+            raise ValueError(
+                f"{path}: the {what} {lacking} are missing while {have} exist; give the "
+                "group whole or leave it out."
+            )
+        if not have:
+            unlogged.extend(group)
+    return tuple(unlogged)
 
 
 def load_flight(
@@ -420,6 +467,7 @@ def load_flight(
     *,
     columns: dict[str, str] | None = None,
     frame: str = "ned",
+    rates_only: bool = False,
 ) -> Flight:
     """Read a flight log: ``.csv`` or ``.npz`` in the sindyjax schema, or a PX4 ULog.
 
@@ -444,6 +492,11 @@ def load_flight(
             those axes). An ENU log is converted: positions and velocities ``(e, n, u) ->
             (n, e, d)``, attitude ``R_ned_frd = P R_enu_flu Q``, body rates ``(p, -q, -r)``,
             ``beta`` ``(-b1, b2, -b3, -b4)``.
+        rates_only: read an attitude-and-rate log: only ``t``, ``x10..x12`` and the inputs
+            are required; positions, attitude and velocities that are not logged (each group
+            whole or not at all) are zero, so the flight serves the rate equations alone
+            (:func:`sindyjax.fit_motors` with ``rates_only=True``, ``sindyjax fit
+            --rates-only``), not a full fit or simulation.
 
     The attitude may be given as a quaternion ``qw, qx, qy, qz`` (Hamilton, body to world)
     instead of ``x4..x6``: it is converted to the schema's ZYX Euler angles.
@@ -491,15 +544,22 @@ def load_flight(
     # beta may be absent when motor data is logged instead (a partial beta is a misnaming).
     motor = any(c in cols for c in MOTOR_COLUMNS) and not any(c in cols for c in BETA_COLS)
     quaternion = "qw" in cols
+    unlogged = _unlogged_states(path, cols, quaternion) if rates_only else ()
     for name in REQUIRED_COLUMNS:
-        if name in ("x4", "x5", "x6") and quaternion:
+        if name in ("x4", "x5", "x6") and quaternion or name in unlogged:
             continue
         if name not in cols and not (motor and name in BETA_COLS):
+            imu = (
+                " A log without position or velocity (attitude and body rates): read it "
+                "with rates_only=True (sindyjax fit --rates-only) to fit the rate equations."
+                if motor and name in POSITION_COLS + VELOCITY_COLS and "x10" in cols
+                else ""
+            )
             raise ValueError(
                 f"{path}: required column {name!r} is missing{_suggest(name, present)}. "
                 "Required: t, x1..x12 and the inputs: beta1..beta4 (body force and torques) "
                 "or motor data: u1..u4 (rotor speeds, rad/s), cmd1..cmd4 (normalised "
-                "commands) or pwm1..pwm4 (PWM, us)."
+                "commands) or pwm1..pwm4 (PWM, us)." + imu
             )
     if "cmd1" in cols and "pwm1" in cols:
         raise ValueError(f"{path}: give cmd1..cmd4 or pwm1..pwm4, not both.")
@@ -537,6 +597,9 @@ def load_flight(
         if name in cols:
             cols[name] = cols[name] * ANGLE_UNITS[angles]
     _attitude_and_axes(path, cols, frame)
+    for name in unlogged:
+        if name not in cols:
+            cols[name] = np.zeros(m)
     _check_conventions(path, cols, angles)
     x = np.column_stack([cols[c] for c in STATE_COLS])
     beta = np.column_stack([cols[c] for c in BETA_COLS]) if "beta1" in cols else None
