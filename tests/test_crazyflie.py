@@ -73,6 +73,11 @@ def test_structure_units_and_flights(log):
     )
     within = log.flight[1:] == log.flight[:-1]
     np.testing.assert_array_equal(same, within)
+    # The file's change column is the states' difference in 81% of the rows; the others are
+    # rows with longer logged steps.
+    differs = np.any(~np.isclose(log.d_omega, log.omega_next - log.omega, atol=1e-9), axis=1)
+    assert 0.18 < differs.mean() < 0.2
+    assert np.median(log.dt[differs]) > 1.2 * np.median(log.dt[~differs])
     assert 0.03 < np.median(log.dt) < 0.05 and 3.5 < log.vbat.min() < log.vbat.max() < 4.3
     train, test = log.split(0.3)
     assert not np.any(train & test) and np.all(train | test)
@@ -138,16 +143,17 @@ def _held_out_r2(fit, flights):
 
 
 @pytest.mark.slow
-def test_general_motor_path_reads_the_crazyflie_layout_and_inertia_ratios(general, fits):
+def test_general_motor_path_reads_the_crazyflie_layout_and_inertia_ratios(general, fits, log):
     """``sj.fit_motors(..., rates_only=True)`` on the real log, against what is known of the
     vehicle: the mixer has the Crazyflie's X-layout signs (in FRD), the inertia ratios from
     the effectiveness are those published (measured Iyy/Ixx 1.10 against 1.0, Izz/Ixx 2.02
     against 1.77), the gyroscopic ratios (Iyy-Izz)/Ixx and (Izz-Ixx)/Iyy cover the published
     -0.765 and +0.765 within two standard errors, and so does the thrust curve's factor the
-    published thrust-stand curve; held out, eqs 10-12 explain what the
-    log's own one-step regression explains, less 0.06 at most (measured 0.63 / 0.63 / 0.21
-    against 0.66 / 0.68 / 0.26: the integral rows' chord quadrature against its forward
-    step). Without eq 9 it reads no thrust per mass, and says so."""
+    published thrust-stand curve; held out, eqs 10-12 explain what a one-step regression of
+    the states' own change on the log's columns explains, within 0.01 (measured 0.634 / 0.636
+    / 0.212 against 0.640 / 0.638 / 0.221; on the file's change column ``*_0dx``, which is
+    not the states' difference in 19% of the rows, that regression explains 0.66 / 0.68 /
+    0.26). Without eq 9 it reads no thrust per mass, and says so."""
     fit, test = general
     assert fit.status == sj.Status.successful and fit.rates_only
     signs = {
@@ -174,8 +180,14 @@ def test_general_motor_path_reads_the_crazyflie_layout_and_inertia_ratios(genera
     f = fit.readings["curve_factor"]
     assert abs(f.value - f_published) < 2 * f.se and f.se < 0.3, f
     r2 = _held_out_r2(fit, test)
-    special = fits["masked"]["r2_test"]
-    assert np.all(r2 > special - 0.06) and r2[0] > 0.6 and r2[1] > 0.6, (r2, special)
+    train, held = log.split(0.3)
+    change = log.omega_next - log.omega
+    a, _ = crazyflie_rate_regression(log, train)
+    at, _ = crazyflie_rate_regression(log, held)
+    xi = np.asarray(sj.stlsq(a, change[train], 1e-3, mask=crazyflie_rate_mask()))
+    one_step = _r2(change[held], at @ xi)
+    assert np.all(np.abs(r2 - one_step) < 0.01) and r2[0] > 0.6 and r2[1] > 0.6, (r2, one_step)
+    assert np.all(fits["masked"]["r2_test"] > one_step + 0.02)
     assert "thrust_per_mass" not in fit.readings and "hover_input" not in fit.readings
     assert any("rate equations 10-12 only" in n for n in fit.notes)
     with pytest.raises(ValueError, match="rate equations only"):

@@ -185,6 +185,26 @@ def test_cli_plan_separates_the_drags_and_identifies_the_mass(hover, hover_repor
     both = sj.discover([hover, flown], rotor_radius=RADIUS).to_dict()
     assert len(both["flights"]) == 2
     assert separated(both) and mass_identified(both)
+    # Still open after both (neither went near the ground): the next plan, from both flights
+    # (`design --data first new`), whose "flights so far" are the two together.
+    assert [q.kind for q in open_questions(both)[0]] == ["ground_effect"]
+    sj.save_flight(tmp_path / "flown.npz", flown)
+    (tmp_path / "both.json").write_text(json.dumps(both))
+    cmd = ["design", "--data", str(data), str(tmp_path / "flown.npz"), "--report",
+           str(tmp_path / "both.json"), "--out", str(tmp_path / "next.csv"), "--json",
+           str(tmp_path / "next.json"), "--min-height", "0.06", "--quiet"]  # fmt: skip
+    assert main(cmd) == 0
+    plan = json.loads((tmp_path / "next.json").read_text())
+    assert plan["n_flights"] == 2
+    heights = -np.concatenate([hover.x[:, 2], flown.x[:, 2]])
+    near = plan["first"]["ground_effect"]["time_near_ground"]
+    assert near == pytest.approx(np.mean(heights < 3 * RADIUS), abs=1e-12) and near < 0.02
+    # The plan brings the vehicle near the ground and measures g_e ten times better than the
+    # two flights do (measured 0.055 against 0.53).
+    for pred in plan["predicted"].values():
+        g = pred["ground_effect"]
+        assert g["time_near_ground"] >= 0.02
+        assert g["g_e_std"] < 0.2 * plan["first"]["ground_effect"]["g_e_std"]
 
 
 @pytest.mark.slow
@@ -202,3 +222,21 @@ def test_plan_makes_the_ground_effect_testable_and_reads_it(hover, hover_report)
     none = sj.discover(fly_plan(12, plan.waypoints, 20.0, settle=1.0), rotor_radius=RADIUS)
     assert "ground_effect" not in none.named
     assert "ground_effect" not in [n["name"] for n in none.not_testable]
+
+
+@pytest.mark.slow
+def test_two_flights_carry_twice_the_information(small_flight):
+    """The flights so far are pooled flight by flight: the same hover given twice holds twice
+    the information on 1/m, so the mass's standard error over both is the one flight's over
+    sqrt(2) (residual correlations within each flight, none across the join)."""
+    ident = [{"equation": 9, "columns": [0, 9], "terms": ["1", "b1 cos(x5) cos(x6)"]}]
+    rep = _report(physical=dict(_report()["physical"], mass=dict(_MASS, identified=False)),
+                  identifiability=ident)  # fmt: skip
+    kw = dict(questions=("mass",), duration=6.0, n_waypoints=2, n_starts=2, steps=0, n_random=1)
+    one = sj.design_experiment(small_flight, rep, **kw)
+    two = sj.design_experiment([small_flight, small_flight], rep, **kw)
+    ratio = two.first["mass"]["mass_relative_std"] / one.first["mass"]["mass_relative_std"]
+    assert ratio == pytest.approx(1 / np.sqrt(2), rel=1e-6)
+    assert two.n_flights == 2 and "the 2 flights" in two.summary()
+    # The plan's own prediction does not depend on how the flights so far were cut.
+    assert np.allclose(two.waypoints, one.waypoints)

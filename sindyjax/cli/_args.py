@@ -480,7 +480,13 @@ def _add_discover(p: argparse.ArgumentParser) -> None:
 
 
 def _add_design(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", required=True, help="the flight the report was made from")
+    p.add_argument(
+        "--data",
+        required=True,
+        nargs="+",
+        metavar="FLIGHT",
+        help="the flight(s) the report was made from (as given to discover --data)",
+    )
     p.add_argument("--report", required=True, help="the report of `sindyjax discover --json` on it")
     p.add_argument(
         "--out", required=True, help="write the plan here (CSV: t,x_ref,y_ref,z_ref,yaw_ref)"

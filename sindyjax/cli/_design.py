@@ -5,13 +5,13 @@ Example::
     sindyjax discover --data flight.csv --json report.json
     sindyjax design --data flight.csv --report report.json --out plan.csv
 
-Reads the flight and the report ``sindyjax discover --json`` wrote for it, designs a waypoint
-plan (:func:`sindyjax.design_experiment`) that answers what the report left open (a ground
-effect that was not testable, two effects that were not separable, a mass that was not
-identified), writes ``PLAN.csv`` (``t,x_ref,y_ref,z_ref,yaw_ref``: NED metres and radians,
-each waypoint held from its ``t`` until the next row's) and a figure of the planned path, and
-prints what the plan should resolve with the predicted statistics beside the first flight's
-and random plans'.
+Reads the flight (or the flights: ``--data a.csv b.csv``) and the report ``sindyjax
+discover --json`` wrote for it, designs a waypoint plan (:func:`sindyjax.design_experiment`)
+that answers what the report left open (a ground effect that was not testable, two effects
+that were not separable, a mass that was not identified), writes ``PLAN.csv``
+(``t,x_ref,y_ref,z_ref,yaw_ref``: NED metres and radians, each waypoint held from its ``t``
+until the next row's) and a figure of the planned path, and prints what the plan should
+resolve with the predicted statistics beside the flights so far and random plans'.
 """
 
 from __future__ import annotations
@@ -31,21 +31,22 @@ def run(args: argparse.Namespace) -> int:
 
     with Progress(["read logs", "design"], args.quiet, "sindyjax design") as bar:
         bar.next("read logs")
-        flight = load_logs([args.data], args)[0]
-        if motor_level([flight]):
+        flights = load_logs(args.data, args)
+        if motor_level(flights):
             bar.next("identify the thrust map")
-            flight = motor_fit([flight], args).body_flight(flight)
+            fitted = motor_fit(flights, args)
+            flights = [fitted.body_flight(f) for f in flights]
         if not os.path.exists(args.report):
             raise CliError(
                 f"--report {args.report}: no such file; write it with `sindyjax discover "
-                f"--data {args.data} --json {args.report}`."
+                f"--data {' '.join(args.data)} --json {args.report}`."
             )
         bar.next("design")
         questions = None
         if args.questions:
             questions = tuple(q.strip() for q in args.questions.split(",") if q.strip())
         plan = design_experiment(
-            flight,
+            flights if len(flights) > 1 else flights[0],
             args.report,
             duration=args.duration,
             box=tuple(args.box),

@@ -11,9 +11,13 @@ flights concatenated. Within a flight the state logged as "next" (``*_1fx``) in 
 state (``*_0tx``) of the next row; where it is not, a new flight starts. That gives 289 flights
 of 1 to a few dozen rows. (The history stacks are less regular: ``*_1tx``/``m*pwm_1tu`` repeat
 the current row, and ``m*pwm_2tu`` equals the previous row's command in 2,858 of the 3,523
-within-flight steps.) The ``timesteps`` column (median 40 ms) is only believed to be the
-sample interval; a fit of the one-step change on ``dt``-scaled regressors explains less of it
-than one on unscaled regressors, so the identification here models the change per logged step.
+within-flight steps. The change column ``*_0dx`` is the difference of the logged states,
+``*_1fx - *_0tx``, in 81% of the rows; in the other 19%, rows with longer logged steps
+(median 50 ms against 40 ms), it is not: a regression on ``*_0dx`` explains 0.03-0.06 more of
+its target than one on the states' own difference, which is what the general path fits.)
+The ``timesteps`` column (median 40 ms) is only believed to be the sample interval; a fit of
+the one-step change on ``dt``-scaled regressors explains less of it than one on unscaled
+regressors, so the identification here models the change per logged step.
 """
 
 from __future__ import annotations
@@ -66,7 +70,8 @@ class CrazyflieLog(eqx.Module):
         accel: accelerometer ``(m, 3)`` in m/s^2 (z reads about +9.8 at rest).
         pwm: motor commands ``(m, 4)`` (m1..m4, 0-65535) applied at step t.
         pwm_prev: the file's previous-command column ``m*pwm_2tu`` ``(m, 4)``.
-        d_omega: change of ``omega`` from step t to t+1 ``(m, 3)`` in rad/s (``*_0dx``).
+        d_omega: the file's change of ``omega`` from step t to t+1 ``(m, 3)`` in rad/s
+            (``*_0dx``; ``omega_next - omega`` in 81% of the rows, not in the others).
         d_euler: change of ``euler`` ``(m, 3)`` in rad.
         omega_next, euler_next: the states logged for step t+1 (``*_1fx``).
         dt: the ``timesteps`` column in s (believed to be the sample interval).

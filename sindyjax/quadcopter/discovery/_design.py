@@ -56,7 +56,7 @@ from ...discrepancy._stats import chi2_sf
 from .._library import _paper_features, paper_mask
 from ._catalogue import get_effect
 from ._plan import ExperimentPlan
-from ._rows import FlightRows, as_flight
+from ._rows import FlightRows, as_flights, flight_rows, joined_flight
 
 __all__ = ["design_experiment", "open_questions", "Question", "SETTLE"]
 
@@ -403,21 +403,38 @@ class _JaxRows:
 LAGS = 10
 
 
-def _autocovariance(r: np.ndarray, lags: int = LAGS) -> np.ndarray:
-    """Bartlett-weighted autocovariances ``(lags + 1,)`` of a residual series."""
+def _autocovariance(r: np.ndarray, lags: int = LAGS, segments=None) -> np.ndarray:
+    """Bartlett-weighted autocovariances ``(lags + 1,)`` of a residual series; with
+    ``segments`` (row counts of several flights' rows, one after the other) the lagged
+    products within each flight only."""
     r = r - r.mean()
     n = r.shape[0]
-    g = np.array([r[: n - k] @ r[k:] / n for k in range(lags + 1)])
+    if segments is None:
+        g = np.array([r[: n - k] @ r[k:] / n for k in range(lags + 1)])
+    else:
+        parts = np.split(r, np.cumsum(segments)[:-1])
+        g = np.array([sum(p[: p.shape[0] - k] @ p[k:] for p in parts) / n for k in range(lags + 1)])
     return g * (1.0 - np.arange(lags + 1) / (lags + 1))
 
 
-def _information(a, labels, targets, gamma):
+def _same_flight(segments, k: int) -> np.ndarray | None:
+    """``(n - k,)`` indicator that rows ``i`` and ``i + k`` are of one flight (``None`` for
+    one flight: every pair is)."""
+    if segments is None:
+        return None
+    seg = np.repeat(np.arange(len(segments)), segments)
+    return (seg[:-k] == seg[k:]).astype(float)
+
+
+def _information(a, labels, targets, gamma, segments=None):
     """Information on the target columns given the others, and their covariance.
 
     The OLS covariance with the sandwich of the first flight's residual autocovariance
     ``gamma`` (what a HAC standard error estimates: with integral rows of noisy states the
     residual is differenced white noise, and slow columns are measured far better than a
-    white-noise formula says). Returns ``(inverse of the targets' covariance, covariance)``.
+    white-noise formula says). ``segments``: the row counts of several flights' rows (lagged
+    products within each flight only). Returns ``(inverse of the targets' covariance,
+    covariance)``.
     """
     rms = jax.lax.stop_gradient(jnp.sqrt(jnp.mean(a**2, axis=0)))
     scale = jnp.maximum(rms, 1e-12 * jnp.max(rms) + 1e-300)
@@ -427,7 +444,8 @@ def _information(a, labels, targets, gamma):
     g = g + 1e-10 * jnp.trace(g) / g.shape[0] * eye
     meat = gamma[0] * (z.T @ z)
     for k in range(1, gamma.shape[0]):
-        c = z[:-k].T @ z[k:]
+        same = _same_flight(segments, k)
+        c = (z[:-k] if same is None else z[:-k] * same[:, None]).T @ z[k:]
         meat = meat + gamma[k] * (c + c.T)
     # The same relative jitter on the meat: a column that is zero on this flight then has a
     # huge variance (no information), not the ridge's zero.
@@ -460,7 +478,9 @@ def _statistic(q: Question, rows, spec, gamma, v: _Vehicle, base=None) -> dict:
     total, out, mine, others = 0.0, {}, 0.0, 0.0
     for j, labels_t in q.targets.items():
         a, labels = rows.design(j, full)
-        info, cov = _information(a, labels, set(labels_t), gamma[j])
+        info, cov = _information(
+            a, labels, set(labels_t), gamma[j], getattr(rows, "segments", None)
+        )
         if q.kind == "separate":
             w = jnp.asarray(q.weights[j])
             total = total + w @ info @ w
@@ -634,22 +654,29 @@ def _check_limits(duration, box, n_waypoints, limits, rotor_radius, qs):
         )
 
 
-def _first_flight_noise(flight, report, named, effects, radius, factor):
-    """Residual autocovariances of the report's model on the first flight, per equation, at
+def _first_flight_noise(flights, report, named, effects, radius, factor):
+    """Residual autocovariances of the report's model on the flights so far, per equation, at
     the logged rate ``(12, LAGS + 1)`` and at the design rate (rows aggregated ``factor`` at
     a time: summed integral rows, averaged derivative rows), and its refit coefficients (to
-    check the report is of this vehicle), and the rows themselves."""
-    rows = FlightRows(flight, tuple(effects.values()), radius, report["mode"] == "derivatives")
+    check the report is of this vehicle), and the rows themselves. Several flights: their
+    rows flight by flight (:func:`flight_rows`), lagged products and aggregates within each."""
+    rows = flight_rows(flights, tuple(effects.values()), radius, report["mode"] == "derivatives")
+    segments = getattr(rows, "segments", None)
+    sizes = [rows.b.shape[0]] if segments is None else list(segments)
     logged, design, coef = np.zeros((12, LAGS + 1)), np.zeros((12, LAGS + 1)), {}
     for j in range(12):
         a, labels = rows.design(j, named)
         c, *_ = np.linalg.lstsq(a, rows.b[:, j], rcond=None)
         r = rows.b[:, j] - a @ c
-        logged[j] = _autocovariance(r)
-        m = (r.shape[0] // factor) * factor
-        blocks = r[:m].reshape(-1, factor)
-        agg = blocks.sum(axis=1) if rows.mode == "integral" else blocks.mean(axis=1)
-        g = _autocovariance(agg, min(LAGS, max(agg.shape[0] // 10, 1)))
+        logged[j] = _autocovariance(r, LAGS, segments)
+        aggs = []
+        for part in np.split(r, np.cumsum(sizes)[:-1]):
+            m = (part.shape[0] // factor) * factor
+            blocks = part[:m].reshape(-1, factor)
+            aggs.append(blocks.sum(axis=1) if rows.mode == "integral" else blocks.mean(axis=1))
+        agg = np.concatenate(aggs)
+        lags = min(LAGS, max(agg.shape[0] // 10, 1))
+        g = _autocovariance(agg, lags, None if segments is None else [p.shape[0] for p in aggs])
         design[j, : g.shape[0]] = g
         for lab, val in zip(labels, c, strict=True):
             coef[(lab, j)] = float(val)
@@ -666,7 +693,7 @@ def _check_vehicle(report, coef):
             raise ValueError(
                 f"the report's I_{'xyz'[a]}{'xyz'[a]} = {rec['value']:.4g} kg m^2 but this "
                 f"flight's refit reads {mine:.4g}: the report is of another vehicle or another "
-                "log; pass the flight the report was made from."
+                "log; pass the flight(s) the report was made from."
             )
 
 
@@ -718,8 +745,10 @@ def design_experiment(
     """Plan the next flight so that it answers what ``report`` left open.
 
     Args:
-        flight: the flight the report was made from (a :class:`~sindyjax.data.Flight` or a
-            log path); its noise sets the predicted statistics.
+        flight: the flight or flights the report was made from (a :class:`~sindyjax.data.
+            Flight`, a list of flights, a :class:`~sindyjax.FlightSet` or log paths, as given
+            to :func:`~sindyjax.discover`); their noise sets the predicted statistics, and
+            "first flight" in the plan's statistics means all of them together.
         report: the :class:`DiscoveryReport`, its ``to_dict()``, or the path of its JSON.
         duration: plan length in s (at most this; waypoints are held for equal times).
         box: ``(X, Y, ZMAX)``: the plan stays within ``|x| <= X``, ``|y| <= Y`` and
@@ -752,7 +781,11 @@ def design_experiment(
     import optax
 
     report = _load_report(report)
-    flight = as_flight(flight, "flight")
+    flights = as_flights(flight, "flight")
+    n_given = len(flights)
+    # Medians, rotor speeds and the time near the ground over all flights; rows and residual
+    # correlations flight by flight (_first_flight_noise).
+    flight = joined_flight(flights)
     radius = float(rotor_radius if rotor_radius is not None else report.get("rotor_radius", 0.033))
     qs, cannot = open_questions(report)
     if questions is not None:
@@ -800,11 +833,11 @@ def design_experiment(
             "the report's model needs rotor speeds u1..u4 but this flight has none: the report "
             "is of another log."
         )
-    dt = float(np.median(np.diff(np.asarray(flight.t))))
+    dt = float(np.median(np.diff(np.asarray(flights[0].t))))
     dt_design = max(0.04, dt)
     factor = max(int(round(dt_design / dt)), 1)
     gamma, gamma_design, coef, rows1 = _first_flight_noise(
-        flight, report, named, effects, radius, factor
+        flights, report, named, effects, radius, factor
     )
     _check_vehicle(report, coef)
     v = _vehicle(report, flight, radius)
@@ -949,4 +982,5 @@ def design_experiment(
         flights=flights,
         answered={_key(q): all(_answered(q, predicted[st][_key(q)]) for st in settle) for q in qs},
         rotor_radius=radius,
+        n_flights=n_given,
     )

@@ -33,7 +33,8 @@ class ExperimentPlan:
         questions: the report's open questions (:class:`._design.Question`).
         unanswerable: ``{"name", "reason"}`` of what no flight plan can settle.
         predicted: ``{settling time: {question: statistics}}`` on the predicted flight.
-        first: ``{question: statistics}`` of the first flight (same computation).
+        first: ``{question: statistics}`` of the flights the report was made from (same
+            computation; all of them together when there were several).
         random: per random plan of the same length and limits, ``{question: statistics}``.
         seen: ``{settling time: {limit: extreme value}}`` on every predicted flight.
         limits: the limits the plan was designed under (and the box).
@@ -42,6 +43,7 @@ class ExperimentPlan:
         flights: ``{settling time: Flight}`` predicted flights (for plots).
         answered: ``{question: bool}``: predicted to be answered at every settling time.
         rotor_radius: in m.
+        n_flights: how many flights the report was made from.
     """
 
     waypoints: np.ndarray
@@ -58,6 +60,7 @@ class ExperimentPlan:
     flights: dict = dataclasses.field(repr=False, default_factory=dict)
     answered: dict = dataclasses.field(default_factory=dict)
     rotor_radius: float = 0.033
+    n_flights: int = 1
 
     def reference(self, t) -> np.ndarray:
         """The held waypoint ``(n, 4)`` (x, y, z, yaw) at times ``t``."""
@@ -96,6 +99,7 @@ class ExperimentPlan:
         for q in self.questions:
             key = q.kind if q.kind != "inertia" else f"inertia_{'xyz'[q.axis]}"
             p, f, rnd = self._key_stats(key)
+            so_far = "first flight" if self.n_flights == 1 else f"the {self.n_flights} flights"
             mark = "yes" if self.answered.get(key) else "NOT predicted to be answered"
 
             def median(stat, rnd=rnd):
@@ -107,7 +111,7 @@ class ExperimentPlan:
                     f"{q.text}: {_fmt(p['time_near_ground'], True)} of the time within 3 rotor "
                     f"radii ({3 * self.rotor_radius:.3g} m); predicted standard error of g_e "
                     f"{_fmt(p['g_e_std'])}, {_fmt(p['signal_share'], True)} of the explained "
-                    f"signal in eqs 7-9 at g_e = 1 (first flight: "
+                    f"signal in eqs 7-9 at g_e = 1 ({so_far}: "
                     f"{_fmt(f['time_near_ground'], True)} near the ground, {_fmt(f['g_e_std'])}; "
                     f"random plans: {_fmt(med)})"
                 )
@@ -115,21 +119,21 @@ class ExperimentPlan:
                 med = median("p")
                 text = (
                     f"{q.text}: predicted Wald {p['wald']:.3g} on {p['dof']} dof, p = "
-                    f"{p['p']:.2g} (first flight p = {f['p']:.2g}; random plans: {med:.2g})"
+                    f"{p['p']:.2g} ({so_far} p = {f['p']:.2g}; random plans: {med:.2g})"
                 )
             elif q.kind == "mass":
                 med = median("mass_relative_std")
                 text = (
                     f"{q.text}: predicted relative standard error of the mass "
                     f"{_fmt(p['mass_relative_std'], True)}, correlation of 1/m and g "
-                    f"{p['correlation']:+.3f} (first flight {_fmt(f['mass_relative_std'], True)},"
+                    f"{p['correlation']:+.3f} ({so_far} {_fmt(f['mass_relative_std'], True)},"
                     f" {f['correlation']:+.3f}; random plans: {_fmt(med, True)})"
                 )
             else:
                 med = median("inertia_relative_std")
                 text = (
                     f"{q.text}: predicted relative standard error "
-                    f"{_fmt(p['inertia_relative_std'], True)} (first flight "
+                    f"{_fmt(p['inertia_relative_std'], True)} ({so_far} "
                     f"{_fmt(f['inertia_relative_std'], True)}; random plans: {_fmt(med, True)})"
                 )
             lines.append(f"  [{mark}] {text}")
@@ -221,6 +225,7 @@ class ExperimentPlan:
                 str(st): {k: clean(v) for k, v in s.items()} for st, s in self.predicted.items()
             },
             "first": {k: clean(v) for k, v in self.first.items()},
+            "n_flights": self.n_flights,
             "random": [{k: clean(v) for k, v in r.items()} for r in self.random],
             "seen": {str(st): s for st, s in self.seen.items()},
             "limits": self.limits,
