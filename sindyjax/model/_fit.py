@@ -230,9 +230,9 @@ def fit(
         # On the host (NumPy): a device product would be a program of its own, traced and
         # lowered on every run, for a score computed in NumPy anyway.
         r2 = r2_score(rows.b, np.asarray(rows.a) @ xi, "raw_values")
-        status = _fit_status(rows.a, solver, r2)
+        status = fit_status(rows.a, solver, r2)
     inputs = _input_names(data, library, p or 0, input_names)
-    info = _fit_info(rows, options, solver, mask is not None, r2, inputs, status)
+    info = fit_info(rows, options, solver, mask is not None, r2, inputs, status)
     names = _state_names(data, library, n, state_names)
     # Created outside the precision context: the coefficients come back in the caller's dtype.
     model = SINDyModel(to_device(xi), library, names, info)
@@ -243,7 +243,7 @@ def fit(
     return _refined(model, data, mask, refine, validate)
 
 
-def _fit_info(rows, options, solver, masked, r2, input_names, status) -> FitInfo:
+def fit_info(rows, options, solver, masked, r2, input_names, status) -> FitInfo:
     """The :class:`FitInfo` of a fit on ``rows``."""
     return FitInfo(
         derivative=rows.method,
@@ -263,7 +263,7 @@ def _fit_info(rows, options, solver, masked, r2, input_names, status) -> FitInfo
 POOR_R2 = 0.05
 
 
-def _fit_status(a, solver: STLSQ, r2) -> str:
+def fit_status(a, solver: STLSQ, r2) -> str:
     """``"singular"`` when STLSQ took its minimum-norm route (a rank-deficient ``a``), else
     ``"poor_fit"`` when some equation's ``R^2`` is below :data:`POOR_R2`, else successful.
 

@@ -38,7 +38,7 @@ from ..data._regression import RegressionRows, regression_rows
 from ..identification._hac import hac_covariance, newey_west_lags
 from ..identification._library import Library
 from ..identification._solver import STLSQ
-from ..model._fit import _fit_info, _fit_status, fit
+from ..model._fit import fit, fit_info, fit_status
 from ..model._model import SINDyModel, r2_score
 from ._library import PAPER_NAMES, STATE_NAMES, _paper_features
 
@@ -537,8 +537,8 @@ def _rates_fit(rows, library, threshold, mask):
     r2 = r2_score(b, a @ sub, "raw_values")
     xi = np.zeros(mask.shape)
     xi[np.ix_(used, np.arange(9, 12))] = sub
-    info = _fit_info(rows, {}, solver, True, (math.nan,) * 9 + tuple(r2), (),
-                     _fit_status(a, solver, r2))  # fmt: skip
+    info = fit_info(rows, {}, solver, True, (math.nan,) * 9 + tuple(r2), (),
+                     fit_status(a, solver, r2))  # fmt: skip
     return xi, info
 
 
