@@ -303,3 +303,111 @@ def test_cli_control_on_several_short_motor_logs(tmp_path):
     x_ref[2] = -1.0
     zs, tilts = _fly_true_plant(trim, np.asarray(report["K_motor"]), x_ref)
     assert abs(zs[-1] - x_ref[2]) < 0.02 and tilts.max() < 0.05
+
+
+def test_held_lag_is_the_rotor_speed_lag():
+    """:func:`held_lag` against the lag integrated on a fine grid in NumPy: rotor speeds
+    following the held commanded speed ``sqrt(g)`` with time constant tau, the thrust fraction
+    ``w^2`` averaged over each interval; uniform and jittered clocks."""
+    from sindyjax.quadcopter._motors import held_lag
+
+    rng = np.random.default_rng(3)
+    g = rng.uniform(0.1, 0.9, (60, 4))
+    tau = 0.03
+    for t in (np.arange(60) * 0.005, np.cumsum(rng.uniform(0.003, 0.007, 60))):
+        w, ref = np.sqrt(g[0]).copy(), np.empty_like(g)
+        h = np.diff(t)
+        for k in range(60):
+            hk = h[k] if k < 59 else h[-1]
+            # The speed's response at 4000 midpoints of the interval, averaged in w^2.
+            u = (np.arange(4000) + 0.5) / 4000 * hk
+            s = np.sqrt(g[k])
+            ref[k] = np.mean((s + (w - s) * np.exp(-u[:, None] / tau)) ** 2, axis=0)
+            w = s + (w - s) * np.exp(-hk / tau)
+        np.testing.assert_allclose(held_lag(g, t, tau), ref, rtol=1e-6)
+    np.testing.assert_array_equal(held_lag(g, np.arange(60) * 0.005, 0.0), g)
+
+
+def test_motor_lag_is_read_with_the_map():
+    """Rotors lagging the commands by 30 ms (the plant's speeds follow each command with a
+    first-order lag): ``motor_lag="auto"`` reads the time constant within 7% (measured 28.6 ms;
+    the plant holds each substep's speed, an effective 29.4 ms), and with it K/m, the curve
+    factor and the hover command as on a plant without lag; a fit without it reads K/m 14% low
+    and the curve factor 0.28 instead of 0.5."""
+    d = _flight(0, tau=0.03)
+    flight = _commands(d, _noisy(d, 0.01, 0))
+    lagged = sj.fit_motors(flight, motor_lag="auto")
+    r = lagged.readings
+    assert lagged.status == sj.Status.successful
+    assert abs(r["motor_lag"].value - 0.03) < 0.07 * 0.03
+    assert lagged.motor_lag == r["motor_lag"].value
+    assert _rel(r["thrust_per_mass"].value, mp.T_MAX / mp.MASS) < 0.01
+    assert abs(r["curve_factor"].value - mp.FACTOR) < 0.02
+    assert _rel(r["hover_input"].value, mp.hover_command()) < 0.005
+    assert any(n.startswith("motor lag 28") for n in lagged.notes), lagged.notes
+    plain_fit = sj.fit_motors(flight)
+    plain = plain_fit.readings
+    assert plain["thrust_per_mass"].value < 0.9 * mp.T_MAX / mp.MASS
+    assert abs(plain["curve_factor"].value - mp.FACTOR) > 0.15
+    # The body flight carries the lagged thrust: its beta1 follows the plant's own thrust per
+    # unit mass over each interval (measured rms 4% of its spread; 44% without the lag).
+    thrust = -mp.T_MAX * np.sum(d["w"] ** 2 / mp.W_MAX**2, axis=1) / mp.MASS
+    thrust = 0.5 * (thrust[:-1] + thrust[1:])
+
+    def rms(fitted):
+        beta1 = np.asarray(fitted.body_flight(flight).beta)[:-1, 0]
+        return np.sqrt(np.mean((beta1 - thrust) ** 2)) / np.std(thrust)
+
+    assert rms(lagged) < 0.06 and rms(plain_fit) > 0.3
+
+
+@pytest.mark.slow
+def test_motor_lag_auto_keeps_none_without_one():
+    """No lag in the plant: ``motor_lag="auto"`` keeps none, says so, and gives the fit
+    without it exactly (noise-free and at 1% noise)."""
+    for noise in (0.0, 0.01):
+        d = _flight(0)
+        flight = _commands(d, _noisy(d, noise, 0))
+        auto, plain = sj.fit_motors(flight, motor_lag="auto"), sj.fit_motors(flight)
+        assert auto.motor_lag == 0.0 and "motor_lag" not in auto.readings
+        assert any(n.startswith("no motor lag") for n in auto.notes)
+        for key, want in plain.readings.items():
+            assert auto.readings[key].value == want.value, key
+
+
+def test_motor_lag_bad_values():
+    d = _flight(0)
+    with pytest.raises(ValueError, match="measured rotor speeds already carry it"):
+        sj.fit_motors(_speeds(d), motor_lag="auto")
+    with pytest.raises(ValueError, match=r"in \[0, 0.5\] s"):
+        sj.fit_motors(_commands(d), motor_lag=2.0)
+    with pytest.raises(ValueError, match="'auto'"):
+        sj.fit_motors(_commands(d), motor_lag="profile")
+
+
+@pytest.mark.slow
+def test_cli_discover_on_a_lagging_motor_log(tmp_path):
+    """Rotors 30 ms behind their commands: ``sindyjax discover`` profiles the lag with the map
+    (its default on command logs) and reads it within 7%; the forces (eqs 7-9) are then
+    explained. Without it (``--motor-lag none``) eqs 7-12 stay unexplained and the map reads
+    K/m 14% low. Measured at 0.1% noise: 29.1 ms; eqs 10-12 still unexplained, the plant
+    holding each substep's speed is not quite a first-order lag at that noise level."""
+    d = mp.fly(3, n=2001, tau=0.03)
+    path = tmp_path / "lag.csv"
+    save_flight(path, _commands(d, _noisy(d, 0.001, 3)))
+    reports = {}
+    for lag in ("default", "none"):
+        out = tmp_path / f"{lag}.json"
+        extra = [] if lag == "default" else ["--motor-lag", "none"]
+        assert main(["discover", "--data", str(path), "--json", str(out), "--quiet", *extra]) == 0
+        reports[lag] = json.loads(out.read_text())
+    lagged, plain = reports["default"], reports["none"]
+    assert abs(lagged["motor_map"]["motor_lag_s"] - 0.03) < 0.07 * 0.03
+    assert not {7, 8, 9} & set(lagged["unexplained"]), lagged["unexplained"]
+    assert "euler_kinematics" in [e["name"] for e in lagged["effects"]]
+    k_m = lagged["motor_map"]["readings"]["thrust_per_mass"]["value"]
+    assert _rel(k_m, mp.T_MAX / mp.MASS) < 0.01
+    assert plain["motor_map"]["motor_lag_s"] == 0.0
+    assert {7, 8, 9, 10, 11, 12} <= set(plain["unexplained"])
+    k_m = plain["motor_map"]["readings"]["thrust_per_mass"]["value"]
+    assert k_m < 0.9 * mp.T_MAX / mp.MASS

@@ -238,6 +238,21 @@ def _common(p: argparse.ArgumentParser, log_input: bool = True) -> None:
         _motor_options(p)
 
 
+def _motor_lag(text: str):
+    """``--motor-lag``: ``auto``, ``none`` or a time constant in s."""
+    if text in ("auto", "none"):
+        return text
+    try:
+        tau = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected auto, none or a time constant in s; got {text!r}"
+        ) from None
+    if not 0.0 <= tau <= 0.5:
+        raise argparse.ArgumentTypeError(f"a time constant in [0, 0.5] s; got {text}")
+    return tau
+
+
 def _motor_options(p: argparse.ArgumentParser) -> None:
     """Options of a motor-level log (no beta columns: rotor speeds, commands or PWM)."""
     g = p.add_argument_group(
@@ -258,6 +273,15 @@ def _motor_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--arm", type=float, help="arm length in m (with --airframe)")
     g.add_argument(
         "--mass", type=float, help="the vehicle's mass in kg: the thrust coefficient is read too"
+    )
+    g.add_argument(
+        "--motor-lag",
+        type=_motor_lag,
+        default=None,
+        metavar="auto|none|TAU",
+        help="a first-order lag between the commands and the thrust: 'auto' profiles its time "
+        "constant (kept when the data show it), 'none', or TAU in s (default: auto for "
+        "discover and design on command or PWM logs, none otherwise)",
     )
     g.add_argument(
         "--pwm-range",

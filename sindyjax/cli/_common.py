@@ -108,6 +108,19 @@ def motor_level(flights: list[Flight]) -> bool:
     return kinds.pop()
 
 
+def _motor_lag(flights: list[Flight], args):
+    """``--motor-lag`` for :func:`sindyjax.fit_motors`: the default is ``"auto"`` for
+    ``discover`` on command or PWM logs (finding what the model lacks is its job) and for
+    ``design`` (the same map as the report it reads), else none."""
+    lag = getattr(args, "motor_lag", None)
+    if lag is None:
+        commands = all(f.command is not None for f in flights)
+        speed = getattr(args, "inputs", None) == "speed"
+        profiled = getattr(args, "command", "") in ("discover", "design")
+        lag = "auto" if profiled and commands and not speed else "none"
+    return None if lag == "none" else lag
+
+
 def motor_fit(flights: list[Flight], args):
     """:func:`sindyjax.fit_motors` with the command line's motor options."""
     from ..quadcopter import fit_motors
@@ -121,6 +134,7 @@ def motor_fit(flights: list[Flight], args):
         pwm_range=tuple(args.pwm_range),
         threshold=getattr(args, "threshold", 1e-3),
         rates_only=getattr(args, "rates_only", False),
+        motor_lag=_motor_lag(flights, args),
     )
 
 

@@ -18,7 +18,10 @@ short-horizon simulation error of the dynamic states normalised by their standar
 
 A motor-level log (rotor speeds, commands or PWM instead of beta) is identified first
 (:func:`sindyjax.fit_motors`, with ``--inputs``/``--frame``/``--mass``), and the workflow runs
-on the body forces of the identified map; the JSON then has ``motor_map`` as well.
+on the body forces of the identified map; the JSON then has ``motor_map`` as well. On command
+and PWM logs the map's fit profiles a first-order lag between commands and rotor speeds
+(``--motor-lag auto``, the default here; ``none`` to leave it out): a lag the data show is
+read with the map (``motor_map.readings.motor_lag``) and the body forces carry it.
 """
 
 from __future__ import annotations
@@ -54,8 +57,8 @@ def run(args: argparse.Namespace) -> int:
         validate = load_logs(args.validate, args) if args.validate else None
         motors = None
         if motor_level(flights + (validate or [])):
-            # Effects are found on the body forces of the identified map (motor lag then acts
-            # on each motor's thrust); drag, damping, lag and ground effect read the same.
+            # Effects are found on the body forces of the identified map (a motor lag the map
+            # found is in them); drag, damping and ground effect read the same.
             bar.next("identify the thrust map")
             motors = motor_fit(flights, args)
             flights = [motors.body_flight(f) for f in flights]

@@ -48,6 +48,7 @@ __all__ = [
     "MotorFit",
     "ThrustCurve",
     "fit_motors",
+    "held_lag",
     "motor_library",
     "motor_mask",
 ]
@@ -213,6 +214,58 @@ def _motor_inputs(flight: Flight, kind: str) -> np.ndarray:
     return np.asarray(flight.command, dtype=float)
 
 
+def _lag_state(v: np.ndarray, t: np.ndarray, tau: float):
+    """``(w, e1, e2)``: the first-order lag's state at each sample for inputs ``v`` held on
+    each interval (``w_0 = v_0``, ``w_k+1 = a_k w_k + (1 - a_k) v_k``, ``a_k = exp(-h_k /
+    tau)``) and the interval means of ``exp(-s / tau)`` and ``exp(-2 s / tau)``."""
+    h = np.diff(t)
+    a = np.exp(-h / tau)
+    w = np.empty_like(v)
+    w[0] = v[0]
+    if v.shape[0] > 1 and np.allclose(h, h[0], rtol=1e-9, atol=0):
+        from scipy.signal import lfilter
+
+        w[1:] = lfilter([1.0 - a[0]], [1.0, -a[0]], v[:-1], axis=0, zi=a[0] * v[:1])[0]
+    else:
+        for k in range(1, v.shape[0]):
+            w[k] = a[k - 1] * w[k - 1] + (1.0 - a[k - 1]) * v[k - 1]
+    hn = np.concatenate([h, h[-1:]]) if h.size else np.ones(1)
+    e1 = tau / hn * (1.0 - np.exp(-hn / tau))
+    e2 = tau / (2.0 * hn) * (1.0 - np.exp(-2.0 * hn / tau))
+    return w, e1[:, None], e2[:, None]
+
+
+def held_lag(
+    g: Float[np.ndarray, "m k"], t: Float[np.ndarray, " m"], tau: float
+) -> Float[np.ndarray, "m k"]:
+    """What rotors that lag their commands produce, as interval means of the thrust fraction.
+
+    ``g_k`` (each motor's thrust at the commanded speed, ``g = (w / w_max)^2``) is held on
+    ``[t_k, t_k+1)``; the rotor speed ``sqrt`` of the produced fraction follows the commanded
+    ``s_k = sqrt(g_k)`` through a first-order lag of time constant ``tau`` (s), ``w(t_k + u)
+    = s_k + (w_k - s_k) exp(-u / tau)`` from ``w_0 = s_0``. Returned: the mean of ``w^2`` over
+    each interval (the last interval's length repeated for the last sample), which is what an
+    integral row over that interval sees. ``tau = 0`` returns ``g``.
+    """
+    g = np.asarray(g, float)
+    if tau <= 0:
+        return g
+    s = np.sqrt(np.maximum(g, 0.0))
+    w, e1, e2 = _lag_state(s, np.asarray(t, float), tau)
+    d = w - s
+    return s * s + 2.0 * s * d * e1 + d * d * e2
+
+
+def _thrust_lag(g: np.ndarray, t, tau: float) -> np.ndarray:
+    """The lag on the thrust itself (linear in ``g``: the small-signal form of
+    :func:`held_lag`), for the cheap profile of the time constant."""
+    g = np.asarray(g, float)
+    if tau <= 0:
+        return g
+    w, e1, _ = _lag_state(g, np.asarray(t, float), tau)
+    return g + (w - g) * e1
+
+
 def _segments(data) -> list[Flight]:
     if isinstance(data, FlightSet):
         return list(data.flights)
@@ -278,6 +331,8 @@ class MotorFit:
         mass: the mass given (kg), or ``None``.
         thrust_per_g: ``K / m`` per unit of the curve ``g`` (the model's own input scale).
         notes: what this flight cannot tell, and warnings, one sentence each.
+        motor_lag: the time constant (s) of the first-order lag between the commands and the
+            thrust that the fit found (0: none; ``readings["motor_lag"]`` then absent).
     """
 
     model: SINDyModel
@@ -291,6 +346,7 @@ class MotorFit:
     notes: tuple[str, ...]
     _g_max: float = 1.0
     rates_only: bool = False
+    motor_lag: float = 0.0
 
     @property
     def status(self):
@@ -299,8 +355,10 @@ class MotorFit:
         return self.model.status
 
     def inputs(self, flight: Flight) -> np.ndarray:
-        """The model's inputs ``g1..g4`` for a flight's motor data."""
-        return np.asarray(self.curve(_motor_inputs(flight, self.curve.kind)))
+        """The model's inputs ``g1..g4`` for a flight's motor data: the curve of each motor's
+        input, through the identified motor lag (:func:`held_lag`) when there is one."""
+        g = np.asarray(self.curve(_motor_inputs(flight, self.curve.kind)))
+        return held_lag(g, np.asarray(flight.t), self.motor_lag)
 
     @property
     def torque_scale(self) -> np.ndarray:
@@ -413,6 +471,8 @@ class MotorFit:
             )
         for name in ("(Iyy-Izz)/Ixx", "(Izz-Ixx)/Iyy", "(Ixx-Iyy)/Izz"):
             lines.append(f"  {name}: {r[name]}")
+        if "motor_lag" in r:
+            lines.append(f"  motor lag (commands to thrust), s: {r['motor_lag']}")
         lines.append(f"  input unit: {unit}")
         return "\n".join(lines + [f"  note: {n}" for n in self.notes])
 
@@ -432,6 +492,7 @@ class MotorFit:
             "mixer_match": self.mixer_match,
             "mass": self.mass,
             "rates_only": self.rates_only,
+            "motor_lag_s": self.motor_lag,
             "notes": list(self.notes),
         }
 
@@ -525,6 +586,111 @@ def _match_airframe(mixer: np.ndarray) -> str | None:
     return None
 
 
+#: Time constants (s) the motor lag's profile starts from (0: no lag), and the deviance
+#: against no lag that keeps one (chi-square, 1 dof, 0.1%).
+_LAG_TAUS = (0.0,) + tuple(float(v) for v in np.geomspace(2e-3, 0.2, 12))
+_LAG_DEVIANCE = 10.83
+
+
+def _lag_rss(rows_for, tau, gravity, mask, gcols, curve_factor) -> tuple[np.ndarray, int]:
+    """Per fitted force and moment equation, the residual sum of squares of the masked least
+    squares fit with the inputs through a lag ``tau`` (at the best curve factor), and the
+    row count."""
+    a_sq = np.asarray((rows := rows_for(2, tau)).a)
+    b = np.asarray(rows.b)
+    mask = mask.copy()
+    if gravity is not None:
+        b = b.copy()
+        b[:, 8] -= float(gravity) * a_sq[:, 0]
+        mask[0, 8] = False
+    a_lin = np.asarray(rows_for(1, tau).a)
+    f = _profile_factor(a_lin, a_sq, gcols, b, mask)[0] if curve_factor is None else curve_factor
+    a = a_lin.copy()
+    a[:, gcols] = (1.0 - f) * a_lin[:, gcols] + f * a_sq[:, gcols]
+    return _fit_rss(a, b, mask), a.shape[0]
+
+
+def _fit_rss(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Residual sum of squares of the masked least squares fit, per fitted force and moment
+    equation (eqs 7-12, or 10-12 alone)."""
+    res = b - a @ _masked_lstsq(a, b, mask)
+    eqs = [j for j in range(6, 12) if mask[:, j].any()]
+    return np.sum(res[:, eqs] ** 2, axis=0)
+
+
+def _refine_lag(exact_a, b, mask, factor, tau, fit_factor: bool, fit_tau: bool, n_eff):
+    """The rotor-speed lag (:func:`held_lag`) at the profile's ``(factor, tau)``: the curve
+    factor and the time constant refined on the exact rows, one after the other, then the
+    rows, the factor's derivative column and the time constant's standard error (from the
+    deviance's curvature). Returns ``(factor, tau, a, d_a or None, tau_se)``."""
+    from scipy.optimize import minimize_scalar
+
+    def total(f, t):
+        return float(np.sum(_fit_rss(exact_a(f, t), b, mask)))
+
+    def argmin(fun, lo, hi):
+        return float(minimize_scalar(fun, bounds=(lo, hi), method="bounded",
+                                     options={"xatol": 1e-4}).x)  # fmt: skip
+
+    for width in (0.15, 0.05) if fit_tau else (0.15,):
+        if fit_factor:
+            t_now = tau
+            factor = argmin(lambda f, t=t_now: total(f, t), max(0.0, factor - width),
+                            min(1.0, factor + width))  # fmt: skip
+        if fit_tau:
+            f_now = factor
+            tau = math.exp(argmin(lambda v, f=f_now: total(f, math.exp(v)), math.log(tau / 2.0),
+                                  math.log(min(2.0 * tau, 0.5))))  # fmt: skip
+    a = exact_a(factor, tau)
+    d_a = None
+    if fit_factor:
+        hi, lo = min(factor + 1e-4, 1.0), max(factor - 1e-4, 0.0)
+        d_a = (exact_a(hi, tau) - exact_a(lo, tau)) / (hi - lo)
+    se = math.nan
+    if fit_tau:
+        rss = _fit_rss(a, b, mask)
+        h = 0.05 * tau
+        dev = [n_eff * np.sum(np.log(_fit_rss(exact_a(factor, tau + e), b, mask) / rss))
+               for e in (h, -h)]  # fmt: skip
+        curv = (dev[0] + dev[1]) / h**2
+        se = math.sqrt(2.0 / curv) if curv > 0 else math.nan
+    return factor, tau, a, d_a, se
+
+
+def _profile_lag(rows_for, gravity, mask, gcols, kind, curve_factor, options):
+    """``(tau, deviance against no lag, note)``: the motor lag's profile with the lag on the
+    thrust (:func:`fit_motors`, ``motor_lag="auto"``); ``tau`` 0 and a note saying why when
+    no lag is kept, the note ``None`` otherwise."""
+    from scipy.optimize import minimize_scalar
+
+    span = int(options.get("span", 1)) if options.get("form") == "difference" else 1
+    rss0, rows = _lag_rss(rows_for, 0.0, gravity, mask, gcols, curve_factor)
+    n_eff = rows / span
+
+    def deviance(tau):
+        rss = _lag_rss(rows_for, tau, gravity, mask, gcols, curve_factor)[0]
+        return float(n_eff * np.sum(np.log(rss / rss0)))
+
+    grid = [0.0] + [deviance(t) for t in _LAG_TAUS[1:]]
+    k = int(np.argmin(grid))
+    if k == 0:
+        return 0.0, 0.0, "no motor lag: no time constant from 2 to 200 ms lowers the residuals."
+    lo, hi = math.log(_LAG_TAUS[max(k - 1, 1)]), math.log(_LAG_TAUS[min(k + 1, len(_LAG_TAUS) - 1)])
+    best = minimize_scalar(lambda v: deviance(math.exp(v)), bounds=(lo, hi), method="bounded",
+                           options={"xatol": 1e-3})  # fmt: skip
+    tau, d = (math.exp(best.x), float(best.fun)) if best.fun <= grid[k] else (_LAG_TAUS[k], grid[k])
+    if -d < _LAG_DEVIANCE:
+        return (
+            0.0,
+            -d,
+            (
+                f"no motor lag: the best time constant, {1e3 * tau:.3g} ms, lowers the residuals "
+                f"by a deviance of {-d:.3g}, below {_LAG_DEVIANCE}."
+            ),
+        )
+    return tau, -d, None
+
+
 def _rates_fit(rows, library, threshold, mask):
     """Masked STLSQ of eqs 10-12 alone, on the candidates they use (the unlogged states'
     columns are zero and would make the whole library rank-deficient), as :func:`sindyjax.fit`
@@ -578,6 +744,7 @@ def fit_motors(
     derivative: str = "integral",
     derivative_options: Mapping | None = None,
     rates_only: bool = False,
+    motor_lag: float | str | None = None,
 ) -> MotorFit:
     """Identify a quadcopter from what it logs: states and motor inputs, no body forces.
 
@@ -614,6 +781,14 @@ def fit_motors(
             ignored, zero is fine). The mixer, the curve factor and the gyroscopic ratios are
             read; the thrust per unit mass and the hover input need eq 9 and are not, so the
             fit has no body map (:meth:`MotorFit.body_flight` refuses it).
+        motor_lag: a first-order lag between the commands and the thrust (motors and
+            propellers spinning up): ``None`` (default: none), a time constant in s (each
+            motor's curve ``g`` passes through :func:`held_lag` before the rows), or ``"auto"``:
+            the time constant is profiled on 0 and 2-200 ms and kept when its deviance against
+            no lag exceeds 10.8 (chi-square, 1 dof, 0.1%), on rows counted once per
+            difference span; it is then read (``readings["motor_lag"]``, s, with the
+            profile's standard error). Commands and PWM only: measured rotor speeds already
+            carry the lag.
 
     Returns:
         A :class:`MotorFit`.
@@ -665,14 +840,37 @@ def fit_motors(
         dt = float(np.median(np.concatenate([np.diff(np.asarray(f.t)) for f in segs])))
         options = {"form": "difference", "span": max(1, int(round(0.02 / dt)))}
 
-    def rows_for(power):
+    if motor_lag is not None and kind == "speed":
+        raise ValueError(
+            "motor_lag models the lag between commands and thrust; measured rotor speeds "
+            "already carry it (thrust follows the speed): drop motor_lag, or fit the commands."
+        )
+    if isinstance(motor_lag, str) and motor_lag != "auto":
+        raise ValueError(
+            f"motor_lag must be None, a time constant in s or 'auto'; got {motor_lag!r}."
+        )
+    if not isinstance(motor_lag, (str, type(None))) and not (
+        math.isfinite(float(motor_lag)) and 0.0 <= float(motor_lag) <= 0.5
+    ):
+        raise ValueError(f"motor_lag must be a time constant in [0, 0.5] s; got {motor_lag!r}.")
+
+    def rows_for(power, tau=0.0):
         flights = [
-            Flight(f.t, f.x, np.asarray(base.normalised(r)) ** power, None, f.dx)
+            Flight(f.t, f.x, _thrust_lag(np.asarray(base.normalised(r)) ** power, f.t, tau),
+                   None, f.dx)
             for f, r in zip(segs, raw, strict=True)
-        ]
+        ]  # fmt: skip
         return regression_rows(flights, library, derivative, **options)
 
-    rows_sq = rows_for(2)
+    tau, lag_reading, lag_notes = 0.0, None, []
+    if motor_lag == "auto":
+        tau, lag_deviance, lag_note = _profile_lag(
+            rows_for, gravity, mask, gcols, kind, curve_factor, options
+        )
+        lag_notes = [] if lag_note is None else [lag_note]
+    elif motor_lag is not None:
+        tau = float(motor_lag)
+    rows_sq = rows_for(2, tau)
     a_sq, b = np.asarray(rows_sq.a), np.asarray(rows_sq.b)
     if gravity is not None:
         # Known gravity: its column (the constant's integral) moves to the left-hand side.
@@ -684,20 +882,45 @@ def fit_motors(
         raise ValueError(
             f"{a_sq.shape[0]} regression rows for {a_sq.shape[1]} candidates: log a longer flight."
         )
-    notes = []
+    notes = list(lag_notes)
     if kind == "speed":
         factor, a_lin = 1.0, a_sq
     else:
-        a_lin = np.asarray(rows_for(1).a)
+        a_lin = np.asarray(rows_for(1, tau).a)
         if curve_factor is None:
             factor, _, _ = _profile_factor(a_lin, a_sq, gcols, b, mask)
         else:
             factor = float(curve_factor)
             if not 0.0 <= factor <= 1.0:
                 raise ValueError(f"curve_factor must lie in [0, 1]; got {curve_factor}.")
-    curve = ThrustCurve(kind, factor, base.low, base.high)
     a = a_lin.copy()
     a[:, gcols] = (1.0 - factor) * a_lin[:, gcols] + factor * a_sq[:, gcols]
+    d_a = None
+    if kind != "speed" and curve_factor is None:
+        d_a = np.zeros_like(a)
+        d_a[:, gcols] = a_sq[:, gcols] - a_lin[:, gcols]
+    span = int(options.get("span", 1)) if options.get("form") == "difference" else 1
+    if tau > 0:
+        # The profile's lag acts on the thrust (linear in the curve); rotors lag in speed:
+        # the factor and the time constant again on rows of the rotor-speed lag.
+        def exact_a(f, t):
+            c = ThrustCurve(kind, f, base.low, base.high)
+            flights = [Flight(fl.t, fl.x, held_lag(np.asarray(c(r)), fl.t, t), None, fl.dx)
+                       for fl, r in zip(segs, raw, strict=True)]  # fmt: skip
+            return np.asarray(regression_rows(flights, library, derivative, **options).a)
+
+        factor, tau, a, d_a, tau_se = _refine_lag(
+            exact_a, b, mask, factor, tau, curve_factor is None, motor_lag == "auto",
+            a.shape[0] / span,
+        )  # fmt: skip
+        if motor_lag == "auto":
+            lag_reading = Reading(tau, tau_se, "s")
+            notes.append(
+                f"motor lag {1e3 * tau:.3g} ms between the commands and the rotor speeds "
+                f"(deviance {lag_deviance:.3g} against none): each motor's thrust is modelled "
+                "through it (MotorFit.inputs, body_flight)."
+            )
+    curve = ThrustCurve(kind, factor, base.low, base.high)
     rows = RegressionRows(a, b, rows_sq.method, rows_sq.n_flights, rows_sq.n_samples)
     if rates_only:
         xi_fit, info = _rates_fit(rows, library, threshold, mask)
@@ -709,11 +932,6 @@ def fit_motors(
         xi[0, 8] = float(gravity)
     model = SINDyModel(jnp.asarray(xi), library, STATE_NAMES, info)
     support = mask & (xi != 0)
-    d_a = None
-    if kind != "speed" and curve_factor is None:
-        d_a = np.zeros_like(a)
-        d_a[:, gcols] = a_sq[:, gcols] - a_lin[:, gcols]
-    span = int(options.get("span", 1)) if options.get("form") == "difference" else 1
     lags = newey_west_lags(a.shape[0]) + span
     cov, index = _joint_covariance(a, b, xi_fit, support, d_a, lags)
     var = dict(zip(index, np.diag(cov)[: len(index)], strict=True))
@@ -819,6 +1037,8 @@ def fit_motors(
             f"the constant of eq 9 reads {gravity:.3g} m/s^2, not 9.81: is z up (ENU) in "
             "this log? The schema is NED (z down)."
         )
+    if lag_reading is not None:
+        readings["motor_lag"] = lag_reading
     match = _match_airframe(mixer) if not framed else None
     airframe_name = (
         None if airframe is None else (airframe if isinstance(airframe, str) else "custom")
@@ -834,5 +1054,6 @@ def fit_motors(
         thrust_per_g=k_m,
         notes=tuple(notes),
         rates_only=bool(rates_only),
+        motor_lag=float(tau),
         _g_max=float(np.max(np.asarray(curve(allraw)))) if kind == "speed" else 1.0,
     )
