@@ -411,3 +411,15 @@ def test_cli_discover_on_a_lagging_motor_log(tmp_path):
     assert {7, 8, 9, 10, 11, 12} <= set(plain["unexplained"])
     k_m = plain["motor_map"]["readings"]["thrust_per_mass"]["value"]
     assert k_m < 0.9 * mp.T_MAX / mp.MASS
+
+
+@pytest.mark.parametrize("factor", [0.0, 1e-9, 5e-6, 0.5, 1.0])
+def test_thrust_curve_inverse_round_trips(factor):
+    """The curve's inverse undoes it to round-off at every factor, also near 0 where the
+    textbook root cancels digits (1e-9: 5e-8 relative in float64; in float32 a factor of 5e-6
+    gave the PX4 log's hover command a standard error of 120 instead of 0.06)."""
+    from sindyjax.quadcopter._motors import ThrustCurve
+
+    curve = ThrustCurve("command", factor, 0.0, 1.0)
+    c = np.linspace(0.0, 1.0, 101)
+    np.testing.assert_allclose(np.asarray(curve.inverse(curve(c))), c, rtol=1e-13, atol=1e-15)

@@ -108,7 +108,11 @@ class ThrustCurve(eqx.Module):
         g = jnp.asarray(g)
         f = self.factor
         b = 1.0 - f
-        c = g if f == 0 else (-b + jnp.sqrt(b * b + 4.0 * f * g)) / (2.0 * f)
+        # The root as 2 g / (b + sqrt(b^2 + 4 f g)): the textbook (-b + sqrt(...)) / (2 f)
+        # cancels digits for a small f (a factor of 5e-6 gave a hover command's standard error
+        # of 120 through its difference quotient in f).
+        den = b + jnp.sqrt(b * b + 4.0 * f * g)
+        c = jnp.where(den > 0, 2.0 * g / jnp.where(den > 0, den, 1.0), 0.0)
         return self.low + c * (self.high - self.low)
 
     @property
