@@ -416,7 +416,7 @@ def test_cli_discover_on_a_lagging_motor_log(tmp_path):
 @pytest.mark.parametrize("factor", [0.0, 1e-9, 5e-6, 0.5, 1.0])
 def test_thrust_curve_inverse_round_trips(factor):
     """The curve's inverse undoes it to round-off at every factor, also near 0 where the
-    textbook root cancels digits (1e-9: 5e-8 relative in float64; in float32 a factor of 5e-6
+    textbook root cancels digits (1e-9: 2e-7 relative in float64; in float32 a factor of 5e-6
     gave the PX4 log's hover command a standard error of 120 instead of 0.06)."""
     from sindyjax.quadcopter._motors import ThrustCurve
 
