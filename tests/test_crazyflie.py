@@ -219,3 +219,22 @@ def test_cli_rates_only_on_the_crazyflie_flights_as_csv(log, general, tmp_path):
     assert got["mixer_match"] == fit.mixer_match
     for key, want in fit.readings.items():
         assert got["readings"][key]["value"] == pytest.approx(want.value, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.slow
+def test_the_real_log_shows_a_motor_lag(log, general):
+    """``motor_lag="auto"`` on the real log: a lag of 10-25 ms between PWM and rotor speed is
+    kept (measured 16.5 ms, deviance 1.5e3 against none), and with it the held-out roll and
+    pitch equations explain 0.07 more (0.704 / 0.710 against 0.634 / 0.636); the yaw equation
+    explains less (0.108 against 0.212): yaw is driven by the rotors' drag torque, whose
+    reaction to a rotor's acceleration leads rather than lags."""
+    train, test = log.split(0.3)
+    lagged = sj.fit_motors(crazyflie_flights(log, train), "command", rates_only=True,
+                           motor_lag="auto")  # fmt: skip
+    tau = lagged.readings["motor_lag"]
+    assert 0.010 < tau.value < 0.025 and tau.se < 0.1 * tau.value
+    plain, held = general
+    r2_lag, r2_plain = _held_out_r2(lagged, held), _held_out_r2(plain, held)
+    assert np.all(r2_lag[:2] > r2_plain[:2] + 0.05), (r2_lag, r2_plain)
+    assert r2_lag[2] < r2_plain[2]
+    assert lagged.mixer_match == plain.mixer_match

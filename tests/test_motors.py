@@ -423,3 +423,23 @@ def test_thrust_curve_inverse_round_trips(factor):
     curve = ThrustCurve("command", factor, 0.0, 1.0)
     c = np.linspace(0.0, 1.0, 101)
     np.testing.assert_allclose(np.asarray(curve.inverse(curve(c))), c, rtol=1e-13, atol=1e-15)
+
+
+@pytest.mark.slow
+def test_held_input_rows_are_the_built_rows():
+    """The lag's profile builds the rows once as functions of the held inputs: for lagged
+    inputs on two flights they equal :func:`sindyjax.data.regression_rows` to round-off."""
+    from sindyjax.quadcopter._motors import _HeldInputRows, held_lag, motor_library
+
+    d0, d1 = mp.fly(0, n=401), mp.fly(1, n=301)
+    segs = [_commands(d0), _commands(d1)]
+    library = motor_library()
+    options = {"form": "difference", "span": 4}
+    rows = _HeldInputRows(segs, library, options)
+    inputs = [held_lag(np.asarray(f.command) ** 2, np.asarray(f.t), 0.03) for f in segs]
+    got = rows(inputs)
+    flights = [Flight(f.t, f.x, g, None, None) for f, g in zip(segs, inputs, strict=True)]
+    want = sj.data.regression_rows(flights, library, "integral", **options)
+    scale = np.max(np.abs(np.asarray(want.a)), axis=0)
+    np.testing.assert_allclose(np.asarray(got.a) / scale, np.asarray(want.a) / scale, atol=1e-12)
+    np.testing.assert_allclose(np.asarray(got.b), np.asarray(want.b), rtol=0, atol=1e-13)

@@ -695,6 +695,58 @@ def _profile_lag(rows_for, gravity, mask, gcols, kind, curve_factor, options):
     return tau, -d, None
 
 
+class _HeldInputRows:
+    """Integral difference rows of the motor library as a function of the held inputs.
+
+    Every column of :func:`motor_library` is a function of the states alone or one of them
+    times an input (``g_i``, or the collective ``T``), and the integral form holds each
+    input on its interval, so an interval's integrals are ``S_k + sum_i g_ik M_ik``: five
+    builds (all inputs 0, then each motor's at 1) give ``S`` and ``M``, and any inputs' rows
+    are the window sums of those over each flight's span (``x[k+span] - x[k]``). The rows
+    are those :func:`~sindyjax.data.regression_rows` builds, to round-off
+    (``tests/test_motors.py``); the lag's profile asks for them at fifty inputs.
+    """
+
+    @staticmethod
+    def applies(derivative: str, options: Mapping) -> bool:
+        """The difference form of the integral rows (other forms are built each time)."""
+        return derivative == "integral" and options.get("form") == "difference"
+
+    def __init__(self, segs: list[Flight], library: Library, options: Mapping):
+        self.span = int(options.get("span", 1))
+        self.stride = int(options.get("stride", 1))
+        one = {k: v for k, v in options.items() if k not in ("span", "stride")}
+        one.update(span=1, stride=1)
+        self.segs = segs
+
+        def build(k):
+            g = [np.zeros((f.t.shape[0], 4)) for f in segs]
+            if k is not None:
+                for v in g:
+                    v[:, k] = 1.0
+            flights = [Flight(f.t, f.x, v, None, f.dx) for f, v in zip(segs, g, strict=True)]
+            return regression_rows(flights, library, "integral", **one)
+
+        base = build(None)
+        self.s, self.b1 = np.asarray(base.a), np.asarray(base.b)
+        self.m = [np.asarray(build(k).a) - self.s for k in range(4)]
+        self.ends = np.cumsum([0] + [f.t.shape[0] - 1 for f in segs])
+        self.method, self.n_flights, self.n_samples = base.method, base.n_flights, base.n_samples
+
+    def _windows(self, a: np.ndarray) -> np.ndarray:
+        out = []
+        for lo, hi in zip(self.ends[:-1], self.ends[1:], strict=True):
+            c = np.concatenate([np.zeros((1, a.shape[1])), np.cumsum(a[lo:hi], axis=0)])
+            out.append((c[self.span :] - c[: -self.span])[:: self.stride])
+        return np.concatenate(out)
+
+    def __call__(self, inputs: list[np.ndarray]) -> RegressionRows:
+        g = np.concatenate([np.asarray(v)[:-1] for v in inputs])
+        a = self.s + sum(g[:, i : i + 1] * self.m[i] for i in range(4))
+        return RegressionRows(self._windows(a), self._windows(self.b1), self.method,
+                              self.n_flights, self.n_samples)  # fmt: skip
+
+
 def _rates_fit(rows, library, threshold, mask):
     """Masked STLSQ of eqs 10-12 alone, on the candidates they use (the unlogged states'
     columns are zero and would make the whole library rank-deficient), as :func:`sindyjax.fit`
@@ -858,13 +910,21 @@ def fit_motors(
     ):
         raise ValueError(f"motor_lag must be a time constant in [0, 0.5] s; got {motor_lag!r}.")
 
-    def rows_for(power, tau=0.0):
-        flights = [
-            Flight(f.t, f.x, _thrust_lag(np.asarray(base.normalised(r)) ** power, f.t, tau),
-                   None, f.dx)
-            for f, r in zip(segs, raw, strict=True)
-        ]  # fmt: skip
+    # The lag's profile asks for the rows at many inputs: built once as functions of the held
+    # inputs (_HeldInputRows) where the rows allow it.
+    linear = None
+    if motor_lag is not None and _HeldInputRows.applies(derivative, options):
+        linear = _HeldInputRows(segs, library, options)
+
+    def rows_of(inputs):
+        if linear is not None:
+            return linear(inputs)
+        flights = [Flight(f.t, f.x, g, None, f.dx) for f, g in zip(segs, inputs, strict=True)]
         return regression_rows(flights, library, derivative, **options)
+
+    def rows_for(power, tau=0.0):
+        return rows_of([_thrust_lag(np.asarray(base.normalised(r)) ** power, f.t, tau)
+                        for f, r in zip(segs, raw, strict=True)])  # fmt: skip
 
     tau, lag_reading, lag_notes = 0.0, None, []
     if motor_lag == "auto":
@@ -874,6 +934,8 @@ def fit_motors(
         lag_notes = [] if lag_note is None else [lag_note]
     elif motor_lag is not None:
         tau = float(motor_lag)
+    if tau == 0:
+        linear = None  # no lag kept: the rows built as without one, to the last digit
     rows_sq = rows_for(2, tau)
     a_sq, b = np.asarray(rows_sq.a), np.asarray(rows_sq.b)
     if gravity is not None:
@@ -909,9 +971,8 @@ def fit_motors(
         # the factor and the time constant again on rows of the rotor-speed lag.
         def exact_a(f, t):
             c = ThrustCurve(kind, f, base.low, base.high)
-            flights = [Flight(fl.t, fl.x, held_lag(np.asarray(c(r)), fl.t, t), None, fl.dx)
-                       for fl, r in zip(segs, raw, strict=True)]  # fmt: skip
-            return np.asarray(regression_rows(flights, library, derivative, **options).a)
+            return np.asarray(rows_of([held_lag(np.asarray(c(r)), fl.t, t)
+                                       for fl, r in zip(segs, raw, strict=True)]).a)  # fmt: skip
 
         factor, tau, a, d_a, tau_se = _refine_lag(
             exact_a, b, mask, factor, tau, curve_factor is None, motor_lag == "auto",
