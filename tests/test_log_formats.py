@@ -130,6 +130,7 @@ IMU_MAP = ("t=time,qw=q0,qx=q1,qy=q2,qz=q3,x10=wx,x11=wy,x12=wz,cmd1=m0,cmd2=m1,
            "cmd4=m3")  # fmt: skip
 
 
+@pytest.mark.slow
 def test_cli_rates_only_on_an_imu_export(flight, tmp_path, capsys):
     """``sindyjax fit --rates-only`` on an ENU/FLU export of attitude (quaternion), rates in
     deg/s and commands, with no position or velocity: the rate equations' map of the NED

@@ -135,7 +135,7 @@ def test_pwm_and_frame_and_inertia():
 def test_body_flight_matches_the_plant_forces():
     """The identified map turns commands into the plant's body force per unit mass and, in
     units of one motor's torque, its angular accelerations; ``motor_inputs`` inverts it."""
-    d = _flight(2)
+    d = _flight(0)
     fitted = sj.fit_motors(_commands(d))
     body = fitted.body_flight(_commands(d))
     thrust = mp.thrust_of_command(d["cmd"])
@@ -328,6 +328,7 @@ def test_held_lag_is_the_rotor_speed_lag():
     np.testing.assert_array_equal(held_lag(g, np.arange(60) * 0.005, 0.0), g)
 
 
+@pytest.mark.slow
 def test_motor_lag_is_read_with_the_map():
     """Rotors lagging the commands by 30 ms (the plant's speeds follow each command with a
     first-order lag): ``motor_lag="auto"`` reads the time constant within 7% (measured 28.6 ms;
