@@ -48,7 +48,7 @@ def _rel(a, b):
 @pytest.mark.parametrize(
     "seed", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)]
 )
-@pytest.mark.parametrize("noise", [0.0, 0.01])
+@pytest.mark.parametrize("noise", [pytest.param(0.0, marks=pytest.mark.slow), 0.01])
 def test_command_level_thrust_map(seed, noise):
     """Normalised commands in: K/m, the curve factor, the hover command, the mixer and the
     inertia ratios are the plant's, within a few percent at 1% state noise."""
@@ -147,6 +147,7 @@ def test_body_flight_matches_the_plant_forces():
     np.testing.assert_allclose(fitted.motor_inputs(body.beta), d["cmd"], atol=1e-9)
 
 
+@pytest.mark.slow
 def test_free_gravity_reads_the_plants():
     """With gravity fitted (the paper's constant of eq 9) it reads the plant's 9.81, and
     fixing it does not change the map."""
