@@ -9,7 +9,10 @@ left CCW, 3 front left CW, 4 rear right CW), and its own motor model:
   ``W_MAX sqrt((1 - f) c + f c^2)``;
 * the rotor speed follows its set point with a first-order lag ``tau`` (0: instantly), and
   the thrust is ``k_f w^2`` of the actual speed, the yaw reaction ``KAPPA`` times the thrust;
-* optionally linear drag on the inertial velocity.
+* optionally linear drag on the inertial velocity;
+* optionally rotor inertia ``J_r``: the torque that accelerates a rotor reacts on the body,
+  about the rotor's axis with the sign of its drag torque, ``J_r dw/dt`` (the speed's change
+  over each substep divided by its length).
 
 A cascaded PD controller at 200 Hz computes the collective thrust and torques, inverts the
 mixer and the thrust curve to commands (as PX4 does) and adds a multisine. The log is what a
@@ -43,6 +46,8 @@ GEOMETRY = np.array(
     ]
 )
 _MIX = np.vstack([np.ones(4), GEOMETRY])  # (thrust, torques) = _MIX @ T
+#: The sign of each rotor's drag torque on the body about yaw (its reaction's sign too).
+_SPIN = np.sign(GEOMETRY[2])
 
 
 def thrust_of_command(c, factor=FACTOR):
@@ -65,23 +70,24 @@ def hover_command(factor=FACTOR):
     return float(command_of_thrust(MASS * G / 4.0, factor))
 
 
-def _rhs(state, w, drag):
+def _rhs(state, w, drag, reaction):
     _, v, rot, om = state
     thrust = K_F * w**2
     total, *torque = _MIX @ thrust
+    torque[2] += reaction
     acc = np.array([0.0, 0.0, G]) + rot @ np.array([0.0, 0.0, -total]) / MASS - drag * v
     om_dot = (np.asarray(torque) - np.cross(om, INERTIA * om)) / INERTIA
     return v, acc, rot @ _hat(om), om_dot
 
 
-def _step(state, w, drag, h):
+def _step(state, w, drag, h, reaction=0.0):
     def add(s, k, a):
         return tuple(x + a * d for x, d in zip(s, k, strict=True))
 
-    k1 = _rhs(state, w, drag)
-    k2 = _rhs(add(state, k1, h / 2), w, drag)
-    k3 = _rhs(add(state, k2, h / 2), w, drag)
-    k4 = _rhs(add(state, k3, h), w, drag)
+    k1 = _rhs(state, w, drag, reaction)
+    k2 = _rhs(add(state, k1, h / 2), w, drag, reaction)
+    k3 = _rhs(add(state, k2, h / 2), w, drag, reaction)
+    k4 = _rhs(add(state, k3, h), w, drag, reaction)
     new = tuple(
         s + h / 6 * (a + 2 * b + 2 * c + d)
         for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True)
@@ -114,11 +120,13 @@ def fly(
     drag: float = 0.0,
     factor: float = FACTOR,
     thrust_excitation: float = 0.15,
+    rotor_inertia: float = 0.0,
 ):
     """One flight: ``dict(t, x (n, 12), cmd (n, 4), w (n, 4), pwm (n, 4))``.
 
     ``tau``: rotor-speed time constant (s); ``drag``: linear drag (1/s);
-    ``thrust_excitation``: RMS of the multisine on the collective thrust, relative.
+    ``thrust_excitation``: RMS of the multisine on the collective thrust, relative;
+    ``rotor_inertia``: each rotor's moment of inertia about its axis (kg m^2).
     """
     rng = np.random.default_rng(seed)
     t = np.arange(n) * DT
@@ -139,11 +147,13 @@ def fly(
         # The ESC reports the speed at the sample instant (with no lag: the set point).
         ws.append(target.copy() if tau == 0 else w.copy())
         for _ in range(SUBSTEPS):
+            before = w
             if tau > 0:
                 # Exact first-order response over the substep (the speed is held within it).
                 w = target + (w - target) * np.exp(-h / tau)
             else:
                 w = target
-            state = _step(state, w, drag, h)
+            reaction = rotor_inertia * (_SPIN @ (w - before)) / h
+            state = _step(state, w, drag, h, reaction)
     cmd = np.array(cmds)
     return {"t": t, "x": np.array(xs), "cmd": cmd, "w": np.array(ws), "pwm": 1000 + 1000 * cmd}

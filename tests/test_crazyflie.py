@@ -222,19 +222,30 @@ def test_cli_rates_only_on_the_crazyflie_flights_as_csv(log, general, tmp_path):
 
 
 @pytest.mark.slow
-def test_the_real_log_shows_a_motor_lag(log, general):
+def test_the_real_log_shows_a_motor_lag_and_the_rotors_reaction(log, general):
     """``motor_lag="auto"`` on the real log: a lag of 10-25 ms between PWM and rotor speed is
-    kept (measured 16.5 ms, deviance 1.5e3 against none), and with it the held-out roll and
-    pitch equations explain 0.07 more (0.704 / 0.710 against 0.634 / 0.636); the yaw equation
-    explains less (0.108 against 0.212): yaw is driven by the rotors' drag torque, whose
-    reaction to a rotor's acceleration leads rather than lags."""
+    kept (measured 16.6 ms, deviance 1.8e3 against none), and with it the held-out roll and
+    pitch equations explain 0.07 more (0.704 / 0.710 against 0.634 / 0.636). The yaw
+    equation needs the rotors' reaction to their acceleration (kept by default with the lag:
+    18% of its variance, deviance 636 on 4 dof): the drag torque follows a lagging rotor, the
+    reaction leads it. With both, yaw held out explains 0.226 (0.212 without either, 0.108
+    with the lag alone), and each motor's reaction has its drag torque's sign, at 7-9
+    standard errors from zero."""
     train, test = log.split(0.3)
-    lagged = sj.fit_motors(crazyflie_flights(log, train), "command", rates_only=True,
-                           motor_lag="auto")  # fmt: skip
+    flights = crazyflie_flights(log, train)
+    lagged = sj.fit_motors(flights, "command", rates_only=True, motor_lag="auto")
+    alone = sj.fit_motors(flights, "command", rates_only=True, motor_lag="auto",
+                          rotor_reaction=False)  # fmt: skip
     tau = lagged.readings["motor_lag"]
     assert 0.010 < tau.value < 0.025 and tau.se < 0.1 * tau.value
     plain, held = general
     r2_lag, r2_plain = _held_out_r2(lagged, held), _held_out_r2(plain, held)
+    r2_alone = _held_out_r2(alone, held)
     assert np.all(r2_lag[:2] > r2_plain[:2] + 0.05), (r2_lag, r2_plain)
-    assert r2_lag[2] < r2_plain[2]
+    assert r2_alone[2] < r2_plain[2] < r2_lag[2], (r2_alone, r2_plain, r2_lag)
+    assert r2_lag[2] > r2_alone[2] + 0.1
+    assert np.array_equal(np.sign(lagged.reaction), np.sign(lagged.mixer[2]))
+    for i in range(4):
+        r = lagged.readings[f"yaw_reaction_m{i + 1}"]
+        assert abs(r.value) > 5 * r.se, r
     assert lagged.mixer_match == plain.mixer_match

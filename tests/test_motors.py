@@ -366,15 +366,17 @@ def test_motor_lag_is_read_with_the_map():
 @pytest.mark.slow
 def test_motor_lag_auto_keeps_none_without_one():
     """No lag in the plant: ``motor_lag="auto"`` keeps none, says so, and gives the fit
-    without it exactly (noise-free and at 1% noise)."""
+    without it to round-off (noise-free and at 1% noise; its rows were built with the rotors'
+    reaction as candidates, which it drops too)."""
     for noise in (0.0, 0.01):
         d = _flight(0)
         flight = _commands(d, _noisy(d, noise, 0))
         auto, plain = sj.fit_motors(flight, motor_lag="auto"), sj.fit_motors(flight)
         assert auto.motor_lag == 0.0 and "motor_lag" not in auto.readings
         assert any(n.startswith("no motor lag") for n in auto.notes)
+        assert auto.reaction is None
         for key, want in plain.readings.items():
-            assert auto.readings[key].value == want.value, key
+            assert auto.readings[key].value == pytest.approx(want.value, rel=1e-9), key
 
 
 def test_motor_lag_bad_values():
@@ -445,3 +447,127 @@ def test_held_input_rows_are_the_built_rows():
     scale = np.max(np.abs(np.asarray(want.a)), axis=0)
     np.testing.assert_allclose(np.asarray(got.a) / scale, np.asarray(want.a) / scale, atol=1e-12)
     np.testing.assert_allclose(np.asarray(got.b), np.asarray(want.b), rtol=0, atol=1e-13)
+
+
+def _airborne(d, k=100):
+    """The plant's log from sample ``k`` on (0.5 s): a real log starts mid-flight, with
+    rotors already near their commands; the plant starts every rotor at hover speed under a
+    first command far from it."""
+    return {key: v[k:] - (v[k] if key == "t" else 0.0) for key, v in d.items()}
+
+
+#: The plant's rotor inertia (kg m^2) and its yaw reaction in the model's unit: rad/s^2 per
+#: unit of normalised speed ``w / W_MAX`` per s.
+J_ROTOR = 3e-5
+REACTION = J_ROTOR * mp.W_MAX / mp.INERTIA[2]
+
+
+def test_rotor_acceleration_is_the_lags_speed_change():
+    """:func:`rotor_acceleration` against the lag integrated on a fine grid in NumPy: over
+    each interval, the speed's change divided by the interval (uniform and jittered clocks);
+    without a lag the speed steps to each command at its sample; measured speeds difference
+    themselves. Each value depends on the commands up to its own sample only."""
+    from sindyjax.quadcopter import rotor_acceleration
+
+    rng = np.random.default_rng(4)
+    g = rng.uniform(0.1, 0.9, (50, 4))
+    tau = 0.02
+    for t in (np.arange(50) * 0.005, np.cumsum(rng.uniform(0.003, 0.007, 50))):
+        w, ref = np.sqrt(g[0]).copy(), np.zeros_like(g)
+        for k in range(49):
+            h = (t[k + 1] - t[k]) / 1000
+            start = w.copy()
+            for _ in range(1000):  # forward Euler at 1000 steps per interval
+                w = w + h * (np.sqrt(g[k]) - w) / tau
+            ref[k] = (w - start) / (t[k + 1] - t[k])
+        np.testing.assert_allclose(rotor_acceleration(g, t, tau), ref, rtol=2e-3, atol=1e-3)
+        s = np.sqrt(g)
+        step = rotor_acceleration(g, t, 0.0)
+        np.testing.assert_allclose(step[1:-1], (s[1:-1] - s[:-2]) / np.diff(t)[1:, None])
+        assert np.all(step[[0, -1]] == 0.0)
+        measured = rotor_acceleration(g, t, tau, measured=True)
+        np.testing.assert_allclose(measured[:-1], np.diff(s, axis=0) / np.diff(t)[:, None])
+    changed = g.copy()
+    changed[30:] = 0.5
+    same = rotor_acceleration(changed, t, tau)[:30] == rotor_acceleration(g, t, tau)[:30]
+    assert np.all(same)
+
+
+def test_rotor_reaction_is_read_with_the_lag():
+    """Rotors 30 ms behind their commands with inertia 3e-5 kg m^2: spinning a rotor up
+    reacts on the body about yaw, as much as its drag torque in this flight. With the lag
+    profiled (its default) the fit keeps the reaction, reads it per motor within 3% of
+    ``J W_MAX / Izz`` (measured 1.8%), the yaw effectiveness within 10% (3-7%) and the yaw
+    equation's R^2 0.997; without it the yaw equation explains 0.34 and one motor's yaw
+    effectiveness comes out with the wrong sign. 1% state noise."""
+    d = _airborne(mp.fly(0, n=2101, tau=0.03, rotor_inertia=J_ROTOR))
+    flight = _commands(d, _noisy(d, 0.01, 0))
+    fit = sj.fit_motors(flight, motor_lag="auto")
+    assert fit.reaction is not None and fit.status == sj.Status.successful
+    spin = np.sign(mp.GEOMETRY[2])
+    np.testing.assert_allclose(fit.reaction, spin * REACTION, rtol=0.03)
+    for i in range(4):
+        r = fit.readings[f"yaw_reaction_m{i + 1}"]
+        assert r.value == fit.reaction[i] and 0 < r.se < 0.01 * REACTION
+    yaw = mp.GEOMETRY[2] * mp.T_MAX / mp.INERTIA[2]
+    np.testing.assert_allclose(fit.mixer[2], yaw, rtol=0.1)
+    assert fit.model.info.r2[11] > 0.99
+    assert abs(fit.motor_lag - 0.03) < 0.07 * 0.03
+    assert any("reaction to their acceleration explains" in n for n in fit.notes)
+    inputs = fit.inputs(flight)
+    assert inputs.shape == (flight.t.shape[0], 8)
+    assert fit.body_map.shape == (4, 8) and fit.to_dict()["rotor_reaction"] == list(fit.reaction)
+    without = sj.fit_motors(flight, motor_lag="auto", rotor_reaction=False)
+    assert without.reaction is None and without.model.info.r2[11] < 0.5
+    assert np.any(np.sign(without.mixer[2]) != np.sign(yaw))
+
+
+@pytest.mark.slow
+def test_rotor_reaction_auto_keeps_none_without_inertia():
+    """Rotors that lag but have no inertia: ``"auto"`` keeps no reaction (noise-free and at
+    0.1% noise, where the deviance alone passes on the plant's discretisation: the share of
+    eq 12 it explains is 0.01%), says so, and reads what the fit without it reads (to 1e-3:
+    the lag's profile saw the reaction's columns; measured 2e-5 relative)."""
+    for seed, noise in ((0, 0.0), (1, 0.001), (2, 0.001)):
+        d = _airborne(mp.fly(seed, n=2101, tau=0.03))
+        flight = _commands(d, _noisy(d, noise, seed))
+        auto = sj.fit_motors(flight, motor_lag="auto")
+        off = sj.fit_motors(flight, motor_lag="auto", rotor_reaction=False)
+        assert auto.reaction is None and off.reaction is None
+        assert any(n.startswith("no rotor reaction") for n in auto.notes), auto.notes
+        for key, want in off.readings.items():
+            assert auto.readings[key].value == pytest.approx(want.value, rel=1e-3), key
+
+
+@pytest.mark.slow
+def test_rotor_reaction_from_measured_speeds():
+    """ESC telemetry (rotor speeds) of the same vehicle: the reaction is read as ``J / Izz``
+    within 2% (measured 1%); without it the yaw equation explains 0.34."""
+    d = _airborne(mp.fly(0, n=2101, tau=0.03, rotor_inertia=J_ROTOR))
+    flight = _speeds(d, _noisy(d, 0.01, 0))
+    fit = sj.fit_motors(flight, rotor_reaction="auto")
+    for i, s in enumerate(np.sign(mp.GEOMETRY[2])):
+        r = fit.readings[f"yaw_reaction_m{i + 1}"]
+        assert _rel(r.value, s * J_ROTOR / mp.INERTIA[2]) < 0.02, r
+    assert fit.model.info.r2[11] > 0.99
+    assert sj.fit_motors(flight).model.info.r2[11] < 0.5
+
+
+@pytest.mark.slow
+def test_cli_rotor_reaction(tmp_path):
+    """``sindyjax fit --motor-lag auto`` keeps the rotors' reaction (the JSON's
+    ``motor_map.rotor_reaction``, the Python fit's to 1e-9); ``--rotor-reaction off`` drops
+    it."""
+    d = _airborne(mp.fly(0, n=2101, tau=0.03, rotor_inertia=J_ROTOR))
+    flight = _commands(d, _noisy(d, 0.01, 0))
+    path = tmp_path / "reaction.csv"
+    save_flight(path, flight)
+    got = {}
+    for setting in ("auto", "off"):
+        out = tmp_path / f"{setting}.json"
+        argv = ["fit", "--data", str(path), "--motor-lag", "auto", "--rotor-reaction", setting]
+        assert main([*argv, "--json", str(out), "--quiet"]) == 0
+        got[setting] = json.loads(out.read_text())["motor_map"]["rotor_reaction"]
+    want = sj.fit_motors(load_flight(path), motor_lag="auto").reaction
+    np.testing.assert_allclose(got["auto"], want, rtol=1e-9)
+    assert got["off"] is None

@@ -284,6 +284,13 @@ def _motor_options(p: argparse.ArgumentParser) -> None:
         "discover and design on command or PWM logs, none otherwise)",
     )
     g.add_argument(
+        "--rotor-reaction",
+        choices=("auto", "on", "off"),
+        default=None,
+        help="the rotors' reaction to their acceleration (rotor inertia) in the yaw equation: "
+        "'auto' keeps it when the data show it (default with the motor lag profiled, else off)",
+    )
+    g.add_argument(
         "--pwm-range",
         type=float,
         nargs=2,

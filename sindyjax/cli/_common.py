@@ -135,6 +135,9 @@ def motor_fit(flights: list[Flight], args):
         threshold=getattr(args, "threshold", 1e-3),
         rates_only=getattr(args, "rates_only", False),
         motor_lag=_motor_lag(flights, args),
+        rotor_reaction={"auto": "auto", "on": True, "off": False, None: None}[
+            getattr(args, "rotor_reaction", None)
+        ],
     )
 
 

@@ -51,6 +51,7 @@ __all__ = [
     "held_lag",
     "motor_library",
     "motor_mask",
+    "rotor_acceleration",
 ]
 
 #: What a motor-level log's inputs are: rotor speeds (rad/s), normalised commands (0..1), PWM.
@@ -76,7 +77,9 @@ AIRFRAMES: dict[str, np.ndarray] = {
 }  # fmt: skip
 
 _G_NAMES = ("g1", "g2", "g3", "g4")
+_DW_NAMES = ("dw1", "dw2", "dw3", "dw4")
 _AXES = ("roll", "pitch", "yaw")
+_REACTION_UNIT = "rad/s^2 per unit normalised rotor speed per s"
 
 
 class ThrustCurve(eqx.Module):
@@ -142,7 +145,9 @@ def _airframe_matrix(airframe, arm: float | None) -> np.ndarray | None:
     return geometry
 
 
-def motor_library(airframe: str | np.ndarray | None = None, arm: float | None = None) -> Library:
+def motor_library(
+    airframe: str | np.ndarray | None = None, arm: float | None = None, *, reaction: bool = False
+) -> Library:
     """The paper's candidates with ``beta`` written through a motor-level map.
 
     The inputs are the four per-motor thrust-curve values ``g1..g4`` (:class:`ThrustCurve`).
@@ -155,42 +160,58 @@ def motor_library(airframe: str | np.ndarray | None = None, arm: float | None = 
             paper's 16 candidates).
         arm: the arm length (m) that scales the airframe's roll and pitch rows (default 1: the
             coefficients then absorb it).
+        reaction: four more inputs ``dw1..dw4``, each rotor's acceleration (normalised speed
+            ``sqrt(g)`` per s, :func:`rotor_acceleration`), as candidates of the yaw equation:
+            the torque that spins a rotor up reacts on the body about the rotor's axis, with the
+            sign of its drag torque. ``dw1..dw4`` with the mixer identified, one column ``dW``
+            (the airframe's yaw row applied to them) otherwise.
 
     Returns:
-        A :class:`~sindyjax.Library` for 12 states and 4 inputs.
+        A :class:`~sindyjax.Library` for 12 states and 4 inputs (8 with ``reaction``).
     """
     geometry = _airframe_matrix(airframe, arm)
     if geometry is not None:
         mix = jnp.asarray(np.vstack([-np.ones(4), geometry]))
+        yaw = jnp.asarray(geometry[2])
 
         def framed(x, g):
-            return _paper_features(x, mix @ g)
+            paper = _paper_features(x, mix @ g[:4])
+            return jnp.concatenate([paper, (yaw @ g[4:])[None]]) if reaction else paper
 
         names = tuple(
             n.replace("b1", "T").replace("b2", "L").replace("b3", "M").replace("b4", "N")
             for n in PAPER_NAMES
         )
-        return Library(framed, names, n_states=12, n_inputs=4)
+        return Library(framed, names + (("dW",) if reaction else ()), n_states=12,
+                       n_inputs=8 if reaction else 4)  # fmt: skip
 
     def free(x, g):
-        paper = _paper_features(x, jnp.stack([-jnp.sum(g), g[0], g[0], g[0]]))
+        paper = _paper_features(x, jnp.stack([-jnp.sum(g[:4]), g[0], g[0], g[0]]))
         p, q, r = x[9], x[10], x[11]
-        return jnp.concatenate([paper[:10], g, jnp.stack([q * r, p * r, p * q])])
+        cols = [paper[:10], g[:4], jnp.stack([q * r, p * r, p * q])]
+        return jnp.concatenate(cols + ([g[4:]] if reaction else []))
 
     names = tuple(n.replace("b1", "T") for n in PAPER_NAMES[:10]) + _G_NAMES
-    return Library(free, names + ("x11 x12", "x10 x12", "x10 x11"), n_states=12, n_inputs=4)
+    names += ("x11 x12", "x10 x12", "x10 x11") + (_DW_NAMES if reaction else ())
+    return Library(free, names, n_states=12, n_inputs=8 if reaction else 4)
 
 
-def motor_mask(airframe: str | np.ndarray | None = None) -> np.ndarray:
-    """The template (eq 26's analogue) of :func:`motor_library`: ``(16 or 17, 12)`` booleans."""
+def motor_mask(airframe: str | np.ndarray | None = None, *, reaction: bool = False) -> np.ndarray:
+    """The template (eq 26's analogue) of :func:`motor_library`: ``(16 or 17, 12)`` booleans
+    (one or four more rows with ``reaction``: the rotors' reaction, in eq 12 only)."""
     from ._library import paper_mask
 
     if airframe is not None:
-        return paper_mask()
-    mask = np.zeros((17, 12), bool)
-    mask[:10] = paper_mask()[:10]
-    mask[10:14, 9:12] = True
-    mask[14, 9] = mask[15, 10] = mask[16, 11] = True
+        mask = paper_mask()
+    else:
+        mask = np.zeros((17, 12), bool)
+        mask[:10] = paper_mask()[:10]
+        mask[10:14, 9:12] = True
+        mask[14, 9] = mask[15, 10] = mask[16, 11] = True
+    if reaction:
+        extra = np.zeros((1 if airframe is not None else 4, 12), bool)
+        extra[:, 11] = True
+        mask = np.vstack([mask, extra])
     return mask
 
 
@@ -258,6 +279,34 @@ def held_lag(
     w, e1, e2 = _lag_state(s, np.asarray(t, float), tau)
     d = w - s
     return s * s + 2.0 * s * d * e1 + d * d * e2
+
+
+def rotor_acceleration(
+    g: Float[np.ndarray, "m k"], t: Float[np.ndarray, " m"], tau: float, *, measured: bool = False
+) -> Float[np.ndarray, "m k"]:
+    """Each interval's mean rotor acceleration, in normalised speed ``sqrt(g)`` per s.
+
+    The rotor speed at the sample instants is ``w_k``: measured (``measured=True``: ``g`` holds
+    ``(w / w_ref)^2`` of the logged speeds), or the lag of :func:`held_lag` on the commanded
+    ``s_k = sqrt(g_k)`` held on each interval (``w_0 = s_0``, ``w_k+1 = a w_k + (1 - a) s_k``,
+    ``a = exp(-h / tau)``; at ``tau = 0`` the speed steps to ``s_k`` at ``t_k``, so ``w_k+1 =
+    s_k``). Returned: ``(w_k+1 - w_k) / h_k``, whose integral over the interval is the speed's
+    change (0 for the last sample, which starts no interval). It depends on the commands up to
+    ``t_k`` only: the next command, which the controller computes from the motion this
+    interval's torque caused, never enters.
+    """
+    g = np.asarray(g, float)
+    t = np.asarray(t, float)
+    s = np.sqrt(np.maximum(g, 0.0))
+    if measured:
+        w = s
+    elif tau > 0:
+        w = _lag_state(s, t, tau)[0]
+    else:
+        w = np.concatenate([s[:1], s[:-1]])
+    out = np.zeros_like(s)
+    out[:-1] = np.diff(w, axis=0) / np.diff(t)[:, None]
+    return out
 
 
 def _thrust_lag(g: np.ndarray, t, tau: float) -> np.ndarray:
@@ -337,6 +386,9 @@ class MotorFit:
         notes: what this flight cannot tell, and warnings, one sentence each.
         motor_lag: the time constant (s) of the first-order lag between the commands and the
             thrust that the fit found (0: none; ``readings["motor_lag"]`` then absent).
+        reaction: ``(4,)`` each motor's yaw reaction to its rotor's acceleration (rad/s^2 of
+            yaw per unit of normalised speed per s, :func:`rotor_acceleration`), or ``None``
+            when the fit has none; the model's inputs are then ``g1..g4, dw1..dw4``.
     """
 
     model: SINDyModel
@@ -351,6 +403,7 @@ class MotorFit:
     _g_max: float = 1.0
     rates_only: bool = False
     motor_lag: float = 0.0
+    reaction: np.ndarray | None = None
 
     @property
     def status(self):
@@ -360,9 +413,16 @@ class MotorFit:
 
     def inputs(self, flight: Flight) -> np.ndarray:
         """The model's inputs ``g1..g4`` for a flight's motor data: the curve of each motor's
-        input, through the identified motor lag (:func:`held_lag`) when there is one."""
+        input, through the identified motor lag (:func:`held_lag`) when there is one; with a
+        rotor reaction, the rotors' accelerations ``dw1..dw4`` (:func:`rotor_acceleration`)
+        follow."""
         g = np.asarray(self.curve(_motor_inputs(flight, self.curve.kind)))
-        return held_lag(g, np.asarray(flight.t), self.motor_lag)
+        t = np.asarray(flight.t)
+        held = held_lag(g, t, self.motor_lag)
+        if self.reaction is None:
+            return held
+        measured = self.curve.kind == "speed"
+        return np.hstack([held, rotor_acceleration(g, t, self.motor_lag, measured=measured)])
 
     @property
     def torque_scale(self) -> np.ndarray:
@@ -374,7 +434,9 @@ class MotorFit:
 
     @property
     def body_map(self) -> np.ndarray:
-        """``(4, 4)`` matrix ``A`` with ``beta = A @ g`` (the units of :meth:`body_flight`)."""
+        """``(4, 4)`` matrix ``A`` with ``beta = A @ g`` (the units of :meth:`body_flight`);
+        ``(4, 8)`` with a rotor reaction (:meth:`inputs`: the yaw torque then has the rotors'
+        accelerations as well)."""
         if self.rates_only:
             raise ValueError(
                 "this fit has the rate equations only (rates_only=True): without eq 9 there "
@@ -382,7 +444,12 @@ class MotorFit:
                 "log with position and velocity for those."
             )
         k = self.thrust_per_g * (1.0 if self.mass is None else self.mass)
-        return np.vstack([-k * np.ones(4), self.mixer / self.torque_scale[:, None]])
+        steady = np.vstack([-k * np.ones(4), self.mixer / self.torque_scale[:, None]])
+        if self.reaction is None:
+            return steady
+        lead = np.zeros((4, 4))
+        lead[3] = self.reaction / self.torque_scale[2]
+        return np.hstack([steady, lead])
 
     def body_flight(self, flight: Flight) -> Flight:
         """The flight with ``beta = body_map @ g`` from the identified map.
@@ -401,7 +468,8 @@ class MotorFit:
         """The motor inputs (in their own unit) that produce ``beta`` (:meth:`body_flight`'s
         units): ``g = body_map^-1 beta``, then the curve's inverse; ``g`` is clipped to the
         curve's range first (what the motors can do)."""
-        g = np.linalg.solve(self.body_map, np.asarray(beta, float)[..., None])[..., 0]
+        # In steady flight (no rotor accelerating) beta is the map's first four columns.
+        g = np.linalg.solve(self.body_map[:, :4], np.asarray(beta, float)[..., None])[..., 0]
         return np.asarray(self.curve.inverse(np.clip(g, 0.0, self.g_max)))
 
     @property
@@ -417,7 +485,7 @@ class MotorFit:
         f = self.curve.factor
         dg_dc = (1.0 - f) + 2.0 * f * np.asarray(c)
         d_input = (self.curve.high - self.curve.low) / dg_dc
-        return (d_input[:, None] * np.linalg.inv(self.body_map)) @ np.asarray(gain)
+        return (d_input[:, None] * np.linalg.inv(self.body_map[:, :4])) @ np.asarray(gain)
 
     def vehicle(self, rotor_radius: float = 0.033):
         """The vehicle that :meth:`body_flight`'s units describe, as simulator parameters.
@@ -477,6 +545,9 @@ class MotorFit:
             lines.append(f"  {name}: {r[name]}")
         if "motor_lag" in r:
             lines.append(f"  motor lag (commands to thrust), s: {r['motor_lag']}")
+        if self.reaction is not None:
+            row = ", ".join(f"{v:+.4g}" for v in self.reaction)
+            lines.append(f"  yaw reaction per motor ({_REACTION_UNIT}): {row}")
         lines.append(f"  input unit: {unit}")
         return "\n".join(lines + [f"  note: {n}" for n in self.notes])
 
@@ -497,6 +568,7 @@ class MotorFit:
             "mass": self.mass,
             "rates_only": self.rates_only,
             "motor_lag_s": self.motor_lag,
+            "rotor_reaction": None if self.reaction is None else self.reaction.tolist(),
             "notes": list(self.notes),
         }
 
@@ -596,17 +668,23 @@ _LAG_TAUS = (0.0,) + tuple(float(v) for v in np.geomspace(2e-3, 0.2, 12))
 _LAG_DEVIANCE = 10.83
 
 
+def _known_gravity(a, b, mask, gravity) -> tuple[np.ndarray, np.ndarray]:
+    """``(b, mask)`` with a known gravity's column (the constant's integral, ``a[:, 0]``) moved
+    to the left-hand side of eq 9; unchanged for ``gravity=None`` (it is fitted)."""
+    if gravity is None:
+        return b, mask
+    b, mask = b.copy(), mask.copy()
+    b[:, 8] -= float(gravity) * a[:, 0]
+    mask[0, 8] = False
+    return b, mask
+
+
 def _lag_rss(rows_for, tau, gravity, mask, gcols, curve_factor) -> tuple[np.ndarray, int]:
     """Per fitted force and moment equation, the residual sum of squares of the masked least
     squares fit with the inputs through a lag ``tau`` (at the best curve factor), and the
     row count."""
     a_sq = np.asarray((rows := rows_for(2, tau)).a)
-    b = np.asarray(rows.b)
-    mask = mask.copy()
-    if gravity is not None:
-        b = b.copy()
-        b[:, 8] -= float(gravity) * a_sq[:, 0]
-        mask[0, 8] = False
+    b, mask = _known_gravity(a_sq, np.asarray(rows.b), mask, gravity)
     a_lin = np.asarray(rows_for(1, tau).a)
     f = _profile_factor(a_lin, a_sq, gcols, b, mask)[0] if curve_factor is None else curve_factor
     a = a_lin.copy()
@@ -620,6 +698,56 @@ def _fit_rss(a: np.ndarray, b: np.ndarray, mask: np.ndarray) -> np.ndarray:
     res = b - a @ _masked_lstsq(a, b, mask)
     eqs = [j for j in range(6, 12) if mask[:, j].any()]
     return np.sum(res[:, eqs] ** 2, axis=0)
+
+
+#: The least share of eq 12's variance that the rotors' reaction must explain to be kept.
+_REACTION_SHARE = 0.005
+
+
+def _reaction_kept(
+    rows_sq, rows_lin, gravity, mask, gcols, q0, kind, curve_factor, setting, span, notes
+) -> bool:
+    """Whether the rotors' reaction columns (``q0:``, eq 12) stay: ``setting`` ``True`` keeps
+    them, ``"auto"`` when their deviance against none on eq 12 passes the chi-square 0.1%
+    point and they explain at least :data:`_REACTION_SHARE` of eq 12's variance (on a near
+    noise-free log any misfit passes the deviance alone); on the rows at the lag found and
+    the curve factor read on them. Adds a note."""
+    from scipy.stats import chi2
+
+    a_sq = np.asarray(rows_sq.a)
+    b, mask = _known_gravity(a_sq, np.asarray(rows_sq.b), mask, gravity)
+    a = a_sq
+    if kind != "speed":
+        a_lin = np.asarray(rows_lin.a)
+        f = (
+            _profile_factor(a_lin, a_sq, gcols, b, mask)[0]
+            if curve_factor is None
+            else curve_factor
+        )
+        a = a_lin.copy()
+        a[:, gcols] = (1.0 - f) * a_lin[:, gcols] + f * a_sq[:, gcols]
+    without = mask.copy()
+    without[q0:] = False
+    rss = _fit_rss(a, b, mask)[-1], _fit_rss(a, b, without)[-1]
+    dev = float(a.shape[0] / span * np.log(rss[1] / rss[0])) if rss[0] > 0 else math.inf
+    tss = float(np.sum((b[:, 11] - b[:, 11].mean()) ** 2))
+    share = (rss[1] - rss[0]) / tss if tss > 0 else 0.0
+    dof = mask.shape[0] - q0
+    crit = float(chi2.isf(1e-3, dof))
+    if setting == "auto" and not (dev > crit and share >= _REACTION_SHARE):
+        why = (
+            f"a deviance of {dev:.3g}, below {crit:.3g} (chi-square, {dof} dof, 0.1%)"
+            if not dev > crit
+            else f"{share:.2%} of its variance, below {_REACTION_SHARE:.1%}"
+        )
+        notes.append(f"no rotor reaction: the rotors' accelerations explain eq 12 by {why}.")
+        return False
+    notes.append(
+        f"the rotors' reaction to their acceleration explains {share:.1%} of the yaw "
+        f"equation's variance (deviance {dev:.3g} against none): each motor's yaw torque has "
+        "its rotor's acceleration (MotorFit.inputs, body_flight)."
+    )
+    return True
 
 
 def _refine_lag(exact_a, b, mask, factor, tau, fit_factor: bool, fit_tau: bool, n_eff):
@@ -661,7 +789,7 @@ def _refine_lag(exact_a, b, mask, factor, tau, fit_factor: bool, fit_tau: bool, 
     return factor, tau, a, d_a, se
 
 
-def _profile_lag(rows_for, gravity, mask, gcols, kind, curve_factor, options):
+def _profile_lag(rows_for, gravity, mask, gcols, curve_factor, options):
     """``(tau, deviance against no lag, note)``: the motor lag's profile with the lag on the
     thrust (:func:`fit_motors`, ``motor_lag="auto"``); ``tau`` 0 and a note saying why when
     no lag is kept, the note ``None`` otherwise."""
@@ -700,8 +828,9 @@ class _HeldInputRows:
 
     Every column of :func:`motor_library` is a function of the states alone or one of them
     times an input (``g_i``, or the collective ``T``), and the integral form holds each
-    input on its interval, so an interval's integrals are ``S_k + sum_i g_ik M_ik``: five
-    builds (all inputs 0, then each motor's at 1) give ``S`` and ``M``, and any inputs' rows
+    input on its interval, so an interval's integrals are ``S_k + sum_i g_ik M_ik``: one
+    build with all inputs 0, then one with each input at 1, give ``S`` and ``M`` (five, or
+    nine with the rotors' reaction), and any inputs' rows
     are the window sums of those over each flight's span (``x[k+span] - x[k]``). The rows
     are those :func:`~sindyjax.data.regression_rows` builds, to round-off
     (``tests/test_motors.py``); the lag's profile asks for them at fifty inputs.
@@ -714,13 +843,13 @@ class _HeldInputRows:
 
     def __init__(self, segs: list[Flight], library: Library, options: Mapping):
         self.span = int(options.get("span", 1))
+        n_in = library.n_inputs
         self.stride = int(options.get("stride", 1))
         one = {k: v for k, v in options.items() if k not in ("span", "stride")}
         one.update(span=1, stride=1)
-        self.segs = segs
 
         def build(k):
-            g = [np.zeros((f.t.shape[0], 4)) for f in segs]
+            g = [np.zeros((f.t.shape[0], n_in)) for f in segs]
             if k is not None:
                 for v in g:
                     v[:, k] = 1.0
@@ -729,7 +858,7 @@ class _HeldInputRows:
 
         base = build(None)
         self.s, self.b1 = np.asarray(base.a), np.asarray(base.b)
-        self.m = [np.asarray(build(k).a) - self.s for k in range(4)]
+        self.m = [np.asarray(build(k).a) - self.s for k in range(n_in)]
         self.ends = np.cumsum([0] + [f.t.shape[0] - 1 for f in segs])
         self.method, self.n_flights, self.n_samples = base.method, base.n_flights, base.n_samples
 
@@ -742,7 +871,7 @@ class _HeldInputRows:
 
     def __call__(self, inputs: list[np.ndarray]) -> RegressionRows:
         g = np.concatenate([np.asarray(v)[:-1] for v in inputs])
-        a = self.s + sum(g[:, i : i + 1] * self.m[i] for i in range(4))
+        a = self.s + sum(g[:, i : i + 1] * m for i, m in enumerate(self.m))
         return RegressionRows(self._windows(a), self._windows(self.b1), self.method,
                               self.n_flights, self.n_samples)  # fmt: skip
 
@@ -801,6 +930,7 @@ def fit_motors(
     derivative_options: Mapping | None = None,
     rates_only: bool = False,
     motor_lag: float | str | None = None,
+    rotor_reaction: bool | str | None = None,
 ) -> MotorFit:
     """Identify a quadcopter from what it logs: states and motor inputs, no body forces.
 
@@ -845,6 +975,16 @@ def fit_motors(
             difference span; it is then read (``readings["motor_lag"]``, s, with the
             profile's standard error). Commands and PWM only: measured rotor speeds already
             carry the lag.
+        rotor_reaction: the torque that accelerates each rotor reacts on the body about its
+            axis (rotor inertia), with the sign of the rotor's drag torque: yaw torque
+            ``kappa T_i + J_r dw_i/dt``. The drag torque follows a lagging rotor, its reaction
+            leads it, so a lag without the reaction misreads the yaw equation. ``True``: the
+            rotors' accelerations (:func:`rotor_acceleration`, from the lag's speeds or the
+            measured ones) are candidates of eq 12 (:func:`motor_library`); ``"auto"``: they
+            are, and are kept when their deviance against none on eq 12 exceeds the
+            chi-square 0.1% point (4 dof with the mixer identified, 1 with an airframe);
+            ``False``: none. Default: ``"auto"`` with ``motor_lag="auto"``, else ``False``.
+            Read as ``readings["yaw_reaction_m1"]`` ... (``"yaw_reaction"`` with an airframe).
 
     Returns:
         A :class:`MotorFit`.
@@ -909,46 +1049,91 @@ def fit_motors(
         math.isfinite(float(motor_lag)) and 0.0 <= float(motor_lag) <= 0.5
     ):
         raise ValueError(f"motor_lag must be a time constant in [0, 0.5] s; got {motor_lag!r}.")
+    if rotor_reaction is None:
+        rotor_reaction = "auto" if motor_lag == "auto" else False
+    if rotor_reaction not in (True, False, "auto"):
+        raise ValueError(f"rotor_reaction must be True, False or 'auto'; got {rotor_reaction!r}.")
+    reaction = rotor_reaction is not False
+    q0 = mask.shape[0]  # the candidates without the rotors' reaction
+    if reaction:
+        library = motor_library(airframe, arm, reaction=True)
+        mask = np.vstack([mask, motor_mask(airframe, reaction=True)[q0:]])
+    # The reaction's speeds need a curve factor before it is read: the given one, else 0.5
+    # for the profiles (the rows are then rebuilt at the factor read).
+    f_guess = 1.0 if kind == "speed" else 0.5 if curve_factor is None else float(curve_factor)
 
     # The lag's profile asks for the rows at many inputs: built once as functions of the held
     # inputs (_HeldInputRows) where the rows allow it.
     linear = None
     if motor_lag is not None and _HeldInputRows.applies(derivative, options):
         linear = _HeldInputRows(segs, library, options)
+    linear_reaction = reaction
 
     def rows_of(inputs):
+        if linear is not None and linear_reaction and not reaction:
+            # Built with the reaction's inputs, which the fit has dropped since: at zero.
+            rows = linear([np.hstack([g, np.zeros_like(g)]) for g in inputs])
+            return RegressionRows(np.asarray(rows.a)[:, :q0], rows.b, rows.method,
+                                  rows.n_flights, rows.n_samples)  # fmt: skip
         if linear is not None:
             return linear(inputs)
         flights = [Flight(f.t, f.x, g, None, f.dx) for f, g in zip(segs, inputs, strict=True)]
         return regression_rows(flights, library, derivative, **options)
 
+    # Each flight's normalised inputs, on the host once: the curve is evaluated here for
+    # every factor and lag the profiles try (as JAX calls, per flight, they cost seconds).
+    norm = [np.asarray(base.normalised(r)) for r in raw]
+
+    def curve_of(factor):
+        return [(1.0 - factor) * c + factor * c * c for c in norm]
+
+    def with_reaction(gs, factor, tau):
+        """The inputs ``gs`` with the rotors' accelerations appended (``reaction`` only)."""
+        if not reaction:
+            return gs
+        return [np.hstack([g, rotor_acceleration(gf, f.t, tau, measured=kind == "speed")])
+                for g, f, gf in zip(gs, segs, curve_of(factor), strict=True)]  # fmt: skip
+
+    built = {}
+
     def rows_for(power, tau=0.0):
-        return rows_of([_thrust_lag(np.asarray(base.normalised(r)) ** power, f.t, tau)
-                        for f, r in zip(segs, raw, strict=True)])  # fmt: skip
+        key = (power, tau, reaction, linear is None)
+        if key not in built:
+            gs = [_thrust_lag(c**power, f.t, tau) for f, c in zip(segs, norm, strict=True)]
+            built[key] = rows_of(with_reaction(gs, f_guess, tau))
+        return built[key]
+
+    def exact_a(f, t):
+        """The rows' candidates at curve factor ``f`` and the rotor-speed lag ``t``."""
+        gs = [held_lag(g, fl.t, t) for fl, g in zip(segs, curve_of(f), strict=True)]
+        return np.asarray(rows_of(with_reaction(gs, f, t)).a)
 
     tau, lag_reading, lag_notes = 0.0, None, []
     if motor_lag == "auto":
         tau, lag_deviance, lag_note = _profile_lag(
-            rows_for, gravity, mask, gcols, kind, curve_factor, options
+            rows_for, gravity, mask, gcols, curve_factor, options
         )
         lag_notes = [] if lag_note is None else [lag_note]
     elif motor_lag is not None:
         tau = float(motor_lag)
     if tau == 0:
         linear = None  # no lag kept: the rows built as without one, to the last digit
+    span = int(options.get("span", 1)) if options.get("form") == "difference" else 1
+    notes = list(lag_notes)
+    if reaction:
+        # Decided before the curve and the lag are refined: a fit that drops the reaction is
+        # the fit that never had it (to round-off where the lag's rows were built with it).
+        reaction = _reaction_kept(rows_for(2, tau), rows_for(1, tau), gravity, mask, gcols,
+                                  q0, kind, curve_factor, rotor_reaction, span, notes)  # fmt: skip
+        if not reaction:
+            mask, library = mask[:q0], motor_library(airframe, arm)
     rows_sq = rows_for(2, tau)
-    a_sq, b = np.asarray(rows_sq.a), np.asarray(rows_sq.b)
-    if gravity is not None:
-        # Known gravity: its column (the constant's integral) moves to the left-hand side.
-        b = b.copy()
-        b[:, 8] -= float(gravity) * a_sq[:, 0]
-        mask = mask.copy()
-        mask[0, 8] = False
+    a_sq = np.asarray(rows_sq.a)
+    b, mask = _known_gravity(a_sq, np.asarray(rows_sq.b), mask, gravity)
     if a_sq.shape[0] < a_sq.shape[1]:
         raise ValueError(
             f"{a_sq.shape[0]} regression rows for {a_sq.shape[1]} candidates: log a longer flight."
         )
-    notes = list(lag_notes)
     if kind == "speed":
         factor, a_lin = 1.0, a_sq
     else:
@@ -965,15 +1150,9 @@ def fit_motors(
     if kind != "speed" and curve_factor is None:
         d_a = np.zeros_like(a)
         d_a[:, gcols] = a_sq[:, gcols] - a_lin[:, gcols]
-    span = int(options.get("span", 1)) if options.get("form") == "difference" else 1
     if tau > 0:
         # The profile's lag acts on the thrust (linear in the curve); rotors lag in speed:
         # the factor and the time constant again on rows of the rotor-speed lag.
-        def exact_a(f, t):
-            c = ThrustCurve(kind, f, base.low, base.high)
-            return np.asarray(rows_of([held_lag(np.asarray(c(r)), fl.t, t)
-                                       for fl, r in zip(segs, raw, strict=True)]).a)  # fmt: skip
-
         factor, tau, a, d_a, tau_se = _refine_lag(
             exact_a, b, mask, factor, tau, curve_factor is None, motor_lag == "auto",
             a.shape[0] / span,
@@ -985,6 +1164,8 @@ def fit_motors(
                 f"(deviance {lag_deviance:.3g} against none): each motor's thrust is modelled "
                 "through it (MotorFit.inputs, body_flight)."
             )
+    elif reaction and kind != "speed":
+        a = exact_a(factor, 0.0)  # the rotors' accelerations at the factor read
     curve = ThrustCurve(kind, factor, base.low, base.high)
     rows = RegressionRows(a, b, rows_sq.method, rows_sq.n_flights, rows_sq.n_samples)
     if rates_only:
@@ -1089,6 +1270,20 @@ def fit_motors(
             for i in range(4):
                 v, s = coef(10 + i, 9 + j)
                 readings[f"{axis}_m{i + 1}"] = Reading(v / per, s / per, eff_unit)
+    reaction_per_motor = None
+    if reaction:
+        # Per physical input: per (rad/s^2) of a rotor's acceleration for measured speeds.
+        per_w = (curve.high - curve.low) if kind == "speed" else 1.0
+        unit = "(Jr/Izz: yaw per rotor acceleration)" if kind == "speed" else _REACTION_UNIT
+        if framed:
+            v, s = coef(q0, 11)
+            reaction_per_motor = v * _airframe_matrix(airframe, arm)[2]
+            readings["yaw_reaction"] = Reading(v / per_w, s / per_w, unit + " per unit geometry")
+        else:
+            reaction_per_motor = np.array([xi[q0 + i, 11] for i in range(4)])
+            for i in range(4):
+                v, s = coef(q0 + i, 11)
+                readings[f"yaw_reaction_m{i + 1}"] = Reading(v / per_w, s / per_w, unit)
     gyro = (11, 13, 15) if framed else (14, 15, 16)
     for (name, j), i in zip(
         (("(Iyy-Izz)/Ixx", 9), ("(Izz-Ixx)/Iyy", 10), ("(Ixx-Iyy)/Izz", 11)), gyro, strict=True
@@ -1120,5 +1315,6 @@ def fit_motors(
         notes=tuple(notes),
         rates_only=bool(rates_only),
         motor_lag=float(tau),
+        reaction=reaction_per_motor,
         _g_max=float(np.max(np.asarray(curve(allraw)))) if kind == "speed" else 1.0,
     )
