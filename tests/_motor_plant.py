@@ -7,12 +7,12 @@ left CCW, 3 front left CW, 4 rear right CW), and its own motor model:
 * a normalised command ``c`` in ``[0, 1]`` per motor asks for the steady thrust
   ``T_MAX ((1 - f) c + f c^2)`` (PX4's ``THR_MDL_FAC`` thrust model), i.e. the rotor speed
   ``W_MAX sqrt((1 - f) c + f c^2)``;
-* the rotor speed follows its set point with a first-order lag ``tau`` (0: instantly), and
-  the thrust is ``k_f w^2`` of the actual speed, the yaw reaction ``KAPPA`` times the thrust;
+* the rotor speed follows its set point with a first-order lag ``tau`` (0: instantly; the
+  response is exact at every integration stage), and the thrust is ``k_f w^2`` of the actual
+  speed, the yaw reaction ``KAPPA`` times the thrust;
 * optionally linear drag on the inertial velocity;
 * optionally rotor inertia ``J_r``: the torque that accelerates a rotor reacts on the body,
-  about the rotor's axis with the sign of its drag torque, ``J_r dw/dt`` (the speed's change
-  over each substep divided by its length).
+  about the rotor's axis with the sign of its drag torque, ``J_r dw/dt``.
 
 A cascaded PD controller at 200 Hz computes the collective thrust and torques, inverts the
 mixer and the thrust curve to commands (as PX4 does) and adds a multisine. The log is what a
@@ -70,7 +70,7 @@ def hover_command(factor=FACTOR):
     return float(command_of_thrust(MASS * G / 4.0, factor))
 
 
-def _rhs(state, w, drag, reaction):
+def _rhs(state, w, reaction, drag):
     _, v, rot, om = state
     thrust = K_F * w**2
     total, *torque = _MIX @ thrust
@@ -80,14 +80,17 @@ def _rhs(state, w, drag, reaction):
     return v, acc, rot @ _hat(om), om_dot
 
 
-def _step(state, w, drag, h, reaction=0.0):
+def _step(state, speed, drag, h):
+    """One RK4 step; ``speed(u)``: the rotor speeds and the yaw reaction torque at ``u`` into
+    the step."""
+
     def add(s, k, a):
         return tuple(x + a * d for x, d in zip(s, k, strict=True))
 
-    k1 = _rhs(state, w, drag, reaction)
-    k2 = _rhs(add(state, k1, h / 2), w, drag, reaction)
-    k3 = _rhs(add(state, k2, h / 2), w, drag, reaction)
-    k4 = _rhs(add(state, k3, h), w, drag, reaction)
+    k1 = _rhs(state, *speed(0.0), drag)
+    k2 = _rhs(add(state, k1, h / 2), *speed(h / 2), drag)
+    k3 = _rhs(add(state, k2, h / 2), *speed(h / 2), drag)
+    k4 = _rhs(add(state, k3, h), *speed(h), drag)
     new = tuple(
         s + h / 6 * (a + 2 * b + 2 * c + d)
         for s, a, b, c, d in zip(state, k1, k2, k3, k4, strict=True)
@@ -147,13 +150,23 @@ def fly(
         # The ESC reports the speed at the sample instant (with no lag: the set point).
         ws.append(target.copy() if tau == 0 else w.copy())
         for _ in range(SUBSTEPS):
-            before = w
             if tau > 0:
-                # Exact first-order response over the substep (the speed is held within it).
+                # The first-order response, exact at every RK stage; the reaction torque
+                # J dw/dt of each rotor with the sign of its drag torque.
+                def speed(u, w0=w, target=target):
+                    w_u = target + (w0 - target) * np.exp(-u / tau)
+                    return w_u, rotor_inertia * (_SPIN @ (target - w_u)) / tau
+
                 w = target + (w - target) * np.exp(-h / tau)
             else:
+                # The speed steps to its set point: the reaction's impulse J dw spread over
+                # the substep after the step.
+                jump = rotor_inertia * (_SPIN @ (target - w)) / h
+
+                def speed(u, target=target, jump=jump):
+                    return target, jump
+
                 w = target
-            reaction = rotor_inertia * (_SPIN @ (w - before)) / h
-            state = _step(state, w, drag, h, reaction)
+            state = _step(state, speed, drag, h)
     cmd = np.array(cmds)
     return {"t": t, "x": np.array(xs), "cmd": cmd, "w": np.array(ws), "pwm": 1000 + 1000 * cmd}

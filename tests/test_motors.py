@@ -253,7 +253,7 @@ def _fly_true_plant(cmd_trim, k_motor, x_ref, seconds=8.0, start_offset=0.5):
         c = np.clip(cmd_trim - k_motor @ (x - x_ref), 0.0, 1.0)
         w = mp.W_MAX * np.sqrt((1 - mp.FACTOR) * c + mp.FACTOR * c**2)
         for _ in range(mp.SUBSTEPS):
-            state = mp._step(state, w, 0.0, h)
+            state = mp._step(state, lambda u, w=w: (w, 0.0), 0.0, h)
         zs.append(state[0][2])
         tilts.append(np.abs(x[4:6]).max())
     return np.array(zs), np.array(tilts)
@@ -332,8 +332,9 @@ def test_held_lag_is_the_rotor_speed_lag():
 @pytest.mark.slow
 def test_motor_lag_is_read_with_the_map():
     """Rotors lagging the commands by 30 ms (the plant's speeds follow each command with a
-    first-order lag): ``motor_lag="auto"`` reads the time constant within 7% (measured 28.6 ms;
-    the plant holds each substep's speed, an effective 29.4 ms), and with it K/m, the curve
+    first-order lag): ``motor_lag="auto"`` reads the time constant within 3% (measured 29.5
+    ms: the plant starts its rotors at hover speed under a first command far from it, the
+    fit's lag starts at the first command's speed), and with it K/m (0.8% high), the curve
     factor and the hover command as on a plant without lag; a fit without it reads K/m 14% low
     and the curve factor 0.28 instead of 0.5."""
     d = _flight(0, tau=0.03)
@@ -341,12 +342,12 @@ def test_motor_lag_is_read_with_the_map():
     lagged = sj.fit_motors(flight, motor_lag="auto")
     r = lagged.readings
     assert lagged.status == sj.Status.successful
-    assert abs(r["motor_lag"].value - 0.03) < 0.07 * 0.03
+    assert abs(r["motor_lag"].value - 0.03) < 0.03 * 0.03
     assert lagged.motor_lag == r["motor_lag"].value
     assert _rel(r["thrust_per_mass"].value, mp.T_MAX / mp.MASS) < 0.01
     assert abs(r["curve_factor"].value - mp.FACTOR) < 0.02
     assert _rel(r["hover_input"].value, mp.hover_command()) < 0.005
-    assert any(n.startswith("motor lag 28") for n in lagged.notes), lagged.notes
+    assert any(n.startswith("motor lag 29") for n in lagged.notes), lagged.notes
     plain_fit = sj.fit_motors(flight)
     plain = plain_fit.readings
     assert plain["thrust_per_mass"].value < 0.9 * mp.T_MAX / mp.MASS
@@ -392,10 +393,9 @@ def test_motor_lag_bad_values():
 @pytest.mark.slow
 def test_cli_discover_on_a_lagging_motor_log(tmp_path):
     """Rotors 30 ms behind their commands: ``sindyjax discover`` profiles the lag with the map
-    (its default on command logs) and reads it within 7%; the forces (eqs 7-9) are then
-    explained. Without it (``--motor-lag none``) eqs 7-12 stay unexplained and the map reads
-    K/m 14% low. Measured at 0.1% noise: 29.1 ms; eqs 10-12 still unexplained, the plant
-    holding each substep's speed is not quite a first-order lag at that noise level."""
+    (its default on command logs) and reads it within 1% (measured 29.9 ms at 0.1% noise);
+    every equation is then explained. Without it (``--motor-lag none``) eqs 7-12 stay
+    unexplained and the map reads K/m 14% low."""
     d = mp.fly(3, n=2001, tau=0.03)
     path = tmp_path / "lag.csv"
     save_flight(path, _commands(d, _noisy(d, 0.001, 3)))
@@ -406,8 +406,8 @@ def test_cli_discover_on_a_lagging_motor_log(tmp_path):
         assert main(["discover", "--data", str(path), "--json", str(out), "--quiet", *extra]) == 0
         reports[lag] = json.loads(out.read_text())
     lagged, plain = reports["default"], reports["none"]
-    assert abs(lagged["motor_map"]["motor_lag_s"] - 0.03) < 0.07 * 0.03
-    assert not {7, 8, 9} & set(lagged["unexplained"]), lagged["unexplained"]
+    assert abs(lagged["motor_map"]["motor_lag_s"] - 0.03) < 0.01 * 0.03
+    assert lagged["unexplained"] == [], lagged["unexplained"]
     assert "euler_kinematics" in [e["name"] for e in lagged["effects"]]
     k_m = lagged["motor_map"]["readings"]["thrust_per_mass"]["value"]
     assert _rel(k_m, mp.T_MAX / mp.MASS) < 0.01
@@ -496,23 +496,23 @@ def test_rotor_acceleration_is_the_lags_speed_change():
 def test_rotor_reaction_is_read_with_the_lag():
     """Rotors 30 ms behind their commands with inertia 3e-5 kg m^2: spinning a rotor up
     reacts on the body about yaw, as much as its drag torque in this flight. With the lag
-    profiled (its default) the fit keeps the reaction, reads it per motor within 3% of
-    ``J W_MAX / Izz`` (measured 1.8%), the yaw effectiveness within 10% (3-7%) and the yaw
-    equation's R^2 0.997; without it the yaw equation explains 0.34 and one motor's yaw
-    effectiveness comes out with the wrong sign. 1% state noise."""
+    profiled (its default) the fit keeps the reaction, reads it per motor within 1% of
+    ``J W_MAX / Izz`` (measured 0.2%), the yaw effectiveness within 3% (0.3-1.6%), the lag
+    within 1% and the yaw equation's R^2 0.997; without it the yaw equation explains 0.32 and
+    two motors' yaw effectiveness come out with the wrong sign. 1% state noise."""
     d = _airborne(mp.fly(0, n=2101, tau=0.03, rotor_inertia=J_ROTOR))
     flight = _commands(d, _noisy(d, 0.01, 0))
     fit = sj.fit_motors(flight, motor_lag="auto")
     assert fit.reaction is not None and fit.status == sj.Status.successful
     spin = np.sign(mp.GEOMETRY[2])
-    np.testing.assert_allclose(fit.reaction, spin * REACTION, rtol=0.03)
+    np.testing.assert_allclose(fit.reaction, spin * REACTION, rtol=0.01)
     for i in range(4):
         r = fit.readings[f"yaw_reaction_m{i + 1}"]
         assert r.value == fit.reaction[i] and 0 < r.se < 0.01 * REACTION
     yaw = mp.GEOMETRY[2] * mp.T_MAX / mp.INERTIA[2]
-    np.testing.assert_allclose(fit.mixer[2], yaw, rtol=0.1)
+    np.testing.assert_allclose(fit.mixer[2], yaw, rtol=0.03)
     assert fit.model.info.r2[11] > 0.99
-    assert abs(fit.motor_lag - 0.03) < 0.07 * 0.03
+    assert abs(fit.motor_lag - 0.03) < 0.01 * 0.03
     assert any("reaction to their acceleration explains" in n for n in fit.notes)
     inputs = fit.inputs(flight)
     assert inputs.shape == (flight.t.shape[0], 8)
@@ -542,7 +542,7 @@ def test_rotor_reaction_auto_keeps_none_without_inertia():
 @pytest.mark.slow
 def test_rotor_reaction_from_measured_speeds():
     """ESC telemetry (rotor speeds) of the same vehicle: the reaction is read as ``J / Izz``
-    within 2% (measured 1%); without it the yaw equation explains 0.34."""
+    within 2% (measured 0.8%); without it the yaw equation explains 0.35."""
     d = _airborne(mp.fly(0, n=2101, tau=0.03, rotor_inertia=J_ROTOR))
     flight = _speeds(d, _noisy(d, 0.01, 0))
     fit = sj.fit_motors(flight, rotor_reaction="auto")
