@@ -571,3 +571,27 @@ def test_cli_rotor_reaction(tmp_path):
     want = sj.fit_motors(load_flight(path), motor_lag="auto").reaction
     np.testing.assert_allclose(got["auto"], want, rtol=1e-9)
     assert got["off"] is None
+
+
+@pytest.mark.slow
+def test_settled_body_flight_leaves_out_the_lags_unknown_start():
+    """A log that starts mid-flight: the rotors still answer earlier commands, the fit's lag
+    starts at the first command's speed. Over the first five time constants the body flight's
+    thrust is off the plant's by 3.5% of its spread (rms; 12% at worst), after them by 0.5%;
+    ``settled=True`` (what ``discover``, ``design`` and ``control`` use) leaves those samples
+    out, and a flight without a lag, or too short to spare them, is returned whole."""
+    d = _airborne(mp.fly(3, n=2101, tau=0.03))
+    flight = _commands(d, _noisy(d, 0.01, 3))
+    fit = sj.fit_motors(flight, motor_lag="auto")
+    thrust = -mp.T_MAX * np.sum(d["w"] ** 2 / mp.W_MAX**2, axis=1) / mp.MASS
+    error = np.asarray(fit.body_flight(flight).beta)[:-1, 0] - 0.5 * (thrust[:-1] + thrust[1:])
+    error = np.abs(error) / np.std(thrust)
+    k = int(np.searchsorted(d["t"], 5 * fit.motor_lag))
+    assert np.sqrt(np.mean(error[:k] ** 2)) > 5 * np.sqrt(np.mean(error[k:] ** 2))
+    settled = fit.body_flight(flight, settled=True)
+    np.testing.assert_array_equal(settled.t, d["t"][k:])
+    np.testing.assert_array_equal(settled.beta, fit.body_flight(flight).beta[k:])
+    short = _commands({key: v[: 2 * k] for key, v in d.items()})
+    assert fit.body_flight(short, settled=True).t.shape == short.t.shape
+    plain = sj.fit_motors(flight)
+    assert plain.body_flight(flight, settled=True).t.shape == flight.t.shape

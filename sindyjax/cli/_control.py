@@ -212,7 +212,7 @@ def run(args: argparse.Namespace) -> int:
             # Identify the motors first; the LQR is designed on the body forces of their map
             # and converted to motor commands at the trim.
             motors = motor_fit(flights, args)
-            flights = [motors.body_flight(f) for f in flights]
+            flights = [motors.body_flight(f, settled=True) for f in flights]
         R = np.diag(weights(args.r or ("1" if motors is not None else "1e6"), 4, "r"))
         bar.next("fit")
         fit = fit_logs(flights, args.derivative, args.threshold, args.classical)

@@ -35,7 +35,7 @@ def run(args: argparse.Namespace) -> int:
         if motor_level(flights):
             bar.next("identify the thrust map")
             fitted = motor_fit(flights, args)
-            flights = [fitted.body_flight(f) for f in flights]
+            flights = [fitted.body_flight(f, settled=True) for f in flights]
         if not os.path.exists(args.report):
             raise CliError(
                 f"--report {args.report}: no such file; write it with `sindyjax discover "

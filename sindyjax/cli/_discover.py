@@ -61,8 +61,12 @@ def run(args: argparse.Namespace) -> int:
             # found is in them); drag, damping and ground effect read the same.
             bar.next("identify the thrust map")
             motors = motor_fit(flights, args)
-            flights = [motors.body_flight(f) for f in flights]
-            validate = None if validate is None else [motors.body_flight(f) for f in validate]
+            flights = [motors.body_flight(f, settled=True) for f in flights]
+            validate = (
+                None
+                if validate is None
+                else [motors.body_flight(f, settled=True) for f in validate]
+            )
         bar.next("find, name, add")
         report = discover(
             flights,

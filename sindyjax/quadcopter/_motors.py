@@ -451,7 +451,7 @@ class MotorFit:
         lead[3] = self.reaction / self.torque_scale[2]
         return np.hstack([steady, lead])
 
-    def body_flight(self, flight: Flight) -> Flight:
+    def body_flight(self, flight: Flight, *, settled: bool = False) -> Flight:
         """The flight with ``beta = body_map @ g`` from the identified map.
 
         ``beta1`` is the body-z force in N with ``mass`` given, else in N per kg of mass (a
@@ -459,10 +459,28 @@ class MotorFit:
         motor's torque at unit ``g`` about each axis (the inertias are not identified from
         one flight), so a beta-level fit reads the inertias as ``1 / torque_scale``: the
         inverse of one motor's angular acceleration at unit ``g``.
+
+        ``settled``: with a motor lag, leave out the first five time constants. The lag starts
+        at the first command's speed, but a log starts mid-flight with rotors still answering
+        earlier commands, so the modelled thrust (and the reaction, a derivative) is off there
+        until that start has decayed (to 0.7%). Only where the flight keeps at least nine
+        tenths of its samples; else it is returned whole.
         """
         beta = self.inputs(flight) @ self.body_map.T
-        return Flight(flight.t, flight.x, beta, flight.u, flight.dx, flight.command,
-                      flight.command_unit)  # fmt: skip
+        out = Flight(flight.t, flight.x, beta, flight.u, flight.dx, flight.command,
+                     flight.command_unit)  # fmt: skip
+        t = np.asarray(flight.t)
+        if not settled or self.motor_lag <= 0 or t.shape[0] < 2:
+            return out
+        k = int(np.searchsorted(t, t[0] + 5.0 * self.motor_lag))
+        if k == 0 or k > 0.1 * t.shape[0]:
+            return out
+
+        def cut(a):
+            return None if a is None else a[k:]
+
+        return Flight(out.t[k:], out.x[k:], out.beta[k:], cut(out.u), cut(out.dx),
+                      cut(out.command), out.command_unit)  # fmt: skip
 
     def motor_inputs(self, beta: Float[Array, "... 4"]) -> np.ndarray:
         """The motor inputs (in their own unit) that produce ``beta`` (:meth:`body_flight`'s
