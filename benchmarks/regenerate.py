@@ -96,6 +96,7 @@ RUNS: dict[str, tuple[list[str], list[str], str | None]] = {
     "design": (["bench_design.py", "--seeds", "3"], ["design.json"], None),
     "long_log": (["bench_long_log.py", "--baseline", "cb75ae1"], ["long_log.json"], None),
     "motors": (["bench_motors.py"], ["motors.json"], None),
+    "rotor_dynamics": (["bench_rotor_dynamics.py"], ["rotor_dynamics.json"], None),
     "openblas_threads": (["bench_openblas.py", "--repeats", "3"], ["openblas_threads.json"], None),
     "cli": (["bench_cli.py"], ["cli.json"], None),
     "device_small": (["bench_device.py"], ["device_small.json"], None),
