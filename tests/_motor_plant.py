@@ -82,7 +82,12 @@ def _rhs(state, w, reaction, drag):
 
 def _step(state, speed, drag, h):
     """One RK4 step; ``speed(u)``: the rotor speeds and the yaw reaction torque at ``u`` into
-    the step."""
+    the step (an array: speeds held through the step, no reaction)."""
+    if not callable(speed):
+        held = np.asarray(speed)
+
+        def speed(u):
+            return held, 0.0
 
     def add(s, k, a):
         return tuple(x + a * d for x, d in zip(s, k, strict=True))
