@@ -595,3 +595,15 @@ def test_settled_body_flight_leaves_out_the_lags_unknown_start():
     assert fit.body_flight(short, settled=True).t.shape == short.t.shape
     plain = sj.fit_motors(flight)
     assert plain.body_flight(flight, settled=True).t.shape == flight.t.shape
+
+
+@pytest.mark.slow
+def test_rotor_reaction_with_an_airframe():
+    """With the airframe given (quad_x, the plant's numbering) the reaction is one
+    coefficient on the airframe's yaw row: read within 1% of ``J W_MAX / Izz``, and per motor
+    with the sign of each rotor's drag torque."""
+    d = _airborne(mp.fly(0, n=2101, tau=0.03, rotor_inertia=J_ROTOR))
+    fit = sj.fit_motors(_commands(d, _noisy(d, 0.01, 0)), airframe="quad_x", motor_lag="auto")
+    r = fit.readings["yaw_reaction"]
+    assert _rel(r.value, REACTION) < 0.01 and r.se < 0.01 * REACTION, r
+    np.testing.assert_allclose(fit.reaction, np.sign(mp.GEOMETRY[2]) * REACTION, rtol=0.01)

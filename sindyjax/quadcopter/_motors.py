@@ -697,16 +697,26 @@ def _known_gravity(a, b, mask, gravity) -> tuple[np.ndarray, np.ndarray]:
     return b, mask
 
 
-def _lag_rss(rows_for, tau, gravity, mask, gcols, curve_factor) -> tuple[np.ndarray, int]:
-    """Per fitted force and moment equation, the residual sum of squares of the masked least
-    squares fit with the inputs through a lag ``tau`` (at the best curve factor), and the
-    row count."""
-    a_sq = np.asarray((rows := rows_for(2, tau)).a)
+def _design_at_factor(rows_for, tau, gravity, mask, gcols, curve_factor, speed=False):
+    """``(a, b, mask)``: the rows at lag ``tau`` with the curve factor read on them (or the one
+    given; rotor speeds: ``g = w^2``), and a known gravity moved to the left-hand side."""
+    rows = rows_for(2, tau)
+    a_sq = np.asarray(rows.a)
     b, mask = _known_gravity(a_sq, np.asarray(rows.b), mask, gravity)
+    if speed:
+        return a_sq, b, mask
     a_lin = np.asarray(rows_for(1, tau).a)
     f = _profile_factor(a_lin, a_sq, gcols, b, mask)[0] if curve_factor is None else curve_factor
     a = a_lin.copy()
     a[:, gcols] = (1.0 - f) * a_lin[:, gcols] + f * a_sq[:, gcols]
+    return a, b, mask
+
+
+def _lag_rss(rows_for, tau, gravity, mask, gcols, curve_factor) -> tuple[np.ndarray, int]:
+    """Per fitted force and moment equation, the residual sum of squares of the masked least
+    squares fit with the inputs through a lag ``tau`` (at the best curve factor), and the
+    row count."""
+    a, b, mask = _design_at_factor(rows_for, tau, gravity, mask, gcols, curve_factor)
     return _fit_rss(a, b, mask), a.shape[0]
 
 
@@ -723,7 +733,7 @@ _REACTION_SHARE = 0.005
 
 
 def _reaction_kept(
-    rows_sq, rows_lin, gravity, mask, gcols, q0, kind, curve_factor, setting, span, notes
+    rows_for, tau, gravity, mask, gcols, q0, kind, curve_factor, setting, span, notes
 ) -> bool:
     """Whether the rotors' reaction columns (``q0:``, eq 12) stay: ``setting`` ``True`` keeps
     them, ``"auto"`` when their deviance against none on eq 12 passes the chi-square 0.1%
@@ -732,18 +742,9 @@ def _reaction_kept(
     the curve factor read on them. Adds a note."""
     from scipy.stats import chi2
 
-    a_sq = np.asarray(rows_sq.a)
-    b, mask = _known_gravity(a_sq, np.asarray(rows_sq.b), mask, gravity)
-    a = a_sq
-    if kind != "speed":
-        a_lin = np.asarray(rows_lin.a)
-        f = (
-            _profile_factor(a_lin, a_sq, gcols, b, mask)[0]
-            if curve_factor is None
-            else curve_factor
-        )
-        a = a_lin.copy()
-        a[:, gcols] = (1.0 - f) * a_lin[:, gcols] + f * a_sq[:, gcols]
+    a, b, mask = _design_at_factor(
+        rows_for, tau, gravity, mask, gcols, curve_factor, speed=kind == "speed"
+    )
     without = mask.copy()
     without[q0:] = False
     rss = _fit_rss(a, b, mask)[-1], _fit_rss(a, b, without)[-1]
@@ -1000,7 +1001,8 @@ def fit_motors(
             rotors' accelerations (:func:`rotor_acceleration`, from the lag's speeds or the
             measured ones) are candidates of eq 12 (:func:`motor_library`); ``"auto"``: they
             are, and are kept when their deviance against none on eq 12 exceeds the
-            chi-square 0.1% point (4 dof with the mixer identified, 1 with an airframe);
+            chi-square 0.1% point (4 dof with the mixer identified, 1 with an airframe) and
+            they explain at least 0.5% of eq 12's variance;
             ``False``: none. Default: ``"auto"`` with ``motor_lag="auto"``, else ``False``.
             Read as ``readings["yaw_reaction_m1"]`` ... (``"yaw_reaction"`` with an airframe).
 
@@ -1141,8 +1143,8 @@ def fit_motors(
     if reaction:
         # Decided before the curve and the lag are refined: a fit that drops the reaction is
         # the fit that never had it (to round-off where the lag's rows were built with it).
-        reaction = _reaction_kept(rows_for(2, tau), rows_for(1, tau), gravity, mask, gcols,
-                                  q0, kind, curve_factor, rotor_reaction, span, notes)  # fmt: skip
+        reaction = _reaction_kept(rows_for, tau, gravity, mask, gcols, q0, kind, curve_factor,
+                                  rotor_reaction, span, notes)  # fmt: skip
         if not reaction:
             mask, library = mask[:q0], motor_library(airframe, arm)
     rows_sq = rows_for(2, tau)
