@@ -355,7 +355,10 @@ def _wind_one(seed, wind, gust, n=2001, noise=1e-3):
     rep = sj.discover(sj.add_noise(jax.random.key(seed + 1), fl, state=noise))
     wall = time.perf_counter() - t1
     read = {e.name: {k: v[0] for k, v in e.physical.items()} for e in rep.effects}
+    std = {e.name: {k: v[1] for k, v in e.physical.items()} for e in rep.effects}
     return {
+        "k_rd_std": std.get("rotor_drag", {}).get("k_rd", np.nan),
+        "read_on_rotor_plane_rows": any("rotor plane" in n for n in rep.notes),
         "wind": list(wind),
         "mean_wind": [float(v) for v in log["wind"].mean(axis=0)],
         "gust": gust,
@@ -388,6 +391,8 @@ def main_wind(seeds: int):
             mx, my = r["mean_wind"]
             err_w = float(np.hypot(w.get("w_x", np.nan) - mx, w.get("w_y", np.nan) - my))
             r["k_rd_error"] = float(abs(k / _plant.ROTOR_DRAG - 1.0))
+            # The reading's error in its own standard errors (honest: |z| < 3).
+            r["k_rd_z"] = float((k - _plant.ROTOR_DRAG) / r["k_rd_std"])
             r["wind_error_m_s"] = err_w if speed > 0 else None
             r["wrong_names"] = sorted(set(r["named"]) - plant_physics)
             runs.append(r)
@@ -407,6 +412,13 @@ def main_wind(seeds: int):
                 "wrong_name_rate": float(np.mean([bool(r["wrong_names"]) for r in runs])),
                 "unexplained_rate": float(np.mean([bool(r["unexplained"]) for r in runs])),
                 "median_k_rd_error": float(np.nanmedian([r["k_rd_error"] for r in runs])),
+                "drag_named_rate": float(np.mean(["rotor_drag" in r["named"] for r in runs])),
+                "k_rd_within_3_std_of_named": float(
+                    np.mean([abs(r["k_rd_z"]) < 3 for r in runs if "rotor_drag" in r["named"]])
+                    if any("rotor_drag" in r["named"] for r in runs)
+                    else np.nan
+                ),
+                "max_abs_k_rd_z": float(np.nanmax([abs(r["k_rd_z"]) for r in runs] + [0.0])),
                 "runs": runs,
             }
         )

@@ -3,8 +3,10 @@
 Written apart from sindyjax (no JAX, no sindyjax formulas): a cart of mass ``MASS`` on a
 spring ``SPRING`` with viscous damping ``DAMPING``, pushed by a force held between samples
 (zero-order hold), with optional Coulomb friction ``coulomb`` (N) and quadratic air drag
-``drag`` (N s^2/m^2), integrated by RK4 with 20 substeps per sample. States ``x1`` position
-(m), ``x2`` velocity (m/s); input ``u1`` force (N).
+``drag`` (N s^2/m^2), and an optional unlogged slowly varying load (a sum of five sines of
+0.02-0.2 Hz, ``load`` N RMS, held over each sample like the force), integrated by RK4 with 20
+substeps per sample. States ``x1`` position (m), ``x2`` velocity (m/s); input ``u1`` force
+(N).
 """
 
 from __future__ import annotations
@@ -46,6 +48,7 @@ def fly(
     coulomb: float = 0.0,
     drag: float = 0.0,
     noise: float = 1e-3,
+    load: float = 0.0,
 ) -> dict:
     """Simulate ``n`` samples; state noise ``noise`` times each state's standard deviation.
 
@@ -53,12 +56,16 @@ def fly(
         ``{"t", "x" (n, 2) noisy, "x_true", "u" (n, 1), "dx" (n, 2) exact derivatives}``.
     """
     u = force(seed, n)
+    t = np.arange(n) * DT
+    phases = np.random.default_rng(20_000 + seed).uniform(0, 2 * np.pi, 5)
+    freqs = np.geomspace(0.02, 0.2, 5)
+    slow = load * np.sqrt(2 / 5) * np.sin(2 * np.pi * freqs * t[:, None] + phases).sum(axis=1)
     x = np.zeros((n, 2))
     dx = np.zeros((n, 2))
     pos = vel = 0.0
     h = DT / SUBSTEPS
     for k in range(n):
-        f = float(u[k])
+        f = float(u[k] + slow[k])
         x[k] = pos, vel
         dx[k] = vel, _acc(pos, vel, f, coulomb, drag)
         for _ in range(SUBSTEPS):
@@ -73,4 +80,4 @@ def fly(
             vel += h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
     rng = np.random.default_rng(10_000 + seed)
     noisy = x + noise * x.std(axis=0) * rng.standard_normal(x.shape)
-    return {"t": np.arange(n) * DT, "x": noisy, "x_true": x, "u": u[:, None], "dx": dx}
+    return {"t": t, "x": noisy, "x_true": x, "u": u[:, None], "dx": dx, "load": slow}

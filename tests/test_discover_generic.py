@@ -159,6 +159,10 @@ def test_the_generic_call_refuses_bad_input_with_the_fix():
         sj.discover(x, LIBRARY, EFFECTS, u=u)
     with pytest.raises(ValueError, match="name twice"):
         sj.discover(x, LIBRARY, [FRICTION, FRICTION], t=t, u=u)
+    with pytest.raises(ValueError, match=r"equations \[3\]; the data have equations 1..2"):
+        sj.discover(x, LIBRARY, EFFECTS, t=t, u=u, disturbance=[3])
+    with pytest.raises(ValueError, match="disturbance_hz must be a positive"):
+        sj.discover(x, LIBRARY, EFFECTS, t=t, u=u, disturbance=[2], disturbance_hz=0.0)
     bad = x.copy()
     bad[10, 0] = np.nan
     with pytest.raises(ValueError, match="NaN"):
@@ -245,3 +249,72 @@ def test_an_effect_cannot_use_itself_and_cycles_are_refused():
     with pytest.raises(ValueError, match="in a cycle"):
         sj.discrepancy.reading_order([a, b])
     assert [e.name for e in sj.discrepancy.reading_order([a, CUBIC])] == ["a", "stiffening_spring"]
+
+
+#: An unlogged slow load on the cart (sines of 0.02-0.2 Hz, 1 N RMS against 1 N of friction).
+LOAD = 1.0
+
+
+@functools.cache
+def _loaded(seed, coulomb):
+    return fly(seed, coulomb=coulomb, load=LOAD)
+
+
+def _discover_loaded(seed, coulomb, **kw):
+    d = _loaded(seed, coulomb)
+    return sj.discover(d["x"], LIBRARY, EFFECTS, t=d["t"], u=d["u"], **kw)
+
+
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=SLOW), pytest.param(2, marks=SLOW)])
+def test_a_slow_load_is_partialled_out_and_the_friction_read_through_it(seed):
+    """With ``disturbance=[2]`` the load is found in eq 2's residual, partialled out, and the
+    friction read within 5% and 3 standard errors (measured on seeds 0-5: 0.482-0.503
+    against 0.5); eq 2 stays unexplained with a note. The engine's default on the same
+    flight reads the friction with the load in its residual: 0.42-0.62 on seeds 0-3."""
+    rep = _discover_loaded(seed, COULOMB, disturbance=[2], disturbance_hz=0.5)
+    assert rep.named == ["coulomb_friction"], rep.summary()
+    value, std, _ = next(e for e in rep.effects).physical["F_c/m"]
+    truth = COULOMB / MASS
+    assert abs(value / truth - 1) < 0.05 and abs(value - truth) < 3 * std, rep.summary()
+    assert rep.unexplained == [2]
+    note = next(n for n in rep.notes if "slowly varying disturbance" in n)
+    assert "eq 2" in note and "0.5 Hz" in note and "nuisance" in note
+    plain = _discover_loaded(seed, COULOMB)
+    assert not any("slowly varying" in n for n in plain.notes)
+    plain_value = _reading(plain, "coulomb_friction", "F_c/m")
+    assert abs(value - truth) < abs(plain_value - truth), (value, plain_value)
+
+
+@SLOW
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_slow_load_alone_is_not_named_as_an_effect(seed):
+    """The nominal cart with the load only: the load stays unexplained in eq 2 and no
+    candidate (friction, drag, a stiffening spring) is named in its place."""
+    rep = _discover_loaded(seed, 0.0, disturbance=[2], disturbance_hz=0.5)
+    assert rep.named == [] and rep.unexplained == [2], rep.summary()
+    assert any("slowly varying disturbance" in n for n in rep.notes)
+
+
+def test_the_slow_share_of_a_residual_against_known_spectra():
+    """:func:`sindyjax.discrepancy.slow_equations` on residuals of known make-up: white and
+    differenced noise hold no excess (share near 0, not flagged); a 0.1 Hz sine on them holds
+    all of it; beside a fast sine of three times its energy it holds a quarter."""
+    from sindyjax.discrepancy import slow_equations
+
+    rng = np.random.default_rng(0)
+    t = np.arange(4000) * 0.01
+    white = rng.standard_normal(t.size)
+    diffed = np.diff(rng.standard_normal(t.size + 1))
+    slow = 3 * np.sin(2 * np.pi * 0.1 * t)
+    fast = 3 * np.sqrt(3) * np.sin(2 * np.pi * 7.0 * t)
+    r = np.stack([white, diffed, slow + white, slow + diffed, slow + fast + 0.01 * white], 1)
+    from sindyjax.discrepancy._nuisance import slow_share
+
+    shares = [slow_share(r[:, j], t, [t.size], 1.0) for j in range(5)]
+    assert abs(shares[0]) < 0.15 and abs(shares[1]) < 0.15, shares
+    assert shares[2] > 0.9 and shares[3] > 0.9, shares
+    assert abs(shares[4] - 0.25) < 0.03, shares
+    assert set(slow_equations(r, t, [t.size], [1, 2, 3, 4, 5], 1.0)) == {3, 4}
+    # Two segments: each has its own spectrum; the slow sine in one of them is still found.
+    two = np.concatenate([white[:2000], (slow + white)[2000:]])
+    assert slow_share(two, t, [2000, 2000], 1.0) > 0.5

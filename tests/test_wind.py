@@ -129,6 +129,40 @@ def test_under_moderate_gusts_the_drag_and_the_wind_are_still_read():
     assert {7, 8} <= set(rep.unexplained)
 
 
+@pytest.mark.slow
+def test_under_gusts_the_drag_reading_keeps_an_honest_standard_error():
+    """2 m/s wind with 1 m/s RMS gusts, 10 seeds in random directions. A gust reaches the
+    forces through the rotor drag's geometry (tilt times a slow function in eq 9), which a
+    smooth force per equation does not remove: the drag then read 13-35% low at 6-9 of its
+    standard errors. With the wind's columns times the nuisance's cosines partialled out as
+    well, every rotor drag named lies within 3 standard errors of the plant's, the mean
+    wind (read through it) within 3 of its own, and the report says which rows read them."""
+    z_drag, z_wind, named = [], [], 0
+    for seed in range(10):
+        ang = np.random.default_rng(1000 + seed).uniform(0, 2 * np.pi)
+        flight, mean = _flight(seed, wind=(2 * np.cos(ang), 2 * np.sin(ang)), wind_gust=1.0)
+        rep = sj.discover(flight)
+        # A steady force near hover is nearly the wind's column (see the linear-drag test).
+        assert set(rep.named) <= PLANT | {"constant_force"}, rep.summary()
+        assert {7, 8} <= set(rep.unexplained), rep.summary()
+        note = next(n for n in rep.notes if "rotor plane" in n)
+        assert "above 1 Hz" in note, note
+        if "rotor_drag" not in rep.named:
+            continue
+        named += 1
+        ev = {e.name: e.physical for e in rep.effects}
+        k, sk, _ = ev["rotor_drag"]["k_rd"]
+        z_drag.append((k - ROTOR_DRAG) / sk)
+        if "wind" in ev and "w_x" in ev["wind"]:
+            (wx, sx, _), (wy, sy, _) = ev["wind"]["w_x"], ev["wind"]["w_y"]
+            z_wind += [(wx - mean[0]) / sx, (wy - mean[1]) / sy]
+    # Named on 5 of these 10 flights: the velocity above 1 Hz of a 10 s flight is short of
+    # information.
+    assert named >= 4, named
+    assert np.max(np.abs(z_drag)) < 3.0, z_drag
+    assert np.max(np.abs(z_wind)) < 3.0, z_wind
+
+
 def test_an_implausible_wind_is_not_a_reading():
     wind = sj.quadcopter.discovery.get_effect("wind")
     assert wind.uses == ("rotor_drag",) and wind.needs_rotor_speeds

@@ -28,6 +28,9 @@ from ._engine import unexplained_equations as unexplained_equations
 from ._evidence import EffectEvidence as EffectEvidence
 from ._evidence import RowsDiscovery as RowsDiscovery
 from ._locate import locate as locate
+from ._nuisance import cosine_basis as cosine_basis
+from ._nuisance import orthonormal as orthonormal
+from ._nuisance import slow_equations as slow_equations
 from ._processing import centred_mean as centred_mean
 from ._processing import derivative_artefacts as derivative_artefacts
 from ._processing import estimate_smoothing as estimate_smoothing

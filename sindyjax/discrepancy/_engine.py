@@ -25,6 +25,7 @@ from ..identification import Library
 from ..model import SINDyModel
 from ._effect import Effect, call_interpret, call_terms, implausible_with, reading_order
 from ._evidence import EffectEvidence, RowsDiscovery, _num
+from ._nuisance import slow_equations
 from ._processing import (
     centred_mean,
     derivative_artefacts,
@@ -398,6 +399,18 @@ def _rows_of(segs, joint, method: str):
     return smoothed, (window, gain)
 
 
+def _check_disturbance(disturbance, hz, n: int) -> tuple[int, ...]:
+    eqs = tuple(int(j) for j in disturbance)
+    bad = [j for j in eqs if not 1 <= j <= n]
+    if bad:
+        raise ValueError(
+            f"disturbance names equations {bad}; the data have equations 1..{n} (1-based)."
+        )
+    if eqs and not (np.isfinite(hz) and hz > 0):
+        raise ValueError(f"disturbance_hz must be a positive frequency in Hz; got {hz!r}.")
+    return eqs
+
+
 def _check_effects(effects, n: int) -> tuple[Effect, ...]:
     if isinstance(effects, Effect):
         effects = (effects,)
@@ -452,6 +465,18 @@ def _joint_library(library: Library, effects, x0, u0) -> tuple[Library, list[int
 
     names = tuple(library.names) + tuple(f"{t} [{e.name}]" for e in effects for t in e.term_names)
     return Library(fn, names, library.n_states, library.n_inputs), sizes
+
+
+def _row_times(segs, method: str, window: int):
+    """The rows' times and each segment's row count (:func:`_rows_of`'s rows): every sample
+    of a segment for logged derivatives; each interval's start for integral rows, less the
+    ``window // 2`` rows a centred smoother takes at either end."""
+    h = window // 2
+    times = []
+    for f in segs:
+        t = np.asarray(f.t, float)
+        times.append(t if method == "given" else t[:-1][h : t.shape[0] - 1 - h])
+    return np.concatenate(times), [t.shape[0] for t in times]
 
 
 def _given_rows(rows: RegressionRows, q: int, effects, sizes, mask, cv_block, mode):
@@ -529,19 +554,32 @@ def _norm_residual(prob, xi, q, effects, spec):
     return np.sqrt(np.mean(r**2, axis=0)) / np.where(sd > 0, sd, 1.0)
 
 
-def _notes(sel) -> tuple[str, ...]:
+def _notes(sel, slow=None) -> tuple[str, ...]:
+    notes = []
     unconfirmed = [
         j + 1
         for j, w in enumerate(sel.find_before)
         if w.get("derivative_flagged") and not w["flagged"]
     ]
-    if not unconfirmed:
-        return ()
-    return (
-        f"eqs {unconfirmed} disagree on the logged derivatives but not on the held-input "
-        "integral rows built from the states: an artefact of how the derivatives were "
-        "computed, not counted as a discrepancy.",
-    )
+    if unconfirmed:
+        notes.append(
+            f"eqs {unconfirmed} disagree on the logged derivatives but not on the held-input "
+            "integral rows built from the states: an artefact of how the derivatives were "
+            "computed, not counted as a discrepancy."
+        )
+    if slow:
+        eqs = sorted(slow["shares"])
+        shares = ", ".join(f"eq {j}: {100 * slow['shares'][j]:.0f}%" for j in eqs)
+        notes.append(
+            f"eqs {eqs} keep a slowly varying disturbance that no candidate describes ({shares} "
+            f"of the residual's energy above its noise floor at or below {2 * slow['hz']:g} Hz "
+            "after the effects named first). It stays unexplained; the effects were selected "
+            "and read again with a "
+            f"smooth disturbance up to {slow['hz']:g} Hz ({slow['functions']} functions) "
+            "partialled out of every equation as a nuisance, so that it neither hides them nor "
+            "is read into them."
+        )
+    return tuple(notes)
 
 
 def discover(
@@ -566,6 +604,8 @@ def discover(
     cv_block: int = 20,
     max_effects: int = 4,
     pairs: bool = True,
+    disturbance: Sequence[int] = (),
+    disturbance_hz: float = 1.0,
 ) -> Discovery:
     """Find where a nominal model and data disagree and name the missing effects, any system.
 
@@ -597,6 +637,16 @@ def discover(
         cv_block: rows per cross-validation block.
         pairs: when no single candidate passes, try pairs sharing an equation (effects that
             only explain together), at the family-wise level ``alpha / pairs searched``.
+        disturbance: 1-based equations where a slowly varying disturbance of unknown shape
+            may act (a gust on a drag, a drifting load, an unlogged slow input). Where one of
+            them stays unexplained after the selection with at least half its residual
+            energy at or below ``2 disturbance_hz``, zero-mean cosines up to
+            ``disturbance_hz`` (each segment's own) are partialled out of every row and the
+            selection runs again (:mod:`sindyjax.discrepancy._nuisance`); those equations
+            stay ``unexplained``, with a note. An effect is then read from its columns'
+            content above that band.
+        disturbance_hz: the disturbance's band (Hz): pick it below the dynamics an effect
+            is read from.
 
     Returns:
         A :class:`Discovery` (``.effects``, ``.rejected``, ``.unexplained``, ``.summary()``).
@@ -636,9 +686,12 @@ def discover(
         )
     mode = "derivatives" if method == "given" else "integral"
     prob = _given_rows(rows, q, effects, sizes, mask, cv_block, mode)
+    prob.t_rows, prob.segments = _row_times(segs, method, smoothing[0])
     if method == "given":
         confirm, smoothing = _rows_of(segs, joint, "integral")
         prob.confirm = _given_rows(confirm, q, effects, sizes, mask, cv_block, "integral")
+        prob.confirm.t_rows, prob.confirm.segments = _row_times(segs, "integral", smoothing[0])
+    disturbance = _check_disturbance(disturbance, disturbance_hz, n)
     if resolution is None:
         resolution = 1e-4 if method == "given" else 1e-3
     rules = Rules(
@@ -668,6 +721,16 @@ def discover(
 
     groups = [Group(e.name, e.effect_equations, uses=e.uses) for e in effects]
     sel = forward_select(prob, groups, rules, judge)
+    slow = None
+    if disturbance:
+        eqs = [j for j in unexplained_equations(sel, n) if j in disturbance]
+        shares = slow_equations(
+            sel.resid_after, prob.t_rows, prob.segments, eqs, 2.0 * disturbance_hz
+        )
+        if shares:
+            functions = prob.remove_slow(disturbance_hz)
+            slow = {"shares": shares, "functions": functions, "hz": disturbance_hz}
+            sel = forward_select(prob, groups, rules, judge)
     xi0, _, _ = _fit_all(prob, {}, effects, q)
     xi1, se1, offs = _fit_all(prob, sel.spec, effects, q)
     named = []
@@ -685,12 +748,13 @@ def discover(
     if validate is not None:
         validation = _validation(validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, sel)
     named_names = {e.name for e in named}
+    unexplained = set(unexplained_equations(sel, n)) | set(slow["shares"] if slow else {})
     return Discovery(
         equations=[j + 1 for j in range(n) if sel.find_before[j]["flagged"]],
         effects=named,
         rejected=tuple(r for r in sel.rejected if r.name not in named_names),
         tested=tuple(next((x for x in named if x.name == t_.name), t_) for t_ in sel.tested),
-        unexplained=unexplained_equations(sel, n),
+        unexplained=sorted(unexplained),
         find_before=sel.find_before,
         find_after=sel.find_after,
         residual_before=_norm_residual(prob, xi0, q, effects, {}),
@@ -699,7 +763,7 @@ def discover(
         nominal_model=SINDyModel(jnp.asarray(xi0), joint, names),
         model=SINDyModel(jnp.asarray(xi1), joint, names),
         method=method,
-        notes=_notes(sel),
+        notes=_notes(sel, slow),
         processing=tuple(processing),
     )
 

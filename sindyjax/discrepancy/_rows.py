@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._nuisance import cosine_basis, orthonormal
 from ._stats import cv_folds
 
 __all__ = ["GivenRows"]
@@ -25,9 +26,11 @@ class GivenRows:
         mask: ``(q, n)`` nominal structure.
         blocks: ``{name: (columns (r, k), [1-based equations of each column])}``.
         block_size: rows per cross-validation block.
+        t_rows: the rows' times ``(r,)`` (needed by :meth:`remove_slow` only).
+        segments: the row count of each segment (flight) in order; default one segment.
     """
 
-    def __init__(self, theta, target, mask, blocks, block_size):
+    def __init__(self, theta, target, mask, blocks, block_size, t_rows=None, segments=None):
         self.paper = np.asarray(theta, float)
         self.b = np.asarray(target, float)
         self.mask = np.asarray(mask, bool)
@@ -36,6 +39,37 @@ class GivenRows:
         self.folds = cv_folds(self.rows, block=block_size)
         self.scale = np.sqrt(np.mean(self.b**2, axis=0))
         self.effects = ()
+        self.t_rows = None if t_rows is None else np.asarray(t_rows, float)
+        self.segments = (self.rows,) if segments is None else tuple(int(k) for k in segments)
+        if self.t_rows is not None and self.t_rows.shape != (self.rows,):
+            raise ValueError(
+                f"t_rows must be ({self.rows},) like the rows; got {self.t_rows.shape}."
+            )
+        if sum(self.segments) != self.rows:
+            raise ValueError(f"segments {self.segments} must add up to the {self.rows} rows.")
+        self.slow = None  # the orthonormal nuisance partialled out (remove_slow)
+
+    def remove_slow(self, cutoff_hz: float) -> int:
+        """Partial a slowly varying disturbance of unknown shape out of every row (targets,
+        nominal columns and candidate blocks): each segment's zero-mean cosines up to
+        ``cutoff_hz`` (:func:`sindyjax.discrepancy.cosine_basis`); returns its dimension."""
+        if self.t_rows is None:
+            raise ValueError("remove_slow needs the rows' times: build GivenRows with t_rows=.")
+        ends = np.cumsum([0, *self.segments])
+        parts = []
+        for lo, hi in zip(ends[:-1], ends[1:], strict=True):
+            basis = orthonormal(cosine_basis(self.t_rows[lo:hi], cutoff_hz, hi - lo))
+            block = np.zeros((self.rows, basis.shape[1]))
+            block[lo:hi] = basis
+            parts.append(block)
+        self.slow = np.concatenate(parts, axis=1)
+        if self.slow.shape[1] == 0:
+            self.slow = None
+            return 0
+        project = lambda a: a - self.slow @ (self.slow.T @ a)  # noqa: E731
+        self.paper, self.b = project(self.paper), project(self.b)
+        self.blocks = {k: (project(a), eqs) for k, (a, eqs) in self.blocks.items()}
+        return int(self.slow.shape[1])
 
     def design(self, eq, spec, override=None):
         """Columns of equation ``eq`` (0-based) for the candidates in ``spec``, with labels

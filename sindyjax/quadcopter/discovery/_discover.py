@@ -19,9 +19,13 @@ The workflow of :func:`discover` (each step in its own module):
    non-causal filter are ``rejected`` with the reason, and the residual they would absorb
    stays ``unexplained``. A lag time constant is polished continuously with a
    profile-likelihood interval (:mod:`._profile`). Where the force equations then keep a
-   slowly varying force (most of its energy below 2 Hz: gusts), a smooth force below 1 Hz is
-   partialled out of every row as a nuisance and the selection runs again, so that it
-   neither hides a drag nor is read into one; those equations stay ``unexplained``.
+   slowly varying force (most of its energy above the noise floor below 2 Hz: gusts), a
+   smooth force below 1 Hz is partialled out of every row as a nuisance and the selection
+   runs again, so that it neither hides a drag nor is read into one; those equations stay
+   ``unexplained``. Where
+   that force also acts through the rotor plane (a wind varying in time, through the rotor
+   drag's geometry; an F test in eqs 7-9), the wind's columns times the same cosines are
+   partialled out too and the named effects are read on those rows.
 3. **Add** (:mod:`._physical`): the chosen effects' terms augment the library and the mask;
    least squares refits the whole model, with HAC standard errors, physical readings,
    vehicle constants and the coefficient pairs the flight cannot separate.
@@ -37,6 +41,7 @@ import os
 from collections.abc import Sequence
 
 import numpy as np
+from scipy import special
 
 from ...data import Flight, FlightSet
 from ...discrepancy import (
@@ -45,6 +50,8 @@ from ...discrepancy import (
     derivative_artefacts,
     forward_select,
     locate,
+    lstsq_fit,
+    slow_equations,
     unexplained_equations,
 )
 from ...discrepancy._select import find
@@ -258,13 +265,37 @@ def _notes(sel, prob, slow=None) -> tuple[str, ...]:
         shares = ", ".join(f"eq {j}: {100 * slow['shares'][j]:.0f}%" for j in eqs)
         notes.append(
             f"eqs {eqs} keep a slowly varying force that no catalogued effect describes "
-            f"({shares} of the residual energy below {_SLOW_HZ:g} Hz after the effects named "
-            "first): the signature of a wind that varies in time (gusts) on the drag, or of a "
-            "force outside the model. It stays unexplained; the effects were selected and "
+            f"({shares} of the residual's energy above its noise floor below {_SLOW_HZ:g} Hz "
+            "after the effects named first): the signature of a wind that varies in time "
+            "(gusts) on the drag, or of a force outside the model. It stays unexplained; the "
+            "effects were selected and "
             f"read again with a smooth force below {_NUISANCE_HZ:g} Hz ({slow['functions']} "
             "functions) partialled out of every equation as a nuisance, so that it neither "
             "hides them nor is read into them."
         )
+        test = slow.get("rotor_plane")
+        if test and "skipped" in test:
+            notes.append(
+                "Whether the slowly varying force also acts through the rotor plane (a wind "
+                "varying in time, through the rotor drag's geometry) was not tested: its "
+                f"nuisance would hold {test['skipped']:.3g} elements (limit "
+                f"{_WIDE_ELEMENTS:.3g}); a drag read here may hold part of the gusts. Split the "
+                "log into flights of a few minutes to have it tested."
+            )
+        elif test:
+            head = (
+                f"The slowly varying force also acts through the rotor plane (eq "
+                f"{test['equation']}: F = {test['F']:.3g} on {test['functions']} more functions, "
+                f"p = {test['p']:.2g}): a wind that varies in time, reaching the forces through "
+                "the rotor drag's geometry. "
+            )
+            tail = (
+                "Every reading is taken with the wind's columns times the same cosines "
+                "partialled out as well, so a drag is read from the velocity above "
+                f"{_NUISANCE_HZ:g} Hz only; its standard error says how much of that this flight "
+                "holds."
+            )
+            notes.append(head + tail)
     return tuple(notes)
 
 
@@ -276,24 +307,74 @@ _NUISANCE_HZ = 1.0
 
 def _slow_force(sel, prob) -> dict[int, float]:
     """``{eq: share}`` of the unexplained force equations (7-9) whose residual after the
-    named effects has at least half its energy below ``_SLOW_HZ`` (white noise: ~2-4%)."""
-    out = {}
-    ends = np.cumsum([0] + [p.rows for p in prob.parts])
-    for eq in unexplained_equations(sel, 12):
-        if eq not in (7, 8, 9):
+    named effects has at least half its energy above the noise floor below ``_SLOW_HZ``
+    (:func:`sindyjax.discrepancy.slow_equations`)."""
+    eqs = [eq for eq in unexplained_equations(sel, 12) if eq in (7, 8, 9)]
+    segments = [p.rows for p in prob.parts]
+    return slow_equations(sel.resid_after, prob.t_rows, segments, eqs, _SLOW_HZ)
+
+
+def _gust_through_rotor_plane(prob, sel, testable, rules):
+    """``(rows, sel, test)``: the rows and selection to read the effects on, after checking
+    whether the slowly varying force also acts through the rotor plane (``test`` is
+    ``None`` when it was not checked or does not).
+
+    A wind that varies in time reaches the force equations through the rotor drag's
+    geometry, ``k sum(u) (g - n (n.g))``: besides a smooth force it leaves the tilt times a
+    smooth function in the vertical force (eq 9). A smooth force per equation does not
+    describe that part, and a drag named next to it reads some of it: on gusts of 1-1.5 m/s
+    RMS the rotor drag came out 13-35% low, at 6-9 of its standard errors. So the wind's
+    columns times the nuisance's cosines are tested as a group in each of eqs 7-9 (F test of
+    the residual sums with and without them, Frisch-Waugh-Lovell, Bonferroni over the
+    three). Where they are significant, every named effect is read on the rows with them
+    partialled out too: a drag from the velocity above the nuisance's band only, with the
+    standard error of that. (Keeping the narrower fit's readings where the two agree by a
+    Hausman test was tried: the wider fit is too imprecise for the test to see a bias of
+    7-8 standard errors of the narrower one, measured at 0.5 m/s.)
+    """
+    wind = next((e for e in testable if e.name == "wind"), None)
+    if wind is None or prob.slow is None:
+        return prob, sel, None
+    size = prob.rows * _nuisance_dims(prob) * (1 + len(wind.term_names))
+    if size > _WIDE_ELEMENTS:
+        return prob, sel, {"skipped": size}
+    wide = prob.widened(_NUISANCE_HZ, wind)
+    dims = _nuisance_dims(wide)
+    added = dims - _nuisance_dims(prob)
+    best = None
+    for j in (6, 7, 8) if added > 0 else ():
+        design = prob.design(j, sel.spec)[0]
+        rss0 = float(np.sum(lstsq_fit(design, prob.b[:, j])[1] ** 2))
+        rss1 = float(np.sum(lstsq_fit(wide.design(j, sel.spec)[0], wide.b[:, j])[1] ** 2))
+        dof = prob.rows - design.shape[1] - dims
+        if dof < 1 or rss1 <= 0:
             continue
-        low = total = 0.0
-        for lo, hi in zip(ends[:-1], ends[1:], strict=True):  # each flight's own spectrum
-            r, t = sel.resid_after[lo:hi, eq - 1], prob.t_rows[lo:hi]
-            if r.size < 2:
-                continue
-            power = np.abs(np.fft.rfft(r - r.mean())) ** 2
-            freq = np.fft.rfftfreq(r.size, float(np.median(np.diff(t))))
-            low, total = low + power[freq <= _SLOW_HZ].sum(), total + power.sum()
-        share = float(low / max(total, 1e-300))
-        if share >= 0.5:
-            out[eq] = share
-    return out
+        f = (rss0 - rss1) / added / (rss1 / dof)
+        p = float(special.fdtrc(added, dof, max(f, 0.0)))
+        if best is None or p < best["p"]:
+            best = {"equation": j + 1, "F": float(f), "p": p, "functions": added}
+    if best is None or best["p"] >= rules.alpha / 3:
+        return prob, sel, None
+    xi, se, _ = final_fit(wide, sel.spec, testable)
+    return wide, _read_again(wide, sel, testable, xi, se), best
+
+
+#: The most elements (rows x functions) of the rotor-plane nuisance that is built (1.6 GB).
+_WIDE_ELEMENTS = 2 * 10**8
+
+
+def _nuisance_dims(rows) -> int:
+    """The dimension of the nuisance partialled out of ``rows`` (a set counts its flights')."""
+    slow = rows.slow
+    return 0 if slow is None else int(slow) if np.isscalar(slow) else int(slow.shape[1])
+
+
+def _read_again(prob, sel, testable, xi, se):
+    """``sel`` with its named effects' readings taken from the fit ``(xi, se)`` on ``prob``."""
+    intervals = {ev.name: ev.setting_interval for ev in sel.named}
+    every = readings(testable, sel.spec, xi, se, intervals)
+    named = tuple(dataclasses.replace(ev, physical=every[ev.name]) for ev in sel.named)
+    return dataclasses.replace(sel, named=named)
 
 
 def _original_clocks(flights):
@@ -444,6 +525,7 @@ def discover(
         # a wrong one: select again with it partialled out as a nuisance.
         slow = {"shares": slow, "functions": prob.remove_slow(_NUISANCE_HZ)}
         sel = forward_select(prob, groups, rules, judge)
+        prob, sel, slow["rotor_plane"] = _gust_through_rotor_plane(prob, sel, testable, rules)
     options = (rotor_radius, use_derivatives, burn_in, horizon)
     processing = resampled + processing
     return _report(prob, sel, testable, not_testable, validate, rules, options, processing, slow)

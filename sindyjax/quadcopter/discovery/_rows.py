@@ -8,6 +8,7 @@ interface of the generic engine (:class:`sindyjax.discrepancy.GivenRows`).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import functools
 import os
@@ -24,10 +25,12 @@ from ...discrepancy import (
     Effect,
     call_terms,
     centred_mean,
+    cosine_basis,
     cv_folds,
     estimate_smoothing,
     interpolation_knots,
     interval_means,
+    orthonormal,
 )
 from .._library import paper_mask
 from ._gap import features_key, full_features
@@ -261,7 +264,7 @@ class FlightRows:
             for e, i, j in zip(fixed, ends[:-1], ends[1:], strict=True)
         }
 
-    def remove_slow(self, cutoff_hz: float) -> int:
+    def remove_slow(self, cutoff_hz: float, through: Effect | None = None) -> int:
         """Partial a slowly varying disturbance out of every row; returns its dimension.
 
         The zero-mean cosines of the row times up to ``cutoff_hz`` (a smooth force of unknown
@@ -270,21 +273,37 @@ class FlightRows:
         those of the model with the disturbance as a nuisance term in every equation. Constant
         columns stay, so a steady force is still read; what an effect's columns share with
         the disturbance's band is given up (a drag is then read from the velocity's faster
-        part). Cosines times the wind's columns (a time-varying wind through the rotor drag)
-        were tried too: 7x the dimension, and the rotor drag, whose slow part they contain,
-        was no longer named at all.
+        part).
+
+        ``through``: an effect whose columns the disturbance also enters through (the wind's
+        columns: a wind that varies in time acts through the rotor drag's geometry, so a
+        gust also leaves the tilt times a slow function in the vertical force). Each of its
+        columns times each cosine is partialled out as well, which leaves a drag only the
+        velocity above ``cutoff_hz`` to be read from. Rows already rid of the cosines alone
+        may be given: the wider span contains theirs.
         """
-        t = self.t_rows
-        span = float(t[-1] - t[0])
-        k = int(min(np.ceil(2.0 * cutoff_hz * span), self.rows // 10, 400))
-        if k < 1:
+        basis = cosine_basis(self.t_rows, cutoff_hz, self.rows)
+        if basis.shape[1] == 0:
             return 0
-        phase = np.pi * (t - t[0]) / span
-        basis = np.cos(phase[:, None] * np.arange(1, k + 1)[None])
-        self.slow, _ = np.linalg.qr(basis - basis.mean(axis=0))
+        if through is not None:
+            # The wind's columns repeat one product (-n_x n_y in eqs 7 and 8): the stacked
+            # functions are rank-deficient, and orthonormal() keeps their span only.
+            aux = self.aux(through, through.settings[0])
+            raw = self._regress(_term_features(through.terms), [aux])[0][self.keep]
+            mods = raw / np.sqrt(np.mean(raw**2, axis=0) + 1e-300)
+            basis = np.concatenate([basis, *(m[:, None] * basis for m in mods.T)], axis=1)
+        self.slow = orthonormal(basis)
         self.paper, self.b = self._project(self.paper), self._project(self.b)
         self._blocks = {key: self._project(v) for key, v in self._blocks.items()}
         return int(self.slow.shape[1])
+
+    def widened(self, cutoff_hz: float, through: Effect) -> FlightRows:
+        """A copy of these rows with the disturbance also partialled out ``through`` an
+        effect's columns (:meth:`remove_slow`); these rows are left as they are."""
+        new = copy.copy(self)
+        new._blocks, new._joint = dict(self._blocks), dict(self._joint)
+        new.remove_slow(cutoff_hz, through)
+        return new
 
     def _project(self, a: np.ndarray) -> np.ndarray:
         if self.slow is None:
@@ -604,6 +623,14 @@ class FlightSetRows(FlightRows):
         self._restack()
         self.slow = k or None
         return k
+
+    def widened(self, cutoff_hz: float, through: Effect) -> FlightSetRows:
+        """A copy with each flight's rows widened (:meth:`FlightRows.widened`)."""
+        new = copy.copy(self)
+        new._parts = tuple(p.widened(cutoff_hz, through) for p in self._parts)
+        new._restack()
+        new.slow = sum(int(p.slow.shape[1]) for p in new._parts if p.slow is not None) or None
+        return new
 
     def _stack(self, method, effect, setting):
         return np.concatenate([getattr(p, method)(effect, setting) for p in self._parts])
