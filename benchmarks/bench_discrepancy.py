@@ -165,12 +165,13 @@ def _dx_flag(find) -> bool:
     return any(w.get("derivative_flagged", w["flagged"]) for w in find)
 
 
-def main_nulls(seeds: int):
-    """False-alarm rates of every realistic noise pipeline (nothing hidden)."""
+def main_nulls(seeds: int, pairs: bool = False):
+    """False-alarm rates of every realistic noise pipeline (nothing hidden); ``pairs``: with
+    the pair step on (``discover(pairs=True)``), written to discrepancy_nulls_pairs.json."""
     t0 = time.time()
     rows = {}
     for name in _nulls.PIPELINES:
-        reps = _nulls.false_alarms(name, range(seeds))
+        reps = _nulls.false_alarms(name, range(seeds), pairs=pairs)
         rows[name] = {
             "named_rate": float(np.mean([bool(r.named) for r in reps])),
             "named": [list(r.named) for r in reps if r.named],
@@ -211,6 +212,7 @@ def main_nulls(seeds: int):
             "(SG dx, or integral rows)"
         ),
         "seeds": seeds,
+        "pairs": pairs,
         "false_alarm": (
             "anything named (named_rate); an equation flagged unexplained (unexplained_rate) or "
             "as a discrepancy (discrepancy_rate), dx-row flags confirmed on the held-input "
@@ -220,7 +222,7 @@ def main_nulls(seeds: int):
         "wall_s": time.time() - t0,
         "note": "machine shared with other jobs while this ran",
     }
-    print(write_result("discrepancy_nulls", payload))
+    print(write_result("discrepancy_nulls_pairs" if pairs else "discrepancy_nulls", payload))
 
 
 def _mixture_one(seed, noise, gust):
@@ -451,6 +453,7 @@ def main(argv=None):
     ap.add_argument("--processing", action="store_true", help="real-log processing pipelines")
     ap.add_argument("--pipelines", default=",".join(PIPELINES))
     ap.add_argument("--wind", action="store_true", help="independent plant in steady wind, gusts")
+    ap.add_argument("--pairs", action="store_true", help="with --nulls: the pair step on")
     args = ap.parse_args(argv)
     if args.wind:
         main_wind(args.seeds)
@@ -459,7 +462,7 @@ def main(argv=None):
         main_integral(args.seeds, args.null_seeds)
         return
     if args.nulls:
-        main_nulls(args.seeds)
+        main_nulls(args.seeds, args.pairs)
         return
     if args.mixture:
         main_mixture(args.seeds)

@@ -78,6 +78,11 @@ RUNS: dict[str, tuple[list[str], list[str], str | None]] = {
         ["discrepancy_nulls.json"],
         None,
     ),
+    "discrepancy_nulls_pairs": (
+        ["bench_discrepancy.py", "--nulls", "--pairs", "--seeds", "20"],
+        ["discrepancy_nulls_pairs.json"],
+        None,
+    ),
     "discrepancy_mixture": (
         ["bench_discrepancy.py", "--mixture", "--seeds", "5"],
         ["discrepancy_mixture.json"],
@@ -89,7 +94,7 @@ RUNS: dict[str, tuple[list[str], list[str], str | None]] = {
         None,
     ),
     "discrepancy_wind": (
-        ["bench_discrepancy.py", "--wind", "--seeds", "4"],
+        ["bench_discrepancy.py", "--wind", "--seeds", "10"],
         ["discrepancy_wind.json"],
         None,
     ),
