@@ -639,8 +639,8 @@ def discover(
             only explain together), at the family-wise level ``alpha / pairs searched``.
         disturbance: 1-based equations where a slowly varying disturbance of unknown shape
             may act (a gust on a drag, a drifting load, an unlogged slow input). Where one of
-            them stays unexplained after the selection with at least half its residual
-            energy at or below ``2 disturbance_hz``, zero-mean cosines up to
+            them stays unexplained after the selection with at least half of its residual's
+            energy above the noise floor at or below ``2 disturbance_hz``, zero-mean cosines up to
             ``disturbance_hz`` (each segment's own) are partialled out of every row and the
             selection runs again (:mod:`sindyjax.discrepancy._nuisance`); those equations
             stay ``unexplained``, with a note. An effect is then read from its columns'
@@ -672,6 +672,7 @@ def discover(
     if not isinstance(library, Library):
         raise ValueError(f"library must be a sindyjax.Library; got {type(library).__name__}.")
     effects = _check_effects(effects, n)
+    disturbance = _check_disturbance(disturbance, disturbance_hz, n)
     q = library.n_features
     mask = np.ones((q, n), bool) if mask is None else np.asarray(mask, bool)
     if mask.shape != (q, n):
@@ -691,7 +692,6 @@ def discover(
         confirm, smoothing = _rows_of(segs, joint, "integral")
         prob.confirm = _given_rows(confirm, q, effects, sizes, mask, cv_block, "integral")
         prob.confirm.t_rows, prob.confirm.segments = _row_times(segs, "integral", smoothing[0])
-    disturbance = _check_disturbance(disturbance, disturbance_hz, n)
     if resolution is None:
         resolution = 1e-4 if method == "given" else 1e-3
     rules = Rules(

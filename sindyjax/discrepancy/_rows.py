@@ -53,8 +53,13 @@ class GivenRows:
         """Partial a slowly varying disturbance of unknown shape out of every row (targets,
         nominal columns and candidate blocks): each segment's zero-mean cosines up to
         ``cutoff_hz`` (:func:`sindyjax.discrepancy.cosine_basis`); returns its dimension."""
-        if self.t_rows is None:
-            raise ValueError("remove_slow needs the rows' times: build GivenRows with t_rows=.")
+        if self.t_rows is None or np.shape(self.t_rows) != (self.rows,):
+            raise ValueError(
+                f"remove_slow needs the times of the {self.rows} rows: build GivenRows with "
+                "t_rows=."
+            )
+        if sum(self.segments) != self.rows:
+            raise ValueError(f"segments {self.segments} must add up to the {self.rows} rows.")
         ends = np.cumsum([0, *self.segments])
         parts = []
         for lo, hi in zip(ends[:-1], ends[1:], strict=True):
