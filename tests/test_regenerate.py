@@ -31,7 +31,7 @@ def test_the_plan_lists_each_command_and_unknown_runs_are_refused(capsys):
     assert regenerate.main(["--list", "--only", "discrepancy_wind,motors"]) == 0
     out = capsys.readouterr().out.splitlines()
     assert out == [
-        "discrepancy_wind: python benchmarks/bench_discrepancy.py --wind --seeds 4 -> "
+        "discrepancy_wind: python benchmarks/bench_discrepancy.py --wind --seeds 10 -> "
         "discrepancy_wind.json",
         "motors: python benchmarks/bench_motors.py -> motors.json",
     ]
