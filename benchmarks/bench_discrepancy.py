@@ -10,14 +10,15 @@ least by half. Flights with nothing hidden give the false-positive rate.
 Run: ``python benchmarks/bench_discrepancy.py [--seeds 20] [--null-seeds 100]``; logs without
 derivative columns: ``python benchmarks/bench_discrepancy.py --integral --seeds 10
 --null-seeds 40`` (writes discrepancy_integral.json); realistic noise pipelines with nothing
-hidden: ``--nulls --seeds 20`` (discrepancy_nulls.json); the independent NumPy multirotor
+hidden: ``--nulls --seeds 20`` (discrepancy_nulls.json; with ``--pairs`` the pair step is on,
+discrepancy_nulls_pairs.json); the independent NumPy multirotor
 with catalogued and uncatalogued effects at 0.1/1/3% state noise: ``--mixture --seeds 5``
 (discrepancy_mixture.json); processing pipelines of real logs (Savitzky-Golay and zero-phase
 Butterworth derivatives, moving-mean states, states interpolated from 50 Hz, combinations) on
 the independent multirotor, nothing hidden and a parasitic drag hidden: ``--processing
 --seeds 5`` (discrepancy_processing.json); flights in wind on the independent multirotor
 (drag on the airspeed; steady wind 0-4 m/s in random directions, gusts up to 1.5 m/s):
-``--wind --seeds 4`` (discrepancy_wind.json).
+``--wind --seeds 10`` (discrepancy_wind.json).
 """
 
 from __future__ import annotations
