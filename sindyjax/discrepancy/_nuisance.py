@@ -3,7 +3,8 @@
 A gust on a drag, a drifting load or an unlogged slow input leaves a residual whose energy
 sits at low frequencies; no candidate effect describes it, and an effect next to it can read
 some of it. :func:`slow_equations` finds such equations after a selection (at least
-:data:`SLOW_SHARE` of the residual energy below a frequency, each segment's own spectrum);
+:data:`SLOW_SHARE` of the residual's energy above its noise floor below a frequency, each
+segment's own spectrum);
 :func:`cosine_basis` gives the nuisance that is then projected out of every row (zero-mean
 cosines of the row times up to a cutoff, per segment: a disturbance does not continue from
 one flight into the next). By Frisch-Waugh-Lovell the effects are then selected and read as
@@ -70,7 +71,8 @@ def slow_equations(
     hz: float,
 ) -> dict[int, float]:
     """``{equation: share}`` of the 1-based ``equations`` whose residual holds at least
-    :data:`SLOW_SHARE` of its energy at or below ``hz`` (:func:`slow_share`)."""
+    :data:`SLOW_SHARE` of its energy above the noise floor at or below ``hz``
+    (:func:`slow_share`)."""
     out = {}
     for eq in equations:
         share = slow_share(resid[:, eq - 1], t, segments, hz)
