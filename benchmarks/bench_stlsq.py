@@ -8,7 +8,8 @@
     API and through a user's own ``jax.jit(jax.vmap(jax.vmap(sindyjax.stlsq)))``. Agreement
     is checked fit by fit; flops are counted and compared with the machine's peak.
 (b) First call, compilation included, in fresh processes (``--first-call-only``: just this,
-    to ``first_call[_coresN].json``), pinned under ``--cores`` and with every core.
+    to ``first_call[_coresN].json``), pinned under ``--cores`` and with every core; with
+    ``--baseline REV`` the package at git revision REV is timed alternately beside it.
 (c) Scaling: samples 2e3..2e6 and candidates 15..210 (degree-4 polynomial library of an
     N-variable Lorenz-96 system, N = 2..6), exact derivatives.
 
@@ -30,6 +31,7 @@ import os
 import resource
 import subprocess
 import sys
+import tempfile
 import time
 import warnings
 from pathlib import Path
@@ -413,12 +415,36 @@ print(json.dumps({"import_s": t_import, "first_call_s": time.perf_counter() - t0
 """
 
 
-def part_b(flight_theta, flight_dx, tmp, repeats=3):
+def _first_call(tmp, mode, cores, env):
+    r = subprocess.run(
+        [sys.executable, "-c", FIRST_CALL, str(tmp), mode],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=env,
+        cwd=tmp.parent,  # not the repository: its sindyjax would shadow a baseline's
+        preexec_fn=lambda c=cores: os.sched_setaffinity(0, c),
+    )
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def _medians(runs):
+    return {
+        "first_call_s": float(np.median([r["first_call_s"] for r in runs])),
+        "import_s": float(np.median([r["import_s"] for r in runs])),
+        "runs": runs,
+    }
+
+
+def part_b(flight_theta, flight_dx, tmp, repeats=3, baseline=None):
     """First calls (compilation included), each in a fresh process, ``repeats`` times.
 
     Timed with this process's cores (pinned under ``--cores``) and, when that is fewer, with
     every core the machine lends (a user's process: XLA:CPU compiles with a thread pool sized
-    from the affinity mask). Each entry gives the median and every run.
+    from the affinity mask). Each entry gives the median and every run. ``baseline``: the
+    root of another checkout of the package (a worktree at a git revision), run alternately
+    with this one, so both are timed on the machine in the same state; its medians go under
+    ``"baseline"`` with the ratio.
     """
     np.savez(tmp, theta=flight_theta, dx=flight_dx)
     here = sorted(os.sched_getaffinity(0))
@@ -426,25 +452,28 @@ def part_b(flight_theta, flight_dx, tmp, repeats=3):
     if len(here) < len(ALL_CORES):
         settings.append(("all_cores", ALL_CORES))
     out = {}
+    # Python's bytecode cache as a user has it (a sandbox may set this; every fresh process
+    # would then compile sindyjax's and JAX's modules again, 0.3-0.4 s of each first call).
+    env = dict(os.environ)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
+    old_env = None
+    if baseline is not None:
+        old_env = dict(env, PYTHONPATH=str(baseline) + os.pathsep + env.get("PYTHONPATH", ""))
     try:
         for label, cores in settings:
             block = {"cores": cores}
             for mode in ("stlsq", "user_vmap", "user_vmap_classical", "sweep"):
-                runs = []
+                runs, old = [], []
                 for _ in range(repeats):
-                    r = subprocess.run(
-                        [sys.executable, "-c", FIRST_CALL, str(tmp), mode],
-                        capture_output=True,
-                        text=True,
-                        check=True,
-                        preexec_fn=lambda c=cores: os.sched_setaffinity(0, c),
+                    runs.append(_first_call(tmp, mode, cores, env))
+                    if old_env is not None:
+                        old.append(_first_call(tmp, mode, cores, old_env))
+                block[mode] = _medians(runs)
+                if old:
+                    block[mode]["baseline"] = _medians(old)
+                    block[mode]["speedup_vs_baseline"] = (
+                        block[mode]["baseline"]["first_call_s"] / block[mode]["first_call_s"]
                     )
-                    runs.append(json.loads(r.stdout.strip().splitlines()[-1]))
-                block[mode] = {
-                    "first_call_s": float(np.median([r["first_call_s"] for r in runs])),
-                    "import_s": float(np.median([r["import_s"] for r in runs])),
-                    "runs": runs,
-                }
             out[label] = block
     finally:
         tmp.unlink()
@@ -733,6 +762,11 @@ def main():
         action="store_true",
         help="only (b): write first_call.json (or first_call_cores<N>.json)",
     )
+    ap.add_argument(
+        "--baseline",
+        metavar="REV",
+        help="with --first-call-only: also time the package at this git revision, alternately",
+    )
     args = ap.parse_args()
     import jax
 
@@ -740,10 +774,28 @@ def main():
     load = os.getloadavg()
     if args.first_call_only:
         _, _, flight, theta = paper_data()
-        b = part_b(theta, np.asarray(flight.dx), RESULTS / "_first_call_tmp.npz", repeats=5)
+        root = Path(__file__).resolve().parents[1]
+        old = None
+        if args.baseline:
+            old = Path(tempfile.mkdtemp(prefix="first_call_")) / "baseline"
+            subprocess.run(
+                ["git", "worktree", "add", "--detach", str(old), args.baseline],
+                check=True,
+                cwd=root,
+                capture_output=True,
+            )
+        try:
+            tmp = Path(tempfile.mkdtemp(prefix="first_call_")) / "flight.npz"
+            b = part_b(theta, np.asarray(flight.dx), tmp, repeats=5, baseline=old)
+        finally:
+            if old is not None:
+                subprocess.run(
+                    ["git", "worktree", "remove", "--force", str(old)], cwd=root, check=False
+                )
         b["note"] = (
             f"load average at start {load[0]:.1f}, at end {os.getloadavg()[0]:.1f}; medians "
             "of 5 fresh processes per entry (import excluded from first_call_s)"
+            + (f"; baseline: the package at {args.baseline}, run alternately" if old else "")
         )
         print(json.dumps(b, indent=1))
         print(

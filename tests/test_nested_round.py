@@ -185,6 +185,43 @@ def test_masked_ridge_noisy_paths_equal_single_fits():
                 _assert_path(user, ref, 1e-10, lams)
 
 
+def test_nested_vmaps_trace_the_loop_once_and_equal_single_fits(monkeypatch):
+    """A user's ``jit(vmap(vmap(stlsq)))`` (4 noise levels x 30 thresholds x 12 equations,
+    1440 columns: the nested round, then blocks of the still-changing columns) traces the
+    solver loop once, at the whole batch: every vmap level inside hands its call to the rule
+    one level out, which used to trace the whole loop at that level's size for nothing. Both
+    the classical and the masked grid equal single fits, fit by fit."""
+    from sindyjax.identification import _stlsq
+
+    traced = []
+    loop = _stlsq._blocked_loop
+
+    def spy(route, max_iter, unbias, in_loop, r, c, thr, *rest, **kwargs):
+        traced.append(thr.shape[-1])
+        return loop(route, max_iter, unbias, in_loop, r, c, thr, *rest, **kwargs)
+
+    monkeypatch.setattr(_stlsq, "_blocked_loop", spy)
+    theta = _library(30.0, seed=8)
+    dx = _sparse_problem(theta, n=12, seed=8, noise=0.0)
+    rng = np.random.default_rng(9)
+    levels = (0.0, 0.01, 0.03, 0.1)
+    dxs = np.stack([dx + lv * dx.std(0) * rng.normal(size=dx.shape) for lv in levels])
+    lams = np.geomspace(1e-3, 2.0, 30)
+    mask = rng.random((theta.shape[1], 12)) < 0.4
+    for mk in (None, mask):
+        traced.clear()
+        grid = jax.jit(
+            jax.vmap(
+                jax.vmap(lambda d, lam, mk=mk: sj.stlsq(theta, d, lam, mask=mk), (None, 0)),
+                (0, None),
+            )
+        )(jnp.asarray(dxs), jnp.asarray(lams))
+        assert traced == [len(levels) * len(lams) * 12], traced
+        for i, d in enumerate(dxs):
+            ref = np.stack([np.asarray(sj.stlsq(theta, d, float(lam), mask=mk)) for lam in lams])
+            _assert_path(grid[i], ref, 1e-10, lams)
+
+
 @pytest.mark.slow
 def test_gradient_through_a_vmapped_path_equals_single_fits():
     theta = _library(2.0, seed=6)

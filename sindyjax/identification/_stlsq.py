@@ -394,7 +394,11 @@ def _nested_round(route, r, c, z0, thr, ridge, allowed):
     eye = jnp.broadcast_to(jnp.eye(q, dtype=gp.dtype), gp.shape)
     inv = jax.lax.linalg.triangular_solve(low, eye, left_side=True, lower=True)  # L^-1
     m = jnp.take_along_axis(act, order[:, :, None], 0)  # every column's support: a prefix
-    broken = jnp.any(m & (jnp.cumsum(bad.T, axis=0) > 0)[:, :, None], axis=0)  # (G, T)
+    # A bad pivot breaks every prefix that reaches it: a prefix OR, as one product with a
+    # triangle of ones (a cumsum lowers to a cascade of reduce-windows on XLA:CPU, each a
+    # kernel compiled on the first call).
+    reach = jnp.einsum("ij,gj->ig", jnp.tril(jnp.ones((q, q), gp.dtype)), bad.astype(gp.dtype))
+    broken = jnp.any(m & (reach > 0)[:, :, None], axis=0)  # (G, T)
     back = jnp.argsort(order, axis=0)[:, :, None]
 
     def solve(b):  # b (q, G, T) -> (q, G, T), in z's order
@@ -497,19 +501,24 @@ def _compacting_loop(
     STLSQ's rounds run in lockstep (one ``while_loop`` over the batch), but most fits settle
     after one refit (a threshold path of a degree-3 library: 139 of 153 columns settle after
     one round, the rest after two or three). After round 1 the columns whose support still
-    changes are gathered into a batch of half the size (when they fit) and the remaining rounds
-    run there, recursively; otherwise the loop goes on over all columns. The result is the
-    same as :func:`_loop`'s: a column's rounds depend on that column alone. Only for plain
-    loops (first guess given, no unbiased refit phase, ``R`` shared by every column).
+    changes are gathered, in order, into blocks of an eighth of the batch, and each block runs
+    to its fixed point (:func:`_pending_blocks`: one compiled solver loop of that size, run as
+    many times as blocks are needed). The result is the same as :func:`_loop`'s: a column's
+    rounds depend on that column alone. Only for plain loops (first guess given, no unbiased
+    refit phase, ``R`` shared by every column).
+
+    This replaced buckets of an eighth, a half or all of the columns under a ``lax.switch``,
+    recursively: each bucket compiled its own loop. Measured on a degree-3 threshold path of
+    Lorenz data (51 thresholds x 3 equations, q = 20), first call: 222 XLA kernels and
+    4.3-5.0 s of compilation then, 81 and 1.6 s now; warm 0.4-0.6 ms either way.
 
     ``resumed``: ``(z0, first)`` already are round 1's result (:func:`_nested_round`); the
     columns still changing are gathered at once, and ``max_iter`` rounds are left.
     """
     n_cols = thr.shape[1]
-    # Not where the batch is big enough for the unrolled factorisation: each level of the
-    # recursion compiles the solver twice, which for the unrolled code costs seconds (measured:
-    # first call of the classical paper sweep 23 s instead of 2.4 s), and the blocked loop
-    # stops block by block there anyway.
+    # Not where the batch is big enough for the unrolled factorisation: its blocks would run
+    # the LAPACK one, a second solver to compile, and the blocked loop stops block by block
+    # there anyway.
     unrolled = _unrolls(thr.shape[0], n_cols)
     small = n_cols < _COMPACT_MIN or unrolled
     left = max_iter if resumed else max_iter - 1  # rounds after z1
@@ -519,36 +528,7 @@ def _compacting_loop(
         z1, s1 = z0, first
     else:
         z1, s1 = _loop(route, 1, False, False, r, c, thr, ridge, allowed, first, z0)
-    pending = jnp.any(((jnp.abs(z1) >= thr) & allowed) != s1, axis=0)
-    ridge = jnp.broadcast_to(ridge, thr.shape)
-
-    def rest(c, thr, ridge, allowed, first, z0):
-        args = (r, c, thr, ridge, allowed, first, z0)
-        return _compacting_loop(route, left, False, False, *args)
-
-    def gathered(k):
-        def run(_):
-            (cols,) = jnp.nonzero(pending, size=k, fill_value=0)
-            take = functools.partial(jnp.take, indices=cols, axis=1)
-            zk, sk = rest(*(take(a) for a in (c, thr, ridge, allowed, s1, z1)))
-            # Padding slots repeat column 0; only the genuinely pending columns are written.
-            keep = jnp.arange(k) < jnp.sum(pending)
-            dst = jnp.where(keep, cols, n_cols)  # out of bounds: dropped
-            return (
-                z1.at[:, dst].set(zk, mode="drop"),
-                s1.at[:, dst].set(sk, mode="drop"),
-            )
-
-        return run
-
-    def everything(_):
-        return _loop(route, left, False, False, r, c, thr, ridge, allowed, s1, z1)
-
-    # The smallest bucket that holds the pending columns: an eighth (typical: 14 of 153 columns
-    # of a threshold path still change after round 1), a half, or all of them.
-    sizes = sorted({-(-n_cols // 8), -(-n_cols // 2)})
-    index = jnp.sum(jnp.sum(pending) > jnp.asarray(sizes))
-    return jax.lax.switch(index, [gathered(k) for k in sizes] + [everything], None)
+    return _pending_blocks(route, left, r, c, thr, ridge, allowed, s1, z1, -(-n_cols // 8))
 
 
 def _block_size(q):
@@ -615,7 +595,7 @@ def _pending_blocks(route, max_iter, r, c, thr, ridge, allowed, s1, z1, bs):
     ridge = jnp.broadcast_to(ridge, thr.shape)
     pending = jnp.any(((jnp.abs(z1) >= thr) & allowed) != s1, axis=0)
     nb = -(-big_n // bs)
-    (cols,) = jnp.nonzero(pending, size=nb * bs, fill_value=big_n)  # padding: out of bounds
+    cols = _first_pending(pending, nb * bs, big_n)  # padding: out of bounds
     n_blocks = (jnp.sum(pending) + bs - 1) // bs
 
     def body(state):
@@ -631,11 +611,74 @@ def _pending_blocks(route, max_iter, r, c, thr, ridge, allowed, s1, z1, bs):
     return z, sup
 
 
+def _first_pending(pending, size, fill):
+    """The indices of the first ``size`` true entries of ``pending`` (N,), in order, padded
+    with ``fill``: ``jnp.nonzero(pending, size=size, fill_value=fill)``, as a stable sort
+    (``jnp.nonzero``'s cumsum lowers to a cascade of reduce-windows on XLA:CPU, each a kernel
+    compiled on the first call: 11 of the 99 of the classical 500-fit user vmap)."""
+    n = pending.shape[0]
+    order = jnp.argsort(~pending, stable=True)
+    order = order[:size] if size <= n else jnp.concatenate([order, jnp.zeros(size - n, int)])
+    return jnp.where(jnp.arange(size) < jnp.sum(pending), order, fill)
+
+
 def _flat_batch(a, batched, size):
     """(B, q, N) (or unbatched (q, N)) -> (q, B N): the vmapped axis joins the column axis."""
     if not batched:
         a = jnp.broadcast_to(a, (size,) + a.shape)
     return jnp.moveaxis(a, 0, -2).reshape(a.shape[1:-1] + (size * a.shape[-1],))
+
+
+# True while a custom_vmap's body is traced only for its output's shapes (see _rebatched).
+_SHAPES_ONLY = contextvars.ContextVar("sindyjax_shapes_only", default=False)
+
+
+def _rebatched(args) -> bool:
+    """Whether a ``custom_vmap`` call with these arguments goes straight to its vmap rule.
+
+    ``custom_vmap`` traces its body at every call, and a call that lands on a vmap with a
+    batched argument discards that trace for the rule's. Under nested vmaps every level's rule
+    calls the loop again, one level out, so each level traced the whole loop once for nothing
+    (the classical 500-fit user vmap: 0.49 s of its 0.85 s trace, for a 600-column compacting
+    loop). Read from JAX's batching trace; on a JAX without these internals, False (the body is
+    traced, as before).
+    """
+    try:
+        from jax._src import core
+        from jax._src.interpreters import batching
+    except ImportError:  # pragma: no cover - JAX internals moved
+        return False
+    trace = getattr(getattr(core, "trace_ctx", None), "trace", None)
+    if not isinstance(trace, getattr(batching, "BatchTrace", ())):
+        return False
+    tag = getattr(trace, "tag", None)
+    return any(
+        isinstance(leaf, batching.BatchTracer)
+        and leaf._trace.tag is tag
+        and leaf.batch_dim is not batching.not_mapped
+        for leaf in jax.tree.leaves(args)
+    )
+
+
+def _under_vmap() -> bool:
+    """Whether the current trace is a vmap's (JAX internals; False where they moved)."""
+    try:
+        from jax._src import core
+        from jax._src.interpreters import batching
+    except ImportError:  # pragma: no cover - JAX internals moved
+        return False
+    trace = getattr(getattr(core, "trace_ctx", None), "trace", None)
+    return isinstance(trace, getattr(batching, "BatchTrace", ()))
+
+
+def _call_rebatchable(fn, *args):
+    """``fn(*args)`` for a custom_vmap ``fn`` whose body returns placeholders of its output's
+    shapes while ``_SHAPES_ONLY`` is set: set exactly when the rule takes the call."""
+    token = _SHAPES_ONLY.set(_rebatched(args))
+    try:
+        return fn(*args)
+    finally:
+        _SHAPES_ONLY.reset(token)
 
 
 @functools.cache
@@ -653,11 +696,20 @@ def _batched_loop(route, max_iter, unbias, in_loop, resumed=False):
 
     @jax.custom_batching.custom_vmap
     def loop(r, c, thr, ridge, allowed, first, z0):
+        if _SHAPES_ONLY.get():  # the vmap rule takes this call (see _rebatched)
+            return jnp.zeros(thr.shape, c.dtype), jnp.zeros(thr.shape, bool)
         args = (r, c, thr, ridge, allowed, first, z0)
         return _blocked_loop(route, max_iter, unbias, in_loop, *args, resumed)
 
     @loop.def_vmap
     def _rule(size, in_batched, r, c, thr, ridge, allowed, first, z0):
+        token = _SHAPES_ONLY.set(False)
+        try:
+            return _flat_rule(size, in_batched, r, c, thr, ridge, allowed, first, z0)
+        finally:
+            _SHAPES_ONLY.reset(token)
+
+    def _flat_rule(size, in_batched, r, c, thr, ridge, allowed, first, z0):
         rb, cb, tb, gb, ab, fb, zb = in_batched
         n = c.shape[-1]
 
@@ -672,7 +724,8 @@ def _batched_loop(route, max_iter, unbias, in_loop, resumed=False):
             pairs = ((c, False), (thr, True), (ridge, False), (allowed, False))
             pairs += ((jnp.moveaxis(s1, -1, 0), True), (jnp.moveaxis(z1, -1, 0), True))
             flat = [_flat_batch(a, b, size) for a, b in pairs]
-            z, sup = _batched_loop(route, max_iter - 1, unbias, in_loop, True)(r, *flat)
+            resume = _batched_loop(route, max_iter - 1, unbias, in_loop, True)
+            z, sup = resume(r, *flat)
             return (unflat(z), unflat(sup)), (True, True)
         shape = thr.shape[1:] if tb else thr.shape  # (K, n): z's coordinates
         ridge = jnp.broadcast_to(ridge, ((size,) if gb else ()) + shape)
@@ -687,10 +740,10 @@ def _batched_loop(route, max_iter, unbias, in_loop, resumed=False):
             r = jnp.moveaxis(r, 0, -2).reshape(r.shape[1], r.shape[2], size * n)
         elif r.ndim == 3:  # (q, q, N) shared by the batch
             r = jnp.tile(r, (1, 1, size))
-        z, sup = loop(r, *flat)
+        z, sup = _call_rebatchable(loop, r, *flat)
         return (unflat(z), unflat(sup)), (True, True)
 
-    return loop
+    return functools.partial(_call_rebatchable, loop)
 
 
 def _first_guess(route, r, c, ridge, first):
@@ -1167,21 +1220,32 @@ def stlsq(
             # runs on every call (measured: 0.8 of the 1.2 ms of a degree-3 threshold path on
             # Lorenz data, cond 166).
             prepared = _prepare_q_host(np.asarray(theta), bool(normalize_columns))
+            if route in ("ne", "ne+refine") and _is_concrete(alpha) and float(alpha) == 0.0:
+                # The first guess (every candidate, no ridge) is then R^-1 Q^T dxdt: one
+                # product with R^-1 from the host, not a factorisation and its substitutions
+                # in the program (about ten kernels fewer to compile on a first call).
+                prepared += (_triangular_inverse(prepared[3]),)
     # A concrete mask (also one closed over inside a user's jit) compresses the refits onto
     # each equation's allowed candidates.
     support = None if mask is None or not _is_concrete(mask) else support_index(np.asarray(mask))
-    return _stlsq_jit(
-        theta,
-        dxdt,
-        threshold,
-        allowed,
-        alpha,
-        support,
+    # Under a user's vmap the fit is traced inline, not as a jitted call: a jitted call is
+    # batched as a jaxpr, one vmap at a time, so each vmap's rule of the loop inside it runs
+    # on a finished jaxpr, and the next one out traces the whole loop again (see _rebatched).
+    fit, args = _stlsq_jit, (theta, dxdt, threshold, allowed, alpha, support)
+    # Values checked here on the host (concrete ones) are not checked again in the program.
+    checked = (_is_concrete(theta_in), _is_concrete(threshold), _is_concrete(alpha))
+    if _under_vmap():
+        # As a jitted call sees them: JAX arrays, never NumPy ones (e.g. R indexed by a mask).
+        fit, args = _stlsq_jit._fun, jax.tree.map(jnp.asarray, args)
+        prepared = None if prepared is None else jax.tree.map(jnp.asarray, prepared)
+    return fit(
+        *args,
         max_iter=int(max_iter),
         unbias=unbias,
         normalize_columns=bool(normalize_columns),
         route=route,
         prepared=prepared,
+        checked=checked,
     )
 
 
@@ -1270,7 +1334,13 @@ def _prepare_q_host(theta: np.ndarray, normalize_columns: bool):
     return tuple(np.asarray(a, theta.dtype) for a in (scale, s, qmat, r))
 
 
-@programs.jit(static_argnames=("max_iter", "unbias", "normalize_columns", "route"))
+def _triangular_inverse(r: np.ndarray) -> np.ndarray:
+    """``R^-1`` of a nonsingular upper-triangular ``R``, on the host (NumPy's LAPACK solve;
+    SciPy's triangular solve would add SciPy's import, 0.3 s, to a user's first call)."""
+    return np.triu(np.linalg.solve(r, np.eye(r.shape[0], dtype=r.dtype))).astype(r.dtype)
+
+
+@programs.jit(static_argnames=("max_iter", "unbias", "normalize_columns", "route", "checked"))
 def _stlsq_jit(
     theta,
     dxdt,
@@ -1284,33 +1354,43 @@ def _stlsq_jit(
     unbias,
     normalize_columns,
     route,
+    checked=(False, False, False),
 ):
     """The fit as one program; ``prepared``: :func:`_prepare_q` of ``theta`` when it was
-    computed already (a route other than "gram")."""
+    computed already (a route other than "gram"), with ``R^-1`` after it where the first guess
+    is ``R^-1 Q^T dxdt`` (no ridge); ``checked``: whether ``theta``, ``threshold`` and
+    ``alpha`` were checked on the host already (concrete values)."""
     # All value checks go into ONE error_if per call: on XLA:CPU (jax 0.10) several error_if
     # callbacks in one program, e.g. two vmapped stlsq calls under one jit, can deadlock the
     # runtime's thread pool (seen with 8 callbacks; never with one per call).
+    theta_ok, threshold_ok, alpha_ok = checked
+    no = jnp.zeros((), bool)
     bad = jnp.stack(
         [
-            ~jnp.all(jnp.isfinite(theta)),
+            no if theta_ok else ~jnp.all(jnp.isfinite(theta)),
             ~jnp.all(jnp.isfinite(dxdt)),
-            ~(threshold >= 0) | ~jnp.isfinite(threshold),
-            ~(alpha >= 0) | ~jnp.isfinite(alpha),
+            no if threshold_ok else ~(threshold >= 0) | ~jnp.isfinite(threshold),
+            no if alpha_ok else ~(alpha >= 0) | ~jnp.isfinite(alpha),
         ]
     )
     # Sanitised inputs keep the solve well defined; the error below still fires on `bad`.
-    theta = jnp.where(jnp.isfinite(theta), theta, 0.0)
+    theta = theta if theta_ok else jnp.where(jnp.isfinite(theta), theta, 0.0)
     dxdt = jnp.where(jnp.isfinite(dxdt), dxdt, 0.0)
-    threshold = jnp.where(jnp.isfinite(threshold), threshold, 0.0)
-    alpha = jnp.where(alpha >= 0, alpha, 0.0)
+    threshold = threshold if threshold_ok else jnp.where(jnp.isfinite(threshold), threshold, 0.0)
+    alpha = alpha if alpha_ok else jnp.where(alpha >= 0, alpha, 0.0)
+    z0 = None
     if route == "gram":
         scale, s, ts, r = _prepare_gram(theta, normalize_columns)
         c = _gram_rhs(ts, r, dxdt)  # (q, n)
     else:
         # The m x q Q, not the QR of [Theta, dxdt] (:func:`_prepare`): under a user's vmap over
         # dxdt (noise levels) that would factorise Theta once per batch element.
-        scale, s, qmat, r = _prepare_q(theta, normalize_columns) if prepared is None else prepared
+        scale, s, qmat, r = (
+            _prepare_q(theta, normalize_columns) if prepared is None else prepared[:4]
+        )
         c = qmat.T @ dxdt  # (q, n)
+        if prepared is not None and len(prepared) == 5:
+            z0 = prepared[4] @ c  # the first guess: every candidate, no ridge
     z = reduced_stlsq(
         r,
         c,
@@ -1321,6 +1401,7 @@ def _stlsq_jit(
         unbias=unbias,
         route=route,
         support=support,
+        z0=z0,
     )
     xi = z / (s * scale)[:, None]
     bad = jnp.concatenate([bad, ~jnp.all(jnp.isfinite(xi))[None]])
