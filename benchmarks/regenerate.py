@@ -35,7 +35,11 @@ RUNS: dict[str, tuple[list[str], list[str], str | None]] = {
         ["stlsq_cores1.json", "stlsq_cores1.png"],
         None,
     ),
-    "first_call": (["bench_stlsq.py", "--first-call-only"], ["first_call.json"], None),
+    "first_call": (
+        ["bench_stlsq.py", "--first-call-only", "--baseline", "8cb0836"],
+        ["first_call.json"],
+        None,
+    ),
     "first_call_cores1": (
         ["bench_stlsq.py", "--first-call-only", "--cores", "1"],
         ["first_call_cores1.json"],
