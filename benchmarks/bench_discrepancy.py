@@ -16,7 +16,7 @@ with catalogued and uncatalogued effects at 0.1/1/3% state noise: ``--mixture --
 (discrepancy_mixture.json); processing pipelines of real logs (Savitzky-Golay and zero-phase
 Butterworth derivatives, moving-mean states, states interpolated from 50 Hz, combinations) on
 the independent multirotor, nothing hidden and a parasitic drag hidden: ``--processing
---seeds 5`` (discrepancy_processing.json); flights in wind on the independent multirotor
+--seeds 20`` (discrepancy_processing.json); flights in wind on the independent multirotor
 (drag on the airspeed; steady wind 0-4 m/s in random directions, gusts up to 1.5 m/s):
 ``--wind --seeds 10`` (discrepancy_wind.json).
 """
@@ -307,6 +307,10 @@ def main_processing(seeds: int, pipelines=PIPELINES):
     rows = {}
     for pipe in pipelines:
         exact, extra, d_err, drag_named, k_err, kinds, secs = 0, [], [], 0, [], set(), []
+        false_runs, drag_within = 0, 0
+        # The issue's tolerance for a reading: 10%, 15% where the states themselves are
+        # smoothed (a centred moving mean, or interpolation onto a finer clock).
+        tol = 0.15 if any(p.startswith(("mm", "rs")) for p in pipe.split("+")) else 0.10
         for s in range(seeds):
             for hidden in (False, True):
                 kw = {"rotor_drag": 0.0, "airframe_drag": 0.3} if hidden else {}
@@ -317,6 +321,8 @@ def main_processing(seeds: int, pipelines=PIPELINES):
                 secs.append(time.perf_counter() - t0)
                 kinds |= {p["kind"] for p in rep.processing}
                 phys = {e.name: e.physical for e in rep.effects}
+                false = set(rep.named) - plant_truth - ({"linear_drag"} if hidden else set())
+                false_runs += bool(false)
                 if not hidden:
                     exact += set(rep.named) == plant_truth
                     extra += sorted(set(rep.named) - plant_truth)
@@ -329,10 +335,14 @@ def main_processing(seeds: int, pipelines=PIPELINES):
                     if "linear_drag" in phys:
                         d = phys["linear_drag"]
                         k_err.append(max(abs(d[q][0] / 0.3 - 1) for q in ("k_x", "k_y", "k_z")))
+                        drag_within += k_err[-1] <= tol
         rows[pipe] = {
             "plant_physics_exactly_named_rate": exact / seeds,
             "false_names": extra,
             "false_name_rate": len(extra) / (2 * seeds),
+            "runs_naming_a_false_effect_rate": false_runs / (2 * seeds),
+            "hidden_drag_within_tolerance_rate": drag_within / seeds,
+            "reading_tolerance": tol,
             "rate_damping_max_rel_error": float(max(d_err)) if d_err else None,
             "hidden_drag_named_rate": drag_named / seeds,
             "hidden_drag_max_rel_error": float(max(k_err)) if k_err else None,
@@ -344,6 +354,10 @@ def main_processing(seeds: int, pipelines=PIPELINES):
         "scenario": "independent NumPy multirotor (tests/_plant.py), 10 s at 5 ms, 0.1% state "
         "noise, logs through tests/_processing.py pipelines; per seed one flight with the "
         "plant's own physics only and one with a parasitic drag of 0.3 1/s hidden",
+        "rates": "false_name_rate: false names per run (a run may name several); "
+        "runs_naming_a_false_effect_rate: runs that name anything beyond the plant's physics "
+        "(and the hidden drag); hidden_drag_within_tolerance_rate: seeds whose hidden drag is "
+        "named with every reading within reading_tolerance",
         "seeds": seeds,
         "pipelines": rows,
     }

@@ -66,6 +66,9 @@ def _simulate(path: Path, n: int) -> None:
 
 def _discover(log: Path, report: Path, pythonpath: str | None) -> dict:
     env = dict(os.environ)
+    # Python's bytecode cache as a user has it (a sandbox may set this; every process would
+    # then compile the modules it imports again).
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     if pythonpath:
         env["PYTHONPATH"] = pythonpath + os.pathsep + env.get("PYTHONPATH", "")
     t0 = time.perf_counter()

@@ -93,7 +93,7 @@ RUNS: dict[str, tuple[list[str], list[str], str | None]] = {
         None,
     ),
     "discrepancy_processing": (
-        ["bench_discrepancy.py", "--processing", "--seeds", "2"],
+        ["bench_discrepancy.py", "--processing", "--seeds", "20"],
         ["discrepancy_processing.json"],
         None,
     ),

@@ -222,6 +222,34 @@ def test_nested_vmaps_trace_the_loop_once_and_equal_single_fits(monkeypatch):
             _assert_path(grid[i], ref, 1e-10, lams)
 
 
+def test_an_eager_vmap_runs_its_compiled_fit_again(monkeypatch):
+    """A vmap outside any jit keeps the fit a jitted call: its second call traces nothing
+    (traced inline, each call would run every operation on its own), and it equals single
+    fits."""
+    from sindyjax.identification import _stlsq
+
+    traced = []
+    loop = _stlsq._blocked_loop
+
+    def spy(*args, **kwargs):
+        traced.append(args[6].shape)
+        return loop(*args, **kwargs)
+
+    monkeypatch.setattr(_stlsq, "_blocked_loop", spy)
+    theta = _library(30.0, seed=10)
+    dx = _sparse_problem(theta, seed=10)
+    dxs = jnp.asarray(np.stack([dx * (1 + 0.1 * i) for i in range(3)]))
+    fits = jax.vmap(lambda d: sj.stlsq(theta, d, 0.05))
+    first = fits(dxs)
+    n_traced = len(traced)
+    again = fits(dxs)
+    assert n_traced > 0 and len(traced) == n_traced
+    for i in range(3):
+        ref = np.asarray(sj.stlsq(theta, np.asarray(dxs[i]), 0.05))
+        _assert_path(first[i][None], ref[None], 1e-10, [0.05])
+        np.testing.assert_array_equal(again[i], first[i])
+
+
 @pytest.mark.slow
 def test_gradient_through_a_vmapped_path_equals_single_fits():
     theta = _library(2.0, seed=6)

@@ -661,14 +661,23 @@ def _rebatched(args) -> bool:
 
 
 def _under_vmap() -> bool:
-    """Whether the current trace is a vmap's (JAX internals; False where they moved)."""
+    """Whether the current trace is a vmap's inside a jit's (JAX internals; False where they
+    moved). An eager vmap is not one: traced inline, every operation would run on its own,
+    on every call (1.1 s for a vmap of 10 paper fits, against 0.01 s as a jitted call)."""
     try:
         from jax._src import core
-        from jax._src.interpreters import batching
+        from jax._src.interpreters import batching, partial_eval
     except ImportError:  # pragma: no cover - JAX internals moved
         return False
     trace = getattr(getattr(core, "trace_ctx", None), "trace", None)
-    return isinstance(trace, getattr(batching, "BatchTrace", ()))
+    if not isinstance(trace, getattr(batching, "BatchTrace", ())):
+        return False
+    staging = getattr(partial_eval, "DynamicJaxprTrace", ())
+    while trace is not None:
+        if isinstance(trace, staging):
+            return True
+        trace = getattr(trace, "parent_trace", None)
+    return False
 
 
 def _call_rebatchable(fn, *args):
