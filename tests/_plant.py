@@ -8,7 +8,10 @@ body frame:
 
 * rotor drag ``F_b = -c (sum_i w_i) diag(1, 1, 0) R^T v_air`` (Martin & Salaun 2010),
 * aerodynamic rate damping ``M_b = -D omega``,
-* optionally a parasitic airframe drag ``a = -k v_air`` on the airspeed,
+* optionally a parasitic airframe drag ``a = -k v_air`` on the airspeed, and a quadratic one
+  ``a = -c |v_air| v_air`` on each world axis (a bluff body's drag, per unit mass),
+* optionally a constant horizontal world-frame force (a tether) and a constant body torque
+  (a centre of mass off the rotor plane's centre),
 * optionally a blade-flapping moment ``M_b = k (v_by, -v_bx, 0)`` (the vehicle pitches back
   when flying forward) and a gusting roll torque ``I_xx A sin(2 pi 1.3 t)``, which no
   catalogued effect describes.
@@ -88,7 +91,9 @@ def _rhs(state, w, aero):
     f_b = np.array([0.0, 0.0, -thrust]) - aero["rotor_drag"] * w.sum() * v_b * [1, 1, 0]
     m_b = np.asarray(torque) - aero["rate_damping"] * INERTIA * om
     m_b = m_b + aero["flapping"] * np.array([v_b[1], -v_b[0], 0.0]) + aero["gust"]
+    m_b = m_b + aero["torque_bias"]
     acc = np.array([0.0, 0.0, G]) + rot @ f_b / MASS - aero.get("airframe_drag", 0.0) * v
+    acc = acc - aero["quadratic_drag"] * np.abs(v) * v + aero["force"] / MASS
     om_dot = (m_b - np.cross(om, INERTIA * om)) / INERTIA
     return state[1], acc, rot @ _hat(om), om_dot
 
@@ -177,6 +182,9 @@ def fly(
     max_speed: float = 1.5,
     ground_effect: float = 0.0,
     rotor_radius: float = 0.06,
+    quadratic_drag: float = 0.0,
+    force=(0.0, 0.0),
+    torque_bias=(0.0, 0.0, 0.0),
 ):
     """One flight: ``(t, x (n, 12), beta (n, 4), u (n, 4))`` in the paper's convention.
 
@@ -189,7 +197,9 @@ def fly(
     ``plan``: waypoint rows ``(t, x, y, z, yaw)`` followed by the plant's autopilot with
     settling time ``settle`` s and speed limit ``max_speed`` m/s (the flight starts at rest at
     the first waypoint). ``ground_effect``: ``g_e`` of the thrust factor, rotor radius
-    ``rotor_radius`` m.
+    ``rotor_radius`` m. ``quadratic_drag``: ``c`` (1/m) of ``-c |v_air| v_air`` on each world
+    axis; ``force``: a constant horizontal world-frame force ``(F_north, F_east)`` in N;
+    ``torque_bias``: a constant body torque ``(tau_x, tau_y, tau_z)`` in N m.
     """
     rng = np.random.default_rng(seed)
     aero = {
@@ -199,6 +209,9 @@ def fly(
         "airframe_drag": airframe_drag,
         "ground": ground_effect,
         "radius": rotor_radius,
+        "quadratic_drag": quadratic_drag,
+        "force": np.array([force[0], force[1], 0.0], float),
+        "torque_bias": np.asarray(torque_bias, float),
     }
     t = np.arange(n) * DT
     freqs = np.geomspace(0.3, 6.0, 7)

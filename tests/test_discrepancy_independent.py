@@ -129,3 +129,44 @@ def test_out_of_catalogue_effect_stays_unexplained(noise):
     assert set(rep.named) == {"rotor_drag", "euler_kinematics"}, rep.summary()
     assert "Unexplained discrepancy" in rep.summary()
     assert np.isfinite(rep.gap_after)
+
+
+#: A centre of mass off the rotor plane's centre: constant body torques (N m) on the plant.
+ROLL_PITCH_BIAS = (0.004, -0.003, 0.0)
+
+
+@pytest.mark.parametrize("seed", [1, pytest.param(4, marks=pytest.mark.slow)])
+def test_a_roll_and_pitch_torque_bias_is_named_with_its_reading(seed):
+    """Constant roll and pitch torques (0.004 and -0.003 N m, 1.7 and 1.2 rad/s^2 on this
+    vehicle) beside the plant's rate damping: both are named, the torques within 1% (the
+    inertia the reading uses is the augmented model's own) and the damping within 2%."""
+    rep = sj.discover(_log(*fly(seed, torque_bias=ROLL_PITCH_BIAS), 1e-3, seed + 1))
+    assert set(rep.named) == TRUE | {"torque_bias"}, rep.summary()
+    ph = {e.name: e.physical for e in rep.effects}
+    for q, truth in zip(("tau_x", "tau_y"), ROLL_PITCH_BIAS, strict=False):
+        assert ph["torque_bias"][q][0] == pytest.approx(truth, rel=0.01)
+    assert abs(ph["torque_bias"]["tau_z"][0]) < 5e-5
+    assert ph["rate_damping"]["d_p"][0] == pytest.approx(RATE_DAMPING[0], rel=0.02)
+    assert rep.unexplained == []
+
+
+@pytest.mark.slow
+def test_with_a_yaw_torque_bias_the_pair_step_names_both_and_the_default_says_unexplained():
+    """A yaw torque bias as well (0.001 N m) on a vehicle with no yaw damping: alone, rate
+    damping absorbs it in eq 12 (d_r = -0.69 1/s, outside its range: rejected) and the torque
+    bias alone carries a third of the explainable improvement (under the 50% rule), so the
+    default names neither and says eqs 10-12 are unexplained, with no wrong reading. With the
+    pair step (``pairs=True``) the two are named together, every reading within 1%."""
+    bias = (0.004, -0.003, 0.001)
+    log = _log(*fly(1, torque_bias=bias), 1e-3, 2)
+    default = sj.discover(log)
+    assert "torque_bias" not in default.named and "rate_damping" not in default.named
+    assert default.unexplained == [10, 11, 12], default.summary()
+    paired = sj.discover(log, pairs=True)
+    assert set(paired.named) == TRUE | {"torque_bias"}, paired.summary()
+    ph = {e.name: e.physical for e in paired.effects}
+    for q, truth in zip(("tau_x", "tau_y", "tau_z"), bias, strict=True):
+        assert ph["torque_bias"][q][0] == pytest.approx(truth, rel=0.01)
+    assert ph["rate_damping"]["d_p"][0] == pytest.approx(RATE_DAMPING[0], rel=0.02)
+    assert abs(ph["rate_damping"]["d_r"][0]) < 0.02
+    assert paired.unexplained == []
