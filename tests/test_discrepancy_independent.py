@@ -170,3 +170,23 @@ def test_with_a_yaw_torque_bias_the_pair_step_names_both_and_the_default_says_un
     assert ph["rate_damping"]["d_p"][0] == pytest.approx(RATE_DAMPING[0], rel=0.02)
     assert abs(ph["rate_damping"]["d_r"][0]) < 0.02
     assert paired.unexplained == []
+
+
+@pytest.mark.parametrize("seed", [2, pytest.param(4, marks=pytest.mark.slow)])
+def test_a_constant_force_is_named_as_one_not_as_a_wind(seed):
+    """A constant horizontal force (a tether: 0.3 and -0.2 N) beside the plant's rotor drag.
+    Near hover the wind's force through the rotor plane (6 coefficients) makes nearly the
+    same columns, and it was named first, before the rotor drag, on 3 of 6 seeds (these two
+    among them), with eq 7 unexplained. With every effect in, it adds nothing once the
+    constant force is in, so it gives way: the force is named, within 0.2%, and the wind is
+    rejected with that reason."""
+    rep = sj.discover(_log(*fly(seed, force=(0.3, -0.2)), 1e-3, seed + 1))
+    assert set(rep.named) == TRUE | {"constant_force"}, rep.summary()
+    ph = {e.name: e.physical for e in rep.effects}
+    assert ph["constant_force"]["F_x"][0] == pytest.approx(0.3, rel=0.002)
+    assert ph["constant_force"]["F_y"][0] == pytest.approx(-0.2, rel=0.002)
+    assert ph["rotor_drag"]["k_rd"][0] == pytest.approx(ROTOR_DRAG, rel=0.02)
+    wind = [e for e in rep.rejected if e.name == "wind"]
+    if wind:
+        assert "gave way to constant_force" in wind[0].reason
+    assert rep.unexplained == []

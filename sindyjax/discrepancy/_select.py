@@ -48,9 +48,12 @@ repeat. With ``Rules.pairs``, when no single candidate passes, pairs of candidat
 equation are tested together by the same rules at the family-wise level ``alpha / pairs
 searched``, each member significant given the other, and the best passing pair is added
 (effects that only explain together, as a drag and a constant force do for drag on airspeed in
-wind). Finally every named group must carry at least ``min_share`` (10%) of the held-out
-improvement its equations gained over the nominal model (drop-one cross-validation), else it is
-rejected too.
+wind). Once no candidate passes, a named group that adds nothing significant with every other
+named group in, once an untried one with fewer coefficients on its equations is in, gives way
+to it if that one passes every rule in its place (:func:`_parsimony`: a step's Occam order only
+sees the candidates passing at that step). Finally every named group must carry at least
+``min_share`` (10%) of the held-out improvement its equations gained over the nominal model
+(drop-one cross-validation), else it is rejected too.
 
 After naming: where a named effect's equations still hold structure in their held-out
 residual, its reading gets a ``caveat`` (possibly biased by something outside the catalogue)
@@ -478,6 +481,59 @@ def _occam(prob, groups, ordered, spec, rules, cv):
     return out
 
 
+def _parsimony(prob, groups, spec, named, rules, cv, judge, last, rejected):
+    """Named effects that give way to a simpler one, once every effect is in.
+
+    A step's Occam order (:func:`_occam`) compares the candidates that pass at that step. A
+    simpler one can fail there only because an effect named later is missing: with a
+    constant force on the independent plant, the wind's force through the rotor plane (6
+    coefficients) was named before the rotor drag, when a constant force (2) removed only 4%
+    of the explainable discrepancy; with the rotor drag in, the wind added nothing once the
+    constant force was in (p = 1), on 3 of 6 seeds. Here, with the whole model in, a named
+    effect that adds nothing significant (HAC Wald, ``p >= alpha``) once an untried
+    alternative with fewer coefficients on its equations is in gives way to it, when the
+    alternative passes every rule in its place and reads plausibly. ``spec`` is updated in
+    place; the effect that gave way goes to ``rejected`` with the reason.
+    """
+    out = list(named)
+    for i, ev in enumerate(out):
+        base = {k: v for k, v in spec.items() if k != ev.name}
+        for g in groups:
+            alt = last.get(g.name)
+            if g.name in spec or alt is None or alt.dof >= ev.dof:
+                continue
+            if not set(g.effect_equations) & set(ev.equations):
+                continue
+            with_alt = dict(base, **{g.name: _seed(groups, g.name)})
+            both = dict(with_alt, **{ev.name: spec[ev.name]})
+            w, k, *_ = _statistics(prob, {ev.name}, with_alt, both, _equations_of(prob, ev), cv)
+            p = float(chi2_sf(w, max(k, 1))) if k else 1.0
+            if p < rules.alpha:
+                continue
+            current, _ = find(prob, base, rules)
+            saturated = dict({h.name: h.settings[0] for h in groups}, **base)
+            new = evaluate(prob, g, base, current, rules, cv, saturated)
+            last[g.name] = new
+            if new.reason:
+                continue
+            physical, why = judge(new, base) if judge is not None else ({}, "")
+            if why:
+                last[g.name] = dataclasses.replace(new, physical=physical, reason=why)
+                continue
+            reason = (
+                f"gave way to {g.name}: adds nothing significant once {g.name} ({new.dof} "
+                f"coefficients against {ev.dof}) is in (p = {p:.2g}), with every other named "
+                "effect in the model"
+            )
+            rejected[ev.name] = last[ev.name] = dataclasses.replace(ev, named=False, reason=reason)
+            spec.pop(ev.name)
+            spec[g.name] = new.setting if new.setting is not None else _seed(groups, g.name)
+            rejected.pop(g.name, None)
+            out[i] = dataclasses.replace(new, physical=physical, named=True)
+            break
+    return out
+
+
 def _setting_of(groups, ev):
     return ev.setting if ev.setting is not None else _seed(groups, ev.name)
 
@@ -532,6 +588,7 @@ def forward_select(prob, groups, rules: Rules, judge: Callable | None = None) ->
             spec[ev.name] = ev.setting if ev.setting is not None else _seed(groups, ev.name)
             named.append(ev)
         current, _ = find(prob, spec, rules)
+    named = _parsimony(prob, groups, spec, named, rules, cv, judge, last, rejected)
     named, dropped = _prune(prob, spec, named, rules, cv, groups)
     for ev in dropped:
         spec.pop(ev.name)
