@@ -633,6 +633,20 @@ def _flat_batch(a, batched, size):
 _SHAPES_ONLY = contextvars.ContextVar("sindyjax_shapes_only", default=False)
 
 
+def _batch_trace():
+    """``(the current trace, JAX's batching module)`` when the current trace is a vmap's, else
+    ``(None, None)`` (also on a JAX whose internals moved)."""
+    try:
+        from jax._src import core
+        from jax._src.interpreters import batching
+    except ImportError:  # pragma: no cover - JAX internals moved
+        return None, None
+    trace = getattr(getattr(core, "trace_ctx", None), "trace", None)
+    if not isinstance(trace, getattr(batching, "BatchTrace", ())):
+        return None, None
+    return trace, batching
+
+
 def _rebatched(args) -> bool:
     """Whether a ``custom_vmap`` call with these arguments goes straight to its vmap rule.
 
@@ -643,13 +657,8 @@ def _rebatched(args) -> bool:
     loop). Read from JAX's batching trace; on a JAX without these internals, False (the body is
     traced, as before).
     """
-    try:
-        from jax._src import core
-        from jax._src.interpreters import batching
-    except ImportError:  # pragma: no cover - JAX internals moved
-        return False
-    trace = getattr(getattr(core, "trace_ctx", None), "trace", None)
-    if not isinstance(trace, getattr(batching, "BatchTrace", ())):
+    trace, batching = _batch_trace()
+    if trace is None:
         return False
     tag = getattr(trace, "tag", None)
     return any(
@@ -664,14 +673,11 @@ def _under_vmap() -> bool:
     """Whether the current trace is a vmap's inside a jit's (JAX internals; False where they
     moved). An eager vmap is not one: traced inline, every operation would run on its own,
     on every call (1.1 s for a vmap of 10 paper fits, against 0.01 s as a jitted call)."""
-    try:
-        from jax._src import core
-        from jax._src.interpreters import batching, partial_eval
-    except ImportError:  # pragma: no cover - JAX internals moved
+    trace, _ = _batch_trace()
+    if trace is None:
         return False
-    trace = getattr(getattr(core, "trace_ctx", None), "trace", None)
-    if not isinstance(trace, getattr(batching, "BatchTrace", ())):
-        return False
+    from jax._src.interpreters import partial_eval
+
     staging = getattr(partial_eval, "DynamicJaxprTrace", ())
     while trace is not None:
         if isinstance(trace, staging):
