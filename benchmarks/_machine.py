@@ -71,6 +71,9 @@ def machine_info() -> dict:
         "versions": versions,
         "commit": commit,
         "date": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        # The load on the machine when the result was written (1, 5 and 15 minute averages):
+        # timings taken beside other jobs read slower.
+        "load_average": [round(x, 2) for x in os.getloadavg()],
     }
 
 

@@ -164,8 +164,8 @@ def main():
 
     payload = {
         "problem": "paper eqs 41-42 (n=12, p=4), Q=I, R=1e6 I; batches of +-10% perturbations",
-        "note": "machine shared with other jobs while this ran: absolute times are noisy; "
-        "SciPy with one BLAS thread (its fastest setting here)",
+        "note": "SciPy with one BLAS thread (its fastest setting here); the machine's load "
+        "while this ran is under machine.load_average",
         "single": {
             "sindyjax_s": single_sj,
             "scipy_s": single_sp,

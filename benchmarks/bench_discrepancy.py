@@ -157,7 +157,6 @@ def main_integral(seeds: int, null_seeds: int, state: float = 1e-4):
             "discrepancy_rate": float(np.mean([r.discrepancy for r in null])),
         },
         "wall_s": time.time() - t0,
-        "note": "machine shared with other jobs while this ran",
     }
     print(write_result("discrepancy_integral", payload))
 
@@ -221,7 +220,6 @@ def main_nulls(seeds: int, pairs: bool = False):
         ),
         "pipelines": rows,
         "wall_s": time.time() - t0,
-        "note": "machine shared with other jobs while this ran",
     }
     print(write_result("discrepancy_nulls_pairs" if pairs else "discrepancy_nulls", payload))
 
@@ -577,7 +575,6 @@ def main(argv=None):
             "effect is there."
         ),
         "wall_s": time.time() - t0,
-        "note": "machine shared with other jobs (load ~5-10 on 2 cores) while this ran",
     }
     path = write_result("discrepancy_detection", payload)
     plot(payload)
