@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import platform
 import subprocess
 import sys
+import tempfile
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -85,3 +87,24 @@ def write_result(name: str, payload: dict) -> Path:
     payload["machine"] = machine_info()
     out.write_text(json.dumps(payload, indent=2, sort_keys=False) + "\n")
     return out
+
+
+@contextlib.contextmanager
+def baseline_checkout(rev: str | None):
+    """The package at git revision ``rev`` as a temporary worktree (its root, to put first on
+    ``PYTHONPATH``), removed afterwards; ``None`` when ``rev`` is ``None``."""
+    if rev is None:
+        yield None
+        return
+    root = Path(__file__).resolve().parents[1]
+    path = Path(tempfile.mkdtemp(prefix="baseline_")) / "package"
+    subprocess.run(
+        ["git", "worktree", "add", "--detach", str(path), rev],
+        check=True,
+        cwd=root,
+        capture_output=True,
+    )
+    try:
+        yield path
+    finally:
+        subprocess.run(["git", "worktree", "remove", "--force", str(path)], cwd=root, check=False)

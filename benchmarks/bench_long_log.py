@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from _machine import write_result
+from _machine import baseline_checkout, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 DRAG = 0.2
@@ -107,41 +107,26 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", help="also run the package at this git revision")
     args = ap.parse_args(argv)
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, baseline_checkout(args.baseline) as old:
         tmp = Path(tmp)
-        old = None
-        if args.baseline:
-            old = tmp / "baseline"
-            subprocess.run(
-                ["git", "worktree", "add", "--detach", str(old), args.baseline],
-                check=True,
-                cwd=ROOT,
-                capture_output=True,
-            )
-        try:
-            # One run of each package first, so that neither is timed on an empty
-            # compilation cache (each length still compiles its own programs).
-            warm = tmp / "warm.npz"
-            _simulate(warm, 2001)
-            _discover(warm, tmp / "warm.json", None)
+        # One run of each package first, so that neither is timed on an empty
+        # compilation cache (each length still compiles its own programs).
+        warm = tmp / "warm.npz"
+        _simulate(warm, 2001)
+        _discover(warm, tmp / "warm.json", None)
+        if old is not None:
+            _discover(warm, tmp / "warm.json", str(old))
+        for n in args.samples:
+            log = tmp / f"log{n}.npz"
+            _simulate(log, n)
+            row = {"samples": n, "duration_min": round((n - 1) * 0.005 / 60, 2)}
+            row["current"] = _discover(log, tmp / "now.json", None)
             if old is not None:
-                _discover(warm, tmp / "warm.json", str(old))
-            for n in args.samples:
-                log = tmp / f"log{n}.npz"
-                _simulate(log, n)
-                row = {"samples": n, "duration_min": round((n - 1) * 0.005 / 60, 2)}
-                row["current"] = _discover(log, tmp / "now.json", None)
-                if old is not None:
-                    row["baseline"] = _discover(log, tmp / "old.json", str(old))
-                    row["speedup"] = round(row["baseline"]["wall_s"] / row["current"]["wall_s"], 2)
-                print(json.dumps(row), flush=True)
-                rows.append(row)
-                log.unlink()
-        finally:
-            if old is not None:
-                subprocess.run(
-                    ["git", "worktree", "remove", "--force", str(old)], cwd=ROOT, check=False
-                )
+                row["baseline"] = _discover(log, tmp / "old.json", str(old))
+                row["speedup"] = round(row["baseline"]["wall_s"] / row["current"]["wall_s"], 2)
+            print(json.dumps(row), flush=True)
+            rows.append(row)
+            log.unlink()
     big = [r for r in rows if r["samples"] >= 100_000]
     per_1e5 = [r["current"]["wall_s"] / (r["samples"] / 1e5) for r in big]
     write_result(

@@ -58,7 +58,7 @@ HERE = Path(__file__).parent
 sys.path.insert(0, str(HERE))
 sys.path.insert(0, str(HERE.parent / "tests"))
 
-from _machine import RESULTS, write_result  # noqa: E402
+from _machine import RESULTS, baseline_checkout, write_result  # noqa: E402
 
 _CPU = {}
 # The machine's achievable rates, measured once at the start of main() (machine_probe).
@@ -774,24 +774,9 @@ def main():
     load = os.getloadavg()
     if args.first_call_only:
         _, _, flight, theta = paper_data()
-        root = Path(__file__).resolve().parents[1]
-        old = None
-        if args.baseline:
-            old = Path(tempfile.mkdtemp(prefix="first_call_")) / "baseline"
-            subprocess.run(
-                ["git", "worktree", "add", "--detach", str(old), args.baseline],
-                check=True,
-                cwd=root,
-                capture_output=True,
-            )
-        try:
+        with baseline_checkout(args.baseline) as old:
             tmp = Path(tempfile.mkdtemp(prefix="first_call_")) / "flight.npz"
             b = part_b(theta, np.asarray(flight.dx), tmp, repeats=5, baseline=old)
-        finally:
-            if old is not None:
-                subprocess.run(
-                    ["git", "worktree", "remove", "--force", str(old)], cwd=root, check=False
-                )
         b["note"] = (
             f"load average at start {load[0]:.1f}, at end {os.getloadavg()[0]:.1f}; medians "
             "of 5 fresh processes per entry (import excluded from first_call_s)"
