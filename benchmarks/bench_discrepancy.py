@@ -306,7 +306,7 @@ def main_processing(seeds: int, pipelines=PIPELINES):
     for pipe in pipelines:
         exact, extra, d_err, drag_named, k_err, kinds, secs = 0, [], [], 0, [], set(), []
         false_runs, drag_within = 0, 0
-        # The tolerance for a reading: 10%, 15% where the states themselves are
+        # The tolerance for a reading: 10%, and 15% where the states themselves are
         # smoothed (a centred moving mean, or interpolation onto a finer clock).
         tol = 0.15 if any(p.startswith(("mm", "rs")) for p in pipe.split("+")) else 0.10
         for s in range(seeds):
