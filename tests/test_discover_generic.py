@@ -110,6 +110,43 @@ def test_nothing_is_named_on_the_nominal_cart(seed):
     assert rep.to_dict()["effects"] == []
 
 
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=SLOW), pytest.param(2, marks=SLOW)])
+def test_the_named_effect_closes_the_simulation_gap_to_the_noise_floor(seed):
+    """Open-loop windows of 0.5 s from the logged states: with the hidden effect named, the
+    gap falls to what the state noise alone leaves (the noise at the window's start and at
+    each compared sample: about sqrt(2) x the noise's share of each state's spread, 1e-3
+    here), on the data and on a held-out flight; noise-free, to RK4's and the fit's error.
+    On the nominal cart nothing is named and the gap stays as it was."""
+    for coulomb, drag, name in ((COULOMB, 0.0, "coulomb_friction"), (0.0, DRAG, "air_drag")):
+        d, held = fly(seed, coulomb=coulomb, drag=drag), fly(60 + seed, coulomb=coulomb, drag=drag)
+        rep = sj.discover(
+            d["x"], LIBRARY, EFFECTS, t=d["t"], u=d["u"], validate=(held["x"], held["t"], held["u"])
+        )
+        assert rep.named == [name], rep.summary()
+        for g in (rep.gap, rep.validation["gap"]):
+            assert g["horizon"] == pytest.approx(0.5) and g["states"] == [1, 2]
+            assert 1.0e-3 < g["after"] < 1.6e-3 and g["before"] > 5 * g["after"], g
+        clean = fly(seed, coulomb=coulomb, drag=drag, noise=0.0)
+        rep = sj.discover(clean["x"], LIBRARY, EFFECTS, t=clean["t"], u=clean["u"])
+        assert rep.named == [name] and rep.gap["after"] < 0.02 * rep.gap["before"], rep.gap
+        assert "Simulation gap (data, 0.5 s windows)" in rep.summary()
+    null = _discover(seed, 0.0, 0.0, gap_horizon=1.0)
+    assert null.named == [] and null.gap["before"] == null.gap["after"] < 2e-3
+    assert null.gap["horizon"] == pytest.approx(1.0) and null.notes == ()
+
+
+def test_a_model_that_simulates_worse_says_so():
+    """The note the report adds when the named effects widen a gap, and only then."""
+    from sindyjax.discrepancy._engine import _gap_notes
+
+    wider = {"horizon": 0.5, "before": 0.010, "after": 0.012}
+    (note,) = _gap_notes(wider, None)
+    assert "simulates worse on the data" in note and "0.01 -> 0.012" in note
+    assert _gap_notes(dict(wider, after=0.008), {"gap": None}) == ()
+    (note,) = _gap_notes(dict(wider, after=0.008), {"gap": wider})
+    assert "held-out data" in note
+
+
 @SLOW
 def test_derivative_rows_are_confirmed_on_the_states():
     """Logged derivatives: exact ones name the effect; Savitzky-Golay ones on the null are

@@ -305,6 +305,7 @@ def test_long_logs_features_and_simulated_windows_in_pieces_equal_one_call(
 ):
     """A long log's pointwise columns (derivative rows) and its simulation gap's windows run
     in pieces of fixed size, the last one padded: the same numbers as one call."""
+    from sindyjax.model import _gap as model_gap
     from sindyjax.quadcopter.discovery import _gap, _rows
 
     t, x, beta, u = plant_flight
@@ -320,7 +321,7 @@ def test_long_logs_features_and_simulated_windows_in_pieces_equal_one_call(
     xis = [xi, 0.9 * xi]
     args = (xis, effects, np.asarray(x), z, np.asarray(t))
     one = _gap.simulation_gap(*args, first=17)
-    monkeypatch.setattr(_gap, "CHUNK_WINDOWS", 7)  # 29 windows: 4 full pieces and 1 over
+    monkeypatch.setattr(model_gap, "CHUNK_WINDOWS", 7)  # 29 windows: 4 full pieces and 1 over
     pieces = _gap.simulation_gap(*args, first=17)
     assert one[2].shape[1] == 29
     for a, b in zip(one, pieces, strict=True):

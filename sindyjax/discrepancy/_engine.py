@@ -15,6 +15,7 @@ built. A system can bring its own rows and catalogue (the quadcopter does:
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Sequence
 
 import jax.numpy as jnp
@@ -23,6 +24,7 @@ import numpy as np
 from ..data import Flight, RegressionRows, as_flights, regression_rows, resolve_method
 from ..identification import Library
 from ..model import SINDyModel
+from ..model._gap import default_horizon, pooled_gap
 from ._effect import Effect, call_interpret, call_terms, implausible_with, reading_order
 from ._evidence import EffectEvidence, RowsDiscovery, _num
 from ._nuisance import slow_equations
@@ -230,6 +232,13 @@ class Discovery:
         notes: plain-language notes (e.g. disagreement only on logged derivatives).
         processing: what the data's processing was found to be (``{"kind": "derivative
             processing" | "non-causal smoothing", "evidence", "action", ...}``).
+        gap: the short-horizon simulation gap of the nominal model and the model with the
+            named effects on the data (:func:`sindyjax.model.pooled_gap`: windows of
+            ``"horizon"`` s from the logged state under the logged held inputs, each state's
+            RMS error over its standard deviation, 1.0 = as large as the signal): ``{"horizon",
+            "before", "after", "per_state_before", "per_state_after", "states"}`` (1-based
+            states averaged), or ``None`` when no segment is one window long. With
+            ``validate``, ``validation`` holds the same on the held-out data.
     """
 
     equations: list[int]
@@ -247,6 +256,7 @@ class Discovery:
     method: str
     notes: tuple[str, ...] = ()
     processing: tuple[dict, ...] = ()
+    gap: dict | None = None
 
     @property
     def named(self) -> list[str]:
@@ -262,7 +272,8 @@ class Discovery:
         """JSON-ready dictionary."""
         val = None
         if self.validation is not None:
-            val = {k: [_num(v) for v in vs] for k, vs in self.validation.items()}
+            val = {k: _gap_json(v) if k == "gap" else [_num(x) for x in v]
+                   for k, v in self.validation.items()}  # fmt: skip
         return {
             "discrepancy": self.discrepancy,
             "equations": list(self.equations),
@@ -275,6 +286,13 @@ class Discovery:
             "method": self.method,
             "notes": list(self.notes),
             "processing": [dict(p) for p in self.processing],
+            "gap": _gap_json(self.gap),
+            "gap_metric": (
+                "RMS over windows, samples and states of the short-horizon open-loop "
+                "simulation error (windows of gap.horizon s from the logged state, logged "
+                "inputs held), each state divided by its standard deviation over the data: "
+                "1.0 = as large as the signal"
+            ),
         }
 
     def summary(self) -> str:
@@ -306,6 +324,12 @@ class Discovery:
             lines.append(f"Unexplained: eqs {self.unexplained}.")
         elif self.equations:
             lines.append("Unexplained: none (every disagreeing equation is explained).")
+        for label, g in (("data", self.gap), ("held out", (self.validation or {}).get("gap"))):
+            if g is not None:
+                lines.append(
+                    f"Simulation gap ({label}, {g['horizon']:.3g} s windows): "
+                    f"{g['before']:.4g} -> {g['after']:.4g} of the states' spread"
+                )
         if self.validation is not None:
             before = np.asarray(self.validation["residual_before"])
             after = np.asarray(self.validation["residual_after"])
@@ -317,6 +341,16 @@ class Discovery:
                 )
         lines += [f"Note: {n}" for n in self.notes]
         return "\n".join(lines)
+
+
+def _gap_json(g: dict | None) -> dict | None:
+    if g is None:
+        return None
+
+    def num(v):
+        return v if isinstance(v, int) else _num(v)
+
+    return {k: [num(x) for x in v] if isinstance(v, list) else num(v) for k, v in g.items()}
 
 
 def _states_decide(prob, rules):
@@ -457,14 +491,57 @@ def _joint_library(library: Library, effects, x0, u0) -> tuple[Library, list[int
             )
         sizes.append(len(e.term_names))
 
+    names = tuple(library.names) + tuple(f"{t} [{e.name}]" for e in effects for t in e.term_names)
+    fn = _joint_fn(library.fn, tuple(effects))
+    return Library(fn, names, library.n_states, library.n_inputs), sizes
+
+
+@functools.lru_cache(maxsize=16)
+def _joint_fn(library_fn, effects: tuple):
+    """The library's features then every effect's terms, pointwise; one function per
+    library and effects, so that the programs built on it are traced once per process."""
+
     def fn(x, u):
-        parts = [library.fn(x, u)] + [
+        parts = [library_fn(x, u)] + [
             jnp.asarray(call_terms(e, x, u), x.dtype).reshape(-1) for e in effects
         ]
         return jnp.concatenate(parts)
 
-    names = tuple(library.names) + tuple(f"{t} [{e.name}]" for e in effects for t in e.term_names)
-    return Library(fn, names, library.n_states, library.n_inputs), sizes
+    return fn
+
+
+#: The simulation gap's windows, in sample intervals, when ``discover`` is not given a horizon.
+GAP_SAMPLES = 50
+
+
+def _excited(x: np.ndarray) -> list[int]:
+    """0-based states that move beyond round-off over the data."""
+    x = np.asarray(x, float)
+    spread = np.std(x, axis=0)
+    return [j for j in range(x.shape[1]) if spread[j] > 1e-9 * max(1.0, np.abs(x[:, j]).max())]
+
+
+def _gap(segs, joint, xis, horizon):
+    """``{"horizon", "before", "after", "per_state_before", "per_state_after", "states"}``
+    of the nominal and augmented coefficient sets ``xis`` on the segments ``segs`` (see
+    :func:`sindyjax.model.pooled_gap`), or ``None`` when no segment holds a window."""
+    if horizon is None:
+        horizon = default_horizon(segs[0].t, GAP_SAMPLES)
+    x_all = np.concatenate([np.asarray(f.x, float) for f in segs])
+    states = _excited(x_all) or list(range(x_all.shape[1]))
+    pieces = [(f.x, f.beta, f.t, 0) for f in segs]
+    try:
+        gaps, per_state, *_ = pooled_gap(joint.fn, xis, pieces, horizon, states=states)
+    except ValueError:
+        return None
+    return {
+        "horizon": float(horizon),
+        "before": float(gaps[0]),
+        "after": float(gaps[1]),
+        "per_state_before": [float(v) for v in per_state[0]],
+        "per_state_after": [float(v) for v in per_state[1]],
+        "states": [j + 1 for j in states],
+    }
 
 
 def _row_times(segs, method: str, window: int):
@@ -606,6 +683,7 @@ def discover(
     pairs: bool = True,
     disturbance: Sequence[int] = (),
     disturbance_hz: float = 1.0,
+    gap_horizon: float | None = None,
 ) -> Discovery:
     """Find where a nominal model and data disagree and name the missing effects, any system.
 
@@ -647,6 +725,9 @@ def discover(
             content above that band.
         disturbance_hz: the disturbance's band (Hz): pick it below the dynamics an effect
             is read from.
+        gap_horizon: the simulation gap's window (s) (``Discovery.gap``); default 50 sample
+            intervals. The gap is reported, never used to name: a model with the named
+            effects that simulates worse than the nominal one says so in ``notes``.
 
     Returns:
         A :class:`Discovery` (``.effects``, ``.rejected``, ``.unexplained``, ``.summary()``).
@@ -744,9 +825,14 @@ def discover(
     names = tuple(state_names) if state_names is not None else tuple(f"x{i + 1}" for i in range(n))
     if len(names) != n:
         raise ValueError(f"state_names must name the {n} states; got {len(names)}.")
+    gap = _gap(segs, joint, [xi0, xi1], gap_horizon)
     validation = None
     if validate is not None:
-        validation = _validation(validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, sel)
+        horizon = gap["horizon"] if gap else gap_horizon
+        validation = _validation(
+            validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, sel, horizon
+        )
+    notes = _notes(sel, slow) + _gap_notes(gap, validation)
     named_names = {e.name for e in named}
     unexplained = set(unexplained_equations(sel, n)) | set(slow["shares"] if slow else {})
     return Discovery(
@@ -763,22 +849,47 @@ def discover(
         nominal_model=SINDyModel(jnp.asarray(xi0), joint, names),
         model=SINDyModel(jnp.asarray(xi1), joint, names),
         method=method,
-        notes=_notes(sel, slow),
+        notes=notes,
         processing=tuple(processing),
+        gap=gap,
     )
 
 
-def _validation(validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, sel):
+def _gap_notes(gap, validation) -> tuple[str, ...]:
+    """A note for each gap the named effects widen (a model that simulates worse than the
+    nominal one is not handed back silently)."""
+    notes = []
+    for label, g in (("the data", gap), ("the held-out data", (validation or {}).get("gap"))):
+        if g is not None and g["after"] > g["before"] * (1 + 1e-6):
+            notes.append(
+                f"with the named effects the model simulates worse on {label} than the "
+                f"nominal model (gap {g['before']:.4g} -> {g['after']:.4g} over "
+                f"{g['horizon']:.3g} s windows): the rows favour them but a simulation does "
+                "not; check the readings and the rows' method before simulating with it"
+            )
+    return tuple(notes)
+
+
+def _validation_segments(validate):
+    """Held-out data as segments on their original clocks."""
     if isinstance(validate, tuple):
         x, tv, uv, *rest = validate + (None,) * (4 - len(validate))
         segs = as_flights(x, t=tv, u=uv, x_dot=rest[0] if rest else None)
     else:
         segs = as_flights(validate)
-    segs, _ = _original_clocks(segs)
+    return _original_clocks(segs)
+
+
+def _validation(validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, sel, horizon):
+    segs, _ = _validation_segments(validate)
     method = resolve_method(segs, "auto")
     rows, _ = _rows_of(segs, joint, method)
     mode = "derivatives" if method == "given" else "integral"
     vprob = _given_rows(rows, q, effects, sizes, mask, cv_block, mode)
     before = _norm_residual(vprob, xi0, q, effects, {})
     after = _norm_residual(vprob, xi1, q, effects, sel.spec)
-    return {"residual_before": before.tolist(), "residual_after": after.tolist()}
+    return {
+        "residual_before": before.tolist(),
+        "residual_after": after.tolist(),
+        "gap": _gap(segs, joint, [xi0, xi1], horizon),
+    }

@@ -56,7 +56,7 @@ from ...discrepancy import (
 )
 from ...discrepancy._select import find
 from ._catalogue import Effect, catalogue, get_effect
-from ._gap import DYNAMIC_STATES, simulation_gap
+from ._gap import DYNAMIC_STATES, pooled_gap, simulation_gap
 from ._physical import (
     excited_states,
     final_fit,
@@ -171,7 +171,6 @@ def _gaps(prob, effects, spec, xis, horizon):
     # the simulation's round-off would read as an error as large as the signal.
     x_all = np.asarray(prob.flight.x)
     states = [j for j in DYNAMIC_STATES if excited_states(x_all)[j]] or list(DYNAMIC_STATES)
-    scale = np.std(x_all, axis=0)
     if len(parts) == 1:
         z = _sim_inputs(prob, used, spec)
         fl = prob.flight
@@ -179,30 +178,14 @@ def _gaps(prob, effects, spec, xis, horizon):
         return simulation_gap(xis, used, fl.x, z, fl.t, horizon, first=first, states=states)
     # Several flights: each simulated on its own, every state on the set's scale, pooled over
     # all windows; the windows' starts on the set's joined clock.
-    err2, count, sims, logged, starts, offset = 0.0, 0, [], [], [], 0
-    for part in parts:
-        fl = part.flight
-        z = _sim_inputs(part, used, spec)
-        m, dt = fl.t.shape[0], float(np.median(np.diff(np.asarray(fl.t))))
-        h = max(2, int(round(horizon / dt)) + 1)
-        if m - int(part.keep[0]) >= h:
-            _, ps, s_, lg, st = simulation_gap(
-                xis, used, fl.x, z, fl.t, horizon, first=int(part.keep[0]), scale=scale
-            )
-            n = st.size * (h - 1)
-            err2, count = err2 + n * ps**2, count + n
-            sims.append(s_)
-            logged.append(lg)
-            starts.append(st + offset)
-        offset += m
-    if not count:
+    segments = [(p.flight.x, _sim_inputs(p, used, spec), p.flight.t, int(p.keep[0])) for p in parts]
+    try:
+        return pooled_gap(xis, used, segments, horizon, states)
+    except ValueError as err:
         raise ValueError(
             f"no flight is longer than the gap's horizon ({horizon:g} s) after the burn-in: "
             "pass a shorter horizon."
-        )
-    per_state = np.sqrt(err2 / count)
-    gaps = np.sqrt(np.mean(per_state[:, states] ** 2, axis=1))
-    return gaps, per_state, np.concatenate(sims, 1), np.concatenate(logged), np.concatenate(starts)
+        ) from err
 
 
 def _validation(validate, effects, spec, xis, options):
