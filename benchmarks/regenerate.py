@@ -103,6 +103,7 @@ RUNS: dict[str, tuple[list[str], list[str], str | None]] = {
         None,
     ),
     "design": (["bench_design.py", "--seeds", "3"], ["design.json"], None),
+    "generic": (["bench_generic.py", "--seeds", "20"], ["generic.json"], None),
     "long_log": (["bench_long_log.py", "--baseline", "cb75ae1"], ["long_log.json"], None),
     "motors": (["bench_motors.py"], ["motors.json"], None),
     "rotor_dynamics": (["bench_rotor_dynamics.py"], ["rotor_dynamics.json"], None),

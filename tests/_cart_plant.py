@@ -4,9 +4,10 @@ Written apart from sindyjax (no JAX, no sindyjax formulas): a cart of mass ``MAS
 spring ``SPRING`` with viscous damping ``DAMPING``, pushed by a force held between samples
 (zero-order hold), with optional Coulomb friction ``coulomb`` (N) and quadratic air drag
 ``drag`` (N s^2/m^2), and an optional unlogged slowly varying load (a sum of five sines of
-0.02-0.2 Hz, ``load`` N RMS, held over each sample like the force), integrated by RK4 with 20
-substeps per sample. States ``x1`` position (m), ``x2`` velocity (m/s); input ``u1`` force
-(N).
+0.02-0.2 Hz, ``load`` N RMS, held over each sample like the force), and an optional
+actuator lag: the force reaches the cart through a first-order response ``F' = (u - F) /
+lag`` (s), integrated with the cart. RK4 with 20 substeps per sample. States ``x1`` position
+(m), ``x2`` velocity (m/s); input ``u1`` the commanded force (N).
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ def fly(
     drag: float = 0.0,
     noise: float = 1e-3,
     load: float = 0.0,
+    lag: float = 0.0,
 ) -> dict:
     """Simulate ``n`` samples; state noise ``noise`` times each state's standard deviation.
 
@@ -62,22 +64,27 @@ def fly(
     slow = load * np.sqrt(2 / 5) * np.sin(2 * np.pi * freqs * t[:, None] + phases).sum(axis=1)
     x = np.zeros((n, 2))
     dx = np.zeros((n, 2))
-    pos = vel = 0.0
     h = DT / SUBSTEPS
+
+    def rates(pos, vel, applied, f):
+        # (position, velocity, force reaching the cart); without a lag the force is f.
+        if lag == 0:
+            return vel, _acc(pos, vel, f, coulomb, drag), 0.0
+        return vel, _acc(pos, vel, applied, coulomb, drag), (f - applied) / lag
+
+    pos, vel, applied = 0.0, 0.0, float(u[0] + slow[0])
     for k in range(n):
         f = float(u[k] + slow[k])
         x[k] = pos, vel
-        dx[k] = vel, _acc(pos, vel, f, coulomb, drag)
+        dx[k] = rates(pos, vel, applied, f)[:2]
         for _ in range(SUBSTEPS):
-            a1 = _acc(pos, vel, f, coulomb, drag)
-            p2, v2 = pos + 0.5 * h * vel, vel + 0.5 * h * a1
-            a2 = _acc(p2, v2, f, coulomb, drag)
-            p3, v3 = pos + 0.5 * h * v2, vel + 0.5 * h * a2
-            a3 = _acc(p3, v3, f, coulomb, drag)
-            p4, v4 = pos + h * v3, vel + h * a3
-            a4 = _acc(p4, v4, f, coulomb, drag)
-            pos += h / 6 * (vel + 2 * v2 + 2 * v3 + v4)
-            vel += h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+            p1, v1, a1 = rates(pos, vel, applied, f)
+            p2, v2, a2 = rates(pos + 0.5 * h * p1, vel + 0.5 * h * v1, applied + 0.5 * h * a1, f)
+            p3, v3, a3 = rates(pos + 0.5 * h * p2, vel + 0.5 * h * v2, applied + 0.5 * h * a2, f)
+            p4, v4, a4 = rates(pos + h * p3, vel + h * v3, applied + h * a3, f)
+            pos += h / 6 * (p1 + 2 * p2 + 2 * p3 + p4)
+            vel += h / 6 * (v1 + 2 * v2 + 2 * v3 + v4)
+            applied += h / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
     rng = np.random.default_rng(10_000 + seed)
     noisy = x + noise * x.std(axis=0) * rng.standard_normal(x.shape)
     return {"t": t, "x": noisy, "x_true": x, "u": u[:, None], "dx": dx, "load": slow}

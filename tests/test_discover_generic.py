@@ -14,38 +14,13 @@ import functools
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from _cart_effects import AIR_DRAG, CUBIC, EFFECTS, FRICTION, LIBRARY
 from _cart_plant import MASS, fly
 from scipy.signal import savgol_filter
 
 import sindyjax as sj
 
 COULOMB, DRAG = 1.0, 0.8
-LIBRARY = sj.polynomial_library(1, 2, 1)  # 1, x1, x2, u1
-
-FRICTION = sj.Effect(
-    name="coulomb_friction",
-    term_names=("sign(x2)",),
-    equations=((2,),),
-    terms=lambda x, u: jnp.sign(x[1:2]),
-    description="dry friction against the motion",
-    interpret=lambda c: {"F_c/m": (-c[("sign(x2)", 2)][0], c[("sign(x2)", 2)][1], "m/s^2")},
-    plausible={"F_c/m": (0.0, 50.0)},
-)
-AIR_DRAG = sj.Effect(
-    name="air_drag",
-    term_names=("x2|x2|",),
-    equations=((2,),),
-    terms=lambda x, u: x[1:2] * jnp.abs(x[1:2]),
-    interpret=lambda c: {"c_d/m": (-c[("x2|x2|", 2)][0], c[("x2|x2|", 2)][1], "1/m")},
-    plausible={"c_d/m": (0.0, 50.0)},
-)
-CUBIC = sj.Effect(
-    name="stiffening_spring",
-    term_names=("x1^3",),
-    equations=((2,),),
-    terms=lambda x, u: x[0:1] ** 3,
-)
-EFFECTS = [FRICTION, AIR_DRAG, CUBIC]
 
 
 @functools.cache

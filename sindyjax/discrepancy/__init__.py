@@ -36,6 +36,7 @@ from ._processing import derivative_artefacts as derivative_artefacts
 from ._processing import estimate_smoothing as estimate_smoothing
 from ._processing import interpolation_knots as interpolation_knots
 from ._processing import interval_means as interval_means
+from ._processing import settled_smoothing as settled_smoothing
 from ._rows import GivenRows as GivenRows
 from ._select import Group as Group
 from ._select import Rules as Rules

@@ -20,6 +20,7 @@ from collections.abc import Sequence
 
 import jax.numpy as jnp
 import numpy as np
+from jaxtyping import Float
 
 from ..data import Flight, RegressionRows, as_flights, regression_rows, resolve_method
 from ..identification import Library
@@ -31,12 +32,13 @@ from ._nuisance import slow_equations
 from ._processing import (
     centred_mean,
     derivative_artefacts,
-    estimate_smoothing,
     interpolation_knots,
     interval_means,
+    settled_smoothing,
 )
 from ._rows import GivenRows
 from ._select import Group, Rules, find, forward_select
+from ._signals import ComputedRows, aux_signals, effect_features, segment_signals
 from ._stats import hac_covariance, lstsq_fit
 
 __all__ = ["Discovery", "discover", "find_and_name", "unexplained_equations"]
@@ -239,6 +241,13 @@ class Discovery:
             "before", "after", "per_state_before", "per_state_after", "states"}`` (1-based
             states averaged), or ``None`` when no segment is one window long. With
             ``validate``, ``validation`` holds the same on the held-out data.
+        not_testable: ``{"name", "reason"}`` of candidates whose ``applicable`` ruled out
+            every segment.
+        settings: ``{name: setting}`` of the named effects with a setting (e.g. a time
+            constant), as the model uses them.
+
+    The models' inputs are the data's inputs followed by each aux effect's signals at its
+    setting (:meth:`model_inputs`); without aux effects they are the data's inputs.
     """
 
     equations: list[int]
@@ -257,6 +266,23 @@ class Discovery:
     notes: tuple[str, ...] = ()
     processing: tuple[dict, ...] = ()
     gap: dict | None = None
+    not_testable: tuple[dict, ...] = ()
+    settings: dict = dataclasses.field(default_factory=dict)
+    _inputs: object = dataclasses.field(default=None, repr=False)
+
+    def model_inputs(
+        self,
+        x: Float[np.ndarray, "m n"],
+        t: Float[np.ndarray, " m"],
+        u: Float[np.ndarray, "m p"],
+    ) -> Float[np.ndarray, "m p_model"]:
+        """The inputs ``model`` and ``nominal_model`` take on data ``(x, t, u)``: ``u``, then
+        each aux effect's signals at its setting, held over each sample interval as a
+        simulation holds them (``model.simulate``). Without aux effects, ``u`` itself."""
+        flight = as_flights(x, t=t, u=u)[0]
+        if self._inputs is None:
+            return np.asarray(flight.beta, float)
+        return self._inputs(flight)
 
     @property
     def named(self) -> list[str]:
@@ -286,6 +312,8 @@ class Discovery:
             "method": self.method,
             "notes": list(self.notes),
             "processing": [dict(p) for p in self.processing],
+            "not_testable": [dict(d) for d in self.not_testable],
+            "settings": {k: _num(v) for k, v in self.settings.items()},
             "gap": _gap_json(self.gap),
             "gap_metric": (
                 "RMS over windows, samples and states of the short-horizon open-loop "
@@ -320,6 +348,8 @@ class Discovery:
                 lines.append(f"    caveat: {e.caveat}")
         for e in self.rejected:
             lines.append(f"Rejected: {e.name} ({e.reason})")
+        for d in self.not_testable:
+            lines.append(f"Not testable: {d['name']} ({d['reason']}).")
         if self.unexplained:
             lines.append(f"Unexplained: eqs {self.unexplained}.")
         elif self.equations:
@@ -408,18 +438,28 @@ def _original_clocks(segs):
     return out, [entry]
 
 
-def _rows_of(segs, joint, method: str):
+def _rows_of(segs, joint, method: str, families=()):
     """Regression rows of every segment, and ``(window, gain)`` of the centred smoothing the
     states were found to have seen (integral rows; the inputs then get the same smoother and
-    each segment loses ``window // 2`` rows at either end)."""
+    each segment loses ``window // 2`` rows at either end). ``families``: the effects with a
+    setting, ``(grid, columns(setting))``, that settle a smoothing found
+    (:func:`settled_smoothing`)."""
     if method == "given":
         return regression_rows(segs, joint, "given"), (1, 0.0)
     rows = regression_rows(segs, joint, "integral", form="difference")
     a, b = np.asarray(rows.a, float), np.asarray(rows.b, float)
     finite = np.all(np.isfinite(a), axis=0)
-    window, gain = estimate_smoothing(a[:, finite], b) if finite.any() else (1, 0.0)
+    window, gain = settled_smoothing(a[:, finite], b, families) if finite.any() else (1, 0.0)
     if window == 1:
         return rows, (1, 0.0)
+    return _rows_at(segs, joint, window), (window, gain)
+
+
+def _rows_at(segs, joint, window: int):
+    """Integral rows of every segment with the inputs through the centred smoother of
+    ``window`` samples that the states saw (``window // 2`` rows lost at either end)."""
+    if window == 1:
+        return regression_rows(segs, joint, "integral", form="difference")
     h = window // 2
     parts_a, parts_b = [], []
     for f in segs:
@@ -427,10 +467,9 @@ def _rows_of(segs, joint, method: str):
         r = regression_rows([Flight(f.t, f.x, u)], joint, "integral", form="difference")
         parts_a.append(np.asarray(r.a)[h : r.a.shape[0] - h])
         parts_b.append(np.asarray(r.b)[h : r.b.shape[0] - h])
-    smoothed = RegressionRows(
+    return RegressionRows(
         jnp.asarray(np.concatenate(parts_a)), jnp.asarray(np.concatenate(parts_b)), "integral"
     )
-    return smoothed, (window, gain)
 
 
 def _check_disturbance(disturbance, hz, n: int) -> tuple[int, ...]:
@@ -456,11 +495,18 @@ def _check_effects(effects, n: int) -> tuple[Effect, ...]:
             raise ValueError(
                 f"effects must be sindyjax.discrepancy.Effect objects; got {type(e).__name__}."
             )
-        if e.aux is not None or len(e.settings) > 1:
+        if e.aux is None and len(e.settings) > 1:
             raise ValueError(
-                f"effect {e.name!r} needs a per-flight preprocessing (aux) or a setting search; "
-                "the generic engine evaluates pointwise terms(x, u). Such effects need a "
-                "system's own rows (the quadcopter's: sj.discover(flight))."
+                f"effect {e.name!r} has a setting search but no aux: the setting reaches the "
+                "columns only through aux(signals, setting) (and terms(x, u, aux)); give it "
+                "an aux, or drop the settings for pointwise terms(x, u)."
+            )
+        if e.aux is not None and e.n_aux < 1:
+            raise ValueError(f"effect {e.name!r} has an aux function but n_aux = {e.n_aux}.")
+        if e.needs_rotor_speeds:
+            raise ValueError(
+                f"effect {e.name!r} needs logged rotor speeds (a quadcopter effect): test it "
+                "with the quadcopter's sj.discover(flight)."
             )
         if max(e.effect_equations) > n:
             raise ValueError(
@@ -474,14 +520,20 @@ def _check_effects(effects, n: int) -> tuple[Effect, ...]:
 
 
 def _joint_library(library: Library, effects, x0, u0) -> tuple[Library, list[int]]:
-    """The library's candidates followed by every effect's terms, as one library."""
+    """The library's candidates followed by every effect's terms, as one library.
+
+    Its inputs are ``z = [u, aux of each aux effect in order]`` (just ``u`` when no effect
+    has an aux): the model :func:`discover` returns takes them (``Discovery.model_inputs``).
+    """
     sizes = []
     for e in effects:
+        aux0 = None if e.aux is None else jnp.zeros(e.n_aux, x0.dtype)
         try:
-            v = jnp.asarray(call_terms(e, x0, u0))
+            v = jnp.asarray(call_terms(e, x0, u0, aux0))
         except (IndexError, TypeError) as err:
+            form = "terms(x, u)" if e.aux is None else f"terms(x, u, aux of {e.n_aux})"
             raise ValueError(
-                f"effect {e.name!r}: terms(x, u) failed on one sample of the data "
+                f"effect {e.name!r}: {form} failed on one sample of the data "
                 f"(x of shape {x0.shape}, u of shape {u0.shape}): {err}"
             ) from err
         if v.shape != (len(e.term_names),):
@@ -492,22 +544,101 @@ def _joint_library(library: Library, effects, x0, u0) -> tuple[Library, list[int
         sizes.append(len(e.term_names))
 
     names = tuple(library.names) + tuple(f"{t} [{e.name}]" for e in effects for t in e.term_names)
-    fn = _joint_fn(library.fn, tuple(effects))
-    return Library(fn, names, library.n_states, library.n_inputs), sizes
+    p = int(u0.shape[0])
+    fn = _joint_fn(library.fn, tuple(effects), p)
+    n_aux = sum(e.n_aux for e in effects if e.aux is not None)
+    return Library(fn, names, library.n_states, p + n_aux), sizes
 
 
 @functools.lru_cache(maxsize=16)
-def _joint_fn(library_fn, effects: tuple):
-    """The library's features then every effect's terms, pointwise; one function per
-    library and effects, so that the programs built on it are traced once per process."""
+def _joint_fn(library_fn, effects: tuple, p: int):
+    """The library's features then every effect's terms, pointwise in ``(x, z)`` with
+    ``z = [u (p), aux of each aux effect]``; one function per library, effects and ``p``, so
+    that the programs built on it are traced once per process."""
 
-    def fn(x, u):
-        parts = [library_fn(x, u)] + [
-            jnp.asarray(call_terms(e, x, u), x.dtype).reshape(-1) for e in effects
-        ]
+    def fn(x, z):
+        u, off = z[:p], p
+        parts = [library_fn(x, u)]
+        for e in effects:
+            aux = None
+            if e.aux is not None:
+                aux, off = z[off : off + e.n_aux], off + e.n_aux
+            parts.append(jnp.asarray(call_terms(e, x, u, aux), x.dtype).reshape(-1))
         return jnp.concatenate(parts)
 
     return fn
+
+
+@functools.lru_cache(maxsize=16)
+def _aux_library(effect: Effect, n: int, p: int) -> Library:
+    """The columns of one aux effect as a library in ``(x, [u, aux])``."""
+    return Library(effect_features(effect, p), tuple(effect.term_names), n, p + effect.n_aux)
+
+
+def _with_aux(segs, sigs, effects, settings, dx=True):
+    """The segments with their inputs extended by each aux effect's signals at its setting
+    (``settings[name]``), in the order of ``effects``."""
+    out = []
+    for f, sig in zip(segs, sigs, strict=True):
+        parts = [np.asarray(f.beta, float)]
+        parts += [aux_signals(e, sig, settings[e.name]) for e in effects if e.aux is not None]
+        z = jnp.asarray(np.concatenate(parts, axis=1), f.x.dtype)
+        out.append(Flight(f.t, f.x, z, None, f.dx if dx else None))
+    return out
+
+
+def _aux_columns(effect: Effect, segs, method: str, window: int):
+    """``columns(setting) -> (r, k)``: the effect's regression rows at a setting, in the
+    same form, smoother and trimming as the other columns of ``segs``' rows."""
+    lib = _aux_library(effect, int(segs[0].x.shape[1]), int(segs[0].beta.shape[1]))
+    sigs = [segment_signals(f, interval_average=method != "given") for f in segs]
+
+    def columns(setting):
+        zsegs = _with_aux(segs, sigs, (effect,), {effect.name: setting})
+        if method == "given":
+            rows = regression_rows(zsegs, lib, "given")
+        else:
+            rows = _rows_at(zsegs, lib, window)
+        a = np.asarray(rows.a, float)
+        if not np.all(np.isfinite(a)):
+            raise ValueError(
+                f"effect {effect.name!r}: its columns at setting {setting!r} contain NaN or "
+                "inf; check its terms and aux on the data's range."
+            )
+        return a
+
+    return columns
+
+
+def _problem(segs, library, effects, mask, cv_block, method: str):
+    """The rows of ``segs`` (the library, pointwise effects' blocks, aux effects' columns
+    on demand) and the smoothing ``(window, gain)`` found."""
+    point = tuple(e for e in effects if e.aux is None)
+    joint, sizes = _joint_library(library, point, segs[0].x[0], segs[0].beta[0])
+    families = [
+        (e.settings, _aux_columns(e, segs, method, 1)) for e in effects if e.aux is not None
+    ]
+    rows, smoothing = _rows_of(segs, joint, method, families)
+    mode = "derivatives" if method == "given" else "integral"
+    computed = {
+        e.name: (_aux_columns(e, segs, method, smoothing[0]), [tuple(q) for q in e.equations])
+        for e in effects
+        if e.aux is not None
+    }
+    prob = _given_rows(rows, library.n_features, point, sizes, mask, cv_block, mode)
+    prob = ComputedRows(
+        prob.paper,
+        prob.b,
+        mask,
+        prob.blocks,
+        cv_block,
+        computed,
+        {e.name: e.settings[0] for e in effects},
+        [e.name for e in effects],
+    )
+    prob.mode = mode
+    prob.t_rows, prob.segments = _row_times(segs, method, smoothing[0])
+    return prob, smoothing
 
 
 #: The simulation gap's windows, in sample intervals, when ``discover`` is not given a horizon.
@@ -521,15 +652,16 @@ def _excited(x: np.ndarray) -> list[int]:
     return [j for j in range(x.shape[1]) if spread[j] > 1e-9 * max(1.0, np.abs(x[:, j]).max())]
 
 
-def _gap(segs, joint, xis, horizon):
+def _gap(segs, joint, effects, settings, xis, horizon):
     """``{"horizon", "before", "after", "per_state_before", "per_state_after", "states"}``
     of the nominal and augmented coefficient sets ``xis`` on the segments ``segs`` (see
-    :func:`sindyjax.model.pooled_gap`), or ``None`` when no segment holds a window."""
+    :func:`sindyjax.model.pooled_gap`; aux effects' signals at ``settings``), or ``None``
+    when no segment holds a window."""
     if horizon is None:
         horizon = default_horizon(segs[0].t, GAP_SAMPLES)
     x_all = np.concatenate([np.asarray(f.x, float) for f in segs])
     states = _excited(x_all) or list(range(x_all.shape[1]))
-    pieces = [(f.x, f.beta, f.t, 0) for f in segs]
+    pieces = [(f.x, _model_inputs(effects, settings, f), f.t, 0) for f in segs]
     try:
         gaps, per_state, *_ = pooled_gap(joint.fn, xis, pieces, horizon, states=states)
     except ValueError:
@@ -604,22 +736,32 @@ def _coefs(effect, off, xi, se) -> dict:
     return out
 
 
-def _reading_of(effect, coefs, others=None) -> dict:
+def _reading_of(effect, coefs, setting, others=None) -> dict:
     if effect.interpret is None:
         return {}
-    return dict(call_interpret(effect, coefs, others=others))
+    return dict(call_interpret(effect, coefs, setting, others=others))
 
 
-def _readings(effects, names, offs, xi, se) -> dict:
-    """Readings of the effects ``names`` in the fit ``(xi, se)``, each after those it uses."""
+def _readings(effects, spec, offs, xi, se) -> dict:
+    """Readings of the effects in the model ``spec`` (``{name: setting}``) in the fit
+    ``(xi, se)``, each after those it uses; ``interpret(coefs)`` or, for an effect with a
+    setting, ``interpret(coefs, setting)``."""
     out = {}
-    for e in reading_order([e for e in effects if e.name in names]):
-        out[e.name] = _reading_of(e, _coefs(e, offs[e.name], xi, se), out)
+    for e in reading_order([e for e in effects if e.name in spec]):
+        out[e.name] = _reading_of(e, _coefs(e, offs[e.name], xi, se), spec[e.name], out)
     return out
 
 
+def _model_inputs(effects, settings, flight) -> np.ndarray:
+    """The inputs ``z = [u, aux of each aux effect at its setting]`` of the joint library on
+    one segment, the aux signals as the simulation holds them (interval means)."""
+    sig = segment_signals(flight, interval_average=True, for_simulation=True)
+    parts = [sig.u] + [aux_signals(e, sig, settings[e.name]) for e in effects if e.aux]
+    return np.concatenate(parts, axis=1)
+
+
 def _norm_residual(prob, xi, q, effects, spec):
-    cols = [prob.paper] + [prob.blocks[e.name][0] for e in effects]
+    cols = [prob.paper] + [prob.columns_of(e.name, spec) for e in effects]
     keep = np.ones(xi.shape[0], bool)
     off = q
     for e in effects:
@@ -758,21 +900,16 @@ def discover(
     mask = np.ones((q, n), bool) if mask is None else np.asarray(mask, bool)
     if mask.shape != (q, n):
         raise ValueError(f"mask must be (q, n) = {(q, n)} (library x states); got {mask.shape}.")
-    joint, sizes = _joint_library(library, effects, segs[0].x[0], segs[0].beta[0])
     method = resolve_method(segs, "auto")
-    rows, smoothing = _rows_of(segs, joint, method)
-    if rows.a.shape[0] < 100:
+    effects, not_testable = _testable(effects, segs, method)
+    joint, _ = _joint_library(library, effects, segs[0].x[0], segs[0].beta[0])
+    prob, smoothing = _problem(segs, library, effects, mask, cv_block, method)
+    if prob.rows < 100:
         raise ValueError(
-            f"the data give {rows.a.shape[0]} regression rows; the statistical tests need at "
-            "least 100."
+            f"the data give {prob.rows} regression rows; the statistical tests need at least 100."
         )
-    mode = "derivatives" if method == "given" else "integral"
-    prob = _given_rows(rows, q, effects, sizes, mask, cv_block, mode)
-    prob.t_rows, prob.segments = _row_times(segs, method, smoothing[0])
     if method == "given":
-        confirm, smoothing = _rows_of(segs, joint, "integral")
-        prob.confirm = _given_rows(confirm, q, effects, sizes, mask, cv_block, "integral")
-        prob.confirm.t_rows, prob.confirm.segments = _row_times(segs, "integral", smoothing[0])
+        prob.confirm, smoothing = _problem(segs, library, effects, mask, cv_block, "integral")
     if resolution is None:
         resolution = 1e-4 if method == "given" else 1e-3
     rules = Rules(
@@ -795,12 +932,13 @@ def discover(
     by_name = {e.name: e for e in effects}
 
     def judge(ev, spec):
-        trial = dict(spec, **{ev.name: None})
+        setting = ev.setting if ev.setting is not None else by_name[ev.name].settings[0]
+        trial = dict(spec, **{ev.name: setting})
         xi, se, offs = _fit_all(prob, trial, effects, q)
-        every = _readings(effects, set(trial), offs, xi, se)
+        every = _readings(effects, trial, offs, xi, se)
         return every[ev.name], implausible_with(effects, ev.name, spec, every)
 
-    groups = [Group(e.name, e.effect_equations, uses=e.uses) for e in effects]
+    groups = [_group(e) for e in effects]
     sel = forward_select(prob, groups, rules, judge)
     slow = None
     if disturbance:
@@ -815,7 +953,7 @@ def discover(
     xi0, _, _ = _fit_all(prob, {}, effects, q)
     xi1, se1, offs = _fit_all(prob, sel.spec, effects, q)
     named = []
-    readings = _readings(effects, set(sel.spec), offs, xi1, se1)
+    readings = _readings(effects, sel.spec, offs, xi1, se1)
     for ev in sel.named:
         e = by_name[ev.name]
         raw = _coefs(e, offs[e.name], xi1, se1)
@@ -825,12 +963,13 @@ def discover(
     names = tuple(state_names) if state_names is not None else tuple(f"x{i + 1}" for i in range(n))
     if len(names) != n:
         raise ValueError(f"state_names must name the {n} states; got {len(names)}.")
-    gap = _gap(segs, joint, [xi0, xi1], gap_horizon)
+    settings = {e.name: sel.spec.get(e.name, e.settings[0]) for e in effects}
+    gap = _gap(segs, joint, effects, settings, [xi0, xi1], gap_horizon)
     validation = None
     if validate is not None:
         horizon = gap["horizon"] if gap else gap_horizon
         validation = _validation(
-            validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, sel, horizon
+            validate, library, joint, effects, mask, cv_block, xi0, xi1, sel, horizon
         )
     notes = _notes(sel, slow) + _gap_notes(gap, validation)
     named_names = {e.name for e in named}
@@ -852,7 +991,40 @@ def discover(
         notes=notes,
         processing=tuple(processing),
         gap=gap,
+        not_testable=tuple(not_testable),
+        settings={e.name: settings[e.name] for e in effects if e.name in sel.spec},
+        _inputs=functools.partial(_model_inputs, effects, settings),
     )
+
+
+def _group(effect: Effect) -> Group:
+    return Group(
+        effect.name,
+        effect.effect_equations,
+        settings=effect.settings,
+        setting_bounds=effect.setting_bounds if len(effect.settings) > 1 else None,
+        setting_name=effect.setting_name or "setting",
+        uses=effect.uses,
+    )
+
+
+def _testable(effects, segs, method: str):
+    """The effects the data can test, and ``{"name", "reason"}`` of the others (an effect's
+    ``applicable(signals)`` gives a reason on every segment)."""
+    if not any(e.applicable for e in effects):
+        return effects, []
+    sigs = [segment_signals(f, interval_average=method != "given") for f in segs]
+    keep, out = [], []
+    for e in effects:
+        reasons = [e.applicable(sig) for sig in sigs] if e.applicable else [None]
+        if all(reasons):
+            out.append({"name": e.name, "reason": str(reasons[0])})
+        else:
+            keep.append(e)
+    if not keep:
+        why = "; ".join(f"{d['name']}: {d['reason']}" for d in out)
+        raise ValueError(f"no candidate effect can be tested on these data ({why}).")
+    return tuple(keep), out
 
 
 def _gap_notes(gap, validation) -> tuple[str, ...]:
@@ -880,16 +1052,14 @@ def _validation_segments(validate):
     return _original_clocks(segs)
 
 
-def _validation(validate, joint, q, effects, sizes, mask, cv_block, xi0, xi1, sel, horizon):
+def _validation(validate, library, joint, effects, mask, cv_block, xi0, xi1, sel, horizon):
     segs, _ = _validation_segments(validate)
     method = resolve_method(segs, "auto")
-    rows, _ = _rows_of(segs, joint, method)
-    mode = "derivatives" if method == "given" else "integral"
-    vprob = _given_rows(rows, q, effects, sizes, mask, cv_block, mode)
-    before = _norm_residual(vprob, xi0, q, effects, {})
-    after = _norm_residual(vprob, xi1, q, effects, sel.spec)
+    vprob, _ = _problem(segs, library, effects, mask, cv_block, method)
+    q = library.n_features
+    settings = {e.name: sel.spec.get(e.name, e.settings[0]) for e in effects}
     return {
-        "residual_before": before.tolist(),
-        "residual_after": after.tolist(),
-        "gap": _gap(segs, joint, [xi0, xi1], horizon),
+        "residual_before": _norm_residual(vprob, xi0, q, effects, {}).tolist(),
+        "residual_after": _norm_residual(vprob, xi1, q, effects, sel.spec).tolist(),
+        "gap": _gap(segs, joint, effects, settings, [xi0, xi1], horizon),
     }

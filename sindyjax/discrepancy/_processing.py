@@ -34,6 +34,7 @@ __all__ = [
     "derivative_artefacts",
     "estimate_smoothing",
     "interpolation_knots",
+    "settled_smoothing",
     "interval_means",
 ]
 
@@ -114,6 +115,52 @@ def estimate_smoothing(
     if gain <= 2.0 * math.log(max(targets.shape[0], 2)):
         return 1, 0.0
     return int(best), float(gain)
+
+
+def settled_smoothing(
+    columns: np.ndarray, targets: np.ndarray, families=(), segments=None
+) -> tuple[int, float]:
+    """:func:`estimate_smoothing`, settled against the effects a setting search would add.
+
+    A lag is causal and a centred mean is not, but a lag left out of the saturated model
+    passes for a smoothing (an 80 ms actuator lag on an independent cart was taken for a
+    13-sample centred mean, its time constant then read 16% low), and columns at a few
+    settings far apart let the mean pass again by blending two of them. So where a smoothing
+    is found, each family's columns enter the saturated model at the grid setting that fits
+    it best and at that setting's two neighbours on the grid (which span the settings between
+    them), and the smoothing is estimated again.
+
+    The family's coefficients are free, so a family whose terms are ``lagged - input`` can
+    also form a lead filter (a coefficient of the wrong sign), and a lead mimics the
+    anticipating half of a centred mean: on the quadcopter's motor lag (six such terms over
+    eqs 7-12) this hid 3- and 5-sample smoothings of the states (measured), so the
+    quadcopter engine judges smoothing without its setting effects. On the cart's one-term
+    lag it does not (tests/test_discover_aux.py).
+
+    Args:
+        columns, targets, segments: as :func:`estimate_smoothing`.
+        families: ``(grid, build)`` per effect whose columns are built at a setting:
+            ``build(setting)`` gives its columns ``(r, k)`` on the same rows, unsmoothed (a
+            grid of one setting: those columns).
+
+    Returns:
+        ``(window, gain)`` as :func:`estimate_smoothing`.
+    """
+    window, gain = estimate_smoothing(columns, targets, segments=segments)
+    if window == 1 or not families:
+        return window, gain
+    extra = []
+    for grid, build in families:
+        grid = sorted(float(v) for v in grid) if len(grid) > 1 else list(grid)
+        blocks = [np.asarray(build(v), float) for v in grid]
+        blocks = [c[:, np.all(np.isfinite(c), axis=0)] for c in blocks]
+        fit = [
+            float(np.sum(np.log(np.maximum(lstsq_rss(np.hstack([columns, c]), targets), 1e-300))))
+            for c in blocks
+        ]
+        i = int(np.argmin(fit))
+        extra += blocks[max(i - 1, 0) : i + 2]
+    return estimate_smoothing(np.hstack([columns, *extra]), targets, segments=segments)
 
 
 #: An equation flagged on the logged derivatives is contradicted by the states when the
