@@ -51,7 +51,7 @@ def test_an_actuator_lag_is_named_with_its_time_constant(seed, tau):
     assert abs(ev.physical["1/m"][0] * MASS - 1) < 0.05
     assert rep.settings == {"actuator_lag": ev.setting} and rep.processing == ()
     assert rep.gap["after"] < 1.6e-3 and rep.gap["before"] > 10 * rep.gap["after"]
-    assert "setting 95% interval" in rep.summary()
+    assert f"setting {ev.setting:.4g}, 95% interval" in rep.summary()
 
 
 def test_over_seeds_and_time_constants_the_interval_holds_the_truth():

@@ -119,7 +119,8 @@ class EffectEvidence:
             out.append(f"    {k} = {v:.4g}{sd} {unit}")
         if self.setting_interval is not None:
             lo, hi = self.setting_interval
-            out.append(f"    setting 95% interval: [{lo:.4g}, {hi:.4g}]")
+            at = f" {self.setting:.4g}," if self.setting is not None else ""
+            out.append(f"    setting{at} 95% interval: [{lo:.4g}, {hi:.4g}]")
         return out
 
 
