@@ -681,7 +681,7 @@ def part_d(xi64_sweep):
     lams = np.logspace(-4, 0, 50)
     th32 = jnp.asarray(theta, jnp.float32)
     dx32 = jnp.asarray(flight.dx, jnp.float32)
-    from sindyjax.identification._stlsq import _ROUTES, _route_jit
+    from sindyjax.identification._routes import _ROUTES, _route_jit
 
     route = _ROUTES[int(_route_jit(th32, False))]
     f = lambda: sj.sweep_theta(  # noqa: E731

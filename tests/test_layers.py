@@ -161,3 +161,25 @@ def test_the_generic_engine_imports_nothing_of_a_system():
             "model",
             "discrepancy",
         }, (path.name, parts)
+
+
+#: The STLSQ engine's modules, one concern each (entry, routes, solves, iterations, batching).
+STLSQ_ENGINE = ("_stlsq", "_routes", "_solves", "_threshold_loop", "_batched")
+
+
+def test_the_stlsq_engine_is_split_by_concern_into_modules_a_reader_can_hold():
+    """No module of the STLSQ engine is over 500 lines, and the pieces import downwards only
+    (solves <- routes, loop <- batching <- entry): no cycle among them."""
+    folder = PACKAGE / "identification"
+    order = {
+        name: k
+        for k, name in enumerate(("_solves", "_routes", "_threshold_loop", "_batched", "_stlsq"))
+    }
+    for name in STLSQ_ENGINE:
+        path = folder / f"{name}.py"
+        lines = path.read_text().count("\n")
+        assert lines <= 500, f"{name}.py has {lines} lines"
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module in order:
+                assert order[node.module] < order[name], f"{name} imports {node.module}"

@@ -17,7 +17,9 @@ import pytest
 from _fits import assert_same_fits
 
 import sindyjax as sj
-from sindyjax.identification._stlsq import _nested_round, _solve, route_host
+from sindyjax.identification._routes import route_host
+from sindyjax.identification._solves import _solve
+from sindyjax.identification._threshold_loop import _nested_round
 
 
 def _library(cond, m=400, q=12, seed=0):
@@ -191,16 +193,16 @@ def test_nested_vmaps_trace_the_loop_once_and_equal_single_fits(monkeypatch):
     solver loop once, at the whole batch: every vmap level inside hands its call to the rule
     one level out, which used to trace the whole loop at that level's size for nothing. Both
     the classical and the masked grid equal single fits, fit by fit."""
-    from sindyjax.identification import _stlsq
+    from sindyjax.identification import _batched
 
     traced = []
-    loop = _stlsq._blocked_loop
+    loop = _batched._blocked_loop
 
     def spy(route, max_iter, unbias, in_loop, r, c, thr, *rest, **kwargs):
         traced.append(thr.shape[-1])
         return loop(route, max_iter, unbias, in_loop, r, c, thr, *rest, **kwargs)
 
-    monkeypatch.setattr(_stlsq, "_blocked_loop", spy)
+    monkeypatch.setattr(_batched, "_blocked_loop", spy)
     theta = _library(30.0, seed=8)
     dx = _sparse_problem(theta, n=12, seed=8, noise=0.0)
     rng = np.random.default_rng(9)
@@ -226,16 +228,16 @@ def test_an_eager_vmap_runs_its_compiled_fit_again(monkeypatch):
     """A vmap outside any jit keeps the fit a jitted call: its second call traces nothing
     (traced inline, each call would run every operation on its own), and it equals single
     fits."""
-    from sindyjax.identification import _stlsq
+    from sindyjax.identification import _batched
 
     traced = []
-    loop = _stlsq._blocked_loop
+    loop = _batched._blocked_loop
 
     def spy(*args, **kwargs):
         traced.append(args[6].shape)
         return loop(*args, **kwargs)
 
-    monkeypatch.setattr(_stlsq, "_blocked_loop", spy)
+    monkeypatch.setattr(_batched, "_blocked_loop", spy)
     theta = _library(30.0, seed=10)
     dx = _sparse_problem(theta, seed=10)
     dxs = jnp.asarray(np.stack([dx * (1 + 0.1 * i) for i in range(3)]))
@@ -362,7 +364,7 @@ def test_the_host_gram_decides_the_route_as_the_device_one(dtype, monkeypatch):
     must equal the jitted one to rounding and decide the same route, also for rank-deficient
     libraries (a zero column, a duplicate) and with column normalisation of badly scaled
     columns, and the decision must be the Householder ``R``'s own (``_route_of``)."""
-    from sindyjax.identification import _stlsq as S
+    from sindyjax.identification import _routes as S
 
     rng = np.random.default_rng(3)
     cases = [_library(c, m=300, q=10, seed=k) for k, c in enumerate((1.5, 30.0, 1e3, 3e4, 1e9))]

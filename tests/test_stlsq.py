@@ -138,7 +138,7 @@ def test_closed_over_ill_conditioned_theta_is_factorised_outside_the_users_progr
     constant's matmul, never a LAPACK call); the fits over thresholds equal the NumPy listing
     and the gradient the least-squares formula. Lorenz states around z = 25 in a degree-3
     library: cond(Theta_s) about 170, the "ne+refine" route."""
-    from sindyjax.identification._stlsq import route_host
+    from sindyjax.identification._routes import route_host
 
     rng = np.random.default_rng(11)
     x = rng.normal(size=(1500, 3)) * 8.0 + np.array([0.0, 0.0, 25.0])

@@ -123,19 +123,21 @@ def settled_smoothing(
     """:func:`estimate_smoothing`, settled against the effects a setting search would add.
 
     A lag is causal and a centred mean is not, but a lag left out of the saturated model
-    passes for a smoothing (an 80 ms actuator lag on an independent cart was taken for a
-    13-sample centred mean, its time constant then read 16% low), and columns at a few
-    settings far apart let the mean pass again by blending two of them. So where a smoothing
-    is found, each family's columns enter the saturated model at the grid setting that fits
-    it best and at that setting's two neighbours on the grid (which span the settings between
-    them), and the smoothing is estimated again.
-
-    The family's coefficients are free, so a family whose terms are ``lagged - input`` can
-    also form a lead filter (a coefficient of the wrong sign), and a lead mimics the
-    anticipating half of a centred mean: on the quadcopter's motor lag (six such terms over
-    eqs 7-12) this hid 3- and 5-sample smoothings of the states (measured), so the
-    quadcopter engine judges smoothing without its setting effects. On the cart's one-term
-    lag it does not (tests/test_discover_aux.py).
+    passes for a smoothing: an 80 ms actuator lag on an independent cart was taken for a
+    13-sample centred mean (its time constant then read 16% low), a 40 ms motor lag at
+    200 Hz on the quadcopter for a smoothing in 1 of 2 seeds (read 10 standard errors off).
+    Where a smoothing is found, each family (an effect whose columns depend on a setting) is
+    tried at every setting of its grid in place of the smoothing. The smoothing is dropped
+    only when the effect at its best setting explains at least as much as the smoothing AND
+    no smoothing pays for itself once the effect's columns at that setting and its two grid
+    neighbours (which span the settings between them) are in. Both halves are needed: a
+    family's coefficients are free, so its ``lagged - input`` terms can also form a lead
+    filter that mimics the anticipating half of a centred mean (on the quadcopter's motor
+    lag the second test alone hid 3- and 5-sample smoothings of the states); and with a
+    smoothing and a lag both present the lag alone explains more than the smoothing, and the
+    first test alone dropped a real smoothing (the lag then read 2% off, outside its
+    interval). Measured on the independent cart (``benchmarks/results/generic.json``) and in
+    the quadcopter's processing tests.
 
     Args:
         columns, targets, segments: as :func:`estimate_smoothing`.
@@ -149,18 +151,20 @@ def settled_smoothing(
     window, gain = estimate_smoothing(columns, targets, segments=segments)
     if window == 1 or not families:
         return window, gain
-    extra = []
+    trim = max(SMOOTHING_WINDOWS) // 2
+    base = _loglik(columns, targets, trim, segments)
     for grid, build in families:
         grid = sorted(float(v) for v in grid) if len(grid) > 1 else list(grid)
         blocks = [np.asarray(build(v), float) for v in grid]
         blocks = [c[:, np.all(np.isfinite(c), axis=0)] for c in blocks]
-        fit = [
-            float(np.sum(np.log(np.maximum(lstsq_rss(np.hstack([columns, c]), targets), 1e-300))))
-            for c in blocks
-        ]
-        i = int(np.argmin(fit))
-        extra += blocks[max(i - 1, 0) : i + 2]
-    return estimate_smoothing(np.hstack([columns, *extra]), targets, segments=segments)
+        fits = [_loglik(np.hstack([columns, c]), targets, trim, segments) - base for c in blocks]
+        i = int(np.argmax(fits))
+        if fits[i] < gain:
+            continue  # the smoothing explains more than the effect at any setting
+        near = np.hstack([columns, *blocks[max(i - 1, 0) : i + 2]])
+        if estimate_smoothing(near, targets, segments=segments)[0] == 1:
+            return 1, 0.0  # the effect explains more, and leaves nothing to a smoothing
+    return window, gain
 
 
 #: An equation flagged on the logged derivatives is contradicted by the states when the

@@ -18,8 +18,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Bool, Float, PRNGKeyArray
+from ._routes import _ROUTES, _prepare, _route_of
 from ._solver import STLSQ, resolve_solver
-from ._stlsq import _ROUTES, _prepare, _route_of, as_regression_data
+from ._stlsq import as_regression_data
 from ._sweep import _chunk_callable, _finite
 
 __all__ = ["EnsembleResult", "ensemble"]

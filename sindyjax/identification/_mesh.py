@@ -13,7 +13,7 @@ import numpy as np
 from jax.experimental import multihost_utils
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from ._stlsq import pure_xla
+from ._solves import pure_xla
 
 __all__ = ["fit_mesh", "shard_chunk"]
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from .._typing import Array, ArrayLike, Float
 from ._mesh import fit_mesh, shard_chunk
-from ._stlsq import _ROUTES, _prepare, _route_of
+from ._routes import _ROUTES, _prepare, _route_of
 from ._sweep import _finite, _fit_options, _grid, _masks, _prep_chunk, _run_fits
 
 __all__ = ["fit_mesh", "shard_chunk", "sweep_flights"]

@@ -28,25 +28,22 @@ import numpy as np
 
 from .._typing import Array, ArrayLike, Bool, Float, Int, PRNGKeyArray
 from ..data._flight import add_noise
+from ._batched import _first_guess, reduced_stlsq, support_index
 from ._mesh import shard_chunk
-from ._solver import STLSQ, solver_options
-from ._stlsq import (
+from ._routes import (
     _ROUTES,
-    _first_guess,
     _gram_rhs,
-    _nested_round,
-    _nests,
     _prepare,
     _prepare_gram,
     _prepare_q,
     _route_of,
-    as_regression_data,
-    pure_xla,
-    reduced_stlsq,
     route_check,
     route_host,
-    support_index,
 )
+from ._solver import STLSQ, solver_options
+from ._solves import pure_xla
+from ._stlsq import as_regression_data
+from ._threshold_loop import _nested_round, _nests
 
 __all__ = ["SweepResult", "sweep", "sweep_theta"]
 

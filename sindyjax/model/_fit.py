@@ -30,8 +30,8 @@ from ..data._regression import (
     regression_rows,
 )
 from ..identification._library import Library, polynomial_library
+from ..identification._routes import route_host
 from ..identification._solver import STLSQ
-from ..identification._stlsq import route_host
 from ._model import FitInfo, SINDyModel, r2_score
 
 __all__ = ["fit"]

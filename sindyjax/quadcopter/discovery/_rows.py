@@ -27,10 +27,10 @@ from ...discrepancy import (
     centred_mean,
     cosine_basis,
     cv_folds,
-    estimate_smoothing,
     interpolation_knots,
     interval_means,
     orthonormal,
+    settled_smoothing,
 )
 from .._library import paper_mask
 from ._gap import features_key, full_features
@@ -185,7 +185,7 @@ class FlightRows:
         mode: ``"derivatives"`` or ``"integral"``.
         smoothing: width (samples) of the centred moving mean the logged states are found to
             have been smoothed with (1: none), applied to the inputs; ``smoothing_gain``
-            its log-likelihood gain (:func:`sindyjax.discrepancy.estimate_smoothing`).
+            its log-likelihood gain (:func:`sindyjax.discrepancy.settled_smoothing`).
         paper: the paper's 16 columns ``(r, 16)``; b: targets ``(r, 12)``.
         keep: flight sample index of each row (after the burn-in).
         rows, n_eq, folds, scale: row count, 12, CV fold of each row, RMS of each target.
@@ -229,9 +229,12 @@ class FlightRows:
             self.raw = (a, b)
         elif smoothing == "auto" and self.mode == "integral":
             # Non-causal smoothing of the states (see sindyjax.discrepancy._processing): the
-            # saturated columns at hand (the paper's and every single-setting effect's).
+            # saturated columns at hand (the paper's and every single-setting effect's),
+            # settled against the setting effects' columns (a lag is not a smoothing).
             finite = np.all(np.isfinite(a), axis=0)
-            self.smoothing, self.smoothing_gain = estimate_smoothing(a[:, finite], b)
+            self.smoothing, self.smoothing_gain = settled_smoothing(
+                a[:, finite], b, self.setting_families()
+            )
         elif smoothing not in ("auto", "defer"):
             self.smoothing = int(smoothing)
         if self.smoothing > 1:
@@ -309,6 +312,18 @@ class FlightRows:
         if self.slow is None:
             return a
         return a - self.slow @ (self.slow.T @ a)
+
+    def setting_families(self) -> list:
+        """``(grid, columns(setting))`` of each effect with a setting search: its columns on
+        every sample, unsmoothed, for :func:`sindyjax.discrepancy.settled_smoothing`."""
+        return [
+            (e.settings, functools.partial(self._unsmoothed_columns, e))
+            for e in self.effects
+            if len(e.settings) > 1
+        ]
+
+    def _unsmoothed_columns(self, effect: Effect, setting) -> np.ndarray:
+        return self._regress(_term_features(effect.terms), [self.aux(effect, setting)])[0]
 
     def _regress(self, features, aux):
         """Columns ``features(x, z)`` and targets on every sample, ``z = [beta, *aux]``."""
@@ -460,6 +475,15 @@ class FlightRows:
         return np.concatenate(cols, axis=1), labels
 
 
+def _stacked_builds(builds):
+    """``setting -> columns`` of several flights' builds, stacked in flight order."""
+
+    def build(setting):
+        return np.concatenate([b(setting) for b in builds], axis=0)
+
+    return build
+
+
 def flight_duration(flight: Flight) -> float:
     """The time a flight covers: its samples times its median step (s)."""
     t = np.asarray(flight.t)
@@ -547,7 +571,7 @@ class FlightSetRows(FlightRows):
     Every flight's rows are built on its own (:class:`FlightRows`): no difference row, filter
     (a lag's state), smoother or burn-in runs across two flights. A lag filter starts each
     flight from its own commands. The smoother the states were found to have seen is
-    estimated once, on all flights' rows (:func:`sindyjax.discrepancy.estimate_smoothing`
+    estimated once, on all flights' rows (:func:`sindyjax.discrepancy.settled_smoothing`
     with the flights as segments). Derivative rows are used when every flight logs ``dx``.
     The report's time axis is the flights one after the other (:func:`joined_flight`).
 
@@ -574,8 +598,13 @@ class FlightSetRows(FlightRows):
             b = np.concatenate([p.raw[1] for p in parts])
             finite = np.all(np.isfinite(a), axis=0)
             sizes = tuple(p.raw[1].shape[0] for p in parts)
-            self.smoothing, self.smoothing_gain = estimate_smoothing(
-                a[:, finite], b, segments=sizes
+            # One setting for every flight: each family's columns stacked over the flights.
+            families = [
+                (grid, _stacked_builds([p.setting_families()[k][1] for p in parts]))
+                for k, (grid, _) in enumerate(parts[0].setting_families())
+            ]
+            self.smoothing, self.smoothing_gain = settled_smoothing(
+                a[:, finite], b, families, segments=sizes
             )
         if self.smoothing > 1:
             parts = _parts(flights, options, self.smoothing)
