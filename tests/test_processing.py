@@ -167,3 +167,28 @@ def test_the_command_line_reports_the_processing(tmp_path):
     drag = next(e for e in out["effects"] if e["name"] == "linear_drag")
     assert abs(drag["physical"]["k_z"]["value"] / 0.3 - 1) < 0.1
     assert "motor_lag" not in [e["name"] for e in out["effects"]]
+
+
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.slow)])
+def test_a_long_motor_lag_is_not_taken_for_a_smoothing(seed):
+    """Rotors 40 ms (8 samples at 200 Hz) behind their commands, the package's own simulator,
+    0.1% state noise, integral rows: a centred mean of the inputs passes for part of a lag,
+    so the smoothing estimate is settled against the lag's columns (on seed 0 a smoothing was
+    diagnosed before, and the lag read 39.45 ms, 10 standard errors off). No processing is
+    reported and the time constant is read within 3 standard errors and 0.2%."""
+    import jax
+
+    from sindyjax import quadcopter as Q
+
+    params = Q.QuadParams(effects=Q.Effects(motor_lag=0.04))
+    batch = Q.simulate_batch(
+        jax.random.key(seed)[None],
+        jax.tree.map(lambda a: a[None], params),
+        Q.FlightConfig(n_samples=1001),
+        params_axis=0,
+    )
+    fl = sj.add_noise(jax.random.key(9 + seed), jax.tree.map(lambda a: a[0], batch), state=1e-3)
+    rep = sj.discover(sj.Flight(fl.t, fl.x, fl.beta, fl.u)).to_dict()
+    assert rep["processing"] == [], rep["processing"]
+    lag = next(e for e in rep["effects"] if e["name"] == "motor_lag")["physical"]["tau"]
+    assert abs(lag["value"] - 40.0) < min(3 * lag["std"], 0.08), lag
