@@ -108,6 +108,9 @@ def test_the_named_effect_closes_the_simulation_gap_to_the_noise_floor(seed):
     null = _discover(seed, 0.0, 0.0, gap_horizon=1.0)
     assert null.named == [] and null.gap["before"] == null.gap["after"] < 2e-3
     assert null.gap["horizon"] == pytest.approx(1.0) and null.notes == ()
+    longer = _discover(seed, COULOMB, 0.0, gap_horizon=100.0)  # windows longer than the flight
+    assert longer.gap is None and "Simulation gap" not in longer.summary()
+    assert longer.named == ["coulomb_friction"] and longer.to_dict()["gap"] is None
 
 
 def test_a_model_that_simulates_worse_says_so():

@@ -25,7 +25,7 @@ from jaxtyping import Float
 from ..data import Flight, RegressionRows, as_flights, regression_rows, resolve_method
 from ..identification import Library
 from ..model import SINDyModel
-from ..model._gap import default_horizon, pooled_gap
+from ..model._gap import default_horizon, pooled_gap, window_samples
 from ._effect import Effect, call_interpret, call_terms, implausible_with, reading_order
 from ._evidence import EffectEvidence, RowsDiscovery, _num
 from ._nuisance import slow_equations
@@ -662,10 +662,9 @@ def _gap(segs, joint, effects, settings, xis, horizon):
     x_all = np.concatenate([np.asarray(f.x, float) for f in segs])
     states = _excited(x_all) or list(range(x_all.shape[1]))
     pieces = [(f.x, _model_inputs(effects, settings, f), f.t, 0) for f in segs]
-    try:
-        gaps, per_state, *_ = pooled_gap(joint.fn, xis, pieces, horizon, states=states)
-    except ValueError:
-        return None
+    if not any(np.asarray(f.t).shape[0] >= window_samples(f.t, horizon) for f in segs):
+        return None  # no segment is one window long
+    gaps, per_state, *_ = pooled_gap(joint.fn, xis, pieces, horizon, states=states)
     return {
         "horizon": float(horizon),
         "before": float(gaps[0]),
