@@ -22,6 +22,9 @@ from ._controllability import controllability_measure as controllability_measure
 from ._controllability import is_controllable as is_controllable
 from ._controllability import stabilisability_measure as stabilisability_measure
 from ._fit import fit as fit
+from ._gap import pooled_gap as pooled_gap
+from ._gap import simulation_gap as simulation_gap
+from ._gap import window_simulator as window_simulator
 from ._model import FitInfo as FitInfo
 from ._model import SINDyModel as SINDyModel
 from ._model import coefficient_errors as coefficient_errors
