@@ -28,7 +28,7 @@ To export a new name add one line to ``_EXPORTS`` (name -> submodule).
 import importlib
 import importlib.metadata
 
-from ._lazy import load_lazy as _load_lazy
+from ._lazy import module_attributes as _module_attributes
 
 # No environment variable is set here: a library must not change its host process. The
 # ``sindyjax`` command sets OPENBLAS_NUM_THREADS=1 at its entry point (cli/_main.py); see the
@@ -122,15 +122,6 @@ __all__ = [*_SUBMODULES, *_EXPORTS, "__version__"]
 __version__ = importlib.metadata.version("sindyjax")
 
 
-def __getattr__(name: str):
-    """Import a submodule or an exported name on first access (then cache it)."""
-    if name in _EXPORTS:
-        return _load_lazy(__name__, globals(), _EXPORTS, name)
-    if name not in _SUBMODULES:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    globals()[name] = value = importlib.import_module(f".{name}", __name__)
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = _module_attributes(
+    __name__, globals(), lazy=_EXPORTS, subpackages=_SUBMODULES
+)

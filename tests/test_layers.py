@@ -10,6 +10,8 @@ and the layers below it, never one above. The moved quadcopter names stay reacha
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
@@ -26,7 +28,7 @@ RANK = {
     "_precision": 0,
     "_lazy": 0,
     "_host": 0,
-    "_programs": 0,
+    "_jit": 0,
     "data": 1,
     "identification": 2,
     "model": 3,
@@ -153,6 +155,8 @@ def test_the_generic_engine_imports_nothing_of_a_system():
     for path in sorted((PACKAGE / "discrepancy").glob("*.py")):
         parts = {part for _, part in _imported_parts(path)}
         assert parts <= {
+            "_lazy",
+            "_jit",
             "_typing",
             "_status",
             "_precision",
@@ -165,6 +169,14 @@ def test_the_generic_engine_imports_nothing_of_a_system():
 
 #: The STLSQ engine's modules, one concern each (entry, routes, solves, iterations, batching).
 STLSQ_ENGINE = ("_stlsq", "_routes", "_solves", "_threshold_loop", "_batched")
+
+
+def test_no_module_of_the_identification_layer_is_over_500_lines():
+    """The sweeps too: their public calls, their noisy problems and their chunked fits are
+    modules of their own."""
+    for path in sorted((PACKAGE / "identification").glob("*.py")):
+        lines = path.read_text().count("\n")
+        assert lines <= 500, f"{path.name} has {lines} lines"
 
 
 def test_the_stlsq_engine_is_split_by_concern_into_modules_a_reader_can_hold():
@@ -183,3 +195,40 @@ def test_the_stlsq_engine_is_split_by_concern_into_modules_a_reader_can_hold():
         for node in ast.walk(tree):
             if isinstance(node, ast.ImportFrom) and node.level == 1 and node.module in order:
                 assert order[node.module] < order[name], f"{name} imports {node.module}"
+
+
+def test_the_command_lines_program_store_stays_in_the_command_line():
+    """The package declares its programs with ``sindyjax._jit`` (plain jit plus a hook), which
+    imports nothing of the package; only ``sindyjax/cli/`` imports the on-disk store, and a
+    library user's ``import sindyjax`` and fit neither load it nor install anything."""
+    assert {part for _, part in _imported_parts(PACKAGE / "_jit.py")} == set()
+    for path in sorted(PACKAGE.rglob("*.py")):
+        if _part(path) == "cli":
+            continue
+        text = path.read_text()
+        assert "_programs" not in text.replace("sindyjax/cli/_programs.py", ""), path
+    code = (
+        "import sys, numpy as np, sindyjax as sj\n"
+        "from sindyjax import _jit\n"
+        "t = np.linspace(0, 1, 50); x = np.stack([np.exp(-t), np.exp(-2 * t)], 1)\n"
+        "sj.fit(x, sj.polynomial_library(1, n_states=2), t=t)\n"
+        "print('sindyjax.cli._programs' in sys.modules, _jit.installed())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "None"], out.stderr
+
+
+def test_no_module_reaches_into_jax_internals():
+    """``jax._src`` is JAX's private tree: nothing imports from it (moved names break a
+    release later, without a deprecation)."""
+    for path in sorted(PACKAGE.rglob("*.py")):
+        tree = ast.parse(path.read_text())
+        for node in ast.walk(tree):
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
+            assert not any(n.startswith("jax._src") for n in names), path

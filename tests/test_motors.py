@@ -310,7 +310,7 @@ def test_held_lag_is_the_rotor_speed_lag():
     """:func:`held_lag` against the lag integrated on a fine grid in NumPy: rotor speeds
     following the held commanded speed ``sqrt(g)`` with time constant tau, the thrust fraction
     ``w^2`` averaged over each interval; uniform and jittered clocks."""
-    from sindyjax.quadcopter._motors import held_lag
+    from sindyjax.quadcopter._motor_map import held_lag
 
     rng = np.random.default_rng(3)
     g = rng.uniform(0.1, 0.9, (60, 4))
@@ -422,7 +422,7 @@ def test_thrust_curve_inverse_round_trips(factor):
     """The curve's inverse undoes it to round-off at every factor, also near 0 where the
     textbook root cancels digits (1e-9: 2e-7 relative in float64; in float32 a factor of 5e-6
     gave the PX4 log's hover command a standard error of 120 instead of 0.06)."""
-    from sindyjax.quadcopter._motors import ThrustCurve
+    from sindyjax.quadcopter._motor_map import ThrustCurve
 
     curve = ThrustCurve("command", factor, 0.0, 1.0)
     c = np.linspace(0.0, 1.0, 101)
@@ -433,7 +433,8 @@ def test_thrust_curve_inverse_round_trips(factor):
 def test_held_input_rows_are_the_built_rows():
     """The lag's profile builds the rows once as functions of the held inputs: for lagged
     inputs on two flights they equal :func:`sindyjax.data.regression_rows` to round-off."""
-    from sindyjax.quadcopter._motors import _HeldInputRows, held_lag, motor_library
+    from sindyjax.quadcopter._motor_estimate import _HeldInputRows
+    from sindyjax.quadcopter._motor_map import held_lag, motor_library
 
     d0, d1 = mp.fly(0, n=401), mp.fly(1, n=301)
     segs = [_commands(d0), _commands(d1)]

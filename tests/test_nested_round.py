@@ -392,3 +392,25 @@ def test_the_host_gram_decides_the_route_as_the_device_one(dtype, monkeypatch):
     # The cases reach every route of the precision (pinv: the zero column, the duplicate;
     # float32's eps cond^2 is never small enough for the plain normal equations).
     assert seen == (set(S._ROUTES) if dtype == np.float64 else {"ne+refine", "qr", "pinv"})
+
+
+def test_the_batching_shortcuts_see_the_traces_they_are_for():
+    """The fit's vmap shortcuts read JAX's traces through public names only; should JAX move
+    them, the shortcuts turn off silently (correct, slower). This pins that they are on: a
+    vmap inside a jit is seen, an eager vmap or a plain jit is not, and only an argument
+    batched at the current level goes to the vmap rule."""
+    from sindyjax.identification._batched import _rebatched, _under_vmap
+
+    seen = []
+
+    def probe(x):
+        seen.append((_under_vmap(), _rebatched((x,)), _rebatched((1.0, jnp.ones(2)))))
+        return x
+
+    jax.jit(jax.vmap(probe))(jnp.ones(3))
+    jax.vmap(probe)(jnp.ones(3))
+    jax.jit(probe)(jnp.ones(3))
+    probe(jnp.ones(3))
+    assert seen == [(True, True, False), (False, True, False), (False, False, False)] + [
+        (False, False, False)
+    ]

@@ -1,4 +1,5 @@
-"""Compiled programs kept on disk (sindyjax._programs): same results as the plain jit, loaded
+"""Compiled programs kept on disk (sindyjax.cli._programs, the store the console script
+installs in sindyjax._jit): same results as the plain jit, loaded
 without tracing, a new program for anything that changes the trace, the plain path for what
 cannot be described, and recovery from damaged or foreign files.
 
@@ -20,25 +21,26 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from sindyjax import _programs as programs
+from sindyjax import _jit
+from sindyjax.cli import _programs as programs
 
 TRACES: list = []
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _affine(x, a, shift, mode):
     TRACES.append(("affine", mode))
     y = jnp.linalg.solve(a, x) + shift  # a LAPACK kernel (getrf) in the program
     return {"y": y, "mode": mode, "rows": x.shape[0]}
 
 
-@programs.jit(static_argnames=("power",))
+@_jit.jit(static_argnames=("power",))
 def _power(x, c, *, power):
     TRACES.append(("power", power))
     return c * x**power
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _checked_sqrt(x):
     TRACES.append(("sqrt",))
     x = eqx.error_if(x, jnp.any(x < 0), "negative input")  # a host callback (EQX_ON_ERROR=raise)
@@ -46,7 +48,7 @@ def _checked_sqrt(x):
 
 
 def _plain_affine(*args):
-    return eqx.filter_jit(_affine._fun)(*args)
+    return eqx.filter_jit(_affine.fun)(*args)
 
 
 @pytest.fixture
@@ -74,7 +76,7 @@ def _inputs(n=5, dtype=np.float64):
 
 
 def test_off_by_default_and_identical_to_the_plain_jit(tmp_path):
-    assert programs.enabled() is None
+    assert programs.enabled() is None and _jit.installed() is None
     x, a = _inputs()
     out = _affine(x, a, 0.5, "m")
     np.testing.assert_array_equal(out["y"], _plain_affine(x, a, 0.5, "m")["y"])
@@ -162,7 +164,7 @@ def test_what_cannot_be_described_takes_the_plain_path(folder):
     for mode in (lambda v: v, functools.partial(lambda v, s: v * s, s=scale)):
         out = _affine(x, a, 0.5, mode)
         np.testing.assert_array_equal(out["y"], _plain_affine(x, a, 0.5, mode)["y"])
-    closed = programs.filter_jit(lambda v: v * scale, key=(lambda: scale,))
+    closed = _jit.filter_jit(lambda v: v * scale, key=(lambda: scale,))
     assert np.array_equal(closed(x), x * scale)
     inner = jax.jit(lambda v: _affine(v, a, 0.5, "m")["y"])(x)
     batched = jax.vmap(lambda v: _affine(v, a, 0.5, "m")["y"])(np.stack([x, 2 * x]))
@@ -229,7 +231,8 @@ def test_an_edited_source_file_changes_the_key(tmp_path):
     (root / "sub" / "b.py").write_text("y = 3\n")  # same size, new time
     os.utime(root / "sub" / "b.py", ns=(1, 1))
     assert programs._source_files(root) != before
-    assert len(programs._source_files()) > 40  # sindyjax's own files, all of them
+    files = programs._source_files()  # sindyjax's own files, all of them
+    assert len(files) > 40 and any(f.startswith("identification/_stlsq.py:") for f in files)
 
 
 class _Colour(enum.Enum):

@@ -10,7 +10,7 @@ from _ports import sparsify_dynamics_np
 
 import sindyjax as sj
 from sindyjax import quadcopter as qc
-from sindyjax.identification._sweep import _PREDICTED_ROUTE
+from sindyjax.identification._sweep_noise import _PREDICTED_ROUTE
 
 THRESHOLDS = [1e-3, 0.05, 0.5]
 NOISE = [0.0, 0.01]

@@ -23,8 +23,7 @@ import argparse
 import jax
 import numpy as np
 
-from .. import _programs as programs
-from .. import quadcopter
+from .. import _jit, quadcopter
 from .._status import Status, status_name
 from ..model import lqr
 from ._args import weights
@@ -43,7 +42,7 @@ from ._fit import fit_logs
 __all__ = ["identified_vehicle", "run", "verdict"]
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _vehicle(xi, base):
     """:func:`~sindyjax.quadcopter.physical_parameters` and
     :func:`~sindyjax.quadcopter.identified_params` as one program: run eagerly they were 22

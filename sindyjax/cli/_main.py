@@ -79,9 +79,9 @@ def _configure_jax(float32: bool, use_cache: bool) -> bool:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     # The command's own programs, traced and lowered once, not on every run (see
-    # sindyjax._programs): the persistent cache above saves XLA's compilation only.
+    # sindyjax.cli._programs): the persistent cache above saves XLA's compilation only.
     # SINDYJAX_NO_PROGRAMS=1 keeps JAX's cache only (the benchmark's comparison).
-    from .. import _programs
+    from . import _programs
 
     try:
         if os.environ.get("SINDYJAX_NO_PROGRAMS", "") in ("", "0"):

@@ -7,7 +7,7 @@ import argparse
 import jax
 import numpy as np
 
-from .. import _programs as programs
+from .. import _jit
 from .. import quadcopter as qc
 from ..data import Flight, add_noise, save_flight
 from ._args import parse_effects
@@ -17,7 +17,7 @@ from ._io import write_with
 __all__ = ["run"]
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _noisy_flight(seed, params, config, levels) -> Flight:
     """The flight and its measurement noise as one program: the key, its split and the noise
     draws run eagerly were 14 small programs (traced, lowered and looked up in the compilation

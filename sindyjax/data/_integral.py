@@ -42,7 +42,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _programs as programs
+from .. import _jit
 from .._host import to_device
 from .._typing import Array, Float
 from ._derivatives import sample_value_checks
@@ -154,7 +154,7 @@ def _cumulative_rows(integ, x, window):
     return rows_a, rows_b
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _flight_rows(t, x, beta, m, features, form, window, span, stride, rule, nodes):
     """Rows of one flight. ``m``: ``None``, or (traced) the number of real samples of a flight
     padded to its length bucket (see :func:`_padded_rows`; the difference form or the

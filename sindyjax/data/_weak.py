@@ -25,7 +25,7 @@ from collections.abc import Callable
 
 import jax.numpy as jnp
 
-from .. import _programs as programs
+from .. import _jit
 from .._typing import Array, Float
 from ._integral import _check_samples, interval_integrals, stack_flight_rows
 
@@ -62,7 +62,7 @@ def weak_test_functions(
     return phi / jnp.sum(phi * h, axis=1, keepdims=True)
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _flight_rows(t, x, beta, features, width, stride, degree, rule, nodes):
     x = _check_samples(t, x, beta, width, "weak_regression")
     phi = weak_test_functions(t, width, stride, degree)  # (K, m-1)

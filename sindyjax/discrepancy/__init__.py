@@ -13,9 +13,8 @@ reading them from here still works but warns (``DeprecationWarning``), and impor
 quadcopter only then.
 """
 
-import importlib
-import warnings
-
+from .._lazy import Moved as _Moved
+from .._lazy import module_attributes as _module_attributes
 from ._effect import Effect as Effect
 from ._effect import call_interpret as call_interpret
 from ._effect import call_terms as call_terms
@@ -65,15 +64,15 @@ _MOVED = frozenset(
 )
 
 
-def __getattr__(name: str):
-    # PEP 562: only for names not defined above.
-    if name in _MOVED:
-        warnings.warn(
-            f"sindyjax.discrepancy.{name} moved to sindyjax.quadcopter.discovery.{name} (the "
-            "discrepancy engine is generic; the quadcopter's catalogue lives with the "
-            "quadcopter); import it from there. The old path will be removed.",
-            DeprecationWarning,
-            stacklevel=2,
+__getattr__, __dir__ = _module_attributes(
+    __name__,
+    globals(),
+    moved=[
+        _Moved(
+            _MOVED,
+            "sindyjax.quadcopter.discovery",
+            "the discrepancy engine is generic; the quadcopter's catalogue lives with the "
+            "quadcopter",
         )
-        return getattr(importlib.import_module("sindyjax.quadcopter.discovery"), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    ],
+)

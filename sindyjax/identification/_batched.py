@@ -14,6 +14,7 @@ import functools
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.interpreters.batching import not_mapped
 
 from ._routes import _ROUTES, _is_concrete, _route_of
 from ._solves import _qr_tangent, _solve
@@ -24,17 +25,14 @@ _SHAPES_ONLY = contextvars.ContextVar("sindyjax_shapes_only", default=False)
 
 
 def _batch_trace():
-    """``(the current trace, JAX's batching module)`` when the current trace is a vmap's, else
-    ``(None, None)`` (also on a JAX whose internals moved)."""
-    try:
-        from jax._src import core
-        from jax._src.interpreters import batching
-    except ImportError:  # pragma: no cover - JAX internals moved
-        return None, None
-    trace = getattr(getattr(core, "trace_ctx", None), "trace", None)
-    if not isinstance(trace, getattr(batching, "BatchTrace", ())):
-        return None, None
-    return trace, batching
+    """The current trace when it is a vmap's, else ``None``.
+
+    Read through the public ``jax.core.trace_ctx`` and recognised by its class's name (JAX's
+    batching trace is not exported): on a JAX where either moved, ``None``, and the callers
+    below fall back to tracing as JAX does by default (correct, only slower).
+    """
+    trace = getattr(getattr(jax.core, "trace_ctx", None), "trace", None)
+    return trace if type(trace).__name__ == "BatchTrace" else None
 
 
 def _rebatched(args) -> bool:
@@ -44,33 +42,29 @@ def _rebatched(args) -> bool:
     batched argument discards that trace for the rule's. Under nested vmaps every level's rule
     calls the loop again, one level out, so each level traced the whole loop once for nothing
     (the classical 500-fit user vmap: 0.49 s of its 0.85 s trace, for a 600-column compacting
-    loop). Read from JAX's batching trace; on a JAX without these internals, False (the body is
-    traced, as before).
+    loop). Read from JAX's batching trace (:func:`_batch_trace`); where it cannot be read,
+    False (the body is traced, as by default).
     """
-    trace, batching = _batch_trace()
+    trace = _batch_trace()
     if trace is None:
         return False
     tag = getattr(trace, "tag", None)
     return any(
-        isinstance(leaf, batching.BatchTracer)
-        and leaf._trace.tag is tag
-        and leaf.batch_dim is not batching.not_mapped
+        type(leaf).__name__ == "BatchTracer"
+        and getattr(getattr(leaf, "_trace", None), "tag", None) is tag
+        and getattr(leaf, "batch_dim", None) is not not_mapped
         for leaf in jax.tree.leaves(args)
     )
 
 
 def _under_vmap() -> bool:
-    """Whether the current trace is a vmap's inside a jit's (JAX internals; False where they
-    moved). An eager vmap is not one: traced inline, every operation would run on its own,
-    on every call (1.1 s for a vmap of 10 paper fits, against 0.01 s as a jitted call)."""
-    trace, _ = _batch_trace()
-    if trace is None:
-        return False
-    from jax._src.interpreters import partial_eval
-
-    staging = getattr(partial_eval, "DynamicJaxprTrace", ())
+    """Whether the current trace is a vmap's inside a jit's (False where JAX's traces cannot
+    be read, see :func:`_batch_trace`). An eager vmap is not one: traced inline, every
+    operation would run on its own, on every call (1.1 s for a vmap of 10 paper fits,
+    against 0.01 s as a jitted call)."""
+    trace = _batch_trace()
     while trace is not None:
-        if isinstance(trace, staging):
+        if type(trace).__name__ == "DynamicJaxprTrace":
             return True
         trace = getattr(trace, "parent_trace", None)
     return False

@@ -21,7 +21,8 @@ from .._typing import Array, ArrayLike, Bool, Float, PRNGKeyArray
 from ._routes import _ROUTES, _prepare, _route_of
 from ._solver import STLSQ, resolve_solver
 from ._stlsq import as_regression_data
-from ._sweep import _chunk_callable, _finite
+from ._sweep_chunks import _chunk_callable
+from ._sweep_noise import _finite
 
 __all__ = ["EnsembleResult", "ensemble"]
 

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
-from .. import _programs as programs
+from .. import _jit
 from .._host import to_device
 from ._linalg import svdvals
 from ._solves import _rank_rtol
@@ -241,7 +241,7 @@ def _gram_rhs(ts, r, y):
     return jsl.solve_triangular(r, (theta.T @ y) / total[:, None], trans="T", lower=False)
 
 
-@programs.jit(static_argnames="normalize_columns")
+@_jit.jit(static_argnames="normalize_columns")
 def _route_jit(theta, normalize_columns):
     return _route_of(_prepare(theta, None, normalize_columns)[2])
 

@@ -20,7 +20,9 @@ import numpy as np
 from .._typing import Array, ArrayLike, Float
 from ._mesh import fit_mesh, shard_chunk
 from ._routes import _ROUTES, _prepare, _route_of
-from ._sweep import _finite, _fit_options, _grid, _masks, _prep_chunk, _run_fits
+from ._sweep import _grid, _masks
+from ._sweep_chunks import _fit_options, _prep_chunk, _run_fits
+from ._sweep_noise import _finite
 
 __all__ = ["fit_mesh", "shard_chunk", "sweep_flights"]
 

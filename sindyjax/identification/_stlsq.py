@@ -48,7 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _programs as programs
+from .. import _jit
 from .._typing import Array, ArrayLike, Float
 from ._batched import _under_vmap, reduced_stlsq, support_index
 from ._routes import (
@@ -261,7 +261,7 @@ def stlsq(
     )
 
 
-@programs.jit(static_argnames=("max_iter", "unbias", "normalize_columns", "route", "checked"))
+@_jit.jit(static_argnames=("max_iter", "unbias", "normalize_columns", "route", "checked"))
 def _stlsq_jit(
     theta,
     dxdt,

@@ -13,10 +13,8 @@ after JAX on the 2-core machine, ``python -X importtime``), which :func:`fit` wi
 ``refine=`` does not need.
 """
 
-import importlib
-import warnings
-
-from .._lazy import load_lazy as _load_lazy
+from .._lazy import Moved as _Moved
+from .._lazy import module_attributes as _module_attributes
 from ._controllability import controllability_matrix as controllability_matrix
 from ._controllability import controllability_measure as controllability_measure
 from ._controllability import is_controllable as is_controllable
@@ -72,20 +70,15 @@ _MOVED_TO_QUADCOPTER = frozenset(
 )
 
 
-def __getattr__(name: str):
-    # PEP 562: called only for names not defined above: the lazy names and the moved ones.
-    if name in _LAZY:
-        return _load_lazy(__name__, globals(), _LAZY, name)
-    if name in _MOVED_TO_QUADCOPTER:
-        warnings.warn(
-            f"sindyjax.model.{name} moved to sindyjax.quadcopter.{name} (quadcopter code left "
-            f"the generic model layer); import it from there. The old path will be removed.",
-            DeprecationWarning,
-            stacklevel=2,
+__getattr__, __dir__ = _module_attributes(
+    __name__,
+    globals(),
+    lazy=_LAZY,
+    moved=[
+        _Moved(
+            _MOVED_TO_QUADCOPTER,
+            "sindyjax.quadcopter",
+            "quadcopter code left the generic model layer",
         )
-        return getattr(importlib.import_module("sindyjax.quadcopter"), name)
-    raise AttributeError(f"module 'sindyjax.model' has no attribute {name!r}")
-
-
-def __dir__():
-    return sorted(set(globals()) | set(_LAZY) | _MOVED_TO_QUADCOPTER)
+    ],
+)

@@ -2,8 +2,9 @@
 
 Plant and presets (``_dynamics``, ``_params``, ``_simulate``), the paper's library and its fit
 (``_library``, ``_identify``), motor-level identification of the thrust map and mixer
-(``_motors``), the physical read-out and the identified vehicle (``_physical``), hover LQR
-design (``_lqr``), closed-loop flight (``_closed_loop``), the paper's experiment
+(``_motors``, on the map ``_motor_map``, its estimation steps ``_motor_estimate`` and the
+result ``_motor_result``), the physical read-out and the identified vehicle (``_physical``),
+hover LQR design (``_lqr``), closed-loop flight (``_closed_loop``), the paper's experiment
 (``_experiment``) and discovery of missing effects on a flight (``discovery``: the catalogue,
 the flight rows and the report, on the generic engine :mod:`sindyjax.discrepancy`). Built on
 the generic layers below it (:mod:`sindyjax.data`, :mod:`sindyjax.identification`,
@@ -18,9 +19,7 @@ LQR design pulls in optimistix (about 0.15 s after JAX), the library and the fit
 (about 0.2 s) is imported only by the simulator's diffrax integrators.
 """
 
-import importlib
-
-from .._lazy import load_lazy as _load_lazy
+from .._lazy import module_attributes as _module_attributes
 from ._dynamics import beta_to_rotor_speeds as beta_to_rotor_speeds
 from ._dynamics import euler_rates as euler_rates
 from ._dynamics import ground_effect_factor as ground_effect_factor
@@ -60,15 +59,15 @@ _LAZY = {
     "lqr_controller": "_closed_loop",
     "PaperExperiment": "_experiment",
     "run_paper_experiment": "_experiment",
-    "AIRFRAMES": "_motors",
-    "INPUT_KINDS": "_motors",
-    "MotorFit": "_motors",
-    "ThrustCurve": "_motors",
+    "AIRFRAMES": "_motor_map",
+    "INPUT_KINDS": "_motor_map",
+    "MotorFit": "_motor_result",
+    "ThrustCurve": "_motor_map",
     "fit_motors": "_motors",
-    "held_lag": "_motors",
-    "motor_library": "_motors",
-    "motor_mask": "_motors",
-    "rotor_acceleration": "_motors",
+    "held_lag": "_motor_map",
+    "motor_library": "_motor_map",
+    "motor_mask": "_motor_map",
+    "rotor_acceleration": "_motor_map",
     "LQRDesign": "_lqr",
     "design_lqr": "_lqr",
     "EXCITATION_KINDS": "_simulate",
@@ -81,21 +80,9 @@ _LAZY = {
     "simulate_batch": "_simulate",
 }
 
-__all__ = sorted(
-    {n for n in globals() if not n.startswith("_") and n != "importlib"}
-    | set(_LAZY)
-    | {"discovery"}
+__all__ = sorted({n for n in globals() if not n.startswith("_")} | set(_LAZY) | {"discovery"})
+
+
+__getattr__, __dir__ = _module_attributes(
+    __name__, globals(), lazy=_LAZY, subpackages=("discovery",)
 )
-
-
-def __getattr__(name: str):
-    """Import a lazily exported name's submodule on first access (then cache the name)."""
-    if name == "discovery":
-        return importlib.import_module(".discovery", __name__)
-    if name in _LAZY:
-        return _load_lazy(__name__, globals(), _LAZY, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY) | {"discovery"})

@@ -15,7 +15,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _programs as programs
+from .. import _jit
 from .._status import Status, first_failure, status_name
 from .._typing import Array, ArrayLike, Bool, Float
 from ..data._flight import Flight
@@ -194,7 +194,7 @@ def fly_closed_loop(
     return _fly(K, beta_trim, params, config, float(altitude), float(climb_time), float(band))
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _fly(K, beta_trim, params, config, altitude, climb_time, band):
     def one(K, beta_trim):
         controller = lqr_controller(K, beta_trim, altitude, climb_time)

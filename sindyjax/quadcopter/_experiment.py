@@ -13,7 +13,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _programs as programs
+from .. import _jit
 from ..data._flight import Flight, add_noise
 from ..identification._solver import STLSQ
 from ..model._model import SINDyModel, coefficient_errors, support_metrics
@@ -185,16 +185,16 @@ def run_paper_experiment(
     )
 
 
-_paper_theta_batch = programs.jit(jax.vmap(qlib.paper_theta), key="vmap")
+_paper_theta_batch = _jit.jit(jax.vmap(qlib.paper_theta), key="vmap")
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _fit_flights(theta, dxdt, mask, solver):
     """``solver`` on every flight, one at a time (``lax.map``, see :func:`paper_experiment`)."""
     return jax.lax.map(lambda a: solver.fit(a[0], a[1], mask), (theta, dxdt))
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _flights(seed, n_flights, params, config, state_noise, derivative_noise):
     """``(clean, noisy)`` batches of ``n_flights`` (flight 0 uses the seed's own keys), their
     flights 0 and :func:`true_xi` of ``params``.

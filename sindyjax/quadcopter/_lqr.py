@@ -13,7 +13,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _programs as programs
+from .. import _jit
 from .._status import Status, first_failure
 from .._typing import Array, ArrayLike, Bool, Float
 from ..model._controllability import controllability_measure
@@ -56,7 +56,7 @@ class LQRDesign(eqx.Module):
     status: Status
 
 
-@programs.filter_jit
+@_jit.filter_jit
 def _design_core(xi, Q, R, guess, free_attitude: bool, rtol: float):
     model = paper_model(xi)
 

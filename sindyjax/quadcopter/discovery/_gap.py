@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import jax.numpy as jnp
 import numpy as np
 
-from ... import _programs as programs
+from ... import _jit
 from ...discrepancy import call_terms
 from ...model import _gap as gap
 from ...model._gap import window_simulator
@@ -58,7 +58,7 @@ def full_features(effects: tuple):
 def features_key(effects: tuple) -> tuple:
     """What :func:`full_features` of ``effects`` depends on: each effect's terms function,
     term names and aux count (the key of its programs kept on disk, see
-    :mod:`sindyjax._programs`)."""
+    ``sindyjax/cli/_programs.py``)."""
     return tuple((e.terms, e.term_names, e.n_aux) for e in effects)
 
 
@@ -67,7 +67,7 @@ def _window_simulator(effects: tuple, horizon: int, substeps: int):
     # The generic window simulation (sindyjax.model._gap) on the catalogue's features, its
     # program kept on disk by the command line's cache under the catalogue's key.
     key = (features_key(effects), horizon, substeps)
-    return window_simulator(full_features(effects), horizon, substeps, jit=programs.jit(key=key))
+    return window_simulator(full_features(effects), horizon, substeps, jit=_jit.jit(key=key))
 
 
 def simulation_gap(

@@ -16,7 +16,7 @@ import os
 import jax
 import numpy as np
 
-from ... import _programs as programs
+from ... import _jit
 from ..._host import to_device
 from ...data import Flight, FlightSet, integral_regression, load_flight
 from ...data._integral import CHUNK_SAMPLES
@@ -142,7 +142,7 @@ def reversed_signals(sig: Signals) -> Signals:
 def _joint_features(effects: tuple):
     """``features(x (m, 12), z (m, p)) -> (m, q)``: the paper's 16 columns, then the terms of
     ``effects`` (``z``: beta, then each effect's aux)."""
-    return programs.jit(jax.vmap(full_features(effects)), key=("joint", features_key(effects)))
+    return _jit.jit(jax.vmap(full_features(effects)), key=("joint", features_key(effects)))
 
 
 @functools.lru_cache(maxsize=64)
@@ -152,7 +152,7 @@ def _term_features(terms):
     def effect_terms(x, z):
         return jax.vmap(lambda xk, bk, ak: call_terms(terms, xk, bk, ak))(x, z[:, :4], z[:, 4:])
 
-    return programs.jit(effect_terms, key=terms)
+    return _jit.jit(effect_terms, key=terms)
 
 
 def _pointwise(features, x: np.ndarray, z: np.ndarray) -> np.ndarray:

@@ -3,10 +3,11 @@
 JAX's persistent compilation cache saves XLA's compilation only. Every run still traces the
 Python function, lowers it to StableHLO and hashes the module to look it up: 0.8 s of a warm
 ``sindyjax control`` (nine programs) and most of what a warm ``discover`` does after its
-imports. :func:`filter_jit` and :func:`jit` are drop-ins for :func:`equinox.filter_jit` and
-:func:`jax.jit` on the programs a command runs. Until :func:`enable` is called (the console
-script does, with its cache on) they are exactly those, nothing else: a library user's process
-never reads or writes this folder. Once enabled, a call from outside any trace is looked up by a
+imports. The package declares the programs a command runs with ``sindyjax._jit`` (plain
+:func:`equinox.filter_jit` and :func:`jax.jit`, with a hook for a store). :func:`enable`,
+which only the console script calls (with its cache on), installs this module's store there;
+the package never imports this module, and a library user's process never reads or writes
+this folder. Once enabled, a declared program's call from outside any trace is looked up by a
 key of everything the trace depends on, and a hit loads the compiled executable
 (``jax.experimental.serialize_executable``) without tracing or lowering anything.
 
@@ -51,7 +52,9 @@ import equinox as eqx
 import jax
 import numpy as np
 
-__all__ = ["describe", "describe_tree", "enable", "enabled", "filter_jit", "jit"]
+from .. import _jit
+
+__all__ = ["describe", "describe_tree", "enable", "enabled"]
 
 _FOLDER: list[Path | None] = [None]
 _MEMORY: dict[str, tuple] = {}  # key -> (compiled, template), this process's programs
@@ -66,10 +69,12 @@ def enable(folder: str | os.PathLike | None) -> None:
     """
     if folder is None:
         _FOLDER[0] = None
+        _jit.install(None)
         return
     path = Path(folder)
     path.mkdir(parents=True, exist_ok=True)
     _FOLDER[0] = path
+    _jit.install(_STORE)
 
 
 def enabled() -> Path | None:
@@ -107,8 +112,10 @@ def describe(value) -> str:
         return f"enum:{_global_name(t)}.{value.name}"
     if isinstance(value, np.dtype):
         return f"dtype:{value.str}"
-    if isinstance(value, _Program):  # a program passed as a static argument of another
-        return f"program:{value._name}:{value._key}:{sorted(value._static)}"
+    if isinstance(value, _jit.Declared):  # a program passed as a static argument of another
+        key = None if value.key is None else describe(value.key)
+        name = f"{value.fun.__module__}.{value.fun.__qualname__}"
+        return f"program:{name}:{key}:{sorted(value.static)}"
     if isinstance(value, (types.FunctionType, type)):
         return f"global:{_global_name(value)}"
     if isinstance(value, functools.partial):
@@ -148,7 +155,7 @@ def _global_name(obj) -> str:
 
 def _source_files(root: Path | None = None) -> list[str]:
     """Size and modification time of every source file of the package (or of ``root``)."""
-    root = Path(__file__).parent if root is None else Path(root)
+    root = Path(__file__).parents[1] if root is None else Path(root)
     entries = []
     for path in sorted(root.rglob("*.py")):
         st = path.stat()
@@ -219,21 +226,16 @@ class _Slot:
 
 
 class _Program:
-    """A jitted function whose compiled programs may be kept on disk (see the module)."""
+    """A declared program whose compiled executables may be kept on disk (see the module)."""
 
-    def __init__(self, fun, jitted, *, filter: bool, static: tuple, key):
-        functools.update_wrapper(self, fun)
-        self._fun, self._jitted, self._filter = fun, jitted, filter
-        self._signature = None if filter else inspect.signature(fun)
-        self._static = frozenset(static)
-        if key is None and getattr(fun, "__closure__", None):
-            raise ValueError(
-                f"{fun.__qualname__} closes over values: give key= (a description of them) to "
-                "keep its programs on disk."
-            )
+    def __init__(self, declared: _jit.Declared):
+        fun = declared.fun
+        self._fun, self._jitted, self._filter = fun, declared.jitted, declared.filter
+        self._signature = None if self._filter else inspect.signature(fun)
+        self._static = frozenset(declared.static)
         self._name = f"{fun.__module__}.{fun.__qualname__}"
         try:
-            self._key = None if key is None else describe(key)
+            self._key = None if declared.key is None else describe(declared.key)
         except _Unstable:  # e.g. a user's effect with a lambda for its terms
             self._key = _NEVER
 
@@ -418,19 +420,11 @@ def _write(folder: Path, key: str, blob: bytes) -> None:
         return
 
 
-def filter_jit(fun=None, *, key=None):
-    """:func:`equinox.filter_jit` (arrays traced, everything else static) whose compiled
-    programs are kept on disk once :func:`enable` has been called. ``key``: a description of
-    what ``fun`` closes over (required for a closure)."""
-    if fun is None:
-        return functools.partial(filter_jit, key=key)
-    return _Program(fun, eqx.filter_jit(fun), filter=True, static=(), key=key)
+class _Store:
+    """The store :func:`enable` installs in ``sindyjax._jit``."""
+
+    def program(self, declared: _jit.Declared) -> _Program:
+        return _Program(declared)
 
 
-def jit(fun=None, *, static_argnames=(), key=None):
-    """:func:`jax.jit` (every argument traced but ``static_argnames``) whose compiled programs
-    are kept on disk once :func:`enable` has been called. ``key`` as for :func:`filter_jit`."""
-    if fun is None:
-        return functools.partial(jit, static_argnames=static_argnames, key=key)
-    names = (static_argnames,) if isinstance(static_argnames, str) else tuple(static_argnames)
-    return _Program(fun, jax.jit(fun, static_argnames=names), filter=False, static=names, key=key)
+_STORE = _Store()
