@@ -248,7 +248,7 @@ def stlsq(
     checked = (_is_concrete(theta_in), _is_concrete(threshold), _is_concrete(alpha))
     if _under_vmap():
         # As a jitted call sees them: JAX arrays, never NumPy ones (e.g. R indexed by a mask).
-        fit, args = _stlsq_jit._fun, jax.tree.map(jnp.asarray, args)
+        fit, args = _stlsq_jit.fun, jax.tree.map(jnp.asarray, args)
         prepared = None if prepared is None else jax.tree.map(jnp.asarray, prepared)
     return fit(
         *args,
