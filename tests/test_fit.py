@@ -215,17 +215,25 @@ def test_solver_is_accepted_by_sweep_selection_and_ensemble():
     solver = sj.STLSQ(0.2, max_iter=5, alpha=1e-3, normalize_columns=True)
     grid = np.array([0.05, 0.2])
     a = sj.sweep_theta(th, dx, grid, solver=solver).xi[0, :, 0, 0]
-    b = sj.sweep_theta(th, dx, grid, max_iter=5, alpha=1e-3, normalize_columns=True).xi[0, :, 0, 0]
+    # The older spelling (options as keywords) gives the same fits and says how to move.
+    with pytest.warns(DeprecationWarning, match=r"solver=sindyjax.STLSQ\(alpha=0.001, max_iter=5"):
+        b = sj.sweep_theta(th, dx, grid, max_iter=5, alpha=1e-3, normalize_columns=True)
+    b = b.xi[0, :, 0, 0]
     np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     np.testing.assert_allclose(np.asarray(a[1]), np.asarray(solver.fit(th, dx)), atol=1e-12)
     sel = sj.select_threshold(th, dx, grid, solver=solver, criterion="bic")
-    sel_kw = sj.select_threshold(th, dx, grid, criterion="bic", max_iter=5, alpha=1e-3,
-                                 normalize_columns=True)  # fmt: skip
+    with pytest.warns(DeprecationWarning, match="older spelling"):
+        sel_kw = sj.select_threshold(th, dx, grid, criterion="bic", max_iter=5, alpha=1e-3,
+                                     normalize_columns=True)  # fmt: skip
     np.testing.assert_array_equal(np.asarray(sel.xi), np.asarray(sel_kw.xi))
     key = jax.random.key(0)
     e1 = sj.ensemble(th, dx, key=key, n_bags=8, solver=solver)
-    e2 = sj.ensemble(th, dx, 0.2, key=key, n_bags=8, max_iter=5, alpha=1e-3,
-                     normalize_columns=True)  # fmt: skip
+    with pytest.warns(DeprecationWarning, match="older spelling"):
+        e2 = sj.ensemble(th, dx, 0.2, key=key, n_bags=8, max_iter=5, alpha=1e-3,
+                         normalize_columns=True)  # fmt: skip
+    with warnings.catch_warnings():  # the sweep over flights passes a solver on: no warning
+        warnings.simplefilter("error")
+        sj.select_threshold(th, dx, grid, solver=solver, criterion="bic")
     np.testing.assert_array_equal(np.asarray(e1.xi_bags), np.asarray(e2.xi_bags))
     with pytest.raises(ValueError, match="not both"):
         sj.sweep_theta(th, dx, grid, solver=solver, max_iter=3)

@@ -8,7 +8,10 @@ import json
 
 import jax
 import jax.numpy as jnp
+import lineax as lx
 import numpy as np
+import optax
+import optimistix as optx
 import pytest
 
 import sindyjax as sj
@@ -199,6 +202,31 @@ def test_adam_option_reduces_loss(clean_flights):
     )
     assert res.status == sj.Status.successful and res.status_name == "successful"
     assert float(res.loss) < 0.5 * float(res.loss_start)
+
+
+def test_optimistix_and_optax_solver_objects_are_the_optimizer(clean_flights):
+    """An optimistix least-squares solver or an optax transformation is the optimizer: the
+    shorthands' own objects give the shorthands' results exactly, another optimistix solver
+    (Dogleg) reaches the same optimum, and the shorthands' options beside an object, or a
+    minimiser in place of a least-squares solver, are refused."""
+    flight = _strip(clean_flights[0])
+    start = jnp.where(MASK, XT * (1 + 0.01 * jax.random.normal(jax.random.key(1), XT.shape)), 0)
+    lm = refine(flight, start, MASK, library=LIB, max_iter=20)
+    own = optx.LevenbergMarquardt(rtol=1e-4, atol=1e-6, linear_solver=lx.Normal(lx.Cholesky()))
+    obj = refine(flight, start, MASK, library=LIB, max_iter=20, optimizer=own)
+    np.testing.assert_allclose(np.asarray(obj.xi), np.asarray(lm.xi), rtol=1e-10, atol=1e-12)
+    assert int(obj.iterations) == int(lm.iterations)
+    dog = refine(flight, start, MASK, library=LIB, max_iter=50, optimizer=optx.Dogleg(1e-6, 1e-8))
+    assert dog.status == sj.Status.successful
+    np.testing.assert_allclose(np.asarray(dog.xi), np.asarray(lm.xi), rtol=1e-4, atol=1e-6)
+    assert float(dog.loss) < 1e-2 * float(dog.loss_start)
+    adam = refine(flight, start, MASK, library=LIB, optimizer="adam", max_iter=5)
+    tx = refine(flight, start, MASK, library=LIB, optimizer=optax.adam(1e-3), max_iter=5)
+    np.testing.assert_allclose(np.asarray(tx.xi), np.asarray(adam.xi), rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError, match="set them on the object"):
+        refine(flight, start, MASK, library=LIB, optimizer=own, rtol=1e-8)
+    with pytest.raises(ValueError, match="least-squares solver"):
+        refine(flight, start, MASK, library=LIB, optimizer=optx.BFGS(1e-6, 1e-8))
 
 
 def test_bad_inputs_raise_clear_errors(clean_flights):

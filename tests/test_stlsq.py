@@ -275,7 +275,9 @@ def test_zero_and_duplicated_columns_give_pysindys_answer(lam, alpha):
         assert np.count_nonzero(ref) >= 5, name  # a real model, not an empty one
         assert np.array_equal(got != 0, ref != 0), name
         np.testing.assert_allclose(got, ref, rtol=1e-8, atol=1e-9, err_msg=name)
-        swept = np.asarray(sj.sweep_theta(theta, dx, [lam], alpha=alpha).xi[0, 0, 0, 0])
+        swept = np.asarray(
+            sj.sweep_theta(theta, dx, [lam], solver=sj.STLSQ(alpha=alpha)).xi[0, 0, 0, 0]
+        )
         np.testing.assert_allclose(swept, ref, rtol=1e-8, atol=1e-9, err_msg=name)
 
 

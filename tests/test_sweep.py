@@ -235,8 +235,8 @@ def test_route_predicted_from_the_last_sweep_is_checked_in_the_program():
     zero = well.copy()
     zero[:, 3] = 0.0
     dx = zero @ xi_true
-    sj.sweep_theta(well, dx, lams, alpha=1e-3)
-    got = np.asarray(sj.sweep_theta(zero, dx, lams, alpha=1e-3).xi[0, :, 0, 0])
+    sj.sweep_theta(well, dx, lams, solver=sj.STLSQ(alpha=1e-3))
+    got = np.asarray(sj.sweep_theta(zero, dx, lams, solver=sj.STLSQ(alpha=1e-3)).xi[0, :, 0, 0])
     for j, lam in enumerate(lams):
         _assert_close(got[j], sj.stlsq(zero, dx, lam, alpha=1e-3), rtol=1e-8)
 

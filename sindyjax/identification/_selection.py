@@ -178,8 +178,8 @@ class SelectionResult(eqx.Module):
     criterion: str = eqx.field(static=True)
 
 
-def _path(theta, dxdt, thr, mask, kw):
-    res = sweep_theta(theta, dxdt, thr, masks=mask, **kw)
+def _path(theta, dxdt, thr, mask, solver):
+    res = sweep_theta(theta, dxdt, thr, masks=mask, solver=solver)
     return res.xi[0, :, 0, 0]  # (t, q, n)
 
 
@@ -254,8 +254,8 @@ def select_threshold(
     theta, dxdt = theta.astype(dtype), dxdt.astype(dtype)
     thr = _grid(thresholds, "thresholds")
     m, q = theta.shape
-    kw = resolve_solver(solver, None, "select_threshold", **options).options
-    path = _path(theta, dxdt, thr, mask, kw)
+    solver = resolve_solver(solver, None, "select_threshold", **options)
+    path = _path(theta, dxdt, thr, mask, solver)
     k = n_terms(path)  # (t, n)
     if criterion != "cv":
         rss = _floored(residual(theta, dxdt, path), dxdt, exact_rtol)
@@ -275,7 +275,7 @@ def select_threshold(
         errs = []
         for f in range(folds):
             w = jnp.asarray(fold_of != f, dtype)[:, None]
-            p = _path(theta * w, dxdt * w, thr, mask, kw)
+            p = _path(theta * w, dxdt * w, thr, mask, solver)
             held = ~np.asarray(fold_of != f)
             r = residual(theta[held], dxdt[held], p)
             errs.append(_floored(r, dxdt[held], exact_rtol) / held.sum())

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import warnings
 from typing import Any
 
 import equinox as eqx
@@ -202,6 +203,17 @@ class STLSQ(eqx.Module):
         return self.fit(theta, dxdt, mask)
 
 
+def _warn_legacy(where: str, given: dict) -> None:
+    """The solver's options passed as keywords of a function that takes ``solver=``."""
+    spelled = ", ".join(f"{k}={v!r}" for k, v in sorted(given.items()))
+    warnings.warn(
+        f"{where}({spelled}): options as keywords are the older spelling; pass "
+        f"solver=sindyjax.STLSQ({spelled}) instead (the keywords will be removed).",
+        DeprecationWarning,
+        stacklevel=4,
+    )
+
+
 def resolve_solver(
     solver: STLSQ | None, threshold=None, where: str = "this function", **legacy
 ) -> STLSQ:
@@ -220,6 +232,8 @@ def resolve_solver(
         raise TypeError(f"{where}: unexpected keyword argument(s) {sorted(unknown)}.")
     given = {k: v for k, v in legacy.items() if v is not None}
     if solver is None:
+        if given:
+            _warn_legacy(where, given)
         opts = {**_OPTION_DEFAULTS, **given}
         if isinstance(opts["max_iter"], float) and float(opts["max_iter"]).is_integer():
             opts["max_iter"] = int(opts["max_iter"])
@@ -243,6 +257,9 @@ def solver_options(solver: STLSQ | None, where: str, **options) -> tuple:
         ValueError: for a non-solver, or a solver together with non-default options.
     """
     if solver is None:
+        changed = {k: v for k, v in options.items() if v != _OPTION_DEFAULTS[k]}
+        if changed:
+            _warn_legacy(where, changed)
         opts = {**_OPTION_DEFAULTS, **options}
     else:
         changed = {k: v for k, v in options.items() if v != _OPTION_DEFAULTS[k]}

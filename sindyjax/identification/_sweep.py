@@ -312,6 +312,9 @@ def sweep(
         solver, "sweep", max_iter=max_iter, alpha=alpha, normalize_columns=normalize_columns,
         unbias=unbias,
     )  # fmt: skip
+    options = STLSQ(
+        0.0, max_iter=max_iter, alpha=alpha, normalize_columns=normalize_columns, unbias=unbias
+    )
     kinds = _noise_on(noise_on)
     if flight.dx is None:
         raise ValueError(
@@ -332,10 +335,7 @@ def sweep(
             masks=masks,
             n_seeds=n_seeds,
             key=key,
-            max_iter=max_iter,
-            alpha=alpha,
-            normalize_columns=normalize_columns,
-            unbias=unbias,
+            solver=options,
             chunk_size=chunk_size,
             memory_limit=memory_limit,
             progress=progress,

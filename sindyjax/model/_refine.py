@@ -40,6 +40,7 @@ import jax
 import jax.numpy as jnp
 import lineax as lx
 import numpy as np
+import optax
 import optimistix as optx
 
 from .._status import Status, as_bool, status_name
@@ -137,9 +138,29 @@ def _resolve(xi, library, mask):
     return xi, library, mask_np
 
 
-def _check_options(optimizer, jacobian, linear_solver, max_iter):
-    if optimizer not in ("lm", "adam"):
-        raise ValueError(f"optimizer must be 'lm' or 'adam'; got {optimizer!r}.")
+def _check_options(o):
+    optimizer, jacobian, linear_solver, max_iter = (
+        o["optimizer"], o["jacobian"], o["linear_solver"], o["max_iter"]
+    )  # fmt: skip
+    if isinstance(optimizer, optx.AbstractLeastSquaresSolver | optax.GradientTransformation):
+        own = {"rtol": 1e-4, "atol": 1e-6, "linear_solver": "normal", "learning_rate": 1e-3}
+        set_here = sorted(k for k, v in own.items() if o[k] != v)
+        if set_here:
+            raise ValueError(
+                f"refine: {set_here} are options of the 'lm' and 'adam' shorthands; with a "
+                f"solver object ({type(optimizer).__name__}) set them on the object."
+            )
+    elif isinstance(optimizer, optx.AbstractMinimiser | optx.AbstractRootFinder):
+        raise ValueError(
+            f"refine: optimizer must be a least-squares solver (optimistix."
+            f"AbstractLeastSquaresSolver, e.g. optimistix.LevenbergMarquardt(rtol, atol)) or "
+            f"an optax GradientTransformation; got {type(optimizer).__name__}."
+        )
+    elif optimizer not in ("lm", "adam"):
+        raise ValueError(
+            "optimizer must be 'lm', 'adam', an optimistix least-squares solver or an optax "
+            f"GradientTransformation; got {optimizer!r}."
+        )
     if jacobian not in ("forward", "reverse"):
         raise ValueError(f"jacobian must be 'forward' or 'reverse'; got {jacobian!r}.")
     if linear_solver not in ("normal", "qr"):
@@ -156,7 +177,7 @@ def refine(
     library: Library | None = None,
     window: int = 200,
     free_x0: bool = True,
-    optimizer: str = "lm",
+    optimizer: str | optx.AbstractLeastSquaresSolver | optax.GradientTransformation = "lm",
     max_iter: int = 50,
     rtol: float = 1e-4,
     atol: float = 1e-6,
@@ -182,13 +203,19 @@ def refine(
             information about the coefficients, but let an unstable open loop drift further
             from a poor start.
         free_x0: estimate each window's initial state too (recommended with noisy states).
-        optimizer: ``"lm"`` (``optimistix.LevenbergMarquardt``, default) or ``"adam"``.
+        optimizer: an optimistix least-squares solver (e.g.
+            ``optimistix.LevenbergMarquardt(rtol=1e-6, atol=1e-8)``, ``optimistix.Dogleg``),
+            an optax ``GradientTransformation`` (run ``max_iter`` steps on the mean squared
+            residual, reverse-mode gradients, the best point kept), or a shorthand: ``"lm"``
+            (default: ``optimistix.LevenbergMarquardt`` with ``rtol``, ``atol`` and
+            ``linear_solver`` below) or ``"adam"`` (``optax.adam(learning_rate)``).
         max_iter: solver iteration budget.
-        rtol, atol: LM termination tolerances (in the scaled, O(1) unknowns).
-        learning_rate: Adam step size.
+        rtol, atol: LM termination tolerances (in the scaled, O(1) unknowns) of ``"lm"``.
+        learning_rate: the step size of ``"adam"``.
         rollout: :class:`RolloutConfig` (default: Tsit5, 2 fixed steps per sample interval).
         jacobian: ``"forward"`` (``diffrax.ForwardMode``, default) or ``"reverse"``.
-        linear_solver: the LM step's linear solve, ``"normal"`` (default) or ``"qr"``.
+        linear_solver: the LM step's linear solve of ``"lm"``, ``"normal"`` (default) or
+            ``"qr"``.
         penalty: residual assigned to every entry of a window whose rollout fails.
         divergence_bound: a rollout whose state or normalised residual exceeds this counts as
             diverged.
@@ -203,7 +230,9 @@ def refine(
     Raises:
         ValueError: for a malformed flight (shape, NaN), a bare array without ``library``, a
             mask not of ``xi``'s shape or with no free entry, ``window < 2`` or longer than
-            the flight, an unknown optimizer, jacobian mode or linear solver.
+            the flight, an unknown optimizer, jacobian mode or linear solver, a solver object
+            together with the shorthands' ``rtol``, ``atol``, ``linear_solver`` or
+            ``learning_rate``.
     """
     xi, library, mask_np = _resolve(xi, library, mask)
     check_flight(flight, xi.shape[1])
@@ -273,7 +302,7 @@ def refine_batch(
 
 def _refine_batch(flights, xis, mask_np, library, window, **o):
     window = check_window(window)
-    _check_options(o["optimizer"], o["jacobian"], o["linear_solver"], o["max_iter"])
+    _check_options(o)
     if not np.all(np.isfinite(np.asarray(xis))):
         raise ValueError("xi contains NaN or inf: start from finite coefficients.")
     rows, cols = (jnp.asarray(a) for a in np.nonzero(mask_np))

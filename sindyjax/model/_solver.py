@@ -2,8 +2,9 @@
 
 ``solve_shooting`` runs Levenberg-Marquardt (optimistix, damped normal equations through
 ``lineax.Normal(Cholesky)``: 10.7 s against 16.7 s for optimistix's default dense QR on the
-refine benchmark, same optimum) or Adam (optax, reverse-mode gradients, which are 5x cheaper
-than the transposed forward blocks for a scalar loss). It never returns a point worse than the
+refine benchmark, same optimum), any optimistix least-squares solver it is given, or a
+first-order optax method (Adam by default; reverse-mode gradients, which are 5x cheaper than
+the transposed forward blocks for a scalar loss). It never returns a point worse than the
 start: if the solver ends above the starting loss (e.g. a diverged start) the start is
 returned. The covariance of the parameters is ``s^2 (J^T J)^{-1}`` with the window initial
 states eliminated by a Schur complement and ``s^2 = SSR / (N - P)``; directions the data do
@@ -67,9 +68,10 @@ def schur_variance(jt, jd, free_x0: bool) -> Float[Array, " k"]:
     return jnp.where(singular > 1e-8, jnp.inf, var)
 
 
-def _lm(problem, y0, max_iter, rtol, atol, linear_solver):
-    ls = lx.QR() if linear_solver == "qr" else lx.Normal(lx.Cholesky())
-    solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=ls)
+def _lm(problem, y0, max_iter, rtol, atol, linear_solver, solver=None):
+    if solver is None:
+        ls = lx.QR() if linear_solver == "qr" else lx.Normal(lx.Cholesky())
+        solver = optx.LevenbergMarquardt(rtol=rtol, atol=atol, linear_solver=ls)
     sol = optx.least_squares(
         residual_vector, solver, y0, args=problem, max_steps=max_iter, throw=False
     )
@@ -77,8 +79,7 @@ def _lm(problem, y0, max_iter, rtol, atol, linear_solver):
     return sol.value, sol.stats["num_steps"], hit_max
 
 
-def _adam(problem, y0, max_iter, lr):
-    opt = optax.adam(lr)
+def _first_order(problem, y0, max_iter, opt):
     reverse = dataclasses.replace(problem, jacobian="reverse")
     n_res = reverse.residuals_and_ok(*y0)[0].size
 
@@ -109,23 +110,32 @@ def solve_shooting(
     theta0: Float[Array, " k"],
     delta0: Float[Array, "W d"],
     *,
-    optimizer: str = "lm",
+    optimizer: str | optx.AbstractLeastSquaresSolver | optax.GradientTransformation = "lm",
     max_iter: int = 50,
     rtol: float = 1e-4,
     atol: float = 1e-6,
     learning_rate: float = 1e-3,
     linear_solver: str = "normal",
 ) -> Solution:
-    """Minimise the shooting residuals from ``(theta0, delta0)`` (jittable, vmappable)."""
+    """Minimise the shooting residuals from ``(theta0, delta0)`` (jittable, vmappable).
+
+    ``optimizer``: ``"lm"`` (Levenberg-Marquardt with ``rtol``, ``atol``, ``linear_solver``),
+    ``"adam"`` (``optax.adam(learning_rate)``), an optimistix least-squares solver or an optax
+    gradient transformation, as :func:`sindyjax.refine` documents."""
     y0 = (theta0, delta0)
     r0, ok0 = problem.residuals_and_ok(theta0, delta0)
     fitted = problem.weights > 0
     n_obs_w = jnp.sum(fitted) * r0.shape[1] * r0.shape[2]
     loss0 = jnp.sqrt(jnp.sum(r0**2) / n_obs_w)
-    if optimizer == "lm":
+    if isinstance(optimizer, optx.AbstractLeastSquaresSolver):
+        (theta, delta), iters, hit_max = _lm(problem, y0, max_iter, 0, 0, "", optimizer)
+    elif isinstance(optimizer, optax.GradientTransformation):
+        (theta, delta), iters, hit_max = _first_order(problem, y0, max_iter, optimizer)
+    elif optimizer == "lm":
         (theta, delta), iters, hit_max = _lm(problem, y0, max_iter, rtol, atol, linear_solver)
     else:
-        (theta, delta), iters, hit_max = _adam(problem, y0, max_iter, learning_rate)
+        opt = optax.adam(learning_rate)
+        (theta, delta), iters, hit_max = _first_order(problem, y0, max_iter, opt)
     jt, jd, r, ok = problem.window_jacobians(theta, delta)
     loss = jnp.sqrt(jnp.sum(r**2) / n_obs_w)
     # Fall back to the start if the solver ended somewhere worse (e.g. a diverged start).
