@@ -272,7 +272,13 @@ def part_a(repeat, n_pysindy, masked=True, ps_repeats=3):
     )
     t_first, _ = _best(
         lambda: sj.sweep_theta(
-            theta, flight.dx, lams, noise=levels, masks=smask, key=key, max_iter=0
+            theta,
+            flight.dx,
+            lams,
+            noise=levels,
+            masks=smask,
+            key=key,
+            solver=sj.STLSQ(max_iter=0),
         ).xi.block_until_ready(),
         repeat,
     )
