@@ -81,10 +81,11 @@ def test_with_logged_derivatives_the_lag_is_read_to_a_percent():
 
 def test_no_lag_and_smoothed_states_name_nothing_and_a_lag_is_read_through_smoothing():
     """States smoothed by a centred moving mean (after the noise, as a motion-capture
-    export does): without a lag nothing is named and the smoothing is diagnosed; with one
-    the smoothing is diagnosed and the lag still read within 3%. The lag's columns are in
-    the model the smoothing is judged on: without them the lag alone was taken for a
-    13-sample smoothing and read 16% low (measured)."""
+    export does): without a lag nothing is named and the smoothing is diagnosed at its
+    width; with one the smoothing is diagnosed at its width and the lag read within 1%. The
+    lag's columns are in the model the smoothing is judged on: without them the lag alone
+    was taken for a 13-sample smoothing and read 16% low; and the width is estimated with
+    them in: without, it came out 5-13 samples and the lag 5% off (measured, 20 seeds)."""
     null = _flight(0, 0.0)
     rep = sj.discover(null["x"], LIBRARY, EFFECTS, t=null["t"], u=null["u"])
     assert rep.named == [] and rep.unexplained == [] and rep.processing == (), rep.summary()
@@ -93,8 +94,9 @@ def test_no_lag_and_smoothed_states_name_nothing_and_a_lag_is_read_through_smoot
         xs = centred_mean(d["x"], window)[h:-h]
         rep = sj.discover(xs, LIBRARY, EFFECTS, t=d["t"][h:-h], u=d["u"][h:-h])
         assert [p["kind"] for p in rep.processing] == ["non-causal smoothing"], rep.summary()
+        assert rep.processing[0]["window"] == window, rep.summary()
         if tau:
-            assert rep.named == ["actuator_lag"] and abs(_lag(rep).setting / tau - 1) < 0.03
+            assert rep.named == ["actuator_lag"] and abs(_lag(rep).setting / tau - 1) < 0.01
         else:
             assert rep.named == [], rep.summary()
 
