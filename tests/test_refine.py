@@ -204,11 +204,11 @@ def test_adam_option_reduces_loss(clean_flights):
     assert float(res.loss) < 0.5 * float(res.loss_start)
 
 
+@pytest.mark.slow
 def test_optimistix_and_optax_solver_objects_are_the_optimizer(clean_flights):
     """An optimistix least-squares solver or an optax transformation is the optimizer: the
-    shorthands' own objects give the shorthands' results exactly, another optimistix solver
-    (Dogleg) reaches the same optimum, and the shorthands' options beside an object, or a
-    minimiser in place of a least-squares solver, are refused."""
+    shorthands' own objects give the shorthands' results exactly, and another optimistix
+    solver (Dogleg) reaches the same optimum."""
     flight = _strip(clean_flights[0])
     start = jnp.where(MASK, XT * (1 + 0.01 * jax.random.normal(jax.random.key(1), XT.shape)), 0)
     lm = refine(flight, start, MASK, library=LIB, max_iter=20)
@@ -223,10 +223,6 @@ def test_optimistix_and_optax_solver_objects_are_the_optimizer(clean_flights):
     adam = refine(flight, start, MASK, library=LIB, optimizer="adam", max_iter=5)
     tx = refine(flight, start, MASK, library=LIB, optimizer=optax.adam(1e-3), max_iter=5)
     np.testing.assert_allclose(np.asarray(tx.xi), np.asarray(adam.xi), rtol=1e-12, atol=1e-14)
-    with pytest.raises(ValueError, match="set them on the object"):
-        refine(flight, start, MASK, library=LIB, optimizer=own, rtol=1e-8)
-    with pytest.raises(ValueError, match="least-squares solver"):
-        refine(flight, start, MASK, library=LIB, optimizer=optx.BFGS(1e-6, 1e-8))
 
 
 def test_bad_inputs_raise_clear_errors(clean_flights):
@@ -241,6 +237,11 @@ def test_bad_inputs_raise_clear_errors(clean_flights):
         refine(flight, XT, np.zeros_like(MASK), library=LIB)
     with pytest.raises(ValueError, match="optimizer"):
         refine(flight, XT, MASK, library=LIB, optimizer="bfgs")
+    lm = optx.LevenbergMarquardt(rtol=1e-4, atol=1e-6)
+    with pytest.raises(ValueError, match="set them on the object"):
+        refine(flight, XT, MASK, library=LIB, optimizer=lm, rtol=1e-8)
+    with pytest.raises(ValueError, match="least-squares solver"):
+        refine(flight, XT, MASK, library=LIB, optimizer=optx.BFGS(1e-6, 1e-8))
     with pytest.raises(ValueError, match="NaN"):
         refine(
             sj.Flight(flight.t, flight.x.at[3, 2].set(jnp.nan), flight.beta), XT, MASK, library=LIB
