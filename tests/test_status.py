@@ -109,6 +109,13 @@ def test_rank_deficient_library_reports_singular_with_the_minimum_norm_fit():
     ref = np.linalg.lstsq(theta, x_dot, rcond=None)[0]
     np.testing.assert_allclose(np.asarray(model.xi), ref, atol=1e-10)
     np.testing.assert_allclose(np.asarray(model.xi)[:2], xi / 2, atol=1e-10)
+    # The status is the route the fit took, reported by the fit itself: minimum-norm solves
+    # ("pinv") on the duplicated columns; a traced library decides its route in the program.
+    got, route = sj.STLSQ(0.0).fit_with_route(theta, x_dot)
+    np.testing.assert_array_equal(np.asarray(got), np.asarray(model.xi))
+    assert route == "pinv" and sj.STLSQ(0.0).fit_with_route(x, x_dot)[1] != "pinv"
+    traced = jax.jit(lambda a, b: sj.STLSQ(0.0).fit_with_route(a, b)[0])(theta, x_dot)
+    np.testing.assert_allclose(np.asarray(traced), ref, atol=1e-10)
 
 
 @pytest.mark.slow

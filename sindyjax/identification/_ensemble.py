@@ -133,7 +133,8 @@ def ensemble(
         solver: the :class:`sindyjax.STLSQ` fitted to every bag (``threshold`` overrides its
             threshold when given).
         **options: the older spelling of the solver's options (``max_iter, alpha,
-            normalize_columns, unbias``), still accepted without a solver.
+            normalize_columns, unbias``): accepted without a solver, with a
+            ``DeprecationWarning``.
 
     Returns:
         An :class:`EnsembleResult`.

@@ -237,7 +237,8 @@ def select_threshold(
         solver: a :class:`sindyjax.STLSQ` giving the options of every fit (its own threshold
             is not used: the grid is ``thresholds``); default ``STLSQ()``.
         **options: the older spelling of the solver's options (``max_iter, alpha,
-            normalize_columns, unbias``), still accepted without a solver.
+            normalize_columns, unbias``): accepted without a solver, with a
+            ``DeprecationWarning``.
 
     Returns:
         A :class:`SelectionResult`.

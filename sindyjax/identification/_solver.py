@@ -21,7 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .._typing import Array, ArrayLike, Float
-from ._stlsq import stlsq
+from ._stlsq import stlsq_with_route
 
 __all__ = ["ITERATIONS", "STLSQ", "resolve_solver"]
 
@@ -180,15 +180,26 @@ class STLSQ(eqx.Module):
         Raises:
             ValueError, EquinoxRuntimeError: as :func:`sindyjax.stlsq`.
         """
+        return self.fit_with_route(theta, dxdt, mask)[0]
+
+    def fit_with_route(
+        self,
+        theta: Float[ArrayLike, "m q"],
+        dxdt: Float[ArrayLike, "m n"],
+        mask: ArrayLike | None = None,
+    ) -> tuple[Float[Array, "q n"], str]:
+        """:meth:`fit` and the route its solves took (as :func:`stlsq_with_route` gives it:
+        ``"pinv"`` for the minimum-norm solves of a rank-deficient ``theta``, ``"auto"`` where
+        the route was decided inside a program)."""
         common = dict(alpha=self.alpha, normalize_columns=self.normalize_columns)
         if self.iteration == "paper" or self.unbias:
             # With the unbiased refit both conventions coincide (see the class docstring).
-            return stlsq(
+            return stlsq_with_route(
                 theta, dxdt, self.threshold, mask=mask, max_iter=self.max_iter,
                 unbias=self.unbias, **common,
             )  # fmt: skip
         # PySINDy without unbias: max_iter - 1 refits, then a final threshold without refit.
-        xi = stlsq(
+        xi, route = stlsq_with_route(
             theta, dxdt, self.threshold, mask=mask, max_iter=self.max_iter - 1, unbias=False,
             **common,
         )  # fmt: skip
@@ -196,7 +207,7 @@ class STLSQ(eqx.Module):
         scale = jnp.linalg.norm(theta, axis=0) if self.normalize_columns else 1.0
         scale = jnp.where(scale > 0, scale, 1.0)
         keep = jnp.abs(xi * jnp.reshape(scale, (-1, 1))) >= self.threshold
-        return jnp.where(keep, xi, 0.0)
+        return jnp.where(keep, xi, 0.0), route
 
     def __call__(self, theta, dxdt, mask=None) -> Float[Array, "q n"]:
         """Same as :meth:`fit`."""

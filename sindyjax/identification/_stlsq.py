@@ -195,6 +195,35 @@ def stlsq(
             (inside a user's ``jit``/``vmap``): NaN or inf in ``theta`` or ``dxdt``, a negative
             threshold or ``alpha``. The message names the problem.
     """
+    return stlsq_with_route(
+        theta,
+        dxdt,
+        threshold,
+        mask=mask,
+        max_iter=max_iter,
+        alpha=alpha,
+        normalize_columns=normalize_columns,
+        unbias=unbias,
+    )[0]
+
+
+def stlsq_with_route(
+    theta: Float[ArrayLike, "m q"],
+    dxdt: Float[ArrayLike, "m n"],
+    threshold: float | Float[ArrayLike, ""],
+    *,
+    mask: ArrayLike | None = None,
+    max_iter: int = 10,
+    alpha: float = 0.0,
+    normalize_columns: bool = False,
+    unbias: bool = True,
+) -> tuple[Float[Array, "q n"], str]:
+    """:func:`stlsq` and the route its solves took: ``"gram"``, ``"ne"``, ``"ne+refine"``,
+    ``"qr"`` or ``"pinv"`` (the minimum-norm solves of a rank-deficient ``theta``) when
+    ``theta`` is concrete and the route was decided on the host, ``"auto"`` when it was
+    decided inside the program (a traced ``theta``). The one entry behind :func:`stlsq` and
+    :meth:`sindyjax.STLSQ.fit`, so that a fit's status never decides the route again.
+    """
     theta_in, dxdt_in = theta, dxdt
     # Concrete inputs stay NumPy arrays on the host until the one jitted call: every eager
     # jnp operation is a program of its own (traced, lowered, looked up in the compilation
@@ -250,7 +279,7 @@ def stlsq(
         # As a jitted call sees them: JAX arrays, never NumPy ones (e.g. R indexed by a mask).
         fit, args = _stlsq_jit.fun, jax.tree.map(jnp.asarray, args)
         prepared = None if prepared is None else jax.tree.map(jnp.asarray, prepared)
-    return fit(
+    xi = fit(
         *args,
         max_iter=int(max_iter),
         unbias=unbias,
@@ -259,6 +288,7 @@ def stlsq(
         prepared=prepared,
         checked=checked,
     )
+    return xi, route
 
 
 @_jit.jit(static_argnames=("max_iter", "unbias", "normalize_columns", "route", "checked"))

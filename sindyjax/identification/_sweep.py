@@ -148,10 +148,6 @@ def _noise_on(noise_on) -> tuple[str, ...]:
     return kinds
 
 
-# ----------------------------------------------------------------------------------------------
-# The chunked fit stage, shared by both entry points.
-
-
 def sweep_theta(
     theta: Float[ArrayLike, "m q"],
     dxdt: Float[ArrayLike, "m n"],
@@ -188,13 +184,15 @@ def sweep_theta(
             dict ``{name: mask or None}`` (``None`` = classical).
         n_seeds: number of noise realisations per level.
         key: PRNG key (required when noise is added).
-        max_iter, alpha, normalize_columns, unbias: as in :func:`sindyjax.stlsq`.
+        max_iter, alpha, normalize_columns, unbias: the older spelling of the solver's
+            options (as in :func:`sindyjax.stlsq`): accepted without a solver, with a
+            ``DeprecationWarning``; pass ``solver=sindyjax.STLSQ(...)``.
         chunk_size: fits per jitted chunk (default: as many as fit in ``memory_limit``).
         memory_limit: bytes of working memory per chunk.
         progress: show a tqdm progress bar across chunks.
         devices: ``None`` (default device), ``"all"`` or a list of devices to shard over.
-        solver: a :class:`sindyjax.STLSQ` whose options (not its threshold: the sweep uses
-            ``thresholds``) replace ``max_iter, alpha, normalize_columns, unbias``.
+        solver: the :class:`sindyjax.STLSQ` whose options every fit uses (not its
+            threshold: the sweep uses ``thresholds``); default ``STLSQ()``.
 
     Returns:
         A :class:`SweepResult` with ``xi`` of shape ``(noise, threshold, mask, seed, q, n)``.

@@ -314,7 +314,3 @@ def _chunk_callable(shared_r, cfg, devices):
     if devices is None:
         return jax.jit(body)
     return shard_chunk(body, list(devices))
-
-
-# ----------------------------------------------------------------------------------------------
-# Entry points.

@@ -30,7 +30,6 @@ from ..data._regression import (
     regression_rows,
 )
 from ..identification._library import Library, polynomial_library
-from ..identification._routes import route_host
 from ..identification._solver import STLSQ
 from ._model import FitInfo, SINDyModel, r2_score
 
@@ -225,12 +224,12 @@ def fit(
                 "(any support fits exactly). Log a longer flight, join several flights, or use "
                 "a smaller library."
             )
-        xi = solver.fit(rows.a, rows.b, None if mask is None else to_device(mask))
+        xi, route = solver.fit_with_route(rows.a, rows.b, None if mask is None else to_device(mask))
         xi = np.asarray(xi)
         # On the host (NumPy): a device product would be a program of its own, traced and
         # lowered on every run, for a score computed in NumPy anyway.
         r2 = r2_score(rows.b, np.asarray(rows.a) @ xi, "raw_values")
-        status = fit_status(rows.a, solver, r2)
+        status = fit_status(route, r2)
     inputs = _input_names(data, library, p or 0, input_names)
     info = fit_info(rows, options, solver, mask is not None, r2, inputs, status)
     names = _state_names(data, library, n, state_names)
@@ -263,14 +262,11 @@ def fit_info(rows, options, solver, masked, r2, input_names, status) -> FitInfo:
 POOR_R2 = 0.05
 
 
-def fit_status(a, solver: STLSQ, r2) -> str:
-    """``"singular"`` when STLSQ took its minimum-norm route (a rank-deficient ``a``), else
+def fit_status(route: str, r2) -> str:
+    """``"singular"`` when STLSQ took its minimum-norm route (``route == "pinv"``: a
+    rank-deficient library, as :meth:`sindyjax.STLSQ.fit_with_route` reports it), else
     ``"poor_fit"`` when some equation's ``R^2`` is below :data:`POOR_R2`, else successful.
-
-    The route is the one :func:`sindyjax.stlsq` itself picks for these rows (same function,
-    same host-side rule), so the status says exactly which solve produced the fit.
-    """
-    route = route_host(a, bool(solver.normalize_columns))
+    The route is the one the fit itself took: nothing decides it again."""
     if route == "pinv":
         return "singular"
     return "poor_fit" if np.min(np.asarray(r2)) < POOR_R2 else "successful"

@@ -335,12 +335,13 @@ def _rates_fit(rows, library, threshold, mask):
     used = np.flatnonzero(np.any(mask[:, 9:], axis=1))
     a, b = np.asarray(rows.a)[:, used], np.asarray(rows.b)[:, 9:]
     solver = STLSQ(threshold)
-    sub = np.asarray(solver.fit(to_device(a), to_device(b), to_device(mask[used][:, 9:])))
+    sub, route = solver.fit_with_route(to_device(a), to_device(b), to_device(mask[used][:, 9:]))
+    sub = np.asarray(sub)
     r2 = r2_score(b, a @ sub, "raw_values")
     xi = np.zeros(mask.shape)
     xi[np.ix_(used, np.arange(9, 12))] = sub
     info = fit_info(rows, {}, solver, True, (math.nan,) * 9 + tuple(r2), (),
-                     fit_status(a, solver, r2))  # fmt: skip
+                     fit_status(route, r2))  # fmt: skip
     return xi, info
 
 
