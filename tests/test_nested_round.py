@@ -158,7 +158,7 @@ def test_masked_ridge_noisy_paths_equal_single_fits():
     key = jax.random.key(5)
     res = sj.sweep_theta(
         theta, dx, lams, noise=[0.0, 0.02], masks={"m": mask, "c": None}, n_seeds=2, key=key,
-        alpha=1e-3,
+        solver=sj.STLSQ(alpha=1e-3),
     )  # fmt: skip
     keys = jax.random.split(key, 2)
 
